@@ -78,3 +78,35 @@ def test_three_coloured_lights_intersecting_discontinuities(lights):
     # power is integrated exactly over the pieces (support moments); the special push-pull projects
     # across pieces, measured residual <= 2e-6 of the emitted power
     assert np.all(np.abs(np.array(sol.stats["balance_residual"])) <= 1e-5 * em)
+
+
+def test_pieces_stay_valid_and_the_display_covers_every_surface(tmp_path):
+    """float32 solve (geometry float64): three area lights cut pieces again and again.
+
+    At these settings pieces once came out self-intersecting (a pinched outline crossed by rounding in
+    the map to the piece's own (s, t)), save/load rounded supports to 6 decimals, and the render failed
+    in GEOS. Now: every support is valid, survives save/load bit for bit, and the display triangles of
+    each surface sum to its area (1e-9 relative: nothing lost, nothing drawn twice)."""
+    from wavjax.display.gl import patch_triangles
+    from wavjax.render import patch_set
+
+    scene = cube_rgb("area")
+    sol = wj.solve(scene, wj.SolverConfig(basis="M3", eps=2e-3, min_area=5e-4, discontinuities=True))
+    h = sol.hierarchy
+    assert sol.stats["discontinuities"]["introduced"] >= 10
+    assert all(s is None or s.is_valid for s in h.support)
+    back = wj.Solution.load(sol.save(tmp_path / "cube"))
+    assert [None if s is None else s.wkb for s in back.hierarchy.support] == [
+        None if s is None else s.wkb for s in h.support
+    ]
+    patches = patch_set(sol)
+    pid, _, st = patch_triangles(patches)
+    world = patches.origin[pid] + st[:, :1] * patches.u[pid] + st[:, 1:] * patches.v[pid]
+    a, b, c = world[0::3], world[1::3], world[2::3]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    per_surface = np.bincount(patches.surface_id[pid[0::3]], weights=area, minlength=len(scene.surfaces))
+    np.testing.assert_allclose(per_surface, [s.area for s in scene.surfaces], rtol=1e-9)
+    img = wj.render(
+        sol, {"position": [6.0, -2.0, 4.0], "look_at": [2.0, 2.0, 0.4], "up": [0, 0, 1], "fov": 45.0}, 64, 48
+    )
+    assert np.isfinite(img).all() and img.max() > 0

@@ -15,8 +15,10 @@ from wavjax.geometry import (
     Parallelogram,
     enclosing_parallelogram_2d,
     from_st,
+    ring_corners,
     surface_parallelogram,
     to_st,
+    triangulate_polygon_2d,
     triangulate_surface,
 )
 from wavjax.scene import Surface
@@ -115,3 +117,49 @@ def test_triangulate_nonconvex_polygon_float64():
     # every triangle's centroid is inside the polygon
     cen = tris.mean(axis=1)
     assert shapely.contains_xy(shapely.Polygon(ell.vertices[:, :2]), cen[:, 0], cen[:, 1]).all()
+
+
+def _signed_areas(poly, tris):
+    a, b, c = poly[tris[:, 0]], poly[tris[:, 1]], poly[tris[:, 2]]
+    return 0.5 * ((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0])
+
+
+# A discontinuity piece's outline from a solve (cube_rgb_area, M3 + discontinuities): a repeated vertex and a
+# spike running back along an edge; GEOS answered "Unable to find a convex corner" and the render failed.
+SPIKE_RING = np.array(
+    [[0.989354, 1], [0.989354, 1], [0.989354, 0], [1, 0], [1, 0.850009], [0.989354, 0.850009]], dtype=np.float64
+)
+
+
+def test_ring_corners_skip_repeats_collinear_and_spikes_float64():
+    keep = ring_corners(SPIKE_RING)
+    np.testing.assert_array_equal(SPIKE_RING[keep], [[0.989354, 0], [1, 0], [1, 0.850009], [0.989354, 0.850009]])
+    square = np.array([[0, 0], [0.5, 0], [1, 0], [1, 1], [1, 1], [0, 1]], dtype=np.float64)
+    np.testing.assert_array_equal(square[ring_corners(square)], [[0, 0], [1, 0], [1, 1], [0, 1]])
+    assert len(ring_corners(np.array([[0, 0], [1, 0], [2, 0], [1, 0]], dtype=np.float64))) == 0  # zero area
+
+
+@pytest.mark.parametrize(
+    "ring, area",
+    [
+        (SPIKE_RING, (1 - 0.989354) * 0.850009),
+        # two squares touching at one vertex, traced as one ring (GEOS: not a valid polygon)
+        (np.array([[0, 0], [1, 0], [1, 1], [2, 1], [2, 2], [1, 2], [1, 1], [0, 1]], dtype=np.float64), 2.0),
+        # an L with collinear points and a repeated vertex
+        (np.array([[0, 0], [1, 0], [2, 0], [2, 1], [1, 1], [1, 1], [1, 2], [0, 2], [0, 1]], dtype=np.float64), 3.0),
+    ],
+)
+def test_triangulate_degenerate_rings_covers_their_area_float64(ring, area):
+    """Triangles keep the ring's orientation, use only its vertices and sum to its area (exact, 1e-12)."""
+    for poly, sign in ((ring, 1.0), (ring[::-1].copy(), -1.0)):
+        tris = triangulate_polygon_2d(poly)
+        areas = sign * _signed_areas(poly, tris)
+        assert np.all(areas > 0), areas
+        assert areas.sum() == pytest.approx(area, rel=G)
+
+
+def test_triangulate_zero_area_ring_gives_no_triangles_and_bad_input_raises():
+    flat = np.array([[0, 0], [1, 1], [1, 1], [0, 0]], dtype=np.float64)
+    assert triangulate_polygon_2d(flat).shape == (0, 3)
+    with pytest.raises(ValueError, match="finite points"):
+        triangulate_polygon_2d(np.array([[0, 0], [1, np.nan], [0, 1]]))

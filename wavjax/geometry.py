@@ -17,6 +17,8 @@ __all__ = [
     "surface_parallelogram",
     "to_st",
     "from_st",
+    "ring_corners",
+    "triangulate_polygon_2d",
 ]
 
 
@@ -127,21 +129,123 @@ def from_st(par: Parallelogram, st: np.ndarray) -> np.ndarray:
     return par.point(st[..., 0], st[..., 1])
 
 
-def triangulate_polygon_2d(pts2: np.ndarray) -> np.ndarray:
-    """Triangles covering a simple polygon: indices i[m, 3] into pts2 (ear-free: constrained Delaunay)."""
-    n = len(pts2)
-    poly = shapely.Polygon(pts2)
-    if n == 3:
-        return np.array([[0, 1, 2]])
-    if poly.convex_hull.area - poly.area <= 1e-12 * poly.area:
-        return np.array([[0, i, i + 1] for i in range(1, n - 1)])
-    tris = shapely.get_parts(shapely.constrained_delaunay_triangles(poly))
-    out = []
-    for tri in tris:
-        c = np.asarray(tri.exterior.coords)[:3]
-        idx = [int(np.argmin(np.sum((pts2 - p) ** 2, axis=1))) for p in c]
-        out.append(idx)
-    return np.array(out, dtype=np.int64)
+def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def ring_corners(pts2: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
+    """Indices of the corners of a polygon ring f[k, 2] (no closing repeat): i[m].
+
+    Repeated vertices, collinear vertices and spikes (a vertex whose edges fold back onto each other)
+    are not corners: each is dropped, repeatedly, while the triangle it makes with its neighbours has
+    an area below ``rtol`` times the squared size of the ring. Fewer than 3 corners means zero area.
+    """
+    pts = np.asarray(pts2, dtype=np.float64)
+    keep = list(range(len(pts)))
+    if len(pts) == 0:
+        return np.zeros(0, np.int64)
+    size2 = float(np.max(np.ptp(pts, axis=0)) ** 2)
+    tol = rtol * max(size2, np.finfo(float).tiny)
+    changed = True
+    while changed and len(keep) >= 3:
+        changed = False
+        for j in range(len(keep)):
+            a, b, c = pts[keep[j - 1]], pts[keep[j]], pts[keep[(j + 1) % len(keep)]]
+            if abs(_cross2(b - a, c - b)) <= tol:
+                del keep[j]
+                changed = True
+                break
+    return np.asarray(keep if len(keep) >= 3 else [], dtype=np.int64)
+
+
+def _crosses(a, c, p, q) -> bool:
+    """Whether segments a-c and p-q cross at a point inside both (touching at an end does not count)."""
+    d1, d2 = _cross2(c - a, p - a), _cross2(c - a, q - a)
+    d3, d4 = _cross2(q - p, a - p), _cross2(q - p, c - p)
+    return bool(d1 * d2 < 0 and d3 * d4 < 0)
+
+
+def _ear_clip(pts: np.ndarray, sign: float, tol: float) -> list[list[int]]:
+    """Ear clipping of a (weakly) simple ring with orientation ``sign``: triangles as local indices.
+
+    The fallback where GEOS refuses a ring (outlines that touch themselves). Corners that become
+    degenerate while clipping (|turn| <= tol: repeats, spikes) are dropped without a triangle. An ear
+    is a convex corner whose triangle holds no other vertex strictly inside (copies of its own corners
+    do not count) and whose diagonal crosses no edge."""
+    idx = list(range(len(pts)))
+    tris = []
+    while len(idx) > 3:
+        n = len(idx)
+        turns = [sign * _cross2(pts[idx[j]] - pts[idx[j - 1]], pts[idx[(j + 1) % n]] - pts[idx[j]]) for j in range(n)]
+        flat = [j for j in range(n) if abs(turns[j]) <= tol]
+        if flat:
+            del idx[flat[0]]
+            continue
+        best = None
+        for j in range(n):
+            if turns[j] <= 0:
+                continue
+            ia, ib, ic = idx[j - 1], idx[j], idx[(j + 1) % n]
+            a, b, c = pts[ia], pts[ib], pts[ic]
+            q = pts[[k for k in idx if k not in (ia, ib, ic)]]
+            same = np.all(np.abs(q[:, None, :] - np.stack([a, b, c])[None]) <= 1e-15, axis=2).any(axis=1)
+            inside = (sign * _cross2(b - a, q - a) > 0) & (sign * _cross2(c - b, q - b) > 0)
+            inside &= (sign * _cross2(a - c, q - c) > 0) & ~same
+            if inside.any():
+                continue
+            if any(_crosses(a, c, pts[idx[m]], pts[idx[(m + 1) % n]]) for m in range(n)):
+                continue
+            best = j
+            break
+        if best is None:  # no ear found (rounding): cut the most convex corner
+            best = int(np.argmax(turns))
+        tris.append([idx[best - 1], idx[best], idx[(best + 1) % n]])
+        del idx[best]
+    if len(idx) == 3 and abs(_cross2(pts[idx[1]] - pts[idx[0]], pts[idx[2]] - pts[idx[1]])) > tol:
+        tris.append(idx)
+    return tris
+
+
+def triangulate_polygon_2d(pts2: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
+    """Triangles covering a polygon ring f[k, 2] (no closing repeat): vertex indices i[m, 3] into pts2.
+
+    Triangles have the ring's orientation (counter-clockwise for a counter-clockwise ring) and use only
+    its vertices. Repeated, collinear and spike vertices are skipped first (``ring_corners``); convex
+    rings are fanned, others go to shapely's constrained Delaunay triangulation, and rings GEOS refuses
+    (outlines that touch themselves) are ear-clipped. A ring of zero area gives no triangles.
+    """
+    pts = np.asarray(pts2, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
+        raise ValueError(f"triangulate_polygon_2d: expected finite points f[k, 2], got shape {pts.shape}")
+    keep = ring_corners(pts, rtol)
+    if len(keep) < 3:
+        return np.zeros((0, 3), np.int64)
+    sub = pts[keep]
+    nxt = np.roll(sub, -1, axis=0)
+    sign = 1.0 if np.sum(_cross2(sub, nxt)) > 0 else -1.0
+    e = nxt - sub
+    turn = sign * _cross2(e, np.roll(e, -1, axis=0))
+    if np.all(turn >= 0):
+        local = [[0, i, i + 1] for i in range(1, len(sub) - 1)]
+    else:
+        local = None
+        poly = shapely.Polygon(sub)
+        if poly.is_valid:
+            try:
+                local = []
+                for tri in shapely.get_parts(shapely.constrained_delaunay_triangles(poly)):
+                    c = np.asarray(tri.exterior.coords)[:3]
+                    local.append([int(np.argmin(np.sum((sub - p) ** 2, axis=1))) for p in c])
+            except shapely.errors.GEOSException:
+                local = None
+        if local is None:
+            size2 = float(np.max(np.ptp(sub, axis=0)) ** 2)
+            local = _ear_clip(sub, sign, rtol * size2)
+    out = keep[np.asarray(local, dtype=np.int64).reshape(-1, 3)]
+    a, b, c = pts[out[:, 0]], pts[out[:, 1]], pts[out[:, 2]]
+    flip = sign * _cross2(b - a, c - a) < 0
+    out[flip] = out[flip][:, ::-1]
+    return out
 
 
 def triangulate_surface(surface) -> np.ndarray:

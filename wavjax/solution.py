@@ -88,26 +88,37 @@ class Solution:
     # -- display -----------------------------------------------------------------------------------------------
     def patch_arrays(self) -> dict:
         """Leaf patches for display: origin/u/v f[P,3], polygons (support in the patch's (s,t) or None),
-        coeffs f[P,k*k,3] with B(s,t) = sum coeffs[i*k+j] L_i(s) L_j(t), order, surface_id."""
+        coeffs f[P,k*k,3] with B(s,t) = sum coeffs[i*k+j] L_i(s) L_j(t), order, surface_id.
+
+        A leaf whose support has several parts (a concave input polygon cut by a regular split) gives one
+        entry per part, all with the leaf's coefficients; a part with holes is given as its constrained
+        Delaunay triangles (each an entry), since a display polygon is a single ring."""
         h = self.hierarchy
         leaves = h.leaves()
         leaves = leaves[~h.empty[leaves]]
-        polys = []
+        rows, polys = [], []
         for i in leaves:
             sup = h.support[int(i)]
             if sup is None:
+                rows.append(i)
                 polys.append(None)
-            else:
-                geom = max(shapely.get_parts(sup), key=lambda g: g.area) if sup.geom_type != "Polygon" else sup
-                polys.append(np.asarray(geom.exterior.coords)[:-1])
+                continue
+            for part in shapely.get_parts(sup):
+                if part.geom_type != "Polygon" or part.area <= 0:
+                    continue
+                rings = shapely.get_parts(shapely.constrained_delaunay_triangles(part)) if part.interiors else [part]
+                for ring in rings:
+                    rows.append(i)
+                    polys.append(np.asarray(ring.exterior.coords)[:-1])
+        rows = np.asarray(rows, dtype=np.int64)
         return dict(
-            origin=h.origin[leaves].copy(),
-            u=h.u[leaves].copy(),
-            v=h.v[leaves].copy(),
+            origin=h.origin[rows].copy(),
+            u=h.u[rows].copy(),
+            v=h.v[rows].copy(),
             polygons=polys,
-            coeffs=h.B[leaves] / np.sqrt(h.area[leaves])[:, None, None],
+            coeffs=h.B[rows] / np.sqrt(h.area[rows])[:, None, None],
             order=h.k,
-            surface_id=h.surface[leaves].copy(),
+            surface_id=h.surface[rows].copy(),
         )
 
     # -- save / load ------------------------------------------------------------------------------------------
@@ -119,7 +130,9 @@ class Solution:
         arrays = {name: getattr(h, name)[:n] for name in h._array_names()}
         arrays["mats"] = np.stack(h.mats)
         arrays["roots"] = h.roots
-        supports = [None if s is None else shapely.to_wkt(s) for s in h.support]
+        # hex WKB, exact: WKT rounds (6 decimals by default), which moves vertices and can make a
+        # near-degenerate piece invalid after loading
+        supports = [None if s is None else shapely.to_wkb(s, hex=True) for s in h.support]
         meta = {
             "config": self.config.to_dict(),
             "stats": self.stats,
@@ -153,9 +166,14 @@ class Solution:
             getattr(h, name)[:n] = data[name]
         h.mats = list(data["mats"])
         h.roots = data["roots"]
-        h.support = [None if s is None else shapely.from_wkt(s) for s in meta["supports"]]
+        h.support = [None if s is None else _geometry(s) for s in meta["supports"]]
         h.special_bytes = meta["special_bytes"]
         return cls(scene, config, h, meta["stats"])
+
+
+def _geometry(text: str):
+    """A support saved as hex WKB (or as WKT, by files written before 2026-12-13)."""
+    return shapely.from_wkt(text) if text[:1].isalpha() else shapely.from_wkb(text)  # hex WKB starts "01"
 
 
 def _scene_to_dict(scene: Scene) -> dict:

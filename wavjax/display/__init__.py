@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..basis import legendre_2d
+from ..geometry import triangulate_polygon_2d
 
 __all__ = ["PatchSet", "UNIT_SQUARE", "triangulate"]
 
@@ -20,27 +21,13 @@ UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 
 
 def triangulate(poly: np.ndarray) -> np.ndarray:
-    """Triangles of a simple counter-clockwise polygon f[k, 2] as vertex indices i[k - 2, 3], counter-clockwise.
+    """Triangles of a counter-clockwise polygon f[k, 2] as vertex indices i[m, 3], counter-clockwise.
 
-    Convex polygons are fanned; others use shapely's constrained Delaunay triangulation, which adds no vertices.
+    ``geometry.triangulate_polygon_2d``: convex polygons are fanned, others use shapely's constrained
+    Delaunay triangulation (no added vertices); repeated and collinear vertices are skipped and outlines
+    that touch themselves are ear-clipped.
     """
-    poly = np.asarray(poly, dtype=np.float64)
-    k = len(poly)
-    e = np.roll(poly, -1, axis=0) - poly
-    turn = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
-    if np.all(turn >= 0):
-        return np.stack([np.zeros(k - 2, int), np.arange(1, k - 1), np.arange(2, k)], axis=1)
-    import shapely
-
-    tris = []
-    for tri in shapely.get_parts(shapely.constrained_delaunay_triangles(shapely.Polygon(poly))):
-        xy = np.asarray(tri.exterior.coords)[:3]
-        idx = np.argmin(np.linalg.norm(poly[None, :, :] - xy[:, None, :], axis=2), axis=1)
-        a, b, c = poly[idx]
-        if (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]) < 0:
-            idx = idx[::-1]
-        tris.append(idx)
-    return np.array(tris, dtype=int).reshape(-1, 3)
+    return triangulate_polygon_2d(poly)
 
 
 @dataclass(frozen=True)

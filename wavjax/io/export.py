@@ -95,9 +95,9 @@ def bake(solution, *, grid: int | None = None, gouraud: bool | None = None) -> d
             st, faces = sq_st, sq_tri
         else:
             poly = patches.support(p)
-            corners = triangulate(poly)
-            st = np.concatenate([tri_w @ poly[c] for c in corners])
-            faces = np.concatenate([tri_tri + m * len(tri_w) for m in range(len(corners))])
+            corners = triangulate(poly)  # none for a support of zero area
+            st = np.concatenate([tri_w @ poly[c] for c in corners] + [np.zeros((0, 2))])
+            faces = np.concatenate([tri_tri + m * len(tri_w) for m in range(len(corners))] + [np.zeros((0, 3), int)])
         st_parts.append(st)
         pid_parts.append(np.full(len(st), p))
         face_parts.append(faces + offset)
