@@ -495,45 +495,6 @@ def render_linear(solution, camera: dict, size: tuple[int, int], wireframe: bool
     return wj.render(solution, camera, size[0], size[1], wireframe=wireframe)
 
 
-def render_repaired(solution, camera: dict, size: tuple[int, int], wireframe: bool) -> tuple[np.ndarray, int]:
-    """``wavjax.render`` after repairing invalid leaf support polygons (self-touching spikes, repeated vertices:
-    shapely.make_valid, largest polygonal part); pieces left with no area are not drawn. Returns the image and
-    the number of polygons repaired. Only used when the plain render fails, and reported as such."""
-    import shapely
-
-    from wavjax.display import PatchSet
-    from wavjax.display.camera import Camera
-    from wavjax.display.gl import render_patches
-
-    arr = solution.patch_arrays()
-    keep, polys, fixed = [], [], 0
-    for i, poly in enumerate(arr["polygons"]):
-        if poly is not None and not shapely.Polygon(poly).is_valid:
-            fixed += 1
-            parts = shapely.get_parts(shapely.make_valid(shapely.Polygon(poly)))
-            parts = [g for g in parts if g.geom_type == "Polygon"]
-            if not parts or max(g.area for g in parts) <= 0:
-                continue
-            g = shapely.remove_repeated_points(max(parts, key=lambda g: g.area), 1e-12)
-            poly = np.asarray(shapely.geometry.polygon.orient(g).exterior.coords)[:-1]
-        keep.append(i)
-        polys.append(poly)
-    keep = np.array(keep, int)
-    patches = PatchSet(
-        origin=arr["origin"][keep],
-        u=arr["u"][keep],
-        v=arr["v"][keep],
-        polygons=polys,
-        coeffs=arr["coeffs"][keep],
-        order=arr["order"],
-        surface_id=arr["surface_id"][keep],
-    )
-    img = render_patches(
-        patches, Camera.from_dict(camera), size[0], size[1], wireframe=wireframe, gouraud=patches.order == 1
-    )
-    return img, fixed
-
-
 def panels_for(exp: Experiment, label: str, cameras: dict, runs: list[Run], errors: list | None = None):
     """Rows (one per panel kind) of (u8 image, caption), one column per run; one exposure for the whole scene.
 
@@ -554,15 +515,9 @@ def panels_for(exp: Experiment, label: str, cameras: dict, runs: list[Run], erro
                     linear[kind, i] = render_linear(run.solution, cam, size, kind == "wireframe")
                 except Exception as exc:  # noqa: BLE001 - a display bug must not hide the other panels
                     why = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160] if str(exc) else ''}"
-                    where = f"{label}, {run.method}, eps {run.eps:g}, {kind}"
-                    try:
-                        linear[kind, i], n = render_repaired(run.solution, cam, size, kind == "wireframe")
-                        msg = f"{where}: wavjax.render failed ({why}); drawn after repairing {n} invalid polygons"
-                    except Exception as exc2:  # noqa: BLE001
-                        failed[kind, i] = why
-                        msg = f"{where}: {why}; repair failed too ({type(exc2).__name__})"
+                    failed[kind, i] = why
                     if errors is not None:
-                        errors.append(msg)
+                        errors.append(f"{label}, {run.method}, eps {run.eps:g}, {kind}: wavjax.render failed ({why})")
     if exposure == "auto":
         ref = next((linear["shaded", i] for i in range(len(runs)) if ("shaded", i) in linear), None)
         if ref is None:
