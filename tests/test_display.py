@@ -332,3 +332,26 @@ def test_png_exposure_gamma_and_roundtrip(tmp_path):
         write_png(tmp_path / "y.jpg", img)
     with pytest.raises(ValueError, match="exposure"):
         tone_map(img, exposure=-1.0)
+
+
+@pytest.mark.parametrize("wireframe", [False, True])
+def test_surfaces_30_micrometres_apart_do_not_z_fight(wireframe):
+    """A lit floor 30 um above a black 50 m^2 foundation (the Cabin's wood floor and concrete), seen from 5 m
+    with the scene 50 m deep: every floor pixel shows the floor (float32 depth; the projective depth of
+    earlier versions resolved ~1 mm at 5 m and drew stripes of the foundation)."""
+    big = np.array([[-25.0, -25.0, -3e-5]]), np.array([[50.0, 0.0, 0.0]]), np.array([[0.0, 50.0, 0.0]])
+    floor = np.array([[-2.0, -2.0, 0.0]]), np.array([[4.0, 0.0, 0.0]]), np.array([[0.0, 4.0, 0.0]])
+    coeffs = np.zeros((2, 1, 3))
+    coeffs[0, 0], coeffs[1, 0] = [5.0, 5.0, 5.0], [1.0, 2.0, 3.0]
+    patches = PatchSet(*(np.concatenate([a, b]) for a, b in zip(big, floor, strict=True)), [None, None], coeffs, 1,
+                       np.array([0, 1]))  # fmt: skip
+    cam = Camera(position=(0.0, -4.0, 3.0), look_at=(0.0, 0.0, 0.0), fov=40.0)
+    img = render_patches(patches, cam, 96, 72, wireframe=wireframe)
+    pid, _, _ = trace(PatchSet(*floor, [None], coeffs[1:], 1, np.zeros(1, int)), cam, 96, 72)
+    on_floor = interior(pid)
+    assert on_floor.sum() > 0.2 * 96 * 72
+    assert not np.any(np.all(img[on_floor] == 5.0, axis=-1))  # no foundation pixel shows through
+    if wireframe:  # the floor's outline (black) covers some border pixels that interior() keeps
+        on_floor &= ~np.all(img == 0.0, axis=-1)
+        assert on_floor.sum() > 0.15 * 96 * 72
+    np.testing.assert_array_equal(img[on_floor], np.broadcast_to(np.float32([1.0, 2.0, 3.0]), img[on_floor].shape))

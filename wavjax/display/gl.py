@@ -30,11 +30,13 @@ uniform mat4 mvp;
 out vec2 st;
 flat out int pid;
 out vec3 col;
+out float eye_depth;  // distance along the view direction (clip w), exact under perspective-correct interpolation
 void main() {
     st = st_in;
     pid = pid_in;
     col = col_in;
     gl_Position = mvp * vec4(x, 1.0);
+    eye_depth = gl_Position.w;
 }
 """
 
@@ -43,6 +45,8 @@ _FS = """
 in vec2 st;
 flat in int pid;
 in vec3 col;
+in float eye_depth;
+uniform float depth_scale;      // 1 / far (fill: slightly more, so that coplanar wire lines win)
 uniform samplerBuffer coeffs;   // [P * k * k] RGBA32F texels, index p * k * k + i * k + j
 uniform int k;
 uniform int mode;               // 0: polynomial, 1: Gouraud vertex values, 2: wireframe colour
@@ -55,6 +59,9 @@ float L(int i, float x) {       // orthonormal shifted Legendre polynomials, as 
     return 2.23606797749979 * (1.5 * y * y - 0.5);
 }
 void main() {
+    // Linear depth in a float depth buffer: resolution ~1e-7 of the distance, so that surfaces a few
+    // micrometres apart (a floor laid on its foundation) do not z-fight as the projective depth did.
+    gl_FragDepth = eye_depth * depth_scale;
     if (mode == 2) { color = vec4(wire, 1.0); return; }
     if (!gl_FrontFacing) { color = vec4(0.0, 0.0, 0.0, 1.0); return; }  // the back side is black
     if (mode == 1) { color = vec4(col, 1.0); return; }
@@ -165,7 +172,7 @@ def _setup(ctx):
     gl.glVertexAttribPointer(0, 3, gl.GL_FLOAT, gl.GL_FALSE, 12, ctypes.c_void_p(0))
     gl.glVertexAttribI1i(2, 0)
     gl.glBindVertexArray(0)
-    names = ("mvp", "coeffs", "k", "mode", "wire")
+    names = ("mvp", "coeffs", "k", "mode", "wire", "depth_scale")
     loc = {n: gl.glGetUniformLocation(prog, n) for n in names}
     ctx.cache["display"] = (prog, vao, fvbo, ivbo, line_vao, lvbo, tbo_buf, tex, loc)
     return ctx.cache["display"]
@@ -274,16 +281,15 @@ def render_patches(
             gl.glBindVertexArray(vao)
             upload_buffer(ctx, fvbo, fdata)
             upload_buffer(ctx, ivbo, pid.astype(np.int32))
-            # Push the fill back a little so that coplanar wire lines win the depth test.
-            gl.glEnable(gl.GL_POLYGON_OFFSET_FILL)
-            gl.glPolygonOffset(1.0, 1.0)
+            # with a wireframe, the fill is pushed back by 2e-6 of its distance so that coplanar lines win
+            gl.glUniform1f(loc["depth_scale"], (1.0 + (2e-6 if len(edges) else 0.0)) / far)
             gl.glDepthFunc(gl.GL_LESS)
             gl.glDrawArrays(gl.GL_TRIANGLES, 0, len(pid))
-            gl.glDisable(gl.GL_POLYGON_OFFSET_FILL)
         if len(edges):
             gl.glBindVertexArray(line_vao)
             upload_buffer(ctx, lvbo, (edges.reshape(-1, 3) - camera.position).astype(np.float32))
             gl.glUniform1i(loc["mode"], 2)
+            gl.glUniform1f(loc["depth_scale"], 1.0 / far)
             gl.glDepthFunc(gl.GL_LEQUAL)
             gl.glDrawArrays(gl.GL_LINES, 0, 2 * len(edges))
         gl.glPixelStorei(gl.GL_PACK_ALIGNMENT, 4)
