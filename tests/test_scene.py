@@ -69,7 +69,7 @@ def test_triangle_and_nonconvex_polygon_are_accepted_float64():
         (dict(vertices=[[0, 0, 0], [1, 0, np.nan], [1, 1, 0]]), ["'bad'", "NaN"]),
         (dict(vertices=[[0, 0, 0], [1, 0, np.inf], [1, 1, 0]]), ["'bad'", "inf"]),
         (dict(vertices=[[0, 0], [1, 0], [1, 1]]), ["'bad'", "shape"]),
-        (dict(vertices="abc"), ["'bad'", "vertices"]),
+        (dict(vertices="abc"), ["'bad'", "polygon", "numbers"]),
         (dict(vertices=SQUARE, emission="bright"), ["'bad'", "emission"]),
     ],
 )

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
+from .checks import finite_array
+
 __all__ = ["SceneError", "Surface", "PointLight", "Scene"]
 
 # Relative tolerances of the validation (relative to the polygon's diameter).
@@ -73,16 +75,7 @@ class Surface:
 
     def __post_init__(self):
         who = f"surface {self.name!r}" if self.name is not None else "surface"
-        try:
-            verts = np.asarray(self.vertices, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise SceneError(f"{who}: vertices must be numbers") from exc
-        if verts.ndim != 2 or verts.shape[1] != 3:
-            raise SceneError(f"{who}: vertices must have shape (n, 3), got {verts.shape}")
-        if verts.shape[0] < 3:
-            raise SceneError(f"{who}: a polygon needs at least 3 vertices, got {verts.shape[0]}")
-        if not np.all(np.isfinite(verts)):
-            raise SceneError(f"{who}: vertices contain NaN or inf")
+        verts = finite_array(self.vertices, f"{who}: polygon", ("n", 3), min_rows=3, rows="vertices", error=SceneError)
         rho = _rgb(self.reflectance, "reflectance", who)
         if np.any(rho < 0) or np.any(rho >= 1):
             raise SceneError(f"{who}: reflectance must lie in [0, 1), got {rho.tolist()}")
@@ -159,14 +152,7 @@ class PointLight:
 
     def __post_init__(self):
         who = f"point light {self.name!r}" if self.name is not None else "point light"
-        try:
-            pos = np.asarray(self.position, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise SceneError(f"{who}: position must be 3 numbers") from exc
-        if pos.shape != (3,):
-            raise SceneError(f"{who}: position must have 3 coordinates, got shape {pos.shape}")
-        if not np.all(np.isfinite(pos)):
-            raise SceneError(f"{who}: position contains NaN or inf")
+        pos = finite_array(self.position, f"{who}: position", (3,), error=SceneError)
         intensity = _rgb(self.intensity, "intensity", who)
         if np.any(intensity < 0):
             raise SceneError(f"{who}: intensity must be >= 0, got {intensity.tolist()}")

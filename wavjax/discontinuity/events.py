@@ -47,6 +47,7 @@ import shapely
 from shapely.geometry import LineString, Polygon
 from shapely.geometry.base import BaseGeometry
 
+from wavjax.checks import finite_array
 from wavjax.geometry import Parallelogram
 
 __all__ = ["ShadowRegions", "shadow_regions", "clean_polygonal", "umbra_at"]
@@ -118,15 +119,7 @@ def clean_polygonal(geom: BaseGeometry | None, ref_area: float = 1.0) -> BaseGeo
 
 
 def _polygon3(arr, who: str) -> np.ndarray:
-    try:
-        p = np.asarray(arr, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{who}: vertices must be numbers") from exc
-    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 3:
-        raise ValueError(f"{who}: expected vertices of shape (k >= 3, 3), got {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise ValueError(f"{who}: vertices contain NaN or inf")
-    return p
+    return finite_array(arr, who, ("k", 3), min_rows=3, rows="vertices")
 
 
 def _newell(p: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
+from wavjax.checks import finite_array
 from wavjax.discontinuity.events import ShadowRegions
 
 __all__ = ["LIT", "PENUMBRA", "UMBRA", "RegionQuery"]
@@ -18,12 +19,7 @@ LIT, PENUMBRA, UMBRA = 0, 1, 2
 
 
 def _points(st) -> np.ndarray:
-    st = np.asarray(st, dtype=np.float64)
-    if st.ndim != 2 or st.shape[1] != 2:
-        raise ValueError(f"st: expected points of shape (N, 2), got {st.shape}")
-    if not np.all(np.isfinite(st)):
-        raise ValueError("st: points contain NaN or inf")
-    return st
+    return finite_array(st, "st", ("N", 2))
 
 
 class RegionQuery:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from ..checks import finite_array
 from ..scene import Scene, newell_normal, plane_frame
 
 __all__ = [
@@ -55,28 +56,11 @@ _CHUNK = 4096
 
 def _points(value, what: str) -> np.ndarray:
     """f[N, 3], finite."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what} must be an array of numbers of shape (N, 3)") from exc
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"{what} must have shape (N, 3), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.argmax(~np.all(np.isfinite(arr), axis=1)))
-        raise ValueError(f"{what} contains NaN or inf (row {bad}: {arr[bad].tolist()})")
-    return arr
+    return finite_array(value, what, ("N", 3))
 
 
 def _vector3(value, what: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what} must be 3 numbers") from exc
-    if arr.shape != (3,):
-        raise ValueError(f"{what} must have shape (3,), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what} contains NaN or inf: {arr.tolist()}")
-    return arr
+    return finite_array(value, what, (3,))
 
 
 def _normals(value, n_points: int, what: str = "normal") -> np.ndarray:
@@ -136,16 +120,7 @@ class _Polygon:
 
 
 def _polygon(value, what: str) -> _Polygon:
-    try:
-        verts = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what} must be an array of numbers of shape (k, 3)") from exc
-    if verts.ndim != 2 or verts.shape[1] != 3:
-        raise ValueError(f"{what} must have shape (k, 3), got {verts.shape}")
-    if verts.shape[0] < 3:
-        raise ValueError(f"{what} needs at least 3 vertices, got {verts.shape[0]}")
-    if not np.all(np.isfinite(verts)):
-        raise ValueError(f"{what} contains NaN or inf")
+    verts = finite_array(value, what, ("k", 3), min_rows=3, rows="vertices")
     diameter = float(np.max(np.linalg.norm(verts[:, None] - verts[None], axis=-1)))
     nn = newell_normal(verts)
     area = 0.5 * float(np.linalg.norm(nn))
