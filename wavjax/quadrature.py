@@ -24,6 +24,7 @@ __all__ = [
     "test_points",
     "influence_cells",
     "mask_weights",
+    "cell_fractions",
     "point_mask",
 ]
 
@@ -82,9 +83,14 @@ def mask_weights(support, box: tuple[float, float, float, float], q: int) -> np.
     cs1 = s0 + (s1 - s0) * cells[:, 1]
     ct0 = t0 + (t1 - t0) * cells[:, 2]
     ct1 = t0 + (t1 - t0) * cells[:, 3]
-    boxes = shapely.box(cs0, ct0, cs1, ct1)
+    return cell_fractions(support, np.stack([cs0, cs1, ct0, ct1], axis=1))
+
+
+def cell_fractions(support, cells: np.ndarray) -> np.ndarray:
+    """Fraction of each cell (s0, s1, t0, t1) f[n, 4] inside the support (exact shapely areas): f[n] in [0, 1]."""
+    boxes = shapely.box(cells[:, 0], cells[:, 2], cells[:, 1], cells[:, 3])
     inside = shapely.area(shapely.intersection(boxes, support))
-    return np.clip(inside / ((cs1 - cs0) * (ct1 - ct0)), 0.0, 1.0)
+    return np.clip(inside / ((cells[:, 1] - cells[:, 0]) * (cells[:, 3] - cells[:, 2])), 0.0, 1.0)
 
 
 def point_mask(support, st: np.ndarray) -> np.ndarray:

@@ -27,6 +27,7 @@ from shapely.geometry.base import BaseGeometry
 
 from wavjax.discontinuity.events import clean_polygonal
 from wavjax.geometry import enclosing_parallelogram_2d
+from wavjax.quadrature import cell_fractions
 
 __all__ = [
     "SplitResult",
@@ -275,7 +276,4 @@ def piece_mask_weights(piece_polygon: BaseGeometry, piece_parallelogram: Paralle
         raise ValueError("piece_parallelogram: degenerate (u x v = 0)")
     local = shapely.transform(piece_polygon, lambda c: to_local((o, u, v), c))
     local = shapely.make_valid(local)
-    _, _, cells = composite_rule(q, subdiv)
-    boxes = shapely.box(cells[:, 0], cells[:, 2], cells[:, 1], cells[:, 3])
-    inside = shapely.area(shapely.intersection(boxes, local))
-    return np.clip(inside / ((cells[:, 1] - cells[:, 0]) * (cells[:, 3] - cells[:, 2])), 0.0, 1.0)
+    return cell_fractions(local, composite_rule(q, subdiv)[2])
