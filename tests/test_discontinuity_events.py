@@ -256,6 +256,48 @@ def test_area_light_two_occluders_eee_band():
     assert np.all(q.on_boundary(st[wrong], 2 * eec_tol))
 
 
+def _box_on_receiver(lo, hi, skip=("bottom",)):
+    from wavjax.scenes import box_faces
+
+    return [f.vertices for f in box_faces(lo, hi, inward=False, prefix="b_", reflectance=(0.5,) * 3, skip=skip)]
+
+
+def test_box_standing_on_the_receiver_is_one_convex_occluder():
+    # float64: the five faces of a box standing on the receiver, light off to one side. Taken one by one they
+    # leave an EEE band (U_sup - U_inf) that used to be resolved by the quadtree; together they are one convex
+    # solid, whose umbra is exact by the vertex rule: no band, no refinement, the same umbra as the quadtree's
+    # (within eec_tol) and each point of it agrees with the exact per-point test.
+    light = light_square(1.2, 1.4, 2.5, 0.3)
+    faces = _box_on_receiver((1.5, 1.5, 0.0), (2.5, 2.5, 1.0))
+    eec_tol = 2e-3
+    regions = shadow_regions(RECEIVER, light, faces, eec_tol=eec_tol)
+    assert_valid(regions)
+    assert regions.n_eee == 0 and not regions.umbra_refined and regions.umbra.area > 0.01
+    # the same faces, but apart (no shared edges): the old path, quadtree in the band
+    apart = [f + 1e-3 * (i + 1) * np.array([1.0, 1.0, 0.0]) for i, f in enumerate(faces)]
+    loose = shadow_regions(RECEIVER, light, apart, eec_tol=eec_tol)
+    assert loose.n_eee >= 1 and loose.umbra_refined
+    assert shapely.symmetric_difference(regions.umbra, loose.umbra).area <= 2 * eec_tol * regions.umbra.length + 1e-3
+    st = np.random.default_rng(3).random((600, 2))
+    exact = umbra_at(RECEIVER.point(st[:, 0], st[:, 1]), light, faces)
+    q = RegionQuery(regions)
+    wrong = exact != (q.classify(st) == UMBRA)
+    assert np.all(q.on_boundary(st[wrong], 1e-9)), np.sum(wrong)
+
+
+def test_open_box_is_not_taken_as_one_occluder():
+    # float64: a box without its top: light comes in from above and leaves the box's own floor area lit
+    # through the opening; taken as one solid it would be wrongly umbra. The faces' free top edges are not on
+    # the receiver, so they stay separate pieces and the exact test agrees with the classification.
+    light = light_square(2.0, 2.0, 3.0, 0.2)
+    faces = _box_on_receiver((1.5, 1.5, 0.0), (2.5, 2.5, 0.3), skip=("bottom", "top"))
+    regions = shadow_regions(RECEIVER, light, faces, eec_tol=2e-3)
+    assert_valid(regions)
+    centre = np.array([[0.5, 0.5]])
+    assert RegionQuery(regions).classify(centre)[0] != UMBRA
+    assert not umbra_at(RECEIVER.point(centre[:, 0], centre[:, 1]), light, faces)[0]
+
+
 def test_area_light_many_occluders_against_monte_carlo():
     # float64, seeded: 8 small squares at heights 0.3..1 under a light at z = 2, shadows
     # overlapping at random (several EEE bands). Band: sensitivity h / (2 - h) <= 1.

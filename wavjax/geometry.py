@@ -18,6 +18,7 @@ __all__ = [
     "to_st",
     "from_st",
     "ring_corners",
+    "edge_connected_groups",
     "triangulate_polygon_2d",
 ]
 
@@ -246,6 +247,27 @@ def triangulate_polygon_2d(pts2: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
     flip = sign * _cross2(b - a, c - a) < 0
     out[flip] = out[flip][:, ::-1]
     return out
+
+
+def edge_connected_groups(polygons: list[np.ndarray], tol: float) -> np.ndarray:
+    """Label polygons f[k_i, 3] by connected component, two polygons being joined when they share an edge
+    (both end points equal within tol): i[n]. The faces of one box get one label."""
+    parent = list(range(len(polygons)))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    seen: dict = {}
+    for j, poly in enumerate(polygons):
+        q = [tuple(np.round(np.asarray(p) / tol).astype(np.int64)) for p in poly]
+        for a, b in zip(q, q[1:] + q[:1], strict=True):
+            if a != b:
+                k = seen.setdefault(frozenset((a, b)), j)
+                parent[find(j)] = find(k)
+    return np.array([find(j) for j in range(len(polygons))], dtype=np.int64)
 
 
 def triangulate_surface(surface) -> np.ndarray:

@@ -19,9 +19,9 @@ import numpy as np
 import shapely
 
 from .config import SolverConfig
-from .geometry import triangulate_surface
+from .geometry import edge_connected_groups, triangulate_surface
 from .hierarchy import Hierarchy
-from .kernels import N_TEST, area_link_kernel, bucket, point_link_kernel
+from .kernels import N_TEST, area_link_kernel, bucket, far_field, point_link_kernel
 from .quadrature import fine_square, gauss_square, mask_weights, point_mask, test_points
 from .scene import Scene
 from .visibility import culling
@@ -43,6 +43,7 @@ def _foot_st(p: np.ndarray, o: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.n
 # Polyline tolerance of EEE (curved) shadow boundaries, in the receiver patch's (s, t) units: 1 % of its
 # side. 1e-3 made the three-lights cube 13x slower (87 s vs 6.5 s) for boundaries the mesh cannot follow.
 EEE_TOL = 1e-2
+MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
 class _Compiled:
@@ -87,6 +88,8 @@ class _Counters:
     vis_culled_points: int = 0
     vis_rays: int = 0
     kernel_calls: int = 0
+    far_links: int = 0  # area links evaluated with the far-field kernel (kernels.far_field)
+    near_links: int = 0  # ... and with the singularity subtraction
     pairs_without_occluders: int = 0
     pairs_with_occluders: int = 0
     skipped_receivers: int = 0
@@ -334,32 +337,44 @@ class Solver:
     def _area_batch(self, shooter: int, e_idx: np.ndarray, r_idx: np.ndarray, force_visible: bool = False):
         h = self.h
         L = len(r_idx)
-        n = bucket(L)
         if force_visible:
             V = np.ones((L, self.q * self.q + len(self.st_t)))
         else:
             V = self._visibility(e_idx, r_idx, shooter)
         Q = self.q * self.q
         m_fine = np.stack([self._fine_mask(int(e)) for e in e_idx])
-        args = (
-            self._pad(h.geom(r_idx), n),
-            self._pad(h.geom(e_idx), n),
-            self._pad(h.U[e_idx], n),
-            self._pad(self.rho[h.surface[r_idx]], n),
-            self._pad(h.m_q[r_idx], n),
-            self._pad(h.m_q[e_idx], n),
-            self._pad(m_fine, n),
-            self._pad(np.array([h.support[int(e)] is None for e in e_idx], float), n),
-            self._pad(h.m_t[r_idx], n),
-            self._pad(V[:, :Q], n),
-            self._pad(V[:, Q:], n),
-            np.arange(n) < L,
-        )
-        self.c.kernel_calls += 1
-        dR, err_r, err_e, P_inc = _COMPILED(area_link_kernel, args, dict(k=self.k, q=self.q))
-        f64 = lambda a: np.asarray(a, np.float64)[:L]  # noqa: E731
+        rg, eg = h.geom(r_idx), h.geom(e_idx)
+        full = np.array([h.support[int(e)] is None for e in e_idx], float)
+        far = far_field(rg, eg)
+        self.c.far_links += int(far.sum())
+        self.c.near_links += int(L - far.sum())
+        out = [np.zeros((L, self.k * self.k, 3)), np.zeros(L), np.zeros(L), np.zeros((L, 3))]
+        for near in (False, True):  # one kernel call per variant present in the batch
+            sel = np.nonzero(far != near)[0]
+            if len(sel) == 0:
+                continue
+            n = bucket(len(sel))
+            args = (
+                self._pad(rg[sel], n),
+                self._pad(eg[sel], n),
+                self._pad(h.U[e_idx[sel]], n),
+                self._pad(self.rho[h.surface[r_idx[sel]]], n),
+                self._pad(h.m_q[r_idx[sel]], n),
+                self._pad(h.m_q[e_idx[sel]], n),
+                self._pad(m_fine[sel], n),
+                self._pad(full[sel], n),
+                self._pad(h.m_t[r_idx[sel]], n),
+                self._pad(V[sel, :Q], n),
+                self._pad(V[sel, Q:], n),
+                np.arange(n) < len(sel),
+            )
+            self.c.kernel_calls += 1
+            res = _COMPILED(area_link_kernel, args, dict(k=self.k, q=self.q, near=near))
+            for o, r in zip(out, res, strict=True):
+                o[sel] = np.asarray(r, np.float64)[: len(sel)]
         self._last_V = V
-        return f64(dR), f64(err_r), f64(err_e), f64(P_inc), V[:, :Q]
+        dR, err_r, err_e, P_inc = out
+        return dR, err_r, err_e, P_inc, V[:, :Q]
 
     def _point_batch(self, j: int, r_idx: np.ndarray, force_visible: bool = False):
         h = self.h
@@ -550,6 +565,15 @@ class Solver:
         ring = np.asarray(max(shapely.get_parts(sup), key=lambda g: g.area).exterior.coords)[:-1]
         return par.point(ring[:, 0], ring[:, 1])
 
+    def _solids(self) -> tuple[np.ndarray, np.ndarray]:
+        """Surfaces labelled by edge-connected group (the faces of a box), and which labels are small solids
+        (at most MAX_SOLID_FACES faces: furniture, not the walls of a room joined to everything)."""
+        if not hasattr(self, "_solid_labels"):
+            labels = edge_connected_groups([s.vertices for s in self.scene.surfaces], self.tol_geom)
+            sizes = np.bincount(labels, minlength=len(labels))
+            self._solid_labels = (labels, (sizes >= 2) & (sizes <= MAX_SOLID_FACES))
+        return self._solid_labels
+
     def _split_along_shadow(self, shooter, is_light, e: int, r: int):
         from .discontinuity import extend_to_cover, shadow_regions, special_push_pull, split_patch
 
@@ -568,6 +592,11 @@ class Solver:
         owners = np.unique(self.tri_owner[tri_ids[ok]])
         if len(owners) == 0:
             return None
+        # every face of a small solid (a box) that has a face here: the faces together are one convex
+        # occluder for the umbra, which leaves no EEE band between them (discontinuity.events)
+        solid, small = self._solids()
+        extra = np.nonzero(np.isin(solid, solid[owners]) & small[solid])[0]
+        owners = np.unique(np.concatenate([owners, extra]))
         occluders = [self.scene.surfaces[o].vertices for o in owners]
         self.c.disc_computed += 1
         try:
@@ -702,6 +731,8 @@ class Solver:
             "refined_receiver": c.refined_receiver,
             "refined_emitter": c.refined_emitter,
             "kernel_calls": c.kernel_calls,
+            "area_links_far": c.far_links,  # area-link evaluations by the far-field kernel (kernels.far_field)
+            "area_links_near": c.near_links,  # ... and by the near-field one (singularity subtraction)
             "visibility": {
                 "backend": self.cfg.visibility,
                 "points": c.vis_points,

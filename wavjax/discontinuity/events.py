@@ -22,6 +22,12 @@ Method (exact for convex light and convex occluder pieces, EV and VE events):
 * umbra of a convex occluder = intersection over light vertices of its point
   shadows (all vertices hidden <=> the whole convex light hidden);
   penumbra = (union over occluders of their shadows) minus umbra.
+* Closed convex solids: pieces that together form the surface of a convex solid in
+  front of the receiver (each piece's plane supports all their vertices, and every
+  edge used by only one of them lies on the receiver plane: a box standing on the
+  receiver) hide from X exactly what their convex hull hides, so they are one convex
+  occluder for the umbra: the same rule over the union of their point shadows. This
+  is exact and leaves no EEE band between the faces of one box.
 
 EEE events. With several occluders (or a non-convex occluder cut into pieces) the
 light can be hidden jointly, by pieces that each hide only part of it. The true
@@ -309,6 +315,68 @@ def umbra_at(x: np.ndarray, light: np.ndarray, occluder_pieces: list[np.ndarray]
     return ~front | (left <= rtol * light2.area)
 
 
+def _closed_convex_groups(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float, tol: float) -> list[list[int]]:
+    """Groups of pieces (indices) that are the whole surface of a convex solid in front of the receiver plane.
+
+    Pieces are grouped by shared edges (end points equal within tol). A group counts when every piece's plane
+    has all the group's vertices on one side (within tol) and every edge used by a single piece of the group
+    lies on the receiver plane (n_r . x = d_r within tol): then a segment from a receiver point that crosses
+    the solid crosses one of the pieces. Groups of one piece are left out (a convex piece is its own case)."""
+    if len(pieces) < 2:
+        return []
+    quant = lambda p: tuple(np.round(np.asarray(p) / tol).astype(np.int64))  # noqa: E731
+    edge_owner: dict = {}
+    for j, pc in enumerate(pieces):
+        for a, b in zip(pc, np.roll(pc, -1, axis=0), strict=True):
+            ka, kb = quant(a), quant(b)
+            if ka != kb:
+                edge_owner.setdefault(frozenset((ka, kb)), []).append((j, a, b))
+    parent = list(range(len(pieces)))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for owners in edge_owner.values():
+        for (j, _, _), (k, _, _) in zip(owners, owners[1:], strict=False):
+            parent[find(j)] = find(k)
+    groups: dict = {}
+    for j in range(len(pieces)):
+        groups.setdefault(find(j), []).append(j)
+    out = []
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+        verts = np.concatenate([pieces[j] for j in members])
+        convex = True
+        for j in members:
+            n = _newell(pieces[j])
+            n = n / np.linalg.norm(n)
+            g = (verts - pieces[j][0]) @ n
+            if g.max() > tol and g.min() < -tol:
+                convex = False
+                break
+        if not convex:
+            continue
+        member = set(members)
+        closed = True
+        for owners in edge_owner.values():
+            mine = [o for o in owners if o[0] in member]
+            if len(mine) == 1:
+                _, a, b = mine[0]
+                if abs(a @ n_r - d_r) > tol or abs(b @ n_r - d_r) > tol:
+                    closed = False
+                    break
+            elif len(mine) > 2:
+                closed = False
+                break
+        if closed:
+            out.append(members)
+    return out
+
+
 def _refine_umbra(band: BaseGeometry, u_inf, receiver, light, pieces, piece_shadows, eec_tol: float, ref_area: float):
     """The umbra: u_inf plus the truly hidden part of the EEE band, by a quadtree on the exact test.
 
@@ -455,9 +523,15 @@ def shadow_regions(
         if pieces:
             unions = [shapely.union_all(ps) for ps in point_shadows]
             u_sup = clean_polygonal(shapely.intersection_all(unions), ref_area)
+            # own umbrae: of each convex piece, and of each closed convex solid as a whole
+            groups = _closed_convex_groups(pieces, n_r, d_r, tol)
+            grouped = {j for g in groups for j in g}
+            units = groups + [[j] for j in range(len(pieces)) if j not in grouped]
             own = [
-                shapely.intersection_all([point_shadows[i][j] for i in range(len(vertices))])
-                for j in range(len(pieces))
+                shapely.intersection_all(
+                    [shapely.union_all([point_shadows[i][j] for j in unit]) for i in range(len(vertices))]
+                )
+                for unit in units
             ]
             u_inf = clean_polygonal(shapely.union_all(own), ref_area)
         else:
