@@ -17,7 +17,16 @@ import pytest
 from conftest import tol
 
 from wavjax.basis import legendre_2d
-from wavjax.kernels import N_TEST, _lambert, area_link_kernel, bucket, point_link_kernel, transport_blocks
+from wavjax.kernels import (
+    FAR_RATIO,
+    N_TEST,
+    _lambert,
+    area_link_kernel,
+    bucket,
+    far_field,
+    point_link_kernel,
+    transport_blocks,
+)
 from wavjax.quadrature import fine_square, gauss_square
 from wavjax.reference.exact import (
     direct_irradiance_point,
@@ -408,3 +417,97 @@ def test_fine_rule_is_the_emitter_children_rule():
     st, w = gauss_square(3)
     np.testing.assert_allclose(st_f[:9], 0.5 * st, atol=tol("float64", "quadrature"))
     np.testing.assert_allclose(w_f[:9], 0.25 * w, atol=tol("float64", "quadrature"))
+
+
+# --------------------------------------------------------------------------- far-field variant
+
+
+def _separated_pairs(rng, n, ratio_lo, ratio_hi):
+    """Random facing parallelograms: receiver in z = 0 (normal +z), emitter tilted up to ~70 degrees from facing
+    down, centres ratio * (diam_r + diam_e) apart with ratio log-uniform in [ratio_lo, ratio_hi]."""
+
+    def para(scale):
+        a, b = rng.uniform(0.3, 1.0, (2, n)) * scale
+        ang, sk = rng.uniform(0, 2 * np.pi, n), rng.uniform(-0.4, 0.4, n)
+        u = np.stack([a * np.cos(ang), a * np.sin(ang), 0 * a], 1)
+        v = np.stack([b * np.cos(ang + np.pi / 2 + sk), b * np.sin(ang + np.pi / 2 + sk), 0 * b], 1)
+        return u, v
+
+    ur, vr = para(1.0)
+    ue, ve = para(np.exp(rng.uniform(np.log(0.2), np.log(3), n)))
+    axis = np.concatenate([rng.normal(size=(n, 2)), np.zeros((n, 1))], 1)
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    th = np.pi - rng.uniform(0, 1.2, n)
+    c, s_ = np.cos(th)[:, None], np.sin(th)[:, None]
+    rot = lambda w: w * c + np.cross(axis, w) * s_ + axis * np.sum(axis * w, 1, keepdims=True) * (1 - c)  # noqa: E731
+    ue, ve = rot(ue), rot(ve)
+    diam = lambda u, v: np.maximum(np.linalg.norm(u + v, axis=1), np.linalg.norm(u - v, axis=1))  # noqa: E731
+    ratio = np.exp(rng.uniform(np.log(ratio_lo), np.log(ratio_hi), n))
+    d = np.concatenate([0.5 * rng.normal(size=(n, 2)), np.ones((n, 1))], 1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ce = d * (ratio * (diam(ur, vr) + diam(ue, ve)))[:, None]
+    return np.stack([-(ur + vr) / 2, ur, vr], 1), np.stack([ce - (ue + ve) / 2, ue, ve], 1)
+
+
+def test_far_field_criterion_separates_by_centre_distance_over_diameters():
+    rec = np.array([PAR_REC, PAR_REC])
+    emi = np.array([PAR_EMI, PAR_EMI])
+    diam = np.sqrt(2.0)  # unit squares
+    emi[0, 0, 2] = FAR_RATIO * 2 * diam * 0.99  # centres 0.99 x the threshold apart (same x, y)
+    emi[1, 0, 2] = FAR_RATIO * 2 * diam * 1.01
+    assert far_field(rec, emi).tolist() == [False, True]
+    assert not far_field(PAR_REC[None], PERP_EMI[None])[0]  # touching: near
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_far_field_blocks_match_subtracted_beyond_the_criterion_float64(k, rng, x64):
+    """Beyond FAR_RATIO the far-field (plain Gauss) blocks equal the singularity-subtracted ones to 1e-4
+    (relative Frobenius norm per link, float64), the bound FAR_RATIO was chosen by."""
+    q, n = 3, 4000
+    rec, emi = _separated_pairs(rng, n, FAR_RATIO * 1.0001, 3 * FAR_RATIO)
+    assert np.all(far_field(rec, emi))
+    one, full, valid = np.ones((n, q * q)), np.ones(n), np.ones(n, bool)
+    Kn = np.asarray(transport_blocks(rec, emi, one, full, one, valid, k=k, q=q))
+    Kf = np.asarray(transport_blocks(rec, emi, one, full, one, valid, k=k, q=q, near=False))
+    nrm = lambda a: np.linalg.norm(a.reshape(n, -1), axis=1)  # noqa: E731
+    live = nrm(Kn) > 0
+    assert live.mean() > 0.9
+    assert np.max(nrm(Kf - Kn)[live] / nrm(Kn)[live]) < 1e-4
+    # the same links through area_link_kernel: received coefficients and incident power
+    U = rng.normal(size=(n, k * k, 3))
+    U[:, 0] = np.abs(U[:, 0]) + 3.0
+    args = area_args(rec, emi, U, np.full((n, 3), 0.5), q, "float64")
+    near = area_link_kernel(*args, k=k, q=q)
+    far = area_link_kernel(*args, k=k, q=q, near=False)
+    for i in (0, 3):  # dR, P_inc
+        a, b = np.asarray(far[i]).reshape(n, -1), np.asarray(near[i]).reshape(n, -1)
+        scale = np.linalg.norm(b, axis=1)
+        ok = scale > 0
+        assert np.max(np.linalg.norm(a - b, axis=1)[ok] / scale[ok]) < 1e-4
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("case", sorted(CONTACT))
+def test_far_field_variant_stays_finite_and_zero_on_padding(case, dtype, rng, x64):
+    """The far variant is only routed far links, but must not produce NaN/inf for contact either, and padded
+    lanes give exactly zero."""
+    k, q = 3, 3
+    rec = np.stack([PAR_REC, PAR_REC, np.zeros((3, 3))])
+    emi = np.stack([CONTACT[case], PAR_EMI, np.zeros((3, 3))])
+    U = rng.normal(size=(3, k * k, 3))
+    valid = np.array([True, True, False])
+    out = area_link_kernel(*area_args(rec, emi, U, np.full((3, 3), 0.5), q, dtype, valid=valid), k=k, q=q, near=False)
+    for o in out:
+        o = np.asarray(o)
+        assert np.all(np.isfinite(o)) and np.all(o[2:] == 0.0), case
+    d = DT[dtype]
+    K = np.asarray(
+        transport_blocks(
+            *(np.asarray(a, d) for a in (rec, emi, np.ones((3, q * q)), np.ones(3), np.ones((3, q * q)))),
+            valid,
+            k=k,
+            q=q,
+            near=False,
+        )
+    )
+    assert np.all(np.isfinite(K)) and np.all(K[2:] == 0.0), case

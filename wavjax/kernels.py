@@ -32,10 +32,34 @@ __all__ = [
     "point_link_kernel",
     "transport_blocks",
     "bucket",
+    "far_field",
+    "FAR_RATIO",
     "N_TEST",
 ]
 
 N_TEST = 5  # testing points per axis (5 x 5 including the boundary)
+
+
+# A link is far-field when its patches' centres are more than FAR_RATIO * (diam_r + diam_e) apart; those use
+# the kernels' ``near=False`` variant (plain Gauss product quadrature, no Lambert subtraction). Measured in
+# float64 on 20,000 random facing pairs, M3, q = 3 (benchmarks/README.md, "far-field criterion"): at a ratio
+# of 2 or more the far blocks differ from the subtracted ones by at most 2.1e-5 (relative Frobenius norm),
+# below the q = 3 rule's own error against a q = 10 reference (median 3.9e-5 at ratios 2-2.5); at 1.5-2 by
+# up to 3.8e-4.
+FAR_RATIO = 2.0
+
+
+def far_field(rec: np.ndarray, emi: np.ndarray, ratio: float = FAR_RATIO) -> np.ndarray:
+    """Host-side: which links rec, emi f[L,3,3] (origin, u, v) may skip the singularity subtraction: b[L]."""
+    rec, emi = np.asarray(rec, np.float64), np.asarray(emi, np.float64)
+
+    def centre_diam(g):
+        c = g[:, 0] + 0.5 * (g[:, 1] + g[:, 2])
+        d = np.maximum(np.linalg.norm(g[:, 1] + g[:, 2], axis=1), np.linalg.norm(g[:, 1] - g[:, 2], axis=1))
+        return c, d
+
+    (cr, dr), (ce, de) = centre_diam(rec), centre_diam(emi)
+    return np.linalg.norm(cr - ce, axis=1) > ratio * (dr + de)
 
 
 def bucket(n: int, minimum: int = 16) -> int:
@@ -57,25 +81,6 @@ def _points(o, u, v, st):
     return o[:, None, :] + st[None, :, 0, None] * u[:, None, :] + st[None, :, 1, None] * v[:, None, :]
 
 
-def _comp(a):
-    return a[..., 0], a[..., 1], a[..., 2]
-
-
-def _kernel_G(x, nx, y, ny, floor2):
-    """Point-to-point kernel G: x f[L,P,3], y f[L,S,3] -> f[L,P,S] (written per component: XLA fuses it)."""
-    x0, x1, x2 = (c[:, :, None] for c in _comp(x))
-    y0, y1, y2 = (c[:, None, :] for c in _comp(y))
-    d0, d1, d2 = y0 - x0, y1 - x1, y2 - x2
-    r2 = d0 * d0 + d1 * d1 + d2 * d2
-    n = [c[:, None, None] for c in _comp(nx)]
-    m = [c[:, None, None] for c in _comp(ny)]
-    cx = jnp.maximum(d0 * n[0] + d1 * n[1] + d2 * n[2], 0.0)
-    cy = jnp.maximum(-(d0 * m[0] + d1 * m[1] + d2 * m[2]), 0.0)
-    ok = r2 > floor2[:, None, None]
-    r2s = jnp.where(ok, r2, 1.0)
-    return jnp.where(ok, cx * cy / (jnp.pi * r2s * r2s), 0.0)
-
-
 def _safe_norm(a0, a1, a2):
     """|a| with a zero (and finite) gradient at a = 0 (double where)."""
     n2 = a0 * a0 + a1 * a1 + a2 * a2
@@ -84,71 +89,179 @@ def _safe_norm(a0, a1, a2):
 
 
 def _lambert(x, nx, eo, eu, ev, en, A_e):
-    """Point-to-parallelogram form factor by Lambert's contour formula: f[L,P], and where it is valid.
+    """Lambert's form factor on row-major arrays (x f[L,P,3]; nx, eo, eu, ev, en f[L,3]): F f[L,P], ok b[L,P].
 
-    x f[L,P,3] receiver points with normals nx f[L,3]. Valid where the whole emitter is
-    in front of the point's tangent plane, the point is in front of the emitter, and no
-    corner coincides with the point; elsewhere the caller keeps quadrature.
+    The same as ``_lambert_c`` (which the kernels use), for callers and tests holding [L, ..., 3] arrays.
     """
-    corners = jnp.stack([eo, eo + eu, eo + eu + ev, eo + ev], axis=1)  # [L,4,3], CCW seen from the front
-    c0, c1, c2 = (c[:, None, :] for c in _comp(corners))  # [L,1,4]
-    x0, x1, x2 = (c[:, :, None] for c in _comp(x))  # [L,P,1]
-    r0, r1, r2 = c0 - x0, c1 - x1, c2 - x2  # [L,P,4]
-    s0, s1, s2 = (jnp.roll(c, -1, axis=2) for c in (r0, r1, r2))
-    n0, n1, n2 = (c[:, None, None] for c in _comp(nx))
-    size = jnp.sqrt(A_e)[:, None]
-    in_front = jnp.all(r0 * n0 + r1 * n1 + r2 * n2 >= -1e-7 * size[..., None], axis=-1)
-    e0, e1, e2 = (c[:, None] for c in _comp(en))
-    h0, h1, h2 = x0[..., 0] - eo[:, None, 0], x1[..., 0] - eo[:, None, 1], x2[..., 0] - eo[:, None, 2]
-    height = h0 * e0 + h1 * e1 + h2 * e2
-    rn2 = r0 * r0 + r1 * r1 + r2 * r2
-    ok = in_front & (height > 1e-6 * size) & jnp.all(rn2 > 1e-10 * A_e[:, None, None], axis=-1)
-    k0 = r1 * s2 - r2 * s1
-    k1 = r2 * s0 - r0 * s2
-    k2 = r0 * s1 - r1 * s0
-    kn = _safe_norm(k0, k1, k2)
-    dot = r0 * s0 + r1 * s1 + r2 * s2
-    # arctan2 at (0, 0) has an undefined gradient: only corners at the point give it, and those are not ok
-    theta = jnp.arctan2(kn, jnp.where(ok[..., None] | (kn > 0), dot, 1.0))
-    good = kn > 1e-30
-    proj = jnp.where(good, (k0 * n0 + k1 * n1 + k2 * n2) / jnp.where(good, kn, 1.0), 0.0)
-    F = -jnp.sum(theta * proj, axis=-1) / (2 * jnp.pi)
-    return jnp.where(ok, F, 0.0), ok
+    col = lambda a: tuple(a[:, i] for i in range(3))  # noqa: E731
+    F, ok = _lambert_c(tuple(x[..., i].T for i in range(3)), col(nx), col(eo), col(eu), col(ev), col(en), A_e)
+    return F.T, ok.T
 
 
-def _nearest_basis(x, eo, eu, ev, k: int):
-    """Basis polynomials L_b at the point of the emitter nearest to each x (clamped projection): f[L,P,n2]."""
-    d = x - eo[:, None, :]
-    uu, uv, vv = (jnp.sum(a * b, axis=-1) for a, b in ((eu, eu), (eu, ev), (ev, ev)))
-    du, dv = jnp.sum(d * eu[:, None, :], axis=-1), jnp.sum(d * ev[:, None, :], axis=-1)
+# ---------------------------------------------------------------------------------------------------------------
+# Component layout: a 3-vector field is a tuple of three arrays with the links (lanes) as the *last* axis of
+# per-point arrays (f[P, L]) and per-pair arrays laid out f[P, L, S]: elementwise code vectorises over L, the
+# emitter contraction is one 2D matmul [P*L, S] @ [S, n2] and the receiver one [a, P] @ [P, L*n2] (no transposes
+# of big arrays, no length-3 axes, no einsum over them).
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _frame_c(geom):
+    """origin, u, v, unit normal (component tuples of f[L]) and area f[L] of each patch geom f[L,3,3]."""
+    g = geom.reshape(geom.shape[0], 9)
+    o, u, v = (tuple(g[:, 3 * r + i] for i in range(3)) for r in range(3))
+    n = _cross(u, v)
+    area = _safe_norm(*n)  # zero-padded lanes: finite gradients
+    safe = jnp.where(area > 0, area, 1.0)
+    return o, u, v, tuple(c / safe for c in n), area
+
+
+def _points_pl(o, u, v, st):
+    """Points at reference nodes st f[P,2], lanes last: component tuple of f[P, L]."""
+    s, t = st[:, 0, None], st[:, 1, None]
+    return tuple(o[i][None, :] + s * u[i][None, :] + t * v[i][None, :] for i in range(3))
+
+
+def _points_lp(o, u, v, st):
+    """The same points, nodes last: component tuple of f[L, S]."""
+    s, t = st[None, :, 0], st[None, :, 1]
+    return tuple(o[i][:, None] + u[i][:, None] * s + v[i][:, None] * t for i in range(3))
+
+
+def _kernel_G_c(x, nx, y, ny, floor2):
+    """Point-to-point kernel G: receiver points x f[P,L], emitter points y f[L,S] (component tuples),
+    normals f[L] -> f[P, L, S]."""
+    d = tuple(y[i][None, :, :] - x[i][:, :, None] for i in range(3))
+    r2 = _dot(d, d)
+    cx = jnp.maximum(_dot(d, tuple(c[None, :, None] for c in nx)), 0.0)
+    cy = jnp.maximum(-_dot(d, tuple(c[None, :, None] for c in ny)), 0.0)
+    ok = r2 > floor2[None, :, None]
+    r2s = jnp.where(ok, r2, 1.0)
+    return jnp.where(ok, cx * cy / (jnp.pi * r2s * r2s), 0.0)
+
+
+def _atan2_pos(y, x):
+    """atan2(y, x) for y >= 0. float32: a vectorisable polynomial (Cephes atanf, error ~1e-7), float64 jnp.arctan2."""
+    if y.dtype != jnp.float32:
+        return jnp.arctan2(y, x)
+    ax = jnp.abs(x)
+    hi = jnp.maximum(y, ax)
+    t = jnp.minimum(y, ax) / jnp.where(hi > 0, hi, 1.0)  # in [0, 1]
+    big = t > 0.41421356  # tan(pi / 8): reduce to |t| <= tan(pi / 8)
+    t = jnp.where(big, (t - 1.0) / (t + 1.0), t)
+    z = t * t
+    a = (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z - 3.33329491539e-1) * z * t + t
+    a = jnp.where(big, a + np.pi / 4, a)
+    a = jnp.where(y > ax, np.pi / 2 - a, a)
+    return jnp.where(x < 0, np.pi - a, a)
+
+
+def _lambert_c(x, nx, eo, eu, ev, en, A_e):
+    """Point-to-parallelogram form factor by Lambert's contour formula, and where it is valid: f[P,L], b[P,L].
+
+    x: receiver points f[P,L] on the receiver's plane, its normal nx f[L] (component tuples); emitter
+    eo, eu, ev, en f[L]. Valid where the whole emitter is in front of the receiver's plane and the point
+    is in front of the emitter (height above its plane > 1e-6 sqrt(A_e), so no corner is near the point);
+    elsewhere the caller keeps quadrature. Written per edge on f[P, L] arrays (a sum over a small stacked
+    axis becomes a slow matrix-vector product on the CPU).
+    """
+    cor = [eo, tuple(eo[i] + eu[i] for i in range(3)), tuple(eo[i] + eu[i] + ev[i] for i in range(3))]
+    cor.append(tuple(eo[i] + ev[i] for i in range(3)))  # CCW seen from the front
+    size = jnp.sqrt(A_e)
+    # the receiver points share one plane: the whole emitter is in front of it or not, per link
+    in_front = None
+    for c in cor:
+        f = _dot(tuple(c[i] - x[i][0] for i in range(3)), nx) >= -1e-7 * size
+        in_front = f if in_front is None else in_front & f
+    height = _dot(tuple(x[i] - eo[i][None] for i in range(3)), tuple(c[None] for c in en))
+    ok = in_front[None] & (height > 1e-6 * size[None])
+    r = [tuple(c[i][None] - x[i] for i in range(3)) for c in cor]  # corner - x: f[P, L]
+    n = tuple(c[None] for c in nx)
+    F = 0.0
+    for j in range(4):
+        a, b = r[j], r[(j + 1) % 4]
+        k = _cross(a, b)
+        kn = _safe_norm(*k)
+        # arctan2 at (0, 0) has an undefined gradient: kn = 0 only for x on an edge's line, in the
+        # emitter's plane, which is never ok
+        theta = _atan2_pos(kn, jnp.where(kn > 0, _dot(a, b), 1.0))
+        good = kn > 1e-30
+        F = F - theta * jnp.where(good, _dot(k, n) / jnp.where(good, kn, 1.0), 0.0)
+    return jnp.where(ok, F / (2 * np.pi), 0.0), ok
+
+
+def _nearest_st(x, eo, eu, ev):
+    """(s, t) of the emitter point nearest to each x (clamped projection): f[P, L] each."""
+    d = tuple(x[i] - eo[i][None] for i in range(3))
+    uu, uv, vv = _dot(eu, eu), _dot(eu, ev), _dot(ev, ev)
+    du, dv = _dot(d, tuple(c[None] for c in eu)), _dot(d, tuple(c[None] for c in ev))
     det = uu * vv - uv * uv
-    det = jnp.where(det > 0, det, 1.0)[:, None]
-    s = jnp.clip((vv[:, None] * du - uv[:, None] * dv) / det, 0.0, 1.0)
-    t = jnp.clip((uu[:, None] * dv - uv[:, None] * du) / det, 0.0, 1.0)
-    return legendre_2d(k, s, t, xp=jnp)
+    det = jnp.where(det > 0, det, 1.0)[None]
+    s = jnp.clip((vv[None] * du - uv[None] * dv) / det, 0.0, 1.0)
+    t = jnp.clip((uu[None] * dv - uv[None] * du) / det, 0.0, 1.0)
+    return s, t
 
 
-def _inner(x, nx, y, ny, w_e, L_e, sA_e, floor2, F, lam_ok, L_star):
-    """Emitter integrals of each basis function: int_e G(x_i, y) phi_b(y) dy, f[L,P,n2].
+def _materialised(fn, args, valid):
+    """fn(*args) (a tuple of float arrays), computed in a while loop that runs once (its trip count is not
+    known when compiling).
 
-    Singularity subtraction: with y* the emitter point nearest to x,
-        int G phi_b = phi_b(y*) F(x) + int G (phi_b(y) - phi_b(y*)) dy,
-    where F = int G is Lambert's exact form factor and the remainder vanishes where G
-    is near-singular (adjacent and touching patches), so quadrature handles it. Where
-    Lambert's formula is not valid the plain quadrature is kept.
+    A fusion barrier: XLA recomputes a long elementwise chain inside every consumer fusion that broadcasts
+    its result (the per-point singularity terms, once per basis function: 9x for M3, and this chain is
+    the longest in the kernel); a loop's results are materialised. ``jax.lax.optimization_barrier`` does
+    not stop CPU fusion. Derivatives go through fn itself (custom_jvp: a while loop with a traced trip
+    count has no reverse mode).
     """
-    G = _kernel_G(x, nx, y, ny, floor2) * w_e[:, None, :]
-    L, P, S = G.shape
-    sA = jnp.where(sA_e > 0, sA_e, 1.0)
-    inner = (G.reshape(L * P, S) @ L_e).reshape(L, P, -1) / sA[:, None, None]  # one 2D matmul, no batch dims
-    exact = F / sA[:, None]
-    corrected = inner + L_star * (exact - inner[..., 0])[..., None]  # b = 0: exactly F / sqrt(A_e)
-    return jnp.where(lam_ok[..., None], corrected, inner)
+
+    @jax.custom_jvp
+    def run(trips, *args):
+        init = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *args))
+        return jax.lax.fori_loop(0, trips, lambda i, _: fn(*args), init)
+
+    @run.defjvp
+    def _(primals, tangents):
+        return jax.jvp(fn, primals[1:], tangents[1:])
+
+    return run(1 + (jnp.sum(valid.astype(jnp.int32)) < 0).astype(jnp.int32), *args)  # 1 trip at run time
 
 
-def _apply(I, U):
-    """sum_b I[l, i, b] U[l, b, c] -> f[L, P, 3] (small contraction, fused elementwise)."""
-    return jnp.sum(I[..., None] * U[:, None, :, :], axis=2)
+def _near_terms(x, rn, eo, eu, ev, en, A_e, emi_full, k, valid):
+    """Singularity subtraction data at receiver points x f[P,L]: Lambert's F f[P,L], where it applies
+    b[P,L] (valid, and the emitter's whole parallelogram emits) and the basis at the nearest emitter point
+    f[P,L,n2]."""
+
+    def terms(x, rn, eo, eu, ev, en, A_e, emi_full):
+        F, ok = _lambert_c(x, rn, eo, eu, ev, en, A_e)
+        s, t = _nearest_st(x, eo, eu, ev)
+        return F, (ok & (emi_full > 0)[None]).astype(F.dtype), s, t
+
+    F, ok, s, t = _materialised(terms, (x, rn, eo, eu, ev, en, A_e, emi_full), valid)
+    return F, ok > 0, legendre_2d(k, s, t, xp=jnp)
+
+
+def _irradiance(x, rn, y, en, we, u, floor2, near):
+    """Unoccluded irradiance at receiver points x f[P,L] from emitter nodes y f[L,S]: H f[P, L, 3].
+
+    we f[L,S]: node weights times A_e and the emitter mask; u f[L,S,3]: the emitter's radiosity at its
+    nodes. With ``near = (F, ok, Ls, U_s)`` (U_s = U / sqrt(A_e) f[L,n2,3]), where ok, the singularity
+    subtraction
+        H = u(y*) F + sum_j we_j G_j (u_j - u(y*))
+    (y* the emitter point nearest to x, F Lambert's exact int G): the remainder vanishes where G is
+    near-singular (adjacent and touching patches), and is exactly zero for a constant emitter.
+    """
+    G = _kernel_G_c(x, rn, y, en, floor2) * we[None]  # f[P, L, S]
+    if near is None:
+        return jnp.sum(G[..., None] * u[None], axis=2)
+    F, ok, Ls, U_s = near
+    u_star = jnp.where(ok[..., None], jnp.sum(Ls[..., None] * U_s[None], axis=2), 0.0)  # f[P, L, 3]
+    return F[..., None] * u_star + jnp.sum(G[..., None] * (u[None] - u_star[:, :, None, :]), axis=2)
 
 
 def _evaluate(coeffs, Lt):
@@ -179,6 +292,7 @@ def _consts(k: int, q: int, dtype):
         L_q=as_(legendre_2d(k, st_q[:, 0], st_q[:, 1])),
         L_f=as_(legendre_2d(k, st_f[:, 0], st_f[:, 1])),
         L_t=as_(legendre_2d(k, st_t[:, 0], st_t[:, 1])),
+        W_q=as_((w_q[:, None] * legendre_2d(k, st_q[:, 0], st_q[:, 1])).T),  # receiver projection f[n2, Q]
     )
 
 
@@ -192,8 +306,19 @@ def _rms(diff, mask):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, mean2, 1.0)), 0.0)
 
 
-@partial(jax.jit, static_argnames=("k", "q"))
-def area_link_kernel(rec, emi, U, rho, m_rec, m_emi, m_emi_fine, emi_full, m_test, V_q, V_t, valid, *, k: int, q: int):
+def _rms_c(diff, mask):
+    """Masked RMS over testing points of the largest channel: diff f[T,L,3], mask f[T,L] -> f[L]."""
+    m = jnp.sum(mask, axis=0)
+    ms = jnp.where(m > 0, m, 1.0)
+    mean2 = jnp.max(jnp.sum(mask[..., None] * diff * diff, axis=0) / ms[:, None], axis=-1)
+    pos = mean2 > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, mean2, 1.0)), 0.0)
+
+
+@partial(jax.jit, static_argnames=("k", "q", "near"))
+def area_link_kernel(
+    rec, emi, U, rho, m_rec, m_emi, m_emi_fine, emi_full, m_test, V_q, V_t, valid, *, k: int, q: int, near: bool = True
+):
     """Transport and oracle for area-to-area links.
 
     rec, emi: f[L,3,3] receiver / emitter patches; U: f[L,n2,3] emitter unshot
@@ -202,6 +327,9 @@ def area_link_kernel(rec, emi, U, rho, m_rec, m_emi, m_emi_fine, emi_full, m_tes
     m_emi_fine: f[L,F]; emi_full: f[L] 1 where the emitter's whole parallelogram
     emits; m_test: f[L,T] testing points inside the receiver's
     support; V_q: f[L,Q], V_t: f[L,T] visible fractions of the emitter; valid: b[L].
+    ``near=False`` is the far-field variant: plain Gauss product quadrature, no
+    singularity subtraction (for links whose patches are far apart relative to
+    their sizes, see ``far_field``).
 
     Returns dR f[L,n2,3] (coefficients received), err_rec f[L] and err_emi f[L]
     (oracle: the RMS radiosity error over the testing points, from the receiver's
@@ -209,45 +337,47 @@ def area_link_kernel(rec, emi, U, rho, m_rec, m_emi, m_emi_fine, emi_full, m_tes
     (power incident on the receiver's real support).
     """
     c = _consts(k, q, rec.dtype)
-    ro, ru, rv, rn, A_r = _frame(rec)
-    eo, eu, ev, en, A_e = _frame(emi)
-    scale = jnp.maximum(A_r, A_e)
-    floor2 = 1e-12 * scale  # |x - y|^2 below this is a contact point, not a transfer
+    ro, ru, rv, rn, A_r = _frame_c(rec)
+    eo, eu, ev, en, A_e = _frame_c(emi)
+    floor2 = 1e-12 * jnp.maximum(A_r, A_e)  # |x - y|^2 below this is a contact point, not a transfer
     sA_e = jnp.sqrt(A_e)
+    sA_e_safe = jnp.where(sA_e > 0, sA_e, 1.0)
     vmask = valid.astype(rec.dtype)
+    L = rec.shape[0]
 
-    x_q = _points(ro, ru, rv, c["st_q"])
-    x_t = _points(ro, ru, rv, c["st_t"])
-    y_q = _points(eo, eu, ev, c["st_q"])
-    y_f = _points(eo, eu, ev, c["st_f"])
-    we_q = c["w_q"][None] * A_e[:, None] * m_emi  # f[L,Q]
+    x_q = _points_pl(ro, ru, rv, c["st_q"])  # f[Q, L]
+    x_t = _points_pl(ro, ru, rv, c["st_t"])  # f[T, L]
+    y_q = _points_lp(eo, eu, ev, c["st_q"])  # f[L, Q]
+    y_f = _points_lp(eo, eu, ev, c["st_f"])  # f[L, F]
+    we_q = c["w_q"][None] * A_e[:, None] * m_emi  # f[L, Q]
     we_f = c["w_f"][None] * A_e[:, None] * m_emi_fine
-    lam = emi_full > 0  # Lambert's formula only where the whole parallelogram emits
-    F_q, ok_q = _lambert(x_q, rn, eo, eu, ev, en, A_e)
-    F_t, ok_t = _lambert(x_t, rn, eo, eu, ev, en, A_e)
-    ok_q, ok_t = ok_q & lam[:, None], ok_t & lam[:, None]
-    Ls_q = _nearest_basis(x_q, eo, eu, ev, k)
-    Ls_t = _nearest_basis(x_t, eo, eu, ev, k)
-    I_q = _inner(x_q, rn, y_q, en, we_q, c["L_q"], sA_e, floor2, F_q, ok_q, Ls_q)
-    I_t = _inner(x_t, rn, y_q, en, we_q, c["L_q"], sA_e, floor2, F_t, ok_t, Ls_t)
-    I_tf = _inner(x_t, rn, y_f, en, we_f, c["L_f"], sA_e, floor2, F_t, ok_t, Ls_t)
-    H_q = _apply(I_q, U)
-    H_t = _apply(I_t, U)
-    H_tf = _apply(I_tf, U)
+    U_s = U / sA_e_safe[:, None, None]  # phi_b = L_b / sqrt(A_e)
+    n2 = U.shape[1]
+    Ut = jnp.swapaxes(U_s, 0, 1).reshape(n2, L * 3)
+    u_q = (c["L_q"] @ Ut).reshape(-1, L, 3).swapaxes(0, 1)  # emitter radiosity at its nodes: f[L, Q, 3]
+    u_f = (c["L_f"] @ Ut).reshape(-1, L, 3).swapaxes(0, 1)
+    near_q = near_t = None
+    if near:
+        near_q = _near_terms(x_q, rn, eo, eu, ev, en, A_e, emi_full, k, valid) + (U_s,)
+        near_t = _near_terms(x_t, rn, eo, eu, ev, en, A_e, emi_full, k, valid) + (U_s,)
+    H_q = _irradiance(x_q, rn, y_q, en, we_q, u_q, floor2, near_q)  # f[Q, L, 3]
+    H_t = _irradiance(x_t, rn, y_q, en, we_q, u_q, floor2, near_t)  # f[T, L, 3]
+    H_tf = _irradiance(x_t, rn, y_f, en, we_f, u_f, floor2, near_t)
 
-    VH_q = (V_q * vmask[:, None])[..., None] * H_q
-    dR = rho[:, None, :] * jnp.sqrt(A_r)[:, None, None] * _project(VH_q, c["w_q"], c["L_q"])
-    P_inc = jnp.einsum("i,li,lic->lc", c["w_q"], A_r[:, None] * m_rec, VH_q)
-
+    VH_q = (V_q.T * vmask[None])[..., None] * H_q  # f[Q, L, 3]
     sA_r = jnp.sqrt(A_r)
+    dRt = (c["W_q"] @ VH_q.reshape(VH_q.shape[0], -1)).reshape(-1, L, 3) * (rho * sA_r[:, None])[None]  # f[n2, L, 3]
+    P_inc = jnp.sum(((c["w_q"][:, None] * A_r[None]) * m_rec.T)[..., None] * VH_q, axis=0)
+
     sA_r_safe = jnp.where(sA_r > 0, sA_r, 1.0)
-    B_rec = _evaluate(dR, c["L_t"]) / sA_r_safe[:, None, None]
-    Vt = (V_t * vmask[:, None])[..., None]
-    B_coarse = rho[:, None, :] * Vt * H_t
-    B_fine = rho[:, None, :] * Vt * H_tf
-    err_rec = _rms(B_coarse - B_rec, m_test) * vmask
-    err_emi = _rms(B_fine - B_coarse, m_test) * vmask
-    return dR, err_rec, err_emi, P_inc
+    B_rec = (c["L_t"] @ dRt.reshape(n2, -1)).reshape(-1, L, 3) / sA_r_safe[None, :, None]  # f[T, L, 3]
+    Vt = (V_t.T * vmask[None])[..., None] * rho[None]
+    B_coarse = Vt * H_t
+    B_fine = Vt * H_tf
+    mt = m_test.T
+    err_rec = _rms_c(B_coarse - B_rec, mt) * vmask
+    err_emi = _rms_c(B_fine - B_coarse, mt) * vmask
+    return jnp.swapaxes(dRt, 0, 1), err_rec, err_emi, P_inc
 
 
 @partial(jax.jit, static_argnames=("k", "q"))
@@ -298,34 +428,31 @@ def point_link_kernel(
     return dR, err_rec, P_inc
 
 
-@partial(jax.jit, static_argnames=("k", "q"))
-def transport_blocks(rec, emi, m_emi, emi_full, V_q, valid, *, k: int, q: int):
+@partial(jax.jit, static_argnames=("k", "q", "near"))
+def transport_blocks(rec, emi, m_emi, emi_full, V_q, valid, *, k: int, q: int, near: bool = True):
     """Transport blocks without rho: K[l, a, b] = int_r int_e phi_a phi_b G V: f[L,n2,n2].
 
     The receiver's rho multiplies them; used by frozen transport and benchmarks.
+    ``near=False``: the far-field variant (plain Gauss product quadrature, see ``far_field``).
     """
     c = _consts(k, q, rec.dtype)
-    ro, ru, rv, rn, A_r = _frame(rec)
-    eo, eu, ev, en, A_e = _frame(emi)
+    ro, ru, rv, rn, A_r = _frame_c(rec)
+    eo, eu, ev, en, A_e = _frame_c(emi)
     floor2 = 1e-12 * jnp.maximum(A_r, A_e)
-    x_q = _points(ro, ru, rv, c["st_q"])
-    F_q, ok_q = _lambert(x_q, rn, eo, eu, ev, en, A_e)
-    we = c["w_q"][None] * A_e[:, None] * m_emi
-    inner = _inner(
-        x_q,
-        rn,
-        _points(eo, eu, ev, c["st_q"]),
-        en,
-        we,
-        c["L_q"],
-        jnp.sqrt(A_e),
-        floor2,
-        F_q,
-        ok_q & (emi_full > 0)[:, None],
-        _nearest_basis(x_q, eo, eu, ev, k),
-    )
-    wr = jnp.sqrt(A_r)[:, None] * V_q * valid.astype(rec.dtype)[:, None]  # (w_i A_r / sqrt(A_r) V_i) / w_i
-    return _project(wr[..., None] * inner, c["w_q"], c["L_q"])  # K[l, a, b]
+    sA = jnp.sqrt(A_e)
+    sA = jnp.where(sA > 0, sA, 1.0)
+    x = _points_pl(ro, ru, rv, c["st_q"])  # f[P, L]
+    we = c["w_q"][None] * (A_e / sA)[:, None] * m_emi  # f[L, S]; phi_b = L_b / sqrt(A_e)
+    G = _kernel_G_c(x, rn, _points_lp(eo, eu, ev, c["st_q"]), en, floor2) * we[None]  # f[P, L, S]
+    P, L, S = G.shape
+    inner = (G.reshape(P * L, S) @ c["L_q"]).reshape(P, L, -1)  # int_e G phi_b: f[P, L, n2] (one 2D matmul)
+    if near:
+        # singularity subtraction: int G phi_b = phi_b(y*) F + int G (phi_b - phi_b(y*)), y* the nearest point
+        F, ok, Ls = _near_terms(x, rn, eo, eu, ev, en, A_e, emi_full, k, valid)
+        inner = inner + Ls * jnp.where(ok, F / sA[None] - inner[..., 0], 0.0)[..., None]  # L_0 = 1
+    wr = (jnp.sqrt(A_r) * valid.astype(rec.dtype))[None] * V_q.T  # (w_i A_r / sqrt(A_r) V_i) / w_i: f[P, L]
+    K = c["W_q"] @ (wr[..., None] * inner).reshape(P, -1)  # f[a, L * n2] (one 2D matmul)
+    return jnp.swapaxes(K.reshape(-1, L, inner.shape[-1]), 0, 1)  # K[l, a, b]
 
 
 def host(x) -> np.ndarray:
