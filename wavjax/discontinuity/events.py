@@ -257,10 +257,11 @@ def _halfplane_region(
             if c[i] < 0:
                 return Polygon()
             continue
-        before = len(region), region.copy()
-        region = _clip2(region, a[i] / ab, b[i] / ab, c[i] / ab)
-        if len(region) != before[0] or not np.allclose(region, before[1]):
-            counts[int(kinds[i])] = counts.get(int(kinds[i]), 0) + 1
+        ai, bi, ci = a[i] / ab, b[i] / ab, c[i] / ab
+        if np.min(ci - (region[:, 0] * ai + region[:, 1] * bi)) >= -1e-12:
+            continue  # the region lies on the kept side (to rounding): this plane does not cut it
+        region = _clip2(region, ai, bi, ci)
+        counts[int(kinds[i])] = counts.get(int(kinds[i]), 0) + 1
     if len(region) < 3:
         return Polygon()
     return clean_polygonal(Polygon(region), shapely.Polygon(box).area)
