@@ -445,3 +445,28 @@ def test_on_boundary():
         q.classify(np.zeros((3, 3)))
     with pytest.raises(ValueError, match="tol"):
         q.on_boundary(st, -1.0)
+
+
+def test_umbra_memo_gives_the_same_regions(monkeypatch):
+    # float64: the many-occluders scene on the whole receiver, then on a quarter of it, with one memo: the
+    # remembered exact tests give exactly the regions computed without memory, and the quarter (whose
+    # quadtree corners are corners of the whole receiver's) tests fewer points with the memo.
+    from wavjax.discontinuity import events
+
+    rng = np.random.default_rng(9)
+    light = light_square(2.0, 2.0, 2.0, 0.25)
+    occs = [square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)]
+    quarter = Parallelogram(np.array([2.0, 2.0, 0.0]), np.array([2.0, 0.0, 0.0]), np.array([0.0, 2.0, 0.0]))
+    tested = []
+    exact = events.umbra_at
+    monkeypatch.setattr(events, "umbra_at", lambda x, *a, **k: (tested.append(len(x)), exact(x, *a, **k))[1])
+    memo: dict = {}
+    for rec in (RECEIVER, quarter):
+        tested.clear()
+        with_memo = shadow_regions(rec, light, occs, eec_tol=4e-3, umbra_memo=memo)
+        n_memo = sum(tested)
+        tested.clear()
+        plain = shadow_regions(rec, light, occs, eec_tol=4e-3)
+        assert with_memo.umbra_refined
+        assert shapely.symmetric_difference(with_memo.umbra, plain.umbra).area == 0.0
+    assert n_memo < sum(tested)

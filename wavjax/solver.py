@@ -130,6 +130,7 @@ class Solver:
             [np.concatenate([s.vertices, s.vertices[-1:].repeat(vmax - len(s.vertices), 0)]) for s in surfs]
         )
         self._pair_cache: dict = {}
+        self._umbra_memo: dict = {}  # exact umbra tests by (light, point), shared by the discontinuity splits
         emitted_surf = np.array([s.emission * s.area for s in surfs])
         emitted_light = np.array([4 * np.pi * p.intensity for p in scene.point_lights]).reshape(-1, 3)
         self.emitted = emitted_surf.sum(axis=0) + emitted_light.sum(axis=0)
@@ -600,7 +601,7 @@ class Solver:
         occluders = [self.scene.surfaces[o].vertices for o in owners]
         self.c.disc_computed += 1
         try:
-            regions = shadow_regions(h.par(r), light, occluders, eec_tol=EEE_TOL)
+            regions = shadow_regions(h.par(r), light, occluders, eec_tol=EEE_TOL, umbra_memo=self._umbra_memo)
         except (ValueError, shapely.errors.GEOSException):  # light behind, or a GEOS topology failure
             self.c.disc_discarded += 1
             return None

@@ -378,13 +378,32 @@ def _closed_convex_groups(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float,
     return out
 
 
-def _refine_umbra(band: BaseGeometry, u_inf, receiver, light, pieces, piece_shadows, eec_tol: float, ref_area: float):
+def _umbra_memo(x: np.ndarray, light: np.ndarray, pieces, memo) -> np.ndarray:
+    """umbra_at, remembering answers per (light, world point) in ``memo`` (a dict, or None for no memory)."""
+    if memo is None:
+        return umbra_at(x, light, pieces)
+    scale = max(float(np.ptp(np.concatenate([x, light]), axis=0).max()), 1e-300)
+    lk = np.round(light / (1e-12 * scale)).astype(np.int64).tobytes()
+    keys = [lk + k.tobytes() for k in np.round(x / (1e-12 * scale)).astype(np.int64)]
+    known = np.array([k in memo for k in keys], dtype=bool)
+    out = np.zeros(len(x), dtype=bool)
+    out[known] = [memo[k] for k, hit in zip(keys, known, strict=True) if hit]
+    if (~known).any():
+        new = umbra_at(x[~known], light, pieces)
+        out[~known] = new
+        memo.update(zip([k for k, hit in zip(keys, known, strict=True) if not hit], new.tolist(), strict=True))
+    return out
+
+
+def _refine_umbra(
+    band: BaseGeometry, u_inf, receiver, light, pieces, piece_shadows, eec_tol: float, ref_area: float, memo=None
+):
     """The umbra: u_inf plus the truly hidden part of the EEE band, by a quadtree on the exact test.
 
     Cells are split breadth-first (each level's corners tested in one vectorised
     call) down to size eec_tol where their corners and centre disagree; cells that
     agree stop at 8 eec_tol. Leaves follow their centre, so the boundary is found
-    to within one cell (eec_tol), then simplified with eec_tol / 2.
+    to within one cell (eec_tol), then simplified with eec_tol / 2. memo: see ``shadow_regions``.
     """
     if band.is_empty:
         return u_inf
@@ -402,7 +421,7 @@ def _refine_umbra(band: BaseGeometry, u_inf, receiver, light, pieces, piece_shad
             break
         pts = (cells[:, None, :2] + cells[:, None, 2:] * offsets[None]).reshape(-1, 2)
         uniq, inv = np.unique(np.round(pts, 13), axis=0, return_inverse=True)
-        r = umbra_at(receiver.point(uniq[:, 0], uniq[:, 1]), light, pieces)[inv.ravel()].reshape(-1, 5)
+        r = _umbra_memo(receiver.point(uniq[:, 0], uniq[:, 1]), light, pieces, memo)[inv.ravel()].reshape(-1, 5)
         h = cells[:, 2]
         agree = r.all(axis=1) | ~r.any(axis=1)
         leaf = (h <= eec_tol) | (agree & (h <= 8 * eec_tol))
@@ -439,6 +458,7 @@ def shadow_regions(
     eec_tol: float = 1e-3,
     margin: float = 0.0,
     refine_eee: bool = True,
+    umbra_memo: dict | None = None,
 ) -> ShadowRegions:
     """Umbra and penumbra cast by occluders on the receiver's plane, in its (s, t) coordinates.
 
@@ -450,6 +470,9 @@ def shadow_regions(
         boundaries (see the module docstring).
     margin: the result is clipped to [-margin, 1 + margin]^2.
     refine_eee: resolve the umbra in the EEE band numerically (else use U_sup).
+    umbra_memo: a dict kept between calls that remembers the exact per-point umbra test by (light, world
+        point); valid only while each call's occluders include every occluder that can hide the light from
+        its receiver (the solver's candidates do), since the answer is then that of the whole scene.
 
     Raises ValueError naming the culprit for malformed input, a non-planar polygon,
     or a light with no part in front of the receiver plane. Degenerate geometry
@@ -544,7 +567,7 @@ def shadow_regions(
         n_eee = len(shapely.get_parts(band)) if not band.is_empty else 0
         refined = bool(refine_eee and n_eee)
         if refined:
-            umbra = _refine_umbra(band, u_inf, receiver, L, pieces, piece_shadows, eec_tol, ref_area)
+            umbra = _refine_umbra(band, u_inf, receiver, L, pieces, piece_shadows, eec_tol, ref_area, umbra_memo)
         else:
             umbra = u_sup
         umbra = clean_polygonal(shapely.intersection(umbra, shadow), ref_area)
