@@ -4,6 +4,13 @@ Random well-separated patch pairs (full supports, full visibility), 3 Gauss poin
 per axis, batches of L links; compile time is excluded (one warm-up call), the
 figure is the median over repeats. Prints figures, asserts nothing.
 
+Each kernel is timed in both variants: ``near`` (singularity subtraction with
+Lambert's exact form factor: what every link whose patches are close takes, and in
+the solves measured in benchmarks/README.md nearly all of them) and ``far`` (plain
+Gauss product quadrature, only for links with kernels.far_field true). The pairs
+here are all far-field by that criterion, but the near variant does the same work
+on them as on close pairs.
+
     .venv/bin/python benchmarks/bench_kernels.py [--links 4096] [--repeats 7] [--dtype float32] [--q 3]
 
 Goal (issue 2): >= 2 M M3 transport blocks/s on the 2-core CPU machine.
@@ -73,23 +80,22 @@ def main():
         jax.config.update("jax_enable_x64", True)
     L, q = args.links, args.q
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {args.dtype}, q = {q}, L = {L} links per call")
-    print(f"{'basis':6s} {'kernel':18s} {'median ms':>10s} {'blocks/s':>12s}")
+    print(f"{'basis':6s} {'kernel':18s} {'variant':7s} {'median ms':>10s} {'blocks/s':>12s}")
     rates = {}
     for basis, k in (("M1", 1), ("M2", 2), ("M3", 3)):
         area_args, tb_args = make_links(L, k, q, args.dtype)
         for name, fn in (
-            ("transport_blocks", lambda a=tb_args, k=k: transport_blocks(*a, k=k, q=q)),
-            ("area_link_kernel", lambda a=area_args, k=k: area_link_kernel(*a, k=k, q=q)),
+            ("transport_blocks", lambda a=tb_args, k=k, near=True: transport_blocks(*a, k=k, q=q, near=near)),
+            ("area_link_kernel", lambda a=area_args, k=k, near=True: area_link_kernel(*a, k=k, q=q, near=near)),
         ):
-            t = timeit(fn, args.repeats)
-            rates[(basis, name)] = L / t
-            print(f"{basis:6s} {name:18s} {1e3 * t:10.2f} {L / t:12.3e}")
+            for variant in ("near", "far"):
+                t = timeit(lambda fn=fn, v=variant: fn(near=v == "near"), args.repeats)
+                rates[(basis, name, variant)] = L / t
+                print(f"{basis:6s} {name:18s} {variant:7s} {1e3 * t:10.2f} {L / t:12.3e}")
     goal = 2e6
-    r = rates[("M3", "transport_blocks")]
-    print(f"M3 transport_blocks: {r:.3e} blocks/s = {r / goal:.2f} x the 2 M/s goal")
-    for basis in ("M1", "M2", "M3"):
-        ratio = rates[(basis, "area_link_kernel")] / rates[(basis, "transport_blocks")]
-        print(f"{basis}: area_link_kernel / transport_blocks rate ratio {ratio:.2f}")
+    for variant in ("near", "far"):
+        r = rates[("M3", "transport_blocks", variant)]
+        print(f"M3 transport_blocks ({variant}): {r:.3e} blocks/s = {r / goal:.2f} x the 2 M/s goal")
 
 
 if __name__ == "__main__":
