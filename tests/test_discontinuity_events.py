@@ -470,3 +470,48 @@ def test_umbra_memo_gives_the_same_regions(monkeypatch):
         assert with_memo.umbra_refined
         assert shapely.symmetric_difference(with_memo.umbra, plain.umbra).area == 0.0
     assert n_memo < sum(tested)
+
+
+def test_umbra_at_pieces_reaching_the_point_level_recorded_cabin_case():
+    # float64, recorded from the Cabin living room (area light, a wall and a door frame cut into triangles):
+    # pieces running down to the receiver point's own level project to ~1e12 light sizes, where GEOS's
+    # overlay lost the light's precision and left a false hole (the test said "lit"). A 300 x 300 ray cast
+    # of the light finds no sample visible; pieces are now clipped to what projects near the light.
+    x = np.array([[0.46475297198489196, 0.9346899917419879, 0.0]])
+    light = np.array([[5.18369, 1.9574, 2.4384], [5.18369, 2.1574, 2.4384], [5.38369, 2.1574, 2.4384],
+                      [5.38369, 1.9574, 2.4384]])  # fmt: skip
+    pieces = [
+        np.array([[3.5814000000000012, 2.1336, 1.9812], [3.5814000000000012, 0.0, 0.0],
+                  [3.5814000000000012, 2.1336, 0.0]]),
+        np.array([[3.5814000000000012, 2.608682662128454e-33, 0.0], [3.5814000000000012, 2.1336, 1.9812],
+                  [3.5814000000000012, 0.0, 2.4384], [3.5814000000000012, 0.0, 0.0]]),
+        np.array([[3.568706604, 2.1386797968, 1.9684212600000002], [3.568706604, 2.0878818288, 0.0],
+                  [3.568706604, 2.1386797968, 0.0]]),
+        np.array([[3.568706604, 2.0878818288, 0.0], [3.568706604, 2.1386797968, 1.9684212600000002],
+                  [3.568706604, 2.0878818288, 2.0192192280000003]]),
+    ]  # fmt: skip
+    g = (np.arange(300) + 0.5) / 300
+    s, t = (a.ravel() for a in np.meshgrid(g, g))
+    y = light[0] + s[:, None] * (light[3] - light[0]) + t[:, None] * (light[1] - light[0])
+    blocked = np.zeros(len(y), bool)
+    for pc in pieces:
+        for k in range(1, len(pc) - 1):
+            blocked |= _segment_hits(x[0], y, pc[0], pc[k], pc[k + 1])
+    assert blocked.all()
+    assert umbra_at(x, light, pieces)[0]
+
+
+def _segment_hits(o, y, v0, v1, v2):
+    """Moller-Trumbore, numpy float64: segments o -> y[i] against one triangle (ends excluded)."""
+    d = y - o
+    e1, e2 = v1 - v0, v2 - v0
+    p = np.cross(d, e2)
+    det = p @ e1
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1 / np.where(ok, det, 1), 0)
+    tv = np.broadcast_to(o - v0, d.shape)
+    u = np.einsum("ij,ij->i", tv, p) * inv
+    q = np.cross(tv, e1)
+    v = np.einsum("ij,ij->i", d, q) * inv
+    tt = (q @ e2) * inv
+    return ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 1e-9) & (tt < 1 - 1e-9)

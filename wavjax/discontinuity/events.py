@@ -270,6 +270,27 @@ def _halfplane_region(
 # ------------------------------------------------------------------- exact umbra test
 
 
+def _clip_rings(rings: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sutherland-Hodgman of n convex rings at once: rings f[n, m, 3] (padded by repeating their last vertex),
+    d f[n, m] signed distances of their vertices (the part with d >= 0 is kept). Returns the clipped rings
+    f[n, m', 3], padded the same way, and their vertex counts i[n] (< 3: nothing left). The arithmetic of
+    ``_clip3``, ring by ring."""
+    n, m = d.shape
+    inside = d >= 0
+    j = np.roll(np.arange(m), -1)
+    crossing = inside != inside[:, j]
+    den = d - d[:, j]
+    t = np.where(crossing, d / np.where(den != 0, den, 1.0), 0.0)
+    cut = rings + (rings[:, j] - rings) * t[..., None]
+    verts = np.stack([rings, cut], axis=2).reshape(n, 2 * m, 3)
+    keep = np.stack([inside, crossing], axis=2).reshape(n, 2 * m)
+    count = keep.sum(axis=1)
+    width = max(1, int(count.max(initial=0)))
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :width]
+    pick = np.take_along_axis(order, np.minimum(np.arange(width)[None], np.maximum(count, 1)[:, None] - 1), axis=1)
+    return np.take_along_axis(verts, pick[..., None], axis=1), count
+
+
 def umbra_at(x: np.ndarray, light: np.ndarray, occluder_pieces: list[np.ndarray], *, rtol: float = 1e-9) -> np.ndarray:
     """Exact test: is the whole area light hidden from each receiver point? bool[N].
 
@@ -289,29 +310,35 @@ def umbra_at(x: np.ndarray, light: np.ndarray, occluder_pieces: list[np.ndarray]
     light_lo, light_hi = np.asarray(light2.bounds[:2]), np.asarray(light2.bounds[2:])
     gx = (x - c0) @ nl  # f[N]
     front = gx > 0
-    covered = np.full(len(x), None, dtype=object)
-    covered[:] = Polygon()
-    for piece in occluder_pieces:
+    parts = np.full((len(occluder_pieces), len(x)), None, dtype=object)  # projections; None: nothing
+    level = gx * (1 - 1e-12)  # f[N]: of each piece, keep the part nearer the light plane than x
+    # ... and the part that projects into a box around the light: a part reaching x's level projects to
+    # ~1e12 light sizes, where GEOS's overlay loses the light's precision (unions then left holes)
+    pad = 0.5 * float(np.max(light_hi - light_lo))
+    sides = [(e1, light_hi[0] + pad, 1.0), (e1, light_lo[0] - pad, -1.0), (e2, light_hi[1] + pad, 1.0),
+             (e2, light_lo[1] - pad, -1.0)]  # fmt: skip
+    fi = np.flatnonzero(front)
+    for p, piece in enumerate(occluder_pieces):
         g = (piece - c0) @ nl  # f[k]
-        whole = front & (g.max() < gx * (1 - 1e-12))  # piece entirely between x and the light plane
-        if whole.any():
-            xs, gs = x[whole], gx[whole]
-            proj = to2(xs[:, None] + (piece[None] - xs[:, None]) * (gs[:, None] / (gs[:, None] - g[None]))[..., None])
-            # Only projections whose bounding box meets the light's can cover part of it.
-            lo, hi = proj.min(axis=1), proj.max(axis=1)
-            hit = np.all((lo <= light_hi) & (hi >= light_lo), axis=1)
-            idx = np.flatnonzero(whole)[hit]
-            if len(idx):
-                polys = shapely.make_valid(shapely.polygons(proj[hit]))
-                covered[idx] = shapely.union(covered[idx], polys)
-        for i in np.flatnonzero(front & ~whole):
-            # Keep the part nearer to the light plane than x: it projects finitely, forward.
-            part = _clip3(piece, -nl, -(c0 @ nl + gx[i] * (1 - 1e-12)))
-            if len(part) < 3:
-                continue
-            gp = (part - c0) @ nl
-            proj = x[i] + (part - x[i]) * (gx[i] / (gx[i] - gp))[:, None]
-            covered[i] = shapely.union(covered[i], shapely.make_valid(Polygon(to2(proj))))
+        idx = fi[g.min() < level[fi]]  # points in front of which some of the piece lies
+        if not len(idx):
+            continue
+        xs, gs = x[idx], gx[idx]
+        ring, count = _clip_rings(np.broadcast_to(piece, (len(idx),) + piece.shape), level[idx, None] - g[None])
+        for e, bound, sign in sides:
+            # s(projection of P) <= bound (sign +1) or >= bound (-1), times gx - g_P > 0: linear in P
+            gP = (ring - c0) @ nl
+            sx = (xs - c0) @ e
+            d = sign * ((bound - sx)[:, None] * (gs[:, None] - gP) - gs[:, None] * ((ring - xs[:, None]) @ e))
+            ring, count = _clip_rings(ring, d)
+        ok = count >= 3
+        if ok.any():
+            idx, ring, xs, gs = idx[ok], ring[ok], xs[ok], gs[ok]
+            gP = (ring - c0) @ nl
+            proj = to2(xs[:, None] + (ring - xs[:, None]) * (gs[:, None] / (gs[:, None] - gP))[..., None])
+            parts[p, idx] = shapely.make_valid(shapely.polygons(proj))
+    # one cascaded union per point (GEOS UnaryUnion) instead of one union per piece
+    covered = shapely.union_all(parts, axis=0) if len(occluder_pieces) else np.full(len(x), Polygon(), dtype=object)
     left = shapely.area(shapely.difference(light2, covered))
     return ~front | (left <= rtol * light2.area)
 
