@@ -276,7 +276,18 @@ class Solver:
             return V
         if cfg.visibility == "gl":
             return self._visibility_gl(V, x, e_idx, r_idx, need, per_link, light_pos)
-        C = bucket(int(counts.max()), 8)
+        # links grouped by candidate count (powers of two): one link with 1000 candidates must not pad
+        # every other link of the batch to 1000 (in the Cabin, batches were 1.6 % real triangle tests)
+        width = np.array([bucket(int(c), 8) for c in counts[need]])
+        for C in np.unique(width):
+            self._ray_fractions(V, x, e_idx, r_idx, need[width == C], per_link, counts, int(C), light_pos)
+        return V
+
+    def _ray_fractions(self, V, x, e_idx, r_idx, need, per_link, counts, C: int, light_pos) -> None:
+        """V[need] = visible fractions by the ray backend, the links' candidates padded to C."""
+        h = self.h
+        P = x.shape[1]
+        rsurf = h.surface[r_idx]
         Ln = bucket(len(need), 8)
         idx = np.zeros((Ln, C), np.int64)
         tv = np.arange(C)[None, :] < np.concatenate([counts[need], np.zeros(Ln - len(need), np.int64)])[:, None]
@@ -305,7 +316,6 @@ class Solver:
             ny[: len(need)] = self.normals[h.surface[e_idx[need]]]
         frac = ray_backend.link_fractions(xx, yy, ww, tris, tv, nx, ny)
         V[need] = frac[: len(need)]
-        return V
 
     def _visibility_gl(self, V, x, e_idx, r_idx, need, per_link, light_pos):
         """One GL call per group of links sharing an occluder set (the union of their candidates):
