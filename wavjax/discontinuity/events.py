@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
+from functools import cache
 
 import numpy as np
 import shapely
@@ -188,38 +189,53 @@ def _clip3(p: np.ndarray, n: np.ndarray, d: float) -> np.ndarray:
 _KIND_NAMES = {0: "occluder plane", 1: "EV", 2: "VE", 3: "light plane"}
 
 
-def _separating_planes(light: np.ndarray, occ: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Extreme rays of the cone of planes separating convex sets conv(light), conv(occ).
+def _separating_planes_many(light: np.ndarray, pieces: list[np.ndarray], tol: float) -> list[tuple]:
+    """Extreme rays of the cone of planes separating conv(light) from each convex piece conv(occ).
 
-    light: f[a, 3], occ: f[b, 3]. Returns planes f[m, 4] as (n, d), |n| = 1, oriented
+    light: f[a, 3], pieces: f[b, 3] each. Per piece: planes f[m, 4] as (n, d), |n| = 1, oriented
     so that n.l >= d >= n.p for light points l and occluder points p, and the kind of
     each (number of light vertices among the three defining points: 1 EV, 2 VE,
     0 the occluder's plane, 3 the light's plane): i[m]. m = 0 when the sets
-    intersect properly (no separating plane).
+    intersect properly (no separating plane). Vectorised over pieces of equal size.
     """
-    pts = np.concatenate([light, occ])
-    is_light = np.r_[np.ones(len(light), bool), np.zeros(len(occ), bool)]
-    tri = np.array(list(itertools.combinations(range(len(pts)), 3)))
-    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
-    n = np.cross(b - a, c - a)
-    norm = np.linalg.norm(n, axis=1)
-    scale = max(float(np.ptp(pts, axis=0).max()), 1e-300)
-    ok = norm > 1e-12 * scale**2  # collinear triples define no plane
-    tri, a, n = tri[ok], a[ok], n[ok] / norm[ok, None]
-    d = np.einsum("ij,ij->i", n, a)
-    sl = light @ n.T - d  # f[a, m]
-    so = occ @ n.T - d
-    plus = (sl.min(axis=0) >= -tol) & (so.max(axis=0) <= tol)
-    minus = (sl.max(axis=0) <= tol) & (so.min(axis=0) >= -tol)
-    kinds = is_light[tri].sum(axis=1)
-    planes = np.concatenate([np.c_[n[plus], d[plus]], -np.c_[n[minus], d[minus]]])
-    kinds = np.concatenate([kinds[plus], kinds[minus]])
-    if len(planes) == 0:
-        return planes.reshape(0, 4), kinds
-    # Degenerate (coplanar) vertex sets give the same plane several times.
-    _, first = np.unique(np.round(planes / (1e-9 * np.r_[1, 1, 1, scale]), 0), axis=0, return_index=True)
-    first = np.sort(first)
-    return planes[first], kinds[first]
+    out: list = [None] * len(pieces)
+    a = len(light)
+    by_size: dict = {}
+    for j, pc in enumerate(pieces):
+        by_size.setdefault(len(pc), []).append(j)
+    for b, idx in by_size.items():
+        occ = np.stack([pieces[j] for j in idx])  # [P, b, 3]
+        pts = np.concatenate([np.broadcast_to(light, (len(idx), a, 3)), occ], axis=1)  # [P, a + b, 3]
+        is_light = np.r_[np.ones(a, bool), np.zeros(b, bool)]
+        tri = _triples(a + b)
+        A, B, C = pts[:, tri[:, 0]], pts[:, tri[:, 1]], pts[:, tri[:, 2]]
+        n = np.cross(B - A, C - A)
+        norm = np.linalg.norm(n, axis=2)
+        scale = np.maximum(np.ptp(pts, axis=1).max(axis=1), 1e-300)  # [P]
+        ok = norm > 1e-12 * scale[:, None] ** 2  # collinear triples define no plane
+        n = n / np.where(ok, norm, 1.0)[..., None]
+        d = np.einsum("ptk,ptk->pt", n, A)
+        sl = np.einsum("ak,ptk->pat", light, n) - d[:, None, :]
+        so = np.einsum("pbk,ptk->pbt", occ, n) - d[:, None, :]
+        plus = ok & (sl.min(axis=1) >= -tol) & (so.max(axis=1) <= tol)
+        minus = ok & (sl.max(axis=1) <= tol) & (so.min(axis=1) >= -tol)
+        kinds_t = is_light[tri].sum(axis=1)
+        for q, j in enumerate(idx):
+            planes = np.concatenate([np.c_[n[q, plus[q]], d[q, plus[q]]], -np.c_[n[q, minus[q]], d[q, minus[q]]]])
+            kinds = np.concatenate([kinds_t[plus[q]], kinds_t[minus[q]]])
+            if len(planes) == 0:
+                out[j] = (planes.reshape(0, 4), kinds)
+                continue
+            key = np.round(planes / (1e-9 * np.r_[1, 1, 1, scale[q]]), 0)
+            _, first = np.unique(key, axis=0, return_index=True)
+            first = np.sort(first)
+            out[j] = (planes[first], kinds[first])
+    return out
+
+
+@cache
+def _triples(m: int) -> np.ndarray:
+    return np.array(list(itertools.combinations(range(m), 3)))
 
 
 def _clip2(poly: np.ndarray, a: float, b: float, c: float) -> np.ndarray:
@@ -557,18 +573,17 @@ def shadow_regions(
     vertices = np.unique(np.round(vertices, 15), axis=0)
     # Point shadows S_i(O) for every light vertex i and occluder piece O.
     point_shadows = [
-        [_halfplane_region(*_separating_planes(vtx[None], pc, tol), receiver, box, counts) for pc in pieces]
+        [_halfplane_region(*sp, receiver, box, counts) for sp in _separating_planes_many(vtx[None], pieces, tol)]
         for vtx in vertices
     ]
     if kind == "point":
         umbra = clean_polygonal(shapely.union_all(point_shadows[0]) if pieces else empty, ref_area)
         penumbra, band, n_eee, refined = empty, empty, 0, False
     else:
+        per_light = [_separating_planes_many(lp, pieces, tol) for lp in light_pieces]
         piece_shadows = [
-            shapely.union_all(
-                [_halfplane_region(*_separating_planes(lp, pc, tol), receiver, box, counts) for lp in light_pieces]
-            )
-            for pc in pieces
+            shapely.union_all([_halfplane_region(*sp[j], receiver, box, counts) for sp in per_light])
+            for j in range(len(pieces))
         ]
         shadow = clean_polygonal(shapely.union_all(piece_shadows) if pieces else empty, ref_area)
         if pieces:
