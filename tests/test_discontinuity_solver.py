@@ -110,3 +110,28 @@ def test_pieces_stay_valid_and_the_display_covers_every_surface(tmp_path):
         sol, {"position": [6.0, -2.0, 4.0], "look_at": [2.0, 2.0, 0.4], "up": [0, 0, 1], "fov": 45.0}, 64, 48
     )
     assert np.isfinite(img).all() and img.max() > 0
+
+
+def test_a_lamp_box_does_not_shadow_its_own_light():
+    """float64: a lamp modelled as a box whose bottom face emits, over a floor with a cube. The lamp's faces
+    are one small solid, so its other faces join the occluders of the discontinuity splits (the emitting
+    face itself is left out); none of them may darken the floor: with discontinuities it agrees with the
+    regular solve, and right under the lamp it is lit."""
+    from dataclasses import replace
+
+    from wavjax.scenes import _floor, box_faces
+
+    lamp = box_faces((1.8, 1.8, 2.0), (2.2, 2.2, 2.2), inward=False, prefix="lamp_", reflectance=(0.5,) * 3)
+    lamp = [replace(f, emission=np.full(3, 50.0)) if f.name == "lamp_bottom" else f for f in lamp]
+    cube = box_faces((1.2, 1.2, 0.0), (1.6, 1.6, 0.4), inward=False, prefix="cube_", reflectance=(0.5,) * 3,
+                     skip=("bottom",))  # fmt: skip
+    scene = wj.Scene([_floor()] + lamp + cube)
+    cfg = dict(basis="M3", eps=1e-2, min_area=1e-3, dtype="float64", max_shots=1)
+    dm = wj.solve(scene, wj.SolverConfig(discontinuities=True, **cfg))
+    plain = wj.solve(scene, wj.SolverConfig(**cfg))
+    assert dm.stats["discontinuities"]["introduced"] >= 1
+    pts = plain.surface_points("floor", 32)
+    B, ref = dm.radiosity(pts, "floor"), plain.radiosity(pts, "floor")
+    under = np.linalg.norm(pts[:, :2] - 2.0, axis=1) < 0.3  # right under the lamp: lit, nothing between
+    assert np.all(B[under] > 0.5 * ref[under])
+    assert np.sqrt(np.sum((B - ref) ** 2) / np.sum(ref**2)) < 0.1

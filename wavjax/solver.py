@@ -607,6 +607,7 @@ class Solver:
         # occluder for the umbra, which leaves no EEE band between them (discontinuity.events)
         solid, small = self._solids()
         extra = np.nonzero(np.isin(solid, solid[owners]) & small[solid])[0]
+        extra = extra[(extra != rs) & ((extra != shooter) | is_light)]  # never the receiver or the light itself
         owners = np.unique(np.concatenate([owners, extra]))
         occluders = [self.scene.surfaces[o].vertices for o in owners]
         self.c.disc_computed += 1
