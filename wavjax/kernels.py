@@ -232,6 +232,19 @@ def _materialised(fn, args, valid):
     return run(1 + (jnp.sum(valid.astype(jnp.int32)) < 0).astype(jnp.int32), *args)  # 1 trip at run time
 
 
+def _near_terms_rows(x, rn, eo, eu, ev, en, A_e, emi_full, k, valid):
+    """``_near_terms`` with the basis at the nearest point as one f[P, L] array per basis function (None for
+    the constant L_0 = 1)."""
+
+    def terms(x, rn, eo, eu, ev, en, A_e, emi_full):
+        F, ok = _lambert_c(x, rn, eo, eu, ev, en, A_e)
+        s, t = _nearest_st(x, eo, eu, ev)
+        return F, (ok & (emi_full > 0)[None]).astype(F.dtype), s, t
+
+    F, ok, s, t = _materialised(terms, (x, rn, eo, eu, ev, en, A_e, emi_full), valid)
+    return F, ok > 0, _basis_rows(k, s, t)
+
+
 def _near_terms(x, rn, eo, eu, ev, en, A_e, emi_full, k, valid):
     """Singularity subtraction data at receiver points x f[P,L]: Lambert's F f[P,L], where it applies
     b[P,L] (valid, and the emitter's whole parallelogram emits) and the basis at the nearest emitter point
@@ -428,31 +441,91 @@ def point_link_kernel(
     return dR, err_rec, P_inc
 
 
+def _materialised_geometry(rec, emi, valid, st_r, st_e, *per_node):
+    """Frames, receiver points f[P, L] and emitter points f[S, L] at reference nodes st_r, st_e, and the
+    transposes of the per-node arrays per_node f[L, *] (f[*, L]), materialised.
+
+    Left to fusion, the frames' normalisation and the points are recomputed in every per-pair consumer from
+    the stride-9 ``geom`` arrays, and a transposed operand read in a fusion's inner loop stops its
+    vectorisation (the kernels' largest fusions were then 3-10x slower; float32, 4096 links).
+    """
+
+    def geometry(rec, emi, *per_node):
+        ro, ru, rv, rn, A_r = _frame_c(rec)
+        eo, eu, ev, en, A_e = _frame_c(emi)
+        pts = _points_pl(ro, ru, rv, st_r), _points_pl(eo, eu, ev, st_e)
+        return pts + (rn, A_r, eo, eu, ev, en, A_e) + tuple(_transposed(a) for a in per_node)
+
+    return _materialised(geometry, (rec, emi) + per_node, valid)
+
+
+def _transposed(a):
+    """a.T f[N, L] for a f[L, N], row-major in memory: a product with the identity (exact).
+
+    A plain ``a.T`` becomes a column-major layout of the same buffer (XLA's layout assignment), read with
+    a stride in the inner loop of every consumer fusion, which stops its vectorisation (the G fusion was
+    4x slower; float32, 4096 links).
+    """
+    eye = jnp.eye(a.shape[1], dtype=a.dtype)
+    return jax.lax.dot_general(eye, a, (((1,), (1,)), ((), ())), precision=jax.lax.Precision.HIGHEST)
+
+
+def _basis_rows(k, s, t):
+    """legendre_2d at s, t f[P, L], one f[P, L] array per basis function (index i*k + j)."""
+    ys, yt = 2.0 * s - 1.0, 2.0 * t - 1.0
+    ls = [None, np.sqrt(3.0) * ys, np.sqrt(5.0) * (1.5 * ys * ys - 0.5)][:k]
+    lt = [None, np.sqrt(3.0) * yt, np.sqrt(5.0) * (1.5 * yt * yt - 0.5)][:k]
+    mul = lambda a, b: a if b is None else (b if a is None else a * b)  # noqa: E731
+    return [mul(a, b) for a in ls for b in lt]  # None: the constant 1
+
+
 @partial(jax.jit, static_argnames=("k", "q", "near"))
 def transport_blocks(rec, emi, m_emi, emi_full, V_q, valid, *, k: int, q: int, near: bool = True):
     """Transport blocks without rho: K[l, a, b] = int_r int_e phi_a phi_b G V: f[L,n2,n2].
 
     The receiver's rho multiplies them; used by frozen transport and benchmarks.
     ``near=False``: the far-field variant (plain Gauss product quadrature, see ``far_field``).
+
+    Every array has the links last. Per receiver point p: G f[S, L] and the emitter contraction
+    L_q^T [n2, S] @ [S, L] = int_e G phi_b f[b, L] (row b = 0 is int_e G, the singularity subtraction's
+    constant term, for free) and the subtraction's rows; then the receiver's W_q [n2, P] @ [P, b*L]; one
+    transpose to K[l, a, b] at the end.
     """
     c = _consts(k, q, rec.dtype)
-    ro, ru, rv, rn, A_r = _frame_c(rec)
-    eo, eu, ev, en, A_e = _frame_c(emi)
+    geo = _materialised_geometry(rec, emi, valid, c["st_q"], c["st_q"], m_emi, V_q)
+    x, y, rn, A_r, eo, eu, ev, en, A_e, m_e, V = geo
     floor2 = 1e-12 * jnp.maximum(A_r, A_e)
     sA = jnp.sqrt(A_e)
     sA = jnp.where(sA > 0, sA, 1.0)
-    x = _points_pl(ro, ru, rv, c["st_q"])  # f[P, L]
-    we = c["w_q"][None] * (A_e / sA)[:, None] * m_emi  # f[L, S]; phi_b = L_b / sqrt(A_e)
-    G = _kernel_G_c(x, rn, _points_lp(eo, eu, ev, c["st_q"]), en, floor2) * we[None]  # f[P, L, S]
-    P, L, S = G.shape
-    inner = (G.reshape(P * L, S) @ c["L_q"]).reshape(P, L, -1)  # int_e G phi_b: f[P, L, n2] (one 2D matmul)
+    we = c["w_q"][:, None] * (A_e / sA)[None] * m_e  # f[S, L]; phi_b = L_b / sqrt(A_e)
+    P, L = x[0].shape
+    n2 = k * k
+    wr = (jnp.sqrt(A_r) * valid.astype(rec.dtype))[None] * V  # (w_i A_r / sqrt(A_r) V_i) / w_i: f[P, L]
     if near:
-        # singularity subtraction: int G phi_b = phi_b(y*) F + int G (phi_b - phi_b(y*)), y* the nearest point
-        F, ok, Ls = _near_terms(x, rn, eo, eu, ev, en, A_e, emi_full, k, valid)
-        inner = inner + Ls * jnp.where(ok, F / sA[None] - inner[..., 0], 0.0)[..., None]  # L_0 = 1
-    wr = (jnp.sqrt(A_r) * valid.astype(rec.dtype))[None] * V_q.T  # (w_i A_r / sqrt(A_r) V_i) / w_i: f[P, L]
-    K = c["W_q"] @ (wr[..., None] * inner).reshape(P, -1)  # f[a, L * n2] (one 2D matmul)
-    return jnp.swapaxes(K.reshape(-1, L, inner.shape[-1]), 0, 1)  # K[l, a, b]
+        F, okF, Ls = _near_terms_rows(x, rn, eo, eu, ev, en, A_e, emi_full, k, valid)
+    X = []
+    for p in range(P):
+        # one receiver point at a time: every fusion's shape is the 2D f[S, L] (a G f[S, P, L] reshaped to
+        # [S, P*L] for the matmul was emitted 6x slower: its loop delinearises the merged minor index)
+        d = tuple(y[i] - x[i][p][None] for i in range(3))  # f[S, L]
+        r2 = _dot(d, d)
+        cx = jnp.maximum(_dot(d, tuple(a[None] for a in rn)), 0.0)
+        cy = jnp.maximum(-_dot(d, tuple(a[None] for a in en)), 0.0)
+        ok = r2 > floor2[None]
+        r2s = jnp.where(ok, r2, 1.0)
+        G = jnp.where(ok, cx * cy / (jnp.pi * r2s * r2s), 0.0) * we  # f[S, L]
+        inner = c["L_q"].T @ G  # int_e G phi_b: f[b, L]
+        if near:
+            # singularity subtraction: int G phi_b = phi_b(y*) F + int G (phi_b - phi_b(y*)), y* the nearest
+            # point; L_0 = 1: inner[0] = int_e G
+            Fp = F[p] / sA
+            cw = jnp.where(okF[p], Fp - inner[0], 0.0)
+            rows = [jnp.where(okF[p], Fp, inner[0])] + [inner[b] + Ls[b][p] * cw for b in range(1, n2)]
+            X.append(jnp.stack(rows) * wr[p][None])
+        else:
+            X.append(inner * wr[p][None])
+    K = c["W_q"] @ jnp.stack(X).reshape(P, n2 * L)  # f[a, b * L] (one 2D matmul)
+    return jnp.transpose(K.reshape(n2, n2, L), (2, 0, 1))  # K[l, a, b]
 
 
 def host(x) -> np.ndarray:
