@@ -1,15 +1,20 @@
 """Transport blocks per second: kernels.transport_blocks and area_link_kernel, M1/M2/M3, float32.
 
-Random well-separated patch pairs (full supports, full visibility), 3 Gauss points
-per axis, batches of L links; compile time is excluded (one warm-up call), the
-figure is the median over repeats. Prints figures, asserts nothing.
+Two batches of patch pairs (full supports, full visibility), 3 Gauss points per
+axis, L links per call; compile time is excluded (one warm-up call), the figure is
+the median over repeats. Prints figures, asserts nothing.
+
+  separated  random well-separated parallel pairs: all far-field by kernels.far_field
+  near       near-field pairs as a refined solve makes them (none far-field):
+             perpendicular floor/wall pairs (half of them sharing an edge), parallel
+             facing pairs at 0.3-2 patch sizes, tilted pairs nearby; sizes 0.05-0.2
 
 Each kernel is timed in both variants: ``near`` (singularity subtraction with
 Lambert's exact form factor: what every link whose patches are close takes, and in
 the solves measured in benchmarks/README.md nearly all of them) and ``far`` (plain
-Gauss product quadrature, only for links with kernels.far_field true). The pairs
-here are all far-field by that criterion, but the near variant does the same work
-on them as on close pairs.
+Gauss product quadrature, only for links with kernels.far_field true; timed on
+both batches, though real solves send only far-field links to it). The printed far
+fraction is kernels.far_field's on each batch.
 
     .venv/bin/python benchmarks/bench_kernels.py [--links 4096] [--repeats 7] [--dtype float32] [--q 3]
 
@@ -24,7 +29,7 @@ import time
 import jax
 import numpy as np
 
-from wavjax.kernels import N_TEST, area_link_kernel, transport_blocks
+from wavjax.kernels import N_TEST, area_link_kernel, far_field, transport_blocks
 
 
 def make_links(L, k, q, dtype, seed=0):
@@ -59,6 +64,35 @@ def make_links(L, k, q, dtype, seed=0):
     return area_args, tb_args
 
 
+def make_near_links(L, k, q, dtype, seed=1):
+    """Near-field pairs (kernels.far_field false for all): receivers on the floor z = 0 (normal +z), sizes
+    h in {0.05, 0.1, 0.2}; emitters: a wall x = 0 facing +x (half the receivers touch it along an edge), a
+    parallel ceiling patch facing down 0.3-2 h above, or a tilted patch 0.5-2 h above, offsets within h."""
+    rng = np.random.default_rng(seed)
+    rec = np.zeros((L, 3, 3))
+    emi = np.zeros((L, 3, 3))
+    h = rng.choice([0.05, 0.1, 0.2], size=L)
+    kind = rng.integers(0, 3, size=L)
+    for i in range(L):
+        hh = h[i]
+        rec[i] = [[rng.uniform(0, 2 * hh), rng.uniform(0, 2), 0], [hh, 0, 0], [0, hh, 0]]
+        off = rng.uniform(-hh, hh, size=2)
+        if kind[i] == 0:
+            if rng.random() < 0.5:
+                rec[i, 0, 0] = 0.0  # shares the wall's line
+            emi[i] = [[0, rec[i, 0, 1] + off[0], rng.uniform(0, hh)], [0, hh, 0], [0, 0, hh]]  # normal +x
+        elif kind[i] == 1:
+            o = rec[i, 0] + [off[0], off[1], rng.uniform(0.3, 2) * hh]
+            emi[i] = [o, [0, hh, 0], [hh, 0, 0]]  # normal -z
+        else:
+            a = rng.uniform(0.3, 1.2)
+            o = rec[i, 0] + [off[0], off[1], rng.uniform(0.5, 2) * hh]
+            emi[i] = [o, [0, hh, 0], [hh * np.cos(a), 0, -hh * np.sin(a)]]  # normal -(sin a, 0, cos a)
+    area_args, tb_args = make_links(L, k, q, dtype, seed)
+    d = np.dtype(dtype)
+    return (rec.astype(d), emi.astype(d)) + area_args[2:], (rec.astype(d), emi.astype(d)) + tb_args[2:]
+
+
 def timeit(fn, repeats):
     jax.block_until_ready(fn())  # compile + warm up
     times = []
@@ -80,22 +114,24 @@ def main():
         jax.config.update("jax_enable_x64", True)
     L, q = args.links, args.q
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {args.dtype}, q = {q}, L = {L} links per call")
-    print(f"{'basis':6s} {'kernel':18s} {'variant':7s} {'median ms':>10s} {'blocks/s':>12s}")
+    print(f"{'basis':6s} {'batch':9s} {'far %':>5s} {'kernel':18s} {'variant':7s} {'median ms':>10s} {'blocks/s':>12s}")
     rates = {}
     for basis, k in (("M1", 1), ("M2", 2), ("M3", 3)):
-        area_args, tb_args = make_links(L, k, q, args.dtype)
-        for name, fn in (
-            ("transport_blocks", lambda a=tb_args, k=k, near=True: transport_blocks(*a, k=k, q=q, near=near)),
-            ("area_link_kernel", lambda a=area_args, k=k, near=True: area_link_kernel(*a, k=k, q=q, near=near)),
-        ):
-            for variant in ("near", "far"):
-                t = timeit(lambda fn=fn, v=variant: fn(near=v == "near"), args.repeats)
-                rates[(basis, name, variant)] = L / t
-                print(f"{basis:6s} {name:18s} {variant:7s} {1e3 * t:10.2f} {L / t:12.3e}")
+        for batch, make in (("separated", make_links), ("near", make_near_links)):
+            area_args, tb_args = make(L, k, q, args.dtype)
+            far = 100 * float(np.mean(far_field(area_args[0], area_args[1])))
+            for name, fn in (
+                ("transport_blocks", lambda a=tb_args, k=k, near=True: transport_blocks(*a, k=k, q=q, near=near)),
+                ("area_link_kernel", lambda a=area_args, k=k, near=True: area_link_kernel(*a, k=k, q=q, near=near)),
+            ):
+                for variant in ("near", "far"):
+                    t = timeit(lambda fn=fn, v=variant: fn(near=v == "near"), args.repeats)
+                    rates[(basis, batch, name, variant)] = L / t
+                    print(f"{basis:6s} {batch:9s} {far:5.0f} {name:18s} {variant:7s} {1e3 * t:10.2f} {L / t:12.3e}")
     goal = 2e6
-    for variant in ("near", "far"):
-        r = rates[("M3", "transport_blocks", variant)]
-        print(f"M3 transport_blocks ({variant}): {r:.3e} blocks/s = {r / goal:.2f} x the 2 M/s goal")
+    for batch, variant in (("near", "near"), ("separated", "far")):
+        r = rates[("M3", batch, "transport_blocks", variant)]
+        print(f"M3 transport_blocks ({variant} kernel, {batch} batch): {r:.3e} blocks/s = {r / goal:.2f} x 2 M/s")
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from wavjax.kernels import (
     FAR_RATIO,
     N_TEST,
     _lambert,
+    _transposed,
     area_link_kernel,
     bucket,
     far_field,
@@ -511,3 +512,51 @@ def test_far_field_variant_stays_finite_and_zero_on_padding(case, dtype, rng, x6
         )
     )
     assert np.all(np.isfinite(K)) and np.all(K[2:] == 0.0), case
+
+
+def test_transposed_is_exact_float32(rng):
+    """_transposed (identity product, row-major result) equals a.T bit for bit, float32."""
+    a = (rng.normal(size=(37, 9)) * 10.0 ** rng.integers(-20, 20, size=(37, 9))).astype(np.float32)
+    assert np.array_equal(np.asarray(_transposed(jnp.asarray(a))), a.T)
+
+
+def _near_pairs(rng, L):
+    """Near-field pairs (none far-field): floor receivers; a wall (half touching along an edge), a parallel
+    patch facing down 0.3-2 sizes above, or a tilted patch nearby."""
+    rec, emi = np.zeros((L, 3, 3)), np.zeros((L, 3, 3))
+    for i in range(L):
+        h = rng.choice([0.05, 0.2])
+        rec[i] = [[0.0 if i % 6 == 0 else rng.uniform(0, 2 * h), rng.uniform(0, 1), 0], [h, 0, 0], [0, h, 0]]
+        o = rec[i, 0] + [rng.uniform(-h, h), rng.uniform(-h, h), 0]
+        if i % 3 == 0:
+            emi[i] = [[0, o[1], rng.uniform(0, h)], [0, h, 0], [0, 0, h]]  # normal +x
+        elif i % 3 == 1:
+            emi[i] = [o + [0, 0, rng.uniform(0.3, 2) * h], [0, h, 0], [h, 0, 0]]  # normal -z
+        else:
+            a = rng.uniform(0.3, 1.2)
+            emi[i] = [o + [0, 0, rng.uniform(0.5, 2) * h], [0, h, 0], [h * np.cos(a), 0, -h * np.sin(a)]]
+    assert not np.any(far_field(rec, emi))
+    return rec, emi
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_transport_blocks_match_area_link_transport_on_near_field_pairs(k, dtype, rng, x64):
+    """rho K @ U (transport_blocks) = dR (area_link_kernel) on near-field pairs, with partial emitter masks
+    and visibility; both finite; dtype as parametrised."""
+    q, L = 3, 24
+    rec, emi = _near_pairs(rng, L)
+    U = rng.normal(size=(L, k * k, 3))
+    rho = rng.uniform(0.2, 0.9, size=(L, 3))
+    V_q = rng.uniform(0, 1, size=(L, q * q))
+    args = list(area_args(rec, emi, U, rho, q, dtype, V_q=V_q))
+    d = DT[dtype]
+    args[5] = (rng.uniform(size=(L, q * q)) > 0.2).astype(d)  # m_emi
+    args[7] = (np.arange(L) % 4 != 0).astype(d)  # emi_full: some emitters only partly emit
+    dR, er, ee, P = area_link_kernel(*args, k=k, q=q)
+    K = transport_blocks(args[0], args[1], args[5], args[7], args[9], args[11], k=k, q=q)
+    for o in (dR, er, ee, P, K):
+        assert np.all(np.isfinite(np.asarray(o)))
+    ref = np.asarray(rho, d)[:, None, :] * np.einsum("lab,lbc->lac", np.asarray(K), np.asarray(U, d))
+    scale = np.max(np.abs(ref))
+    assert np.max(np.abs(np.asarray(dR) - ref)) <= (1e-5 if dtype == "float32" else 1e-12) * scale

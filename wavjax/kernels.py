@@ -270,11 +270,12 @@ def _irradiance(x, rn, y, en, we, u, floor2, near):
     near-singular (adjacent and touching patches), and is exactly zero for a constant emitter.
     """
     G = _kernel_G_c(x, rn, y, en, floor2) * we[None]  # f[P, L, S]
+    S = G.shape[-1]
     if near is None:
-        return jnp.sum(G[..., None] * u[None], axis=2)
+        return _rowsum([G[:, :, j, None] * u[None, :, j] for j in range(S)])
     F, ok, Ls, U_s = near
-    u_star = jnp.where(ok[..., None], jnp.sum(Ls[..., None] * U_s[None], axis=2), 0.0)  # f[P, L, 3]
-    return F[..., None] * u_star + jnp.sum(G[..., None] * (u[None] - u_star[:, :, None, :]), axis=2)
+    u_star = jnp.where(ok[..., None], _rowsum([Ls[..., b, None] * U_s[None, :, b] for b in range(Ls.shape[-1])]), 0.0)
+    return F[..., None] * u_star + _rowsum([G[:, :, j, None] * (u[None, :, j] - u_star) for j in range(S)])
 
 
 def _evaluate(coeffs, Lt):
@@ -321,9 +322,10 @@ def _rms(diff, mask):
 
 def _rms_c(diff, mask):
     """Masked RMS over testing points of the largest channel: diff f[T,L,3], mask f[T,L] -> f[L]."""
-    m = jnp.sum(mask, axis=0)
+    m = _rowsum([mask[t] for t in range(mask.shape[0])])
     ms = jnp.where(m > 0, m, 1.0)
-    mean2 = jnp.max(jnp.sum(mask[..., None] * diff * diff, axis=0) / ms[:, None], axis=-1)
+    s2 = _rowsum([mask[t, :, None] * diff[t] * diff[t] for t in range(mask.shape[0])]) / ms[:, None]
+    mean2 = jnp.maximum(jnp.maximum(s2[:, 0], s2[:, 1]), s2[:, 2])
     pos = mean2 > 0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, mean2, 1.0)), 0.0)
 
@@ -380,7 +382,8 @@ def area_link_kernel(
     VH_q = (V_q.T * vmask[None])[..., None] * H_q  # f[Q, L, 3]
     sA_r = jnp.sqrt(A_r)
     dRt = (c["W_q"] @ VH_q.reshape(VH_q.shape[0], -1)).reshape(-1, L, 3) * (rho * sA_r[:, None])[None]  # f[n2, L, 3]
-    P_inc = jnp.sum(((c["w_q"][:, None] * A_r[None]) * m_rec.T)[..., None] * VH_q, axis=0)
+    wA = (c["w_q"][:, None] * A_r[None]) * m_rec.T
+    P_inc = _rowsum([wA[i, :, None] * VH_q[i] for i in range(VH_q.shape[0])])
 
     sA_r_safe = jnp.where(sA_r > 0, sA_r, 1.0)
     B_rec = (c["L_t"] @ dRt.reshape(n2, -1)).reshape(-1, L, 3) / sA_r_safe[None, :, None]  # f[T, L, 3]
@@ -391,6 +394,15 @@ def area_link_kernel(
     err_rec = _rms_c(B_coarse - B_rec, mt) * vmask
     err_emi = _rms_c(B_fine - B_coarse, mt) * vmask
     return jnp.swapaxes(dRt, 0, 1), err_rec, err_emi, P_inc
+
+
+def _rowsum(rows):
+    """Sum of a list of arrays by unrolled adds (a jnp.sum over a small stacked axis goes to a YNNPACK
+    reduce on the CPU, measured 10-15x slower)."""
+    acc = rows[0]
+    for r in rows[1:]:
+        acc = acc + r
+    return acc
 
 
 @partial(jax.jit, static_argnames=("k", "q"))
@@ -450,13 +462,13 @@ def _materialised_geometry(rec, emi, valid, st_r, st_e, *per_node):
     vectorisation (the kernels' largest fusions were then 3-10x slower; float32, 4096 links).
     """
 
-    def geometry(rec, emi, *per_node):
+    def geometry(st_r, st_e, rec, emi, *per_node):  # constants as arguments: fn may close over no tracer
         ro, ru, rv, rn, A_r = _frame_c(rec)
         eo, eu, ev, en, A_e = _frame_c(emi)
         pts = _points_pl(ro, ru, rv, st_r), _points_pl(eo, eu, ev, st_e)
         return pts + (rn, A_r, eo, eu, ev, en, A_e) + tuple(_transposed(a) for a in per_node)
 
-    return _materialised(geometry, (rec, emi) + per_node, valid)
+    return _materialised(geometry, (st_r, st_e, rec, emi) + per_node, valid)
 
 
 def _transposed(a):
