@@ -355,3 +355,29 @@ def test_surfaces_30_micrometres_apart_do_not_z_fight(wireframe):
         on_floor &= ~np.all(img == 0.0, axis=-1)
         assert on_floor.sum() > 0.15 * 96 * 72
     np.testing.assert_array_equal(img[on_floor], np.broadcast_to(np.float32([1.0, 2.0, 3.0]), img[on_floor].shape))
+
+
+def test_wire_lines_stay_unbroken_on_an_oblique_floor():
+    """A 16 x 16 grid of patches on a 4 m floor, seen as in Figure 5 (float32 target): every sample of every
+    interior grid line, projected into the image, has a wire pixel within one pixel. A fill pushed back by a
+    fixed fraction of its depth (less than its depth change across a pixel) broke 1.2 % of them into gaps."""
+    n, h = 16, 0.25
+    origin = np.array([[i * h, j * h, 0.0] for i in range(n) for j in range(n)])
+    patches = PatchSet(origin, np.tile([h, 0.0, 0.0], (n * n, 1)), np.tile([0.0, h, 0.0], (n * n, 1)),
+                       [None] * (n * n), np.ones((n * n, 1, 3)), 1, np.zeros(n * n, int))  # fmt: skip
+    cam = Camera(position=(6.0, -2.0, 4.0), look_at=(2.0, 2.0, 0.4), fov=45.0)
+    W, H = 400, 300
+    wire = np.all(render_patches(patches, cam, W, H, wireframe=True) == 0.0, axis=-1)
+    clip = cam.projection_matrix(W / H, 0.1, 100.0) @ cam.view_matrix()
+    t = np.linspace(0.05, 3.95, 200)
+    missed = total = 0
+    for k in range(1, n):
+        for pts in (np.stack([np.full_like(t, k * h), t, 0 * t], 1), np.stack([t, np.full_like(t, k * h), 0 * t], 1)):
+            c = (clip @ np.c_[pts, np.ones(len(t))].T).T
+            px = np.round((c[:, 0] / c[:, 3] + 1) / 2 * W - 0.5).astype(int)
+            py = np.round((1 - c[:, 1] / c[:, 3]) / 2 * H - 0.5).astype(int)
+            for x, y in zip(px, py, strict=True):
+                if 1 <= x < W - 1 and 1 <= y < H - 1:
+                    total += 1
+                    missed += not wire[y - 1 : y + 2, x - 1 : x + 2].any()
+    assert total > 5000 and missed == 0, (missed, total)

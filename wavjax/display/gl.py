@@ -46,7 +46,8 @@ in vec2 st;
 flat in int pid;
 in vec3 col;
 in float eye_depth;
-uniform float depth_scale;      // 1 / far (fill: slightly more, so that coplanar wire lines win)
+uniform float depth_scale;      // 1 / far
+uniform float fill_push;        // with a wireframe: the fill is pushed back by this many pixels' depth change
 uniform samplerBuffer coeffs;   // [P * k * k] RGBA32F texels, index p * k * k + i * k + j
 uniform int k;
 uniform int mode;               // 0: polynomial, 1: Gouraud vertex values, 2: wireframe colour
@@ -61,7 +62,8 @@ float L(int i, float x) {       // orthonormal shifted Legendre polynomials, as 
 void main() {
     // Linear depth in a float depth buffer: resolution ~1e-7 of the distance, so that surfaces a few
     // micrometres apart (a floor laid on its foundation) do not z-fight as the projective depth did.
-    gl_FragDepth = eye_depth * depth_scale;
+    // (what glPolygonOffset's slope factor does for projective depth: lines drawn on the fill win the test)
+    gl_FragDepth = (eye_depth + fill_push * fwidth(eye_depth)) * depth_scale;
     if (mode == 2) { color = vec4(wire, 1.0); return; }
     if (!gl_FrontFacing) { color = vec4(0.0, 0.0, 0.0, 1.0); return; }  // the back side is black
     if (mode == 1) { color = vec4(col, 1.0); return; }
@@ -172,7 +174,7 @@ def _setup(ctx):
     gl.glVertexAttribPointer(0, 3, gl.GL_FLOAT, gl.GL_FALSE, 12, ctypes.c_void_p(0))
     gl.glVertexAttribI1i(2, 0)
     gl.glBindVertexArray(0)
-    names = ("mvp", "coeffs", "k", "mode", "wire", "depth_scale")
+    names = ("mvp", "coeffs", "k", "mode", "wire", "depth_scale", "fill_push")
     loc = {n: gl.glGetUniformLocation(prog, n) for n in names}
     ctx.cache["display"] = (prog, vao, fvbo, ivbo, line_vao, lvbo, tbo_buf, tex, loc)
     return ctx.cache["display"]
@@ -281,15 +283,16 @@ def render_patches(
             gl.glBindVertexArray(vao)
             upload_buffer(ctx, fvbo, fdata)
             upload_buffer(ctx, ivbo, pid.astype(np.int32))
-            # with a wireframe, the fill is pushed back by 2e-6 of its distance so that coplanar lines win
-            gl.glUniform1f(loc["depth_scale"], (1.0 + (2e-6 if len(edges) else 0.0)) / far)
+            # with a wireframe, the fill is pushed back by two pixels' worth of depth so that coplanar lines win
+            gl.glUniform1f(loc["depth_scale"], 1.0 / far)
+            gl.glUniform1f(loc["fill_push"], 2.0 if len(edges) else 0.0)
             gl.glDepthFunc(gl.GL_LESS)
             gl.glDrawArrays(gl.GL_TRIANGLES, 0, len(pid))
         if len(edges):
             gl.glBindVertexArray(line_vao)
             upload_buffer(ctx, lvbo, (edges.reshape(-1, 3) - camera.position).astype(np.float32))
             gl.glUniform1i(loc["mode"], 2)
-            gl.glUniform1f(loc["depth_scale"], 1.0 / far)
+            gl.glUniform1f(loc["fill_push"], 0.0)
             gl.glDepthFunc(gl.GL_LEQUAL)
             gl.glDrawArrays(gl.GL_LINES, 0, 2 * len(edges))
         gl.glPixelStorei(gl.GL_PACK_ALIGNMENT, 4)
