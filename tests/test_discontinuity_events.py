@@ -515,3 +515,18 @@ def _segment_hits(o, y, v0, v1, v2):
     v = np.einsum("ij,ij->i", d, q) * inv
     tt = (q @ e2) * inv
     return ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 1e-9) & (tt < 1 - 1e-9)
+
+
+def test_umbra_work_bound_falls_back_to_u_sup_and_says_so():
+    # float64: the many-occluders scene with a tiny work bound: the refinement stops, the umbra is U_sup (as
+    # with refine_eee=False) and umbra_exact is False; the shadow is the same exact region either way.
+    rng = np.random.default_rng(9)
+    light = light_square(2.0, 2.0, 2.0, 0.25)
+    occs = [square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)]
+    full = shadow_regions(RECEIVER, light, occs, eec_tol=4e-3)
+    capped = shadow_regions(RECEIVER, light, occs, eec_tol=4e-3, max_umbra_work=100)
+    rough = shadow_regions(RECEIVER, light, occs, refine_eee=False)
+    assert full.umbra_exact and full.umbra_refined
+    assert not capped.umbra_exact and not capped.umbra_refined and not rough.umbra_exact
+    assert shapely.symmetric_difference(capped.umbra, rough.umbra).area <= 1e-12
+    assert shapely.symmetric_difference(capped.shadow, full.shadow).area <= 1e-12

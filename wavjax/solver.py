@@ -43,6 +43,9 @@ def _foot_st(p: np.ndarray, o: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.n
 # Polyline tolerance of EEE (curved) shadow boundaries, in the receiver patch's (s, t) units: 1 % of its
 # side. 1e-3 made the three-lights cube 13x slower (87 s vs 6.5 s) for boundaries the mesh cannot follow.
 EEE_TOL = 1e-2
+# Work bound of the exact EEE umbra refinement per split (points tested x occluder pieces): an office floor
+# under its lit ceiling took 15 s in one call for an umbra no simple split could follow.
+MAX_UMBRA_WORK = 50_000
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
@@ -612,7 +615,9 @@ class Solver:
         occluders = [self.scene.surfaces[o].vertices for o in owners]
         self.c.disc_computed += 1
         try:
-            regions = shadow_regions(h.par(r), light, occluders, eec_tol=EEE_TOL, umbra_memo=self._umbra_memo)
+            regions = shadow_regions(
+                h.par(r), light, occluders, eec_tol=EEE_TOL, umbra_memo=self._umbra_memo, max_umbra_work=MAX_UMBRA_WORK
+            )
         except (ValueError, shapely.errors.GEOSException):  # light behind, or a GEOS topology failure
             self.c.disc_discarded += 1
             return None
@@ -620,7 +625,8 @@ class Solver:
         split = None
         # (splitting along each light vertex's shadow too, the EV events inside the penumbra, was
         # tried: on Figure 2(b) it doubled the patches and raised the error, so only these two)
-        candidates = [regions.umbra, regions.shadow]
+        # an umbra left unresolved (too intricate: max_umbra_work) is not split along; the shadow is exact
+        candidates = [regions.umbra, regions.shadow] if regions.umbra_exact else [regions.shadow]
         for region in candidates:
             if region is None or region.is_empty:
                 continue

@@ -80,6 +80,8 @@ class ShadowRegions:
         umbra (see the module docstring); 0 means the umbra is exact.
     eee_region: that band (empty when n_eee == 0).
     umbra_refined: whether the umbra in eee_region was resolved to eec_tol.
+    umbra_exact: False when an EEE band was left unresolved (refine_eee=False, or max_umbra_work): the
+        umbra is then U_sup, which may hold points that see a sliver of the light; the shadow stays exact.
     """
 
     umbra: BaseGeometry
@@ -92,6 +94,7 @@ class ShadowRegions:
     eee_region: BaseGeometry
     umbra_refined: bool = False
     n_occluders: int = field(default=0)
+    umbra_exact: bool = True
 
     @property
     def shadow(self) -> BaseGeometry:
@@ -439,14 +442,24 @@ def _umbra_memo(x: np.ndarray, light: np.ndarray, pieces, memo) -> np.ndarray:
 
 
 def _refine_umbra(
-    band: BaseGeometry, u_inf, receiver, light, pieces, piece_shadows, eec_tol: float, ref_area: float, memo=None
+    band: BaseGeometry,
+    u_inf,
+    receiver,
+    light,
+    pieces,
+    piece_shadows,
+    eec_tol: float,
+    ref_area: float,
+    memo=None,
+    max_work: int | None = None,
 ):
     """The umbra: u_inf plus the truly hidden part of the EEE band, by a quadtree on the exact test.
 
     Cells are split breadth-first (each level's corners tested in one vectorised
     call) down to size eec_tol where their corners and centre disagree; cells that
     agree stop at 8 eec_tol. Leaves follow their centre, so the boundary is found
-    to within one cell (eec_tol), then simplified with eec_tol / 2. memo: see ``shadow_regions``.
+    to within one cell (eec_tol), then simplified with eec_tol / 2. memo, max_work: see ``shadow_regions``;
+    None when the work would pass max_work.
     """
     if band.is_empty:
         return u_inf
@@ -457,6 +470,7 @@ def _refine_umbra(
     offsets = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [0.5, 0.5]])
     shapely.prepare(band)
     inside = []
+    work = 0
     while len(cells):
         boxes = shapely.box(cells[:, 0], cells[:, 1], cells[:, 0] + cells[:, 2], cells[:, 1] + cells[:, 2])
         cells = cells[shapely.intersects(band, boxes)]
@@ -464,6 +478,9 @@ def _refine_umbra(
             break
         pts = (cells[:, None, :2] + cells[:, None, 2:] * offsets[None]).reshape(-1, 2)
         uniq, inv = np.unique(np.round(pts, 13), axis=0, return_inverse=True)
+        work += len(uniq) * max(1, len(pieces))
+        if max_work is not None and work > max_work:
+            return None
         r = _umbra_memo(receiver.point(uniq[:, 0], uniq[:, 1]), light, pieces, memo)[inv.ravel()].reshape(-1, 5)
         h = cells[:, 2]
         agree = r.all(axis=1) | ~r.any(axis=1)
@@ -502,6 +519,7 @@ def shadow_regions(
     margin: float = 0.0,
     refine_eee: bool = True,
     umbra_memo: dict | None = None,
+    max_umbra_work: int | None = None,
 ) -> ShadowRegions:
     """Umbra and penumbra cast by occluders on the receiver's plane, in its (s, t) coordinates.
 
@@ -516,6 +534,9 @@ def shadow_regions(
     umbra_memo: a dict kept between calls that remembers the exact per-point umbra test by (light, world
         point); valid only while each call's occluders include every occluder that can hide the light from
         its receiver (the solver's candidates do), since the answer is then that of the whole scene.
+    max_umbra_work: a bound on the EEE refinement (points tested times occluder pieces); past it the
+        refinement stops and the umbra is U_sup, with ``umbra_exact`` False (an umbra that intricate would
+        not give a simple split anyway).
 
     Raises ValueError naming the culprit for malformed input, a non-planar polygon,
     or a light with no part in front of the receiver plane. Degenerate geometry
@@ -609,7 +630,11 @@ def shadow_regions(
         n_eee = len(shapely.get_parts(band)) if not band.is_empty else 0
         refined = bool(refine_eee and n_eee)
         if refined:
-            umbra = _refine_umbra(band, u_inf, receiver, L, pieces, piece_shadows, eec_tol, ref_area, umbra_memo)
+            umbra = _refine_umbra(
+                band, u_inf, receiver, L, pieces, piece_shadows, eec_tol, ref_area, umbra_memo, max_umbra_work
+            )
+            if umbra is None:
+                refined, umbra = False, u_sup
         else:
             umbra = u_sup
         umbra = clean_polygonal(shapely.intersection(umbra, shadow), ref_area)
@@ -627,6 +652,7 @@ def shadow_regions(
         eee_region=band,
         umbra_refined=refined,
         n_occluders=len(occ),
+        umbra_exact=n_eee == 0 or refined,
     )
 
 
