@@ -55,7 +55,7 @@ from shapely.geometry import LineString, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from wavjax.checks import finite_array
-from wavjax.geometry import Parallelogram
+from wavjax.geometry import Parallelogram, edge_connected_groups
 
 __all__ = ["ShadowRegions", "shadow_regions", "clean_polygonal", "umbra_at"]
 
@@ -378,20 +378,10 @@ def _closed_convex_groups(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float,
             ka, kb = quant(a), quant(b)
             if ka != kb:
                 edge_owner.setdefault(frozenset((ka, kb)), []).append((j, a, b))
-    parent = list(range(len(pieces)))
-
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    for owners in edge_owner.values():
-        for (j, _, _), (k, _, _) in zip(owners, owners[1:], strict=False):
-            parent[find(j)] = find(k)
+    labels = edge_connected_groups(pieces, tol)
     groups: dict = {}
-    for j in range(len(pieces)):
-        groups.setdefault(find(j), []).append(j)
+    for j, label in enumerate(labels):
+        groups.setdefault(int(label), []).append(j)
     out = []
     for members in groups.values():
         if len(members) < 2:
