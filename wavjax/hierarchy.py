@@ -19,6 +19,7 @@ import numpy as np
 import shapely
 
 from .basis import CHILD_OFFSETS, legendre_2d, push_matrices
+from .discontinuity.events import clean_polygonal
 from .geometry import Parallelogram, surface_parallelogram
 from .kernels import N_TEST
 from .quadrature import gauss_square, mask_weights, point_mask, test_points
@@ -37,12 +38,6 @@ def _support_moments(support, k: int) -> np.ndarray:
         return integrate_over(support, f, k + 1)
     except shapely.errors.GEOSException:  # a nearly degenerate ring: triangulate a cleaned copy
         return integrate_over(shapely.make_valid(shapely.simplify(support, 1e-9)), f, k + 1)
-
-
-def _polygonal(geom):
-    """The polygons of a geometry with positive area (lines and points of an overlay dropped)."""
-    polys = [g for g in shapely.get_parts(geom) if g.geom_type == "Polygon" and g.area > 0]
-    return polys[0] if len(polys) == 1 else shapely.MultiPolygon(polys) if polys else shapely.Polygon()
 
 
 _FLOAT_FIELDS = ("origin", "u", "v")
@@ -185,7 +180,7 @@ class Hierarchy:
                 box = shapely.box(s0, t0, s0 + 0.5, t0 + 0.5)
                 inter = shapely.intersection(support, box)
                 if inter.geom_type not in ("Polygon", "MultiPolygon"):  # drop lines and points of the overlay
-                    inter = _polygonal(inter)
+                    inter = clean_polygonal(inter, box.area)
                 if inter.area < box.area * (1 - 1e-12):
                     # to the child's own (s, t): scale by 2 around its corner
                     child_support = shapely.affinity.affine_transform(inter, [2, 0, 0, 2, -2 * s0, -2 * t0])
@@ -211,7 +206,7 @@ class Hierarchy:
             ring = np.asarray(piece.exterior.coords)
             local = shapely.Polygon(to_local((o2, u2, v2), ring))
             if not local.is_valid:  # rounding in the map to local (s, t) can cross a pinched outline
-                local = _polygonal(shapely.make_valid(local))
+                local = clean_polygonal(local)
             full = abs(local.area - 1.0) <= 1e-9
             push, pull = self.add_matrices(C[c], D[c])
             j = self.add(

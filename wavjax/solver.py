@@ -133,6 +133,7 @@ class Solver:
             [np.concatenate([s.vertices, s.vertices[-1:].repeat(vmax - len(s.vertices), 0)]) for s in surfs]
         )
         self._pair_cache: dict = {}
+        self._solid_labels: tuple | None = None  # see _solids, computed on the first discontinuity split
         self._umbra_memo: dict = {}  # exact umbra tests by (light, point), shared by the discontinuity splits
         emitted_surf = np.array([s.emission * s.area for s in surfs])
         emitted_light = np.array([4 * np.pi * p.intensity for p in scene.point_lights]).reshape(-1, 3)
@@ -582,7 +583,7 @@ class Solver:
     def _solids(self) -> tuple[np.ndarray, np.ndarray]:
         """Surfaces labelled by edge-connected group (the faces of a box), and which labels are small solids
         (at most MAX_SOLID_FACES faces: furniture, not the walls of a room joined to everything)."""
-        if not hasattr(self, "_solid_labels"):
+        if self._solid_labels is None:
             labels = edge_connected_groups([s.vertices for s in self.scene.surfaces], self.tol_geom)
             sizes = np.bincount(labels, minlength=len(labels))
             self._solid_labels = (labels, (sizes >= 2) & (sizes <= MAX_SOLID_FACES))
