@@ -99,10 +99,12 @@ def _lambert(x, nx, eo, eu, ev, en, A_e):
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Component layout: a 3-vector field is a tuple of three arrays with the links (lanes) as the *last* axis of
-# per-point arrays (f[P, L]) and per-pair arrays laid out f[P, L, S]: elementwise code vectorises over L, the
-# emitter contraction is one 2D matmul [P*L, S] @ [S, n2] and the receiver one [a, P] @ [P, L*n2] (no transposes
-# of big arrays, no length-3 axes, no einsum over them).
+# Component layout: a 3-vector field is a tuple of three arrays with the links (lanes) as the *last* axis:
+# per-node arrays f[P, L], per-pair arrays f[S, P, L] (emitter node, receiver point, link), per-channel arrays
+# f[P, 3, L]. Elementwise code vectorises over L; the emitter contraction is one 2D matmul
+# L_e^T [n2, S] @ [S, P*L] and the receiver's W_q [n2, P] @ [P, n2*L] (no length-3 minor axes, no einsum over
+# them). Every stage runs under ``_barrier`` so that XLA CPU neither recomputes it in its consumers nor emits
+# it in a consumer's reshaped shape; a call is ~25 large fusions and two matmuls instead of ~600 small ops.
 
 
 def _cross(a, b):
@@ -121,30 +123,6 @@ def _frame_c(geom):
     area = _safe_norm(*n)  # zero-padded lanes: finite gradients
     safe = jnp.where(area > 0, area, 1.0)
     return o, u, v, tuple(c / safe for c in n), area
-
-
-def _points_pl(o, u, v, st):
-    """Points at reference nodes st f[P,2], lanes last: component tuple of f[P, L]."""
-    s, t = st[:, 0, None], st[:, 1, None]
-    return tuple(o[i][None, :] + s * u[i][None, :] + t * v[i][None, :] for i in range(3))
-
-
-def _points_lp(o, u, v, st):
-    """The same points, nodes last: component tuple of f[L, S]."""
-    s, t = st[None, :, 0], st[None, :, 1]
-    return tuple(o[i][:, None] + u[i][:, None] * s + v[i][:, None] * t for i in range(3))
-
-
-def _kernel_G_c(x, nx, y, ny, floor2):
-    """Point-to-point kernel G: receiver points x f[P,L], emitter points y f[L,S] (component tuples),
-    normals f[L] -> f[P, L, S]."""
-    d = tuple(y[i][None, :, :] - x[i][:, :, None] for i in range(3))
-    r2 = _dot(d, d)
-    cx = jnp.maximum(_dot(d, tuple(c[None, :, None] for c in nx)), 0.0)
-    cy = jnp.maximum(-_dot(d, tuple(c[None, :, None] for c in ny)), 0.0)
-    ok = r2 > floor2[None, :, None]
-    r2s = jnp.where(ok, r2, 1.0)
-    return jnp.where(ok, cx * cy / (jnp.pi * r2s * r2s), 0.0)
 
 
 def _atan2_pos(y, x):
@@ -209,73 +187,96 @@ def _nearest_st(x, eo, eu, ev):
     return s, t
 
 
-def _materialised(fn, args, valid):
-    """fn(*args) (a tuple of float arrays), computed in a while loop that runs once (its trip count is not
-    known when compiling).
+def _barrier(fn, args, valid):
+    """fn(*args) (a tuple or array of floats), computed in a ``lax.cond`` whose predicate is only known at run
+    time (always true).
 
-    A fusion barrier: XLA recomputes a long elementwise chain inside every consumer fusion that broadcasts
-    its result (the per-point singularity terms, once per basis function: 9x for M3, and this chain is
-    the longest in the kernel); a loop's results are materialised. ``jax.lax.optimization_barrier`` does
-    not stop CPU fusion. Derivatives go through fn itself (custom_jvp: a while loop with a traced trip
-    count has no reverse mode).
+    A fusion barrier: XLA CPU recomputes an elementwise chain inside every consumer fusion that broadcasts
+    its result (the per-point singularity terms once per basis function, the pair kernel once per basis
+    row), and emits a fusion whose output a consumer reshapes (merging two minor dimensions for a matmul)
+    with a delinearised index that does not vectorise (measured 6x slower); a branch's results are
+    materialised in their own shape. ``jax.lax.optimization_barrier`` does not stop CPU fusion; a one-trip
+    while loop does, but copies a zero initial value into every output first (27 copies, ~1 ms per 4096-link
+    call). Derivatives go through fn itself (custom_jvp: no derivative is taken through the cond).
     """
 
     @jax.custom_jvp
-    def run(trips, *args):
-        init = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *args))
-        return jax.lax.fori_loop(0, trips, lambda i, _: fn(*args), init)
+    def run(flag, *args):
+        def zero(*a):
+            return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *a))
+
+        return jax.lax.cond(flag, fn, zero, *args)
 
     @run.defjvp
     def _(primals, tangents):
         return jax.jvp(fn, primals[1:], tangents[1:])
 
-    return run(1 + (jnp.sum(valid.astype(jnp.int32)) < 0).astype(jnp.int32), *args)  # 1 trip at run time
+    return run(jnp.sum(valid.astype(jnp.int32)) >= 0, *args)
 
 
-def _near_terms_rows(x, rn, eo, eu, ev, en, A_e, emi_full, k, valid):
-    """``_near_terms`` with the basis at the nearest point as one f[P, L] array per basis function (None for
-    the constant L_0 = 1)."""
+def _pair_geometry(st_r, st_e, rec, emi, *per_node):
+    """Everything per link and per node that the pair kernel needs, lanes last (run under ``_barrier``).
 
-    def terms(x, rn, eo, eu, ev, en, A_e, emi_full):
-        F, ok = _lambert_c(x, rn, eo, eu, ev, en, A_e)
-        s, t = _nearest_st(x, eo, eu, ev)
-        return F, (ok & (emi_full > 0)[None]).astype(F.dtype), s, t
-
-    F, ok, s, t = _materialised(terms, (x, rn, eo, eu, ev, en, A_e, emi_full), valid)
-    return F, ok > 0, _basis_rows(k, s, t)
-
-
-def _near_terms(x, rn, eo, eu, ev, en, A_e, emi_full, k, valid):
-    """Singularity subtraction data at receiver points x f[P,L]: Lambert's F f[P,L], where it applies
-    b[P,L] (valid, and the emitter's whole parallelogram emits) and the basis at the nearest emitter point
-    f[P,L,n2]."""
-
-    def terms(x, rn, eo, eu, ev, en, A_e, emi_full):
-        F, ok = _lambert_c(x, rn, eo, eu, ev, en, A_e)
-        s, t = _nearest_st(x, eo, eu, ev)
-        return F, (ok & (emi_full > 0)[None]).astype(F.dtype), s, t
-
-    F, ok, s, t = _materialised(terms, (x, rn, eo, eu, ev, en, A_e, emi_full), valid)
-    return F, ok > 0, legendre_2d(k, s, t, xp=jnp)
-
-
-def _irradiance(x, rn, y, en, we, u, floor2, near):
-    """Unoccluded irradiance at receiver points x f[P,L] from emitter nodes y f[L,S]: H f[P, L, 3].
-
-    we f[L,S]: node weights times A_e and the emitter mask; u f[L,S,3]: the emitter's radiosity at its
-    nodes. With ``near = (F, ok, Ls, U_s)`` (U_s = U / sqrt(A_e) f[L,n2,3]), where ok, the singularity
-    subtraction
-        H = u(y*) F + sum_j we_j G_j (u_j - u(y*))
-    (y* the emitter point nearest to x, F Lambert's exact int G): the remainder vanishes where G is
-    near-singular (adjacent and touching patches), and is exactly zero for a constant emitter.
+    Receiver nodes at st_r f[P,2] as offsets r_i = x_i - ro f[P, L]; emitter nodes at st_e f[S,2] relative to
+    the receiver's origin, Y_j = y_j - ro f[S, L] (component tuples). Both patches are planar, so the
+    cosines of G separate: cos_x(i, j) |x - y| = n_r . (y_j - x_i) = n_r . Y_j =: a_j (the emitter node's
+    height over the receiver's plane) and cos_y(i, j) |x - y| = n_e . (x_i - eo) =: b_i, clamped at 0
+    (a receiver point behind the emitter, an emitter node behind the receiver gets nothing). Then frames
+    (rn, A_r, eo, eu, ev, en, A_e, ro) and the transposes of the per-node arrays per_node f[L, N] -> f[N, L].
     """
-    G = _kernel_G_c(x, rn, y, en, floor2) * we[None]  # f[P, L, S]
-    S = G.shape[-1]
-    if near is None:
-        return _rowsum([G[:, :, j, None] * u[None, :, j] for j in range(S)])
-    F, ok, Ls, U_s = near
-    u_star = jnp.where(ok[..., None], _rowsum([Ls[..., b, None] * U_s[None, :, b] for b in range(Ls.shape[-1])]), 0.0)
-    return F[..., None] * u_star + _rowsum([G[:, :, j, None] * (u[None, :, j] - u_star) for j in range(S)])
+    ro, ru, rv, rn, A_r = _frame_c(rec)
+    eo, eu, ev, en, A_e = _frame_c(emi)
+    s, t = st_r[:, 0, None], st_r[:, 1, None]
+    r = tuple(s * ru[i][None] + t * rv[i][None] for i in range(3))
+    D = tuple(eo[i] - ro[i] for i in range(3))
+    s, t = st_e[:, 0, None], st_e[:, 1, None]
+    Y = tuple(D[i][None] + s * eu[i][None] + t * ev[i][None] for i in range(3))
+    a = jnp.maximum(_dot(Y, tuple(n[None] for n in rn)), 0.0)
+    b = jnp.maximum(_dot(tuple(r[i] - D[i][None] for i in range(3)), tuple(n[None] for n in en)), 0.0)
+    return (r, Y, a, b, rn, A_r, eo, eu, ev, en, A_e, ro) + tuple(_transposed(x) for x in per_node)
+
+
+def _emitter_rows(r, Y, a, A_r, A_e, m_e, w):
+    """G(x_i, y_j) / b_i times the emitter's node weight over sqrt(A_e), at every pair: f[S, P, L].
+
+    = a_j w_j m_j sqrt(A_e) / (pi |Y_j - r_i|^4), zero where the points touch (|x - y|^2 below
+    1e-12 max(A_r, A_e): a contact point, not a transfer). Contracted with the emitter's basis at its nodes
+    (L_e^T [n2, S] @ [S, P*L]) it gives b_i^-1 int_e G phi_b for every receiver point (phi_b = L_b / sqrt(A_e)).
+    """
+    floor2 = 1e-12 * jnp.maximum(A_r, A_e)
+    sA = jnp.sqrt(A_e)
+    aw = a * (w[:, None] * (A_e / jnp.where(sA > 0, sA, 1.0))[None] * m_e)  # f[S, L]
+    d = tuple(Y[i][:, None, :] - r[i][None, :, :] for i in range(3))  # f[S, P, L]
+    r2 = _dot(d, d)
+    ok = r2 > floor2[None, None]
+    r2s = jnp.where(ok, r2, 1.0)
+    return jnp.where(ok, aw[:, None, :] / (jnp.pi * r2s * r2s), 0.0)
+
+
+def _lambert_terms(r, ro, rn, eo, eu, ev, en, A_e, emi_full):
+    """Singularity subtraction data at receiver points ro + r f[P, L] (run under ``_barrier``): Lambert's
+    F / sqrt(A_e) where it applies (else 0), that mask (the emitter's whole parallelogram emits and
+    Lambert's formula is valid, see ``_lambert_c``) as a float, and (s, t) of the nearest emitter point."""
+    x = tuple(ro[i][None] + r[i] for i in range(3))
+    F, ok = _lambert_c(x, rn, eo, eu, ev, en, A_e)
+    s, t = _nearest_st(x, eo, eu, ev)
+    sA = jnp.sqrt(A_e)
+    ok = ok & (emi_full > 0)[None]
+    return jnp.where(ok, F / jnp.where(sA > 0, sA, 1.0)[None], 0.0), ok.astype(F.dtype), s, t
+
+
+def _corrected(inner, b, Fs, ok, s, t, k):
+    """int_e G phi_b at receiver points, with the singularity subtraction where ok: one f[P, L] per b.
+
+    inner f[n2, P, L] = b_i^-1 int_e G phi_b by quadrature (``_emitter_rows``), b f[P, L], (Fs, ok, s, t)
+    from ``_lambert_terms``. With y* the emitter point nearest to x and F = int_e G exactly (Lambert),
+        int G phi_b = phi_b(y*) F + int G (phi_b - phi_b(y*)):
+    the remainder's integrand vanishes where G is near-singular (adjacent and touching patches) and, for the
+    constant phi_0 = 1 / sqrt(A_e), is exactly zero: row 0 becomes Lambert's F / sqrt(A_e).
+    """
+    cw = jnp.where(ok > 0, Fs - b * inner[0], 0.0)
+    Ls = _basis_rows(k, s, t)
+    return [b * inner[j] + (cw if Ls[j] is None else Ls[j] * cw) for j in range(k * k)]
 
 
 def _evaluate(coeffs, Lt):
@@ -320,16 +321,6 @@ def _rms(diff, mask):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, mean2, 1.0)), 0.0)
 
 
-def _rms_c(diff, mask):
-    """Masked RMS over testing points of the largest channel: diff f[T,L,3], mask f[T,L] -> f[L]."""
-    m = _rowsum([mask[t] for t in range(mask.shape[0])])
-    ms = jnp.where(m > 0, m, 1.0)
-    s2 = _rowsum([mask[t, :, None] * diff[t] * diff[t] for t in range(mask.shape[0])]) / ms[:, None]
-    mean2 = jnp.maximum(jnp.maximum(s2[:, 0], s2[:, 1]), s2[:, 2])
-    pos = mean2 > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, mean2, 1.0)), 0.0)
-
-
 @partial(jax.jit, static_argnames=("k", "q", "near"))
 def area_link_kernel(
     rec, emi, U, rho, m_rec, m_emi, m_emi_fine, emi_full, m_test, V_q, V_t, valid, *, k: int, q: int, near: bool = True
@@ -350,50 +341,74 @@ def area_link_kernel(
     (oracle: the RMS radiosity error over the testing points, from the receiver's
     projection and from the emitter's quadrature), P_inc f[L,3]
     (power incident on the receiver's real support).
+
+    Layout: the receiver's Q quadrature and T testing points are one point set (P = Q + T), the emitter's
+    coarse (Q) and fine (F) nodes one node set; the pair kernel is evaluated once per (node, point) pair in
+    two batches (coarse nodes x all points, fine nodes x testing points), contracted with the emitter's basis
+    by one 2D matmul each, corrected per point (``_corrected``), and H = sum_b U_b int_e G phi_b per channel.
+    Arrays are f[P, 3, L] (channels in the middle, links last).
     """
     c = _consts(k, q, rec.dtype)
-    ro, ru, rv, rn, A_r = _frame_c(rec)
-    eo, eu, ev, en, A_e = _frame_c(emi)
-    floor2 = 1e-12 * jnp.maximum(A_r, A_e)  # |x - y|^2 below this is a contact point, not a transfer
-    sA_e = jnp.sqrt(A_e)
-    sA_e_safe = jnp.where(sA_e > 0, sA_e, 1.0)
+    Q, T, Fn = c["st_q"].shape[0], c["st_t"].shape[0], c["st_f"].shape[0]
+    n2, L, P = k * k, rec.shape[0], Q + T
+    st_r = jnp.concatenate([c["st_q"], c["st_t"]])
+    st_e = jnp.concatenate([c["st_q"], c["st_f"]])
+    per_node = (m_emi, m_emi_fine, m_rec, m_test, V_q, V_t, U.reshape(L, n2 * 3), rho)
+    g = _barrier(_pair_geometry, (st_r, st_e, rec, emi) + per_node, valid)
+    r, Y, a, b, rn, A_r, eo, eu, ev, en, A_e, ro, m_e, m_ef, m_r, mt, Vq, Vt, Ut, rho_t = g
+
+    def part(tpl, s):
+        return tuple(x[s] for x in tpl)
+
+    head, tail = slice(0, Q), slice(Q, None)
+    G_q = _barrier(_emitter_rows, (r, part(Y, head), a[head], A_r, A_e, m_e, c["w_q"]), valid)  # f[Q, P, L]
+    G_f = _barrier(_emitter_rows, (part(r, tail), part(Y, tail), a[tail], A_r, A_e, m_ef, c["w_f"]), valid)
+    inner_q = (c["L_q"].T @ G_q.reshape(Q, P * L)).reshape(n2, P, L)  # b_i^-1 int_e G phi_b, coarse nodes
+    inner_f = (c["L_f"].T @ G_f.reshape(Fn, T * L)).reshape(n2, T, L)  # fine nodes, testing points
+    U_t = Ut.reshape(n2, 3, L)
+
+    def irradiance(inner_q, inner_f, b, U_t, *lt):
+        if lt:
+            X_q = _corrected(inner_q, b, *lt, k)
+            X_f = _corrected(inner_f, b[tail], *(x[tail] for x in lt), k)
+        else:
+            X_q = [b * inner_q[j] for j in range(n2)]
+            X_f = [b[tail] * inner_f[j] for j in range(n2)]
+        H = _rowsum([X_q[j][:, None, :] * U_t[j][None] for j in range(n2)])  # f[P, 3, L]
+        H_tf = _rowsum([X_f[j][:, None, :] * U_t[j][None] for j in range(n2)])  # f[T, 3, L]
+        return H, H_tf
+
+    lt = _barrier(_lambert_terms, (r, ro, rn, eo, eu, ev, en, A_e, emi_full), valid) if near else ()
+    H, H_tf = _barrier(irradiance, (inner_q, inner_f, b, U_t) + tuple(lt), valid)
+    H_q, H_t = H[head], H[tail]
+
     vmask = valid.astype(rec.dtype)
-    L = rec.shape[0]
-
-    x_q = _points_pl(ro, ru, rv, c["st_q"])  # f[Q, L]
-    x_t = _points_pl(ro, ru, rv, c["st_t"])  # f[T, L]
-    y_q = _points_lp(eo, eu, ev, c["st_q"])  # f[L, Q]
-    y_f = _points_lp(eo, eu, ev, c["st_f"])  # f[L, F]
-    we_q = c["w_q"][None] * A_e[:, None] * m_emi  # f[L, Q]
-    we_f = c["w_f"][None] * A_e[:, None] * m_emi_fine
-    U_s = U / sA_e_safe[:, None, None]  # phi_b = L_b / sqrt(A_e)
-    n2 = U.shape[1]
-    Ut = jnp.swapaxes(U_s, 0, 1).reshape(n2, L * 3)
-    u_q = (c["L_q"] @ Ut).reshape(-1, L, 3).swapaxes(0, 1)  # emitter radiosity at its nodes: f[L, Q, 3]
-    u_f = (c["L_f"] @ Ut).reshape(-1, L, 3).swapaxes(0, 1)
-    near_q = near_t = None
-    if near:
-        near_q = _near_terms(x_q, rn, eo, eu, ev, en, A_e, emi_full, k, valid) + (U_s,)
-        near_t = _near_terms(x_t, rn, eo, eu, ev, en, A_e, emi_full, k, valid) + (U_s,)
-    H_q = _irradiance(x_q, rn, y_q, en, we_q, u_q, floor2, near_q)  # f[Q, L, 3]
-    H_t = _irradiance(x_t, rn, y_q, en, we_q, u_q, floor2, near_t)  # f[T, L, 3]
-    H_tf = _irradiance(x_t, rn, y_f, en, we_f, u_f, floor2, near_t)
-
-    VH_q = (V_q.T * vmask[None])[..., None] * H_q  # f[Q, L, 3]
+    rho_c = rho_t.reshape(3, L)
+    VH_q = (Vq * vmask[None])[:, None, :] * H_q  # f[Q, 3, L]
     sA_r = jnp.sqrt(A_r)
-    dRt = (c["W_q"] @ VH_q.reshape(VH_q.shape[0], -1)).reshape(-1, L, 3) * (rho * sA_r[:, None])[None]  # f[n2, L, 3]
-    wA = (c["w_q"][:, None] * A_r[None]) * m_rec.T
-    P_inc = _rowsum([wA[i, :, None] * VH_q[i] for i in range(VH_q.shape[0])])
-
+    dR = (c["W_q"] @ VH_q.reshape(Q, 3 * L)).reshape(n2, 3, L) * (rho_c * sA_r[None])[None]  # f[n2, 3, L]
+    wA = (c["w_q"][:, None] * A_r[None]) * m_r
+    P_inc = _rowsum([wA[i][None] * VH_q[i] for i in range(Q)])  # f[3, L]
     sA_r_safe = jnp.where(sA_r > 0, sA_r, 1.0)
-    B_rec = (c["L_t"] @ dRt.reshape(n2, -1)).reshape(-1, L, 3) / sA_r_safe[None, :, None]  # f[T, L, 3]
-    Vt = (V_t.T * vmask[None])[..., None] * rho[None]
-    B_coarse = Vt * H_t
-    B_fine = Vt * H_tf
-    mt = m_test.T
+    B_rec = (c["L_t"] @ dR.reshape(n2, 3 * L)).reshape(T, 3, L) / sA_r_safe[None, None]
+    Vr = (Vt * vmask[None])[:, None, :] * rho_c[None]  # f[T, 3, L]
+    B_coarse = Vr * H_t
+    B_fine = Vr * H_tf
     err_rec = _rms_c(B_coarse - B_rec, mt) * vmask
     err_emi = _rms_c(B_fine - B_coarse, mt) * vmask
-    return jnp.swapaxes(dRt, 0, 1), err_rec, err_emi, P_inc
+    dR = _barrier(lambda x: x, (dR,), valid)  # a transposed read of a fusion's output is not vectorised
+    return jnp.transpose(dR, (2, 0, 1)), err_rec, err_emi, P_inc.T
+
+
+def _rms_c(diff, mask):
+    """Masked RMS over testing points of the largest channel: diff f[T,3,L], mask f[T,L] -> f[L]."""
+    T = mask.shape[0]
+    m = _rowsum([mask[t] for t in range(T)])
+    ms = jnp.where(m > 0, m, 1.0)
+    s2 = _rowsum([mask[t][None] * diff[t] * diff[t] for t in range(T)]) / ms[None]  # f[3, L]
+    mean2 = jnp.maximum(jnp.maximum(s2[0], s2[1]), s2[2])
+    pos = mean2 > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, mean2, 1.0)), 0.0)
 
 
 def _rowsum(rows):
@@ -453,24 +468,6 @@ def point_link_kernel(
     return dR, err_rec, P_inc
 
 
-def _materialised_geometry(rec, emi, valid, st_r, st_e, *per_node):
-    """Frames, receiver points f[P, L] and emitter points f[S, L] at reference nodes st_r, st_e, and the
-    transposes of the per-node arrays per_node f[L, *] (f[*, L]), materialised.
-
-    Left to fusion, the frames' normalisation and the points are recomputed in every per-pair consumer from
-    the stride-9 ``geom`` arrays, and a transposed operand read in a fusion's inner loop stops its
-    vectorisation (the kernels' largest fusions were then 3-10x slower; float32, 4096 links).
-    """
-
-    def geometry(st_r, st_e, rec, emi, *per_node):  # constants as arguments: fn may close over no tracer
-        ro, ru, rv, rn, A_r = _frame_c(rec)
-        eo, eu, ev, en, A_e = _frame_c(emi)
-        pts = _points_pl(ro, ru, rv, st_r), _points_pl(eo, eu, ev, st_e)
-        return pts + (rn, A_r, eo, eu, ev, en, A_e) + tuple(_transposed(a) for a in per_node)
-
-    return _materialised(geometry, (st_r, st_e, rec, emi) + per_node, valid)
-
-
 def _transposed(a):
     """a.T f[N, L] for a f[L, N], row-major in memory: a product with the identity (exact).
 
@@ -498,46 +495,27 @@ def transport_blocks(rec, emi, m_emi, emi_full, V_q, valid, *, k: int, q: int, n
     The receiver's rho multiplies them; used by frozen transport and benchmarks.
     ``near=False``: the far-field variant (plain Gauss product quadrature, see ``far_field``).
 
-    Every array has the links last. Per receiver point p: G f[S, L] and the emitter contraction
-    L_q^T [n2, S] @ [S, L] = int_e G phi_b f[b, L] (row b = 0 is int_e G, the singularity subtraction's
-    constant term, for free) and the subtraction's rows; then the receiver's W_q [n2, P] @ [P, b*L]; one
-    transpose to K[l, a, b] at the end.
+    The pair kernel G / b_i at every (emitter node, receiver point) pair (``_emitter_rows``, f[S, P, L]),
+    one matmul L_q^T [n2, S] @ [S, P*L] for the emitter's side, the singularity subtraction per point
+    (``_corrected``), then the receiver's W_q [n2, P] @ [P, n2*L] and one transpose to K[l, a, b].
     """
     c = _consts(k, q, rec.dtype)
-    geo = _materialised_geometry(rec, emi, valid, c["st_q"], c["st_q"], m_emi, V_q)
-    x, y, rn, A_r, eo, eu, ev, en, A_e, m_e, V = geo
-    floor2 = 1e-12 * jnp.maximum(A_r, A_e)
-    sA = jnp.sqrt(A_e)
-    sA = jnp.where(sA > 0, sA, 1.0)
-    we = c["w_q"][:, None] * (A_e / sA)[None] * m_e  # f[S, L]; phi_b = L_b / sqrt(A_e)
-    P, L = x[0].shape
-    n2 = k * k
+    g = _barrier(_pair_geometry, (c["st_q"], c["st_q"], rec, emi, m_emi, V_q), valid)
+    r, Y, a, b, rn, A_r, eo, eu, ev, en, A_e, ro, m_e, V = g
+    P, L = r[0].shape
+    S, n2 = Y[0].shape[0], k * k
+    G = _barrier(_emitter_rows, (r, Y, a, A_r, A_e, m_e, c["w_q"]), valid)  # f[S, P, L]
+    inner = (c["L_q"].T @ G.reshape(S, P * L)).reshape(n2, P, L)  # b_i^-1 int_e G phi_b
     wr = (jnp.sqrt(A_r) * valid.astype(rec.dtype))[None] * V  # (w_i A_r / sqrt(A_r) V_i) / w_i: f[P, L]
-    if near:
-        F, okF, Ls = _near_terms_rows(x, rn, eo, eu, ev, en, A_e, emi_full, k, valid)
-    X = []
-    for p in range(P):
-        # one receiver point at a time: every fusion's shape is the 2D f[S, L] (a G f[S, P, L] reshaped to
-        # [S, P*L] for the matmul was emitted 6x slower: its loop delinearises the merged minor index)
-        d = tuple(y[i] - x[i][p][None] for i in range(3))  # f[S, L]
-        r2 = _dot(d, d)
-        cx = jnp.maximum(_dot(d, tuple(a[None] for a in rn)), 0.0)
-        cy = jnp.maximum(-_dot(d, tuple(a[None] for a in en)), 0.0)
-        ok = r2 > floor2[None]
-        r2s = jnp.where(ok, r2, 1.0)
-        G = jnp.where(ok, cx * cy / (jnp.pi * r2s * r2s), 0.0) * we  # f[S, L]
-        inner = c["L_q"].T @ G  # int_e G phi_b: f[b, L]
-        if near:
-            # singularity subtraction: int G phi_b = phi_b(y*) F + int G (phi_b - phi_b(y*)), y* the nearest
-            # point; L_0 = 1: inner[0] = int_e G
-            Fp = F[p] / sA
-            cw = jnp.where(okF[p], Fp - inner[0], 0.0)
-            rows = [jnp.where(okF[p], Fp, inner[0])] + [inner[b] + Ls[b][p] * cw for b in range(1, n2)]
-            X.append(jnp.stack(rows) * wr[p][None])
-        else:
-            X.append(inner * wr[p][None])
-    K = c["W_q"] @ jnp.stack(X).reshape(P, n2 * L)  # f[a, b * L] (one 2D matmul)
-    return jnp.transpose(K.reshape(n2, n2, L), (2, 0, 1))  # K[l, a, b]
+
+    def rows(inner, b, wr, *lt):
+        X = _corrected(inner, b, *lt, k) if lt else [b * inner[j] for j in range(n2)]
+        return jnp.stack(X, axis=1) * wr[:, None]  # f[P, b, L]
+
+    lt = _barrier(_lambert_terms, (r, ro, rn, eo, eu, ev, en, A_e, emi_full), valid) if near else ()
+    X = _barrier(rows, (inner, b, wr) + tuple(lt), valid)
+    K = _barrier(lambda W, X: (W @ X.reshape(P, n2 * L)).reshape(n2, n2, L), (c["W_q"], X), valid)  # f[a, b, L]
+    return jnp.transpose(K, (2, 0, 1))  # K[l, a, b]: a plain transpose of a materialised [a, b, L] is fast
 
 
 def host(x) -> np.ndarray:
