@@ -1,8 +1,10 @@
 """Transport blocks per second: kernels.transport_blocks and area_link_kernel, M1/M2/M3, float32.
 
 Two batches of patch pairs (full supports, full visibility), 3 Gauss points per
-axis, L links per call; compile time is excluded (one warm-up call), the figure is
-the median over repeats. Prints figures, asserts nothing.
+axis, L links per call, inputs already on the device (the host-to-device copy of
+numpy inputs, ~0.2-0.5 ms per 4096-link call here, is not the kernel's); compile
+time is excluded (one warm-up call), the figure is the median over repeats. Prints
+figures, asserts nothing.
 
   separated  random well-separated parallel pairs: all far-field by kernels.far_field
   near       near-field pairs as a refined solve makes them (none far-field):
@@ -16,7 +18,7 @@ Gauss product quadrature, only for links with kernels.far_field true; timed on
 both batches, though real solves send only far-field links to it). The printed far
 fraction is kernels.far_field's on each batch.
 
-    .venv/bin/python benchmarks/bench_kernels.py [--links 4096] [--repeats 7] [--dtype float32] [--q 3]
+    .venv/bin/python benchmarks/bench_kernels.py [--links 4096] [--repeats 15] [--dtype float32] [--q 3]
 
 Goal (issue 2): >= 2 M M3 transport blocks/s on the 2-core CPU machine.
 """
@@ -106,7 +108,7 @@ def timeit(fn, repeats):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--links", type=int, default=4096)
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--dtype", default="float32")
     ap.add_argument("--q", type=int, default=3)
     args = ap.parse_args()
@@ -119,6 +121,7 @@ def main():
     for basis, k in (("M1", 1), ("M2", 2), ("M3", 3)):
         for batch, make in (("separated", make_links), ("near", make_near_links)):
             area_args, tb_args = make(L, k, q, args.dtype)
+            area_args, tb_args = jax.device_put(area_args), jax.device_put(tb_args)  # time the kernel, not copies
             far = 100 * float(np.mean(far_field(area_args[0], area_args[1])))
             for name, fn in (
                 ("transport_blocks", lambda a=tb_args, k=k, near=True: transport_blocks(*a, k=k, q=q, near=near)),

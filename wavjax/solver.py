@@ -357,9 +357,11 @@ class Solver:
         else:
             V = self._visibility(e_idx, r_idx, shooter)
         Q = self.q * self.q
-        m_fine = np.stack([self._fine_mask(int(e)) for e in e_idx])
+        full = np.fromiter((h.support[int(e)] is None for e in e_idx), float, L)
+        m_fine = np.ones((L, len(self.st_f)))
+        for li in np.nonzero(full == 0)[0]:
+            m_fine[li] = self._fine_mask(int(e_idx[li]))
         rg, eg = h.geom(r_idx), h.geom(e_idx)
-        full = np.array([h.support[int(e)] is None for e in e_idx], float)
         far = far_field(rg, eg)
         self.c.far_links += int(far.sum())
         self.c.near_links += int(L - far.sum())
