@@ -232,12 +232,6 @@ class Solver:
         V = np.ones((L, len(st) + (0 if extra_st is None else 1)))
         if cfg.visibility == "none" or L == 0:
             return V
-        x = self._points(r_idx, st)  # [L, P, 3]
-        for li in np.nonzero([h.support[int(r)] is not None for r in r_idx])[0]:
-            x[li] = self._points(r_idx[li : li + 1], self._inside_st(int(r_idx[li]), st))[0]
-        if extra_st is not None:
-            xe = h.origin[r_idx] + extra_st[:, :1] * h.u[r_idx] + extra_st[:, 1:] * h.v[r_idx]
-            x = np.concatenate([x, xe[:, None, :]], axis=1)
         rsurf = h.surface[r_idx]
         groups = {}
         for r in np.unique(rsurf):
@@ -250,6 +244,17 @@ class Solver:
                 key = ("light", shooter, int(r))
                 cand = self._pair_candidates(key, light_pos[None], self.scene.surfaces[r].vertices, [r])
             groups[int(r)] = cand
+        P = V.shape[1]
+        self.c.vis_points += L * P
+        if not any(len(c) for c in groups.values()):  # nothing can come between any pair: no visibility work
+            self.c.vis_culled_points += L * P
+            return V
+        x = self._points(r_idx, st)  # [L, P, 3]
+        for li in np.nonzero([h.support[int(r)] is not None for r in r_idx])[0]:
+            x[li] = self._points(r_idx[li : li + 1], self._inside_st(int(r_idx[li]), st))[0]
+        if extra_st is not None:
+            xe = h.origin[r_idx] + extra_st[:, :1] * h.u[r_idx] + extra_st[:, 1:] * h.v[r_idx]
+            x = np.concatenate([x, xe[:, None, :]], axis=1)
         # per-link box culling inside the pair's candidates
         if light_pos is None:
             ey = self._points(e_idx, np.array([[0, 0], [1, 0], [0, 1], [1, 1]], float))
@@ -273,8 +278,6 @@ class Solver:
                 per_link[li] = cand[ok[j]]
         counts = np.array([len(c) for c in per_link])
         need = np.nonzero(counts > 0)[0]
-        P = x.shape[1]
-        self.c.vis_points += L * P
         self.c.vis_culled_points += (L - len(need)) * P
         if len(need) == 0:
             return V
