@@ -530,3 +530,35 @@ def test_umbra_work_bound_falls_back_to_u_sup_and_says_so():
     assert not capped.umbra_exact and not capped.umbra_refined and not rough.umbra_exact
     assert shapely.symmetric_difference(capped.umbra, rough.umbra).area <= 1e-12
     assert shapely.symmetric_difference(capped.shadow, full.shadow).area <= 1e-12
+
+
+def test_batched_halfplane_regions_equal_the_one_at_a_time_reference():
+    # float64: the separating planes of random light points and convex occluder pieces (triangles, quads,
+    # clipped shapes) over a tilted receiver, cut out of the (s, t) box by _halfplane_regions for all pieces
+    # at once and by _halfplane_region one at a time: the same polygons to the bit, the same counts of planes
+    # that cut, and the empty regions in the same places (a plane parallel to the receiver included).
+    from wavjax.discontinuity import events
+
+    rng = np.random.default_rng(21)
+    rec = Parallelogram(np.array([0.0, 0.0, 0.0]), np.array([3.0, 0.4, 0.0]), np.array([-0.3, 2.5, 0.2]))
+    box = np.array([[-0.01, -0.01], [1.01, -0.01], [1.01, 1.01], [-0.01, 1.01]])
+    pieces = []
+    for _ in range(40):  # convex polygons of 3-5 vertices in random tilted planes above the receiver
+        k = int(rng.integers(3, 6))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+        e1, e2 = np.linalg.qr(rng.normal(size=(3, 2)))[0].T
+        c = np.r_[rng.uniform(-0.5, 3.0, 2), rng.uniform(0.2, 1.5)]
+        pieces.append(c + rng.uniform(0.05, 0.6) * (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2))
+    lift = rec.origin + 0.8 * rec.normal  # a piece parallel to the receiver: its own plane is parallel too
+    pieces.append(lift + np.array([[0.2, 0.2], [0.6, 0.2], [0.5, 0.6]]) @ np.stack([rec.u, rec.v]))
+    for light in (np.array([[1.0, 1.0, 3.0]]), rng.uniform([0, 0, 2.5], [2, 2, 3.5], size=(4, 3))):
+        sets = events._separating_planes_many(light, pieces, 1e-9)
+        c_one: dict = {}
+        c_many: dict = {}
+        one = [events._halfplane_region(p, k, rec, box, c_one) for p, k in sets]
+        many = events._halfplane_regions(sets, rec, box, c_many)
+        assert c_one == c_many and sum(c_one.values()) > 0
+        assert sum(not g.is_empty for g in one) > 10 and sum(g.is_empty for g in one) > 0
+        for g1, g2 in zip(one, many, strict=True):
+            assert g1.is_empty == g2.is_empty
+            assert g1.is_empty or np.array_equal(shapely.get_coordinates(g1), shapely.get_coordinates(g2))

@@ -289,7 +289,8 @@ def _halfplane_region(
 ) -> Polygon:
     """Receiver points X with n.X <= d for every plane, inside the convex box: a convex Polygon.
 
-    counts[kind] is incremented for every plane that actually cuts the region.
+    counts[kind] is incremented for every plane that actually cuts the region. The one-region reference of
+    ``_halfplane_regions`` (which the solver uses; a test keeps the two equal to the bit).
     """
     region = box
     n, d = planes[:, :3], planes[:, 3]
@@ -312,6 +313,75 @@ def _halfplane_region(
     if len(region) < 3:
         return Polygon()
     return clean_polygonal(Polygon(region), shapely.Polygon(box).area)
+
+
+def _halfplane_regions(sets: list, receiver: Parallelogram, box: np.ndarray, counts: dict) -> list:
+    """``_halfplane_region`` for many (planes, kinds) sets at once: the same arithmetic, element by element,
+    so the same polygons (to the bit) and the same counts; the clipping runs on all regions together (one
+    numpy pass per plane index instead of one Python loop per plane and region)."""
+    R = len(sets)
+    if R == 0:
+        return []
+    m = max(len(p) for p, _ in sets)
+    W = len(box) + m  # a convex region gains at most one vertex per clip
+    a = np.zeros((R, m))
+    b = np.zeros((R, m))
+    c = np.zeros((R, m))
+    kinds = np.zeros((R, m), np.int64)
+    has = np.zeros((R, m), bool)
+    for r, (planes, kd) in enumerate(sets):  # per set, exactly as _halfplane_region computes them
+        k = len(planes)
+        if k:
+            n, d = planes[:, :3], planes[:, 3]
+            a[r, :k], b[r, :k] = n @ receiver.u, n @ receiver.v
+            c[r, :k] = d - n @ receiver.origin
+            kinds[r, :k], has[r, :k] = kd, True
+    size = max(np.linalg.norm(receiver.u), np.linalg.norm(receiver.v))
+    ring = np.zeros((R, W, 2))
+    ring[:, : len(box)] = box
+    count = np.full(R, len(box))
+    alive = np.ones(R, bool)
+    cols = np.arange(W)
+    for i in range(m):
+        act = has[:, i] & alive
+        alive &= ~(act & (count < 3))  # an empty region stays empty
+        act &= count >= 3
+        ab = np.hypot(a[:, i], b[:, i])
+        par = act & (ab <= 1e-13 * size)  # plane parallel to the receiver: all or nothing
+        alive &= ~(par & (c[:, i] < 0))
+        rows = np.nonzero(act & ~par)[0]
+        if not len(rows):
+            continue
+        abr = ab[rows]
+        ai, bi, ci = a[rows, i] / abr, b[rows, i] / abr, c[rows, i] / abr
+        rg, cnt = ring[rows], count[rows]
+        g = ci[:, None] - (rg[..., 0] * ai[:, None] + rg[..., 1] * bi[:, None])
+        real = cols[None] < cnt[:, None]
+        cuts = np.min(np.where(real, g, np.inf), axis=1) < -1e-12  # else it does not cut (to rounding)
+        rows, rg, cnt, g, real = rows[cuts], rg[cuts], cnt[cuts], g[cuts], real[cuts]
+        if not len(rows):
+            continue
+        for kind, num in zip(*np.unique(kinds[rows, i], return_counts=True), strict=True):
+            counts[int(kind)] = counts.get(int(kind), 0) + int(num)
+        # Sutherland-Hodgman on each row's real vertices (as _clip2: vertex if kept, then the crossing point)
+        j = (cols[None] + 1) % cnt[:, None]
+        gj = np.take_along_axis(g, j, axis=1)
+        pj = np.take_along_axis(rg, j[..., None], axis=1)
+        inside = real & (g >= 0)
+        crossing = real & ((g >= 0) != (gj >= 0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(crossing, g / np.where(crossing, g - gj, 1.0), 0.0)
+        cut = rg + (pj - rg) * t[..., None]
+        verts = np.stack([rg, cut], axis=2).reshape(len(rows), 2 * W, 2)
+        keep = np.stack([inside, crossing], axis=2).reshape(len(rows), 2 * W)
+        order = np.argsort(~keep, axis=1, kind="stable")[:, :W]
+        ring[rows] = np.take_along_axis(verts, order[..., None], axis=1)
+        count[rows] = keep.sum(axis=1)
+    out = [Polygon()] * R
+    box_area = shapely.Polygon(box).area
+    for r in np.nonzero(alive & (count >= 3))[0]:
+        out[r] = clean_polygonal(Polygon(ring[r, : count[r]]), box_area)
+    return out
 
 
 # ------------------------------------------------------------------- exact umbra test
@@ -615,18 +685,15 @@ def shadow_regions(
     vertices = np.unique(np.round(vertices, 15), axis=0)
     # Point shadows S_i(O) for every light vertex i and occluder piece O.
     point_shadows = [
-        [_halfplane_region(*sp, receiver, box, counts) for sp in _separating_planes_many(vtx[None], pieces, tol)]
-        for vtx in vertices
+        _halfplane_regions(_separating_planes_many(vtx[None], pieces, tol), receiver, box, counts) for vtx in vertices
     ]
     if kind == "point":
         umbra = clean_polygonal(shapely.union_all(point_shadows[0]) if pieces else empty, ref_area)
         penumbra, band, n_eee, refined = empty, empty, 0, False
     else:
         per_light = [_separating_planes_many(lp, pieces, tol) for lp in light_pieces]
-        piece_shadows = [
-            shapely.union_all([_halfplane_region(*sp[j], receiver, box, counts) for sp in per_light])
-            for j in range(len(pieces))
-        ]
+        per_light_regions = [_halfplane_regions(sp, receiver, box, counts) for sp in per_light]
+        piece_shadows = [shapely.union_all([regs[j] for regs in per_light_regions]) for j in range(len(pieces))]
         shadow = clean_polygonal(shapely.union_all(piece_shadows) if pieces else empty, ref_area)
         if pieces:
             unions = [shapely.union_all(ps) for ps in point_shadows]
