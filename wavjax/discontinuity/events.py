@@ -315,6 +315,14 @@ def _halfplane_region(
     return clean_polygonal(Polygon(region), shapely.Polygon(box).area)
 
 
+def _object_array(rows: list[list]) -> np.ndarray:
+    """A 2D object array of geometries (np.array would try to unpack them)."""
+    out = np.empty((len(rows), len(rows[0]) if rows else 0), dtype=object)
+    for i, r in enumerate(rows):
+        out[i, :] = r
+    return out
+
+
 def _halfplane_regions(sets: list, receiver: Parallelogram, box: np.ndarray, counts: dict) -> list:
     """``_halfplane_region`` for many (planes, kinds) sets at once: the same arithmetic, element by element,
     so the same polygons (to the bit) and the same counts; the clipping runs on all regions together (one
@@ -693,7 +701,7 @@ def shadow_regions(
     else:
         per_light = [_separating_planes_many(lp, pieces, tol) for lp in light_pieces]
         per_light_regions = [_halfplane_regions(sp, receiver, box, counts) for sp in per_light]
-        piece_shadows = [shapely.union_all([regs[j] for regs in per_light_regions]) for j in range(len(pieces))]
+        piece_shadows = list(shapely.union_all(_object_array(per_light_regions), axis=0)) if pieces else []
         shadow = clean_polygonal(shapely.union_all(piece_shadows) if pieces else empty, ref_area)
         if pieces:
             unions = [shapely.union_all(ps) for ps in point_shadows]
