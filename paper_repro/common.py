@@ -55,6 +55,7 @@ EXPERIMENT_KEYS = {
     "notes",  # free text copied into the figure's Markdown
     "crop",  # { lo = [x, y, z], hi = [x, y, z] }: keep only the surfaces whose bounding box meets this box
     "solver_overrides",  # table scene label -> SolverConfig keys for that scene (Figure 13 mixes scenes)
+    "error_points",  # compare every solve with the exact direct light at about this many points (accuracy.py)
 }
 PANELS = ("shaded", "wireframe")
 
@@ -149,6 +150,9 @@ def check_config(name_or_path, required: tuple[str, ...] = ()) -> dict:
             raise ValueError(f"{p}: [experiment] exposure{'.' + label if label else ''}: 'auto' or a positive number")
     if "scenes" in keys and (not isinstance(keys["scenes"], dict) or not keys["scenes"]):
         raise ValueError(f"{p}: [experiment] scenes must be a table label -> scene config path")
+    n_err = keys.get("error_points")
+    if n_err is not None and not (isinstance(n_err, int) and not isinstance(n_err, bool) and n_err > 0):
+        raise ValueError(f"{p}: [experiment] error_points must be a positive integer, got {n_err!r}")
     crop = keys.get("crop")
     if crop is not None:
         ok = isinstance(crop, dict) and set(crop) == {"lo", "hi"}
@@ -683,22 +687,41 @@ def compare_figure(name: str, config=None, out: Path | None = None) -> dict:
     out = Path(out or FIGURES)
     exp = load_experiment(config or name, required=("methods",))
     timer = Timer().__enter__()
-    grid, labels, rows, tried_rows, runs, render_errors = [], [], [], [], [], []
+    grid, labels, rows, tried_rows, runs, render_errors, ref_text = [], [], [], [], [], [], []
     for label, scene, cams, _ in exp.scenes():
-        chosen, tried = run_methods(exp, scene, _scene_cfg(exp, label))
+        cfg = _scene_cfg(exp, label)
+        chosen, tried = run_methods(exp, scene, cfg)
         runs += chosen
         panels = panels_for(exp, label, cams, chosen, render_errors)
         for kind, r in zip(exp.get("panels", ["shaded"]), panels, strict=True):
             grid.append(r)
             labels.append(f"{label}: {kind}")
-        rows += [row(label, r, regular_splits=_regular(r)) for r in chosen]
-        tried_rows += [row(label, r, regular_splits=_regular(r)) for r in tried]
+        err = lambda r: {}  # noqa: E731
+        if "error_points" in exp.keys:
+            from paper_repro.accuracy import check_direct_only, direct_reference
+
+            check_direct_only(scene, cfg.max_shots, f"{exp.path}: [experiment] error_points")
+            ref = direct_reference(scene, int(exp.get("error_points")), exp.get("crop"), CACHE)
+            ref_text.append(f"{label}: {ref.n_points} points on {len(ref.points)} surfaces")
+            err = lambda r, ref=ref: {"l2_error": round(ref.l2_error(r.solution), 4) if r.solution else ""}  # noqa: E731
+        rows += [row(label, r, regular_splits=_regular(r), **err(r)) for r in chosen]
+        tried_rows += [row(label, r, regular_splits=_regular(r), **err(r)) for r in tried]
     png = montage(grid, out / f"{name}.png", exp.get("title", name), labels)
     any_dm = any(parse_method(m)[1] for m in exp.get("methods"))
     dm_cols = ["dm_tested", "dm_computed", "dm_introduced"] if any_dm else []
-    cols = list(COLUMNS[:-1]) + ["regular_splits", *dm_cols, "note"]
+    err_cols = ["l2_error"] if ref_text else []
+    cols = list(COLUMNS[:-1]) + [*err_cols, "regular_splits", *dm_cols, "note"]
     csv_path, md = write_table(rows, out / name, cols)
     sections = [_equal_time_text(exp), "", *_dm_text(runs)]
+    if ref_text:
+        sections += [
+            "l2_error: relative L2 error of the radiosity against the exact direct light "
+            "(wavjax.reference.exact_direct_radiosity: exact visibility, Lambert's formula; every shot is a light, "
+            "so the solves carry direct light only) at points drawn uniformly by area over the receiving surfaces"
+            + (" inside the crop box" if "crop" in exp.keys else "")
+            + f" ({'; '.join(ref_text)}; paper_repro/accuracy.py).",
+            "",
+        ]
     if render_errors:
         head = "Renders that failed (a solver or display issue, see each line):"
         sections += [head, "", *[f"- {e}" for e in render_errors], ""]

@@ -86,3 +86,82 @@ def test_tiny_figure_end_to_end(tmp_path, monkeypatch):
     assert [r["patches"] for r in again["rows"]] == [r["patches"] for r in rows]
     mem = common.memory_figure("tiny", cfg, tmp_path / "out")
     assert "memory" in mem["md"].read_text() and mem["png"].exists()
+
+
+def test_error_points_config_and_direct_light_check(tmp_path):
+    with pytest.raises(ValueError, match="error_points must be a positive integer"):
+        common.load_experiment(_config(tmp_path, 'methods = ["M3"]\nerror_points = 0'))
+    from paper_repro.accuracy import check_direct_only
+    from wavjax.scenes import cube_rgb
+
+    scene = cube_rgb(lights="area")  # three emitting squares, no point light
+    check_direct_only(scene, 3, "here")
+    with pytest.raises(ValueError, match="here: error_points .* max_shots = the number of lights \\(3"):
+        check_direct_only(scene, 9, "here")
+
+
+def test_sample_points_uniform_by_area_inside_the_box():
+    # float64: points of the Figure 2 scene's receivers (floor 4 x 4 m, occluder 1 x 1 m) kept inside a box that
+    # holds half the floor; every point lies on its surface (exact_direct_radiosity checks that and would raise)
+    # and the counts follow the areas (Poisson: 4 sigma).
+    import numpy as np
+
+    from paper_repro.accuracy import sample_points
+    from wavjax.reference.exact import exact_direct_radiosity
+    from wavjax.scenes import figure2_point
+
+    scene = figure2_point()
+    box = {"lo": [-1.0, -1.0, -0.5], "hi": [2.0, 5.0, 0.5]}  # x <= 2: half of the floor, not the occluder (z = 1)
+    pts = sample_points(scene, 20000, box)
+    areas = {s.name: s.area for s in scene.surfaces}
+    assert set(pts) == {"floor"}
+    x = pts["floor"]
+    assert np.all((x >= box["lo"]) & (x <= box["hi"]))
+    expect = 20000 * areas["floor"] / sum(areas.values()) / 2
+    assert abs(len(x) - expect) < 4 * np.sqrt(expect)
+    assert np.isfinite(exact_direct_radiosity(scene, "floor", x)).all()
+
+
+def test_direct_reference_l2_error_metric(tmp_path):
+    # float64: the metric against solutions that return the exact values times (1 + d) on every point: error |d|;
+    # the reference is cached and read back unchanged.
+    import numpy as np
+
+    from paper_repro.accuracy import direct_reference
+    from wavjax.scenes import figure2_point
+
+    scene = figure2_point()
+    ref = direct_reference(scene, 300, None, tmp_path)
+    again = direct_reference(scene, 300, None, tmp_path)
+    assert len(list(tmp_path.glob("direct_reference_*.npz"))) == 1
+    assert all(np.array_equal(ref.exact[k], again.exact[k]) for k in ref.exact)
+
+    class Scaled:
+        def __init__(self, d):
+            self.d = d
+
+        def radiosity(self, x, name):
+            i = next(i for i, p in enumerate(ref.points[name]) if np.array_equal(p, x[0]))
+            return ref.exact[name][i : i + len(x)] * (1 + self.d)
+
+    assert ref.l2_error(Scaled(0.0)) == 0.0
+    assert abs(ref.l2_error(Scaled(-0.1)) - 0.1) < 1e-12
+
+
+def test_figure_with_error_points_reports_l2_against_exact(tmp_path, monkeypatch):
+    # float32 solves of the Figure 2 point-light scene (one light, max_shots = 1: direct light only): every row
+    # carries l2_error against the exact direct light, and the finer eps is the more accurate.
+    monkeypatch.setattr(common, "CACHE", tmp_path / "cache")
+    cfg = _config(
+        tmp_path,
+        'title = "tiny"\nmethods = ["M3"]\neps_list = [0.2, 0.005]\nbudget_s = 60.0\nmax_shots = 1\n'
+        "error_points = 600\nscript_budget_s = 60",
+        solver='eps = 0.05\nmin_area = 0.002\ndtype = "float32"',
+    )
+    res = common.compare_figure("tiny", cfg, tmp_path / "out")
+    assert "l2_error: relative L2 error of the radiosity against the exact direct light" in res["md"].read_text()
+    trials = (tmp_path / "out" / "tiny_trials.csv").read_text().splitlines()
+    head = trials[0].split(",")
+    errs = {float(r.split(",")[head.index("eps")]): float(r.split(",")[head.index("l2_error")]) for r in trials[1:]}
+    assert set(errs) == {0.2, 0.005}
+    assert 0 < errs[0.005] < errs[0.2] < 1
