@@ -562,3 +562,26 @@ def test_batched_halfplane_regions_equal_the_one_at_a_time_reference():
         for g1, g2 in zip(one, many, strict=True):
             assert g1.is_empty == g2.is_empty
             assert g1.is_empty or np.array_equal(shapely.get_coordinates(g1), shapely.get_coordinates(g2))
+
+
+def test_umbra_memo_is_bounded(monkeypatch):
+    # float64: with the memo bounded to a few entries, it is cleared when full and the regions stay exactly those
+    # computed without memory.
+    from wavjax.discontinuity import events
+
+    monkeypatch.setattr(events, "MEMO_MAX", 5)
+    rng = np.random.default_rng(9)
+    light = light_square(2.0, 2.0, 2.0, 0.25)
+    occs = [square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)]
+    class Memo(dict):
+        cleared = 0
+
+        def clear(self):
+            Memo.cleared += 1
+            super().clear()
+
+    memo = Memo()
+    with_memo = shadow_regions(RECEIVER, light, occs, eec_tol=4e-3, umbra_memo=memo)
+    plain = shadow_regions(RECEIVER, light, occs, eec_tol=4e-3)
+    assert with_memo.umbra_refined and Memo.cleared > 0
+    assert shapely.symmetric_difference(with_memo.umbra, plain.umbra).area == 0.0

@@ -63,6 +63,7 @@ __all__ = ["ShadowRegions", "shadow_regions", "clean_polygonal", "umbra_at"]
 _SEP_RTOL = 1e-9  # a vertex this close to a separating plane counts as on it
 _PLANAR_RTOL = 1e-6  # planarity of occluder / light input (as in wavjax.scene)
 _AREA_RTOL = 1e-12  # pieces below this fraction of the domain area are noise
+MEMO_MAX = 200_000  # umbra memo entries kept (a few hundred bytes each) before it is cleared
 
 
 @dataclass(frozen=True)
@@ -536,6 +537,8 @@ def _umbra_memo(x: np.ndarray, light: np.ndarray, pieces, memo) -> np.ndarray:
     if (~known).any():
         new = umbra_at(x[~known], light, pieces)
         out[~known] = new
+        if len(memo) > MEMO_MAX:  # a bound on memory: forget everything, keep exactness
+            memo.clear()
         memo.update(zip([k for k, hit in zip(keys, known, strict=True) if not hit], new.tolist(), strict=True))
     return out
 
