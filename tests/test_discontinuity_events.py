@@ -573,6 +573,7 @@ def test_umbra_memo_is_bounded(monkeypatch):
     rng = np.random.default_rng(9)
     light = light_square(2.0, 2.0, 2.0, 0.25)
     occs = [square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)]
+
     class Memo(dict):
         cleared = 0
 
