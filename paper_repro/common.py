@@ -245,11 +245,9 @@ class Run:
 
 
 def _source_hash() -> str:
-    h = hashlib.sha256()
-    for p in sorted((ROOT / "wavjax").rglob("*.py")):
-        h.update(p.relative_to(ROOT).as_posix().encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()[:16]
+    from wavjax.sweep import code_digest
+
+    return code_digest()
 
 
 _SOURCE_HASH: str | None = None

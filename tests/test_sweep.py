@@ -153,3 +153,14 @@ def test_summarize_best_per_budget():
         (1.0, "M3", 0.1),
         (10.0, "M3 + disc.", 0.01),
     ]
+
+
+def test_rows_of_other_code_are_run_again(config, monkeypatch):
+    # float32 solves: the rows' digest includes the wavjax sources' hash; under another hash nothing is reused.
+    from wavjax import sweep
+
+    first = run_sweep(config, progress=False, plot=False)
+    assert run_sweep(config, progress=False, plot=False).ran == 0  # same code: every row reused
+    monkeypatch.setattr(sweep, "code_digest", lambda: "0123456789abcdef")
+    again = run_sweep(config, progress=False, plot=False)
+    assert again.reused == 0 and again.ran == first.ran

@@ -20,7 +20,10 @@ The converged reference is cached in ``<out_dir>/reference/`` (small, committed
 with the results). Every run appends one row to ``<out_dir>/sweep.csv`` as soon as it finishes, so
 an interrupted sweep resumes where it stopped: a row whose key (config digest,
 param, value, basis, discontinuities) is already there with status ``ok`` is
-not run again. Errors are the relative L2 norm over every sample point and
+not run again. The config digest includes a hash of the wavjax sources
+(``code_digest``): after any change to the library every row is run again (the
+converged reference is not: it is keyed by its own settings, and a correct
+solver converges to the same answer). Errors are the relative L2 norm over every sample point and
 channel, ``||B - B_ref|| / ||B_ref||``, and the largest absolute error relative
 to the largest reference value, ``max |B - B_ref| / max |B_ref|``. Times are
 ``stats["solve_seconds"]`` (the solver measures compilation apart).
@@ -35,6 +38,7 @@ import json
 import math
 import time
 from dataclasses import dataclass, fields
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -200,7 +204,20 @@ def load_sweep(config_path):
     return rc, spec
 
 
+@cache
+def code_digest() -> str:
+    """Hash of the wavjax sources (every ``wavjax/**/*.py``, path and bytes): results of other code are not reused."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*.py")):
+        h.update(p.relative_to(root.parent).as_posix().encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _digest(scene, base: SolverConfig, spec: SweepSpec) -> str:
+    """Key of a sweep's rows: the scene, the solver settings but the swept one, the error measure and the code
+    (rows made by other wavjax sources are run again, so committed sweeps always show the code they came with)."""
     cfg = base.to_dict()
     cfg.pop(spec.param)
     for k in ("basis", "discontinuities", "progress"):
@@ -213,6 +230,7 @@ def _digest(scene, base: SolverConfig, spec: SweepSpec) -> str:
             "points": spec.points,
             "reference": spec.reference,
             "converged": spec.converged,
+            "code": code_digest(),
         },
         sort_keys=True,
     )
