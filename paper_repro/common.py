@@ -535,6 +535,8 @@ def panels_for(exp: Experiment, label: str, cameras: dict, runs: list[Run], erro
                 cap = f"{method_label(run.method)}  eps={run.eps:g}\n{leaves} leaves, {cpu:.1f} CPU s"
                 if parse_method(run.method)[1]:
                     cap += f", {run.dm_splits} DM splits"
+                if "l2_error" in run.stats:
+                    cap += f", L2 {100 * run.stats['l2_error']:.1f} %"
             else:
                 img = np.full((size[1], size[0], 3), 60, np.uint8)
                 why = "render failed" if (kind, i) in failed else "not available"
@@ -690,18 +692,23 @@ def compare_figure(name: str, config=None, out: Path | None = None) -> dict:
         cfg = _scene_cfg(exp, label)
         chosen, tried = run_methods(exp, scene, cfg)
         runs += chosen
-        panels = panels_for(exp, label, cams, chosen, render_errors)
-        for kind, r in zip(exp.get("panels", ["shaded"]), panels, strict=True):
-            grid.append(r)
-            labels.append(f"{label}: {kind}")
-        err = lambda r: {}  # noqa: E731
         if "error_points" in exp.keys:
             from paper_repro.accuracy import check_direct_only, direct_reference
 
             check_direct_only(scene, cfg.max_shots, f"{exp.path}: [experiment] error_points")
             ref = direct_reference(scene, int(exp.get("error_points")), exp.get("crop"), CACHE)
             ref_text.append(f"{label}: {ref.n_points} points on {len(ref.points)} surfaces")
-            err = lambda r, ref=ref: {"l2_error": round(ref.l2_error(r.solution), 4) if r.solution else ""}  # noqa: E731
+            for r in tried + chosen:  # the error shows in the table and in the panel captions
+                if r.solution is not None and "l2_error" not in r.stats:
+                    r.stats["l2_error"] = ref.l2_error(r.solution)
+        panels = panels_for(exp, label, cams, chosen, render_errors)
+        for kind, r in zip(exp.get("panels", ["shaded"]), panels, strict=True):
+            grid.append(r)
+            labels.append(f"{label}: {kind}")
+
+        def err(r):
+            return {"l2_error": round(r.stats["l2_error"], 4) if "l2_error" in r.stats else ""} if ref_text else {}
+
         rows += [row(label, r, regular_splits=_regular(r), **err(r)) for r in chosen]
         tried_rows += [row(label, r, regular_splits=_regular(r), **err(r)) for r in tried]
     png = montage(grid, out / f"{name}.png", exp.get("title", name), labels)
