@@ -66,11 +66,11 @@ def _scene_hash(scene, box, n: int, seed: int) -> str:
 
 
 def sample_points(scene, n: int, box=None, seed: int = SEED) -> dict:
-    """About n points uniform by area over the receiving surfaces (inside box = {lo, hi} when given): name -> f[k, 3].
+    """Points uniform by area over the receiving surfaces: about n over all of them, of which those inside
+    box = {lo, hi} (when given) are kept: name -> f[k, 3].
 
-    Each surface gets Poisson(n A_s / A) candidates in its polygon (rejection in its plane frame), kept where they
-    lie in the box; a point 1e-6 of the surface's size inside its edges, so that it is on the surface for every
-    check.
+    Each surface gets Poisson(n A_s / A) points in its polygon shrunk by 1e-6 of its size (rejection in its plane
+    frame, so that every point passes the on-surface checks), kept where they lie in the box.
     """
     import shapely
 
