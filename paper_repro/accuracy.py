@@ -53,16 +53,10 @@ def check_direct_only(scene, max_shots, where: str) -> None:
         )
 
 
-def _scene_hash(scene, box, n: int, seed: int) -> str:
-    h = hashlib.sha256()
-    for s in scene.surfaces:
-        for a in (s.vertices, s.reflectance, s.emission):
-            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-        h.update(s.name.encode())
-    for pl in scene.point_lights:
-        h.update(np.ascontiguousarray(np.r_[pl.position, pl.intensity], dtype=np.float64).tobytes())
-    h.update(repr((box, n, seed)).encode())
-    return h.hexdigest()[:16]
+def _reference_key(scene, box, n: int, seed: int) -> str:
+    from wavjax.reference.converged import scene_digest
+
+    return hashlib.sha256(f"{scene_digest(scene)} {box!r} {n} {seed}".encode()).hexdigest()[:16]
 
 
 def sample_points(scene, n: int, box=None, seed: int = SEED) -> dict:
@@ -112,7 +106,7 @@ def direct_reference(scene, n: int, box=None, cache_dir=None, seed: int = SEED) 
 
     path = None
     if cache_dir is not None:
-        path = cache_dir / f"direct_reference_{_scene_hash(scene, box, n, seed)}.npz"
+        path = cache_dir / f"direct_reference_{_reference_key(scene, box, n, seed)}.npz"
         if path.exists():
             with np.load(path) as z:
                 names = [str(v) for v in z["names"]]

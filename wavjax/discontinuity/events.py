@@ -367,25 +367,13 @@ def _halfplane_regions(sets: list, receiver: Parallelogram, box: np.ndarray, cou
         g = ci[:, None] - (rg[..., 0] * ai[:, None] + rg[..., 1] * bi[:, None])
         real = cols[None] < cnt[:, None]
         cuts = np.min(np.where(real, g, np.inf), axis=1) < -1e-12  # else it does not cut (to rounding)
-        rows, rg, cnt, g, real = rows[cuts], rg[cuts], cnt[cuts], g[cuts], real[cuts]
+        rows, rg, cnt, g = rows[cuts], rg[cuts], cnt[cuts], g[cuts]
         if not len(rows):
             continue
         for kind, num in zip(*np.unique(kinds[rows, i], return_counts=True), strict=True):
             counts[int(kind)] = counts.get(int(kind), 0) + int(num)
-        # Sutherland-Hodgman on each row's real vertices (as _clip2: vertex if kept, then the crossing point)
-        j = (cols[None] + 1) % cnt[:, None]
-        gj = np.take_along_axis(g, j, axis=1)
-        pj = np.take_along_axis(rg, j[..., None], axis=1)
-        inside = real & (g >= 0)
-        crossing = real & ((g >= 0) != (gj >= 0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(crossing, g / np.where(crossing, g - gj, 1.0), 0.0)
-        cut = rg + (pj - rg) * t[..., None]
-        verts = np.stack([rg, cut], axis=2).reshape(len(rows), 2 * W, 2)
-        keep = np.stack([inside, crossing], axis=2).reshape(len(rows), 2 * W)
-        order = np.argsort(~keep, axis=1, kind="stable")[:, :W]
-        ring[rows] = np.take_along_axis(verts, order[..., None], axis=1)
-        count[rows] = keep.sum(axis=1)
+        clipped, count[rows] = _clip_rings(rg, g, cnt)
+        ring[rows, : clipped.shape[1]] = clipped
     out = [Polygon()] * R
     box_area = shapely.Polygon(box).area
     for r in np.nonzero(alive & (count >= 3))[0]:
@@ -396,25 +384,34 @@ def _halfplane_regions(sets: list, receiver: Parallelogram, box: np.ndarray, cou
 # ------------------------------------------------------------------- exact umbra test
 
 
-def _clip_rings(rings: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sutherland-Hodgman of n convex rings at once: rings f[n, m, 3] (padded by repeating their last vertex),
-    d f[n, m] signed distances of their vertices (the part with d >= 0 is kept). Returns the clipped rings
-    f[n, m', 3], padded the same way, and their vertex counts i[n] (< 3: nothing left). The arithmetic of
-    ``_clip3``, ring by ring."""
+def _clip_rings(rings: np.ndarray, d: np.ndarray, count: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Sutherland-Hodgman of n convex rings at once: rings f[n, m, k] (k = 2 or 3), d f[n, m] signed distances
+    of their vertices (the part with d >= 0 is kept). Without ``count`` every ring has m vertices (shorter ones
+    padded by repeating their last vertex); with it, ring i is its first count[i] vertices and the rest is
+    ignored. Returns the clipped rings f[n, m', k], padded by repeating their last vertex, and their vertex
+    counts i[n] (< 3: nothing left). The arithmetic of ``_clip3`` / ``_clip2``, ring by ring."""
     n, m = d.shape
+    cols = np.arange(m)
+    if count is None:
+        real = np.ones((n, m), bool)
+        j = np.broadcast_to(np.roll(cols, -1), (n, m))
+    else:
+        real = cols[None] < count[:, None]
+        j = (cols[None] + 1) % np.maximum(count, 1)[:, None]
     inside = d >= 0
-    j = np.roll(np.arange(m), -1)
-    crossing = inside != inside[:, j]
-    den = d - d[:, j]
+    dj = np.take_along_axis(d, j, axis=1)
+    crossing = real & (inside != (dj >= 0))
+    inside = real & inside
+    den = d - dj
     t = np.where(crossing, d / np.where(den != 0, den, 1.0), 0.0)
-    cut = rings + (rings[:, j] - rings) * t[..., None]
-    verts = np.stack([rings, cut], axis=2).reshape(n, 2 * m, 3)
+    cut = rings + (np.take_along_axis(rings, j[..., None], axis=1) - rings) * t[..., None]
+    verts = np.stack([rings, cut], axis=2).reshape(n, 2 * m, rings.shape[-1])
     keep = np.stack([inside, crossing], axis=2).reshape(n, 2 * m)
-    count = keep.sum(axis=1)
-    width = max(1, int(count.max(initial=0)))
+    new = keep.sum(axis=1)
+    width = max(1, int(new.max(initial=0)))
     order = np.argsort(~keep, axis=1, kind="stable")[:, :width]
-    pick = np.take_along_axis(order, np.minimum(np.arange(width)[None], np.maximum(count, 1)[:, None] - 1), axis=1)
-    return np.take_along_axis(verts, pick[..., None], axis=1), count
+    pick = np.take_along_axis(order, np.minimum(np.arange(width)[None], np.maximum(new, 1)[:, None] - 1), axis=1)
+    return np.take_along_axis(verts, pick[..., None], axis=1), new
 
 
 def umbra_at(x: np.ndarray, light: np.ndarray, occluder_pieces: list[np.ndarray], *, rtol: float = 1e-9) -> np.ndarray:
