@@ -154,3 +154,51 @@ def test_emitter_samples_are_stratified():
         assert len(st) == m * m >= n
         cells = np.floor(st * m).astype(int)
         assert len({tuple(c) for c in cells}) == m * m  # one sample per cell
+
+
+def _diagonal_rays(angle_deg=25.0):
+    """A unit square occluder (two triangles sharing a diagonal) at z = 1, rotated like Figure 2's, a light at
+    (2, 2, 2) and floor points whose segment to the light crosses the shared diagonal: all in its shadow."""
+    a = np.radians(angle_deg)
+    c = np.array([2.0, 2.0, 1.0])
+    r = 0.5 * np.array([[np.cos(a), np.sin(a), 0.0], [-np.sin(a), np.cos(a), 0.0]])
+    quad = np.array([c - r[0] - r[1], c + r[0] - r[1], c + r[0] + r[1], c - r[0] + r[1]])
+    tris = np.array([quad[[0, 1, 2]], quad[[0, 2, 3]]])
+    light = np.array([2.0, 2.0, 2.0])
+    s = np.linspace(0.05, 0.95, 37)[:, None]
+    on_diag = quad[0] + s * (quad[2] - quad[0])
+    return 2 * on_diag - light, light, tris
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1e-3, 0.37, 1.0, 1e3, 1e6])
+def test_ray_through_shared_edge_is_blocked_at_every_scale(scale):
+    # float32 kernels: a segment through the edge two triangles share falls into neither without the barycentric
+    # margin (the scaled Figure 2 lost the shadow under the occluder's centre); coordinates in float64 here
+    x, light, tris = _diagonal_rays()
+    x, light, tris = x * scale, light * scale, tris * scale
+    assert ray.segments_blocked(x, np.broadcast_to(light, x.shape), tris).all()
+    L = len(x)
+    frac = ray.link_fractions(
+        x[:, None, :],
+        np.broadcast_to(light, (L, 1, 3)),
+        np.ones((L, 1)),
+        np.broadcast_to(tris.reshape(1, 2, 9), (L, 2, 9)),
+        np.ones((L, 2), bool),
+    )
+    np.testing.assert_array_equal(frac, 0.0)
+
+
+def test_link_fractions_scale_invariant(rng):
+    # float32 kernels on coordinates relative to each link and divided by its length scale: the same decisions
+    # for the scene scaled by 1e-4 and 1e4 (clear cases only, as above)
+    L, P, S, C = 8, 5, 9, 8
+    x = np.c_[rng.uniform(0, 2, size=(L * P, 2)), np.zeros(L * P)].reshape(L, P, 3)
+    y = np.c_[rng.uniform(0, 2, size=(L * S, 2)), np.full(L * S, 2.0)].reshape(L, S, 3)
+    w = np.ones((L, S))
+    tris = np.c_[rng.uniform(0, 2, size=(L, C, 3, 2)), rng.uniform(0.5, 1.5, size=(L, C, 3, 1))]
+    tv = np.ones((L, C), bool)
+    nz = np.broadcast_to([0.0, 0.0, 1.0], (L, 3))
+    ref = ray.link_fractions(x, y, w, tris.reshape(L, C, 9), tv, nz, -nz)
+    for f in (1e-4, 1e4):
+        frac = ray.link_fractions(x * f, y * f, w, tris.reshape(L, C, 9) * f, tv, nz, -nz)
+        np.testing.assert_allclose(frac, ref, rtol=0, atol=1e-6)

@@ -21,12 +21,6 @@ from wavjax.studies.stability import balance_rel, markdown, run_case
 BALANCE = {"float32": 1e-4, "float64": 1e-9}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known regression since the energy merge: figure2_point refines to 22 patches at unit scale and 30 "
-    "when scaled by 1e-3 or 1e3; the ray backend's contact-occlusion change causes it (visibility/ray.py of "
-    "before the merge gives 22 at every scale; the oracle's power checks and culling do not matter)",
-)
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_scale_keeps_radiosity(dtype):
     rows = run_case("scale", dtype)

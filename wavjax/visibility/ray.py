@@ -24,6 +24,11 @@ __all__ = ["area_fraction", "point_fraction", "segments_blocked", "link_fraction
 T_NEAR = 1e-6
 T_FAR = 1e-6
 T_EPS = T_FAR  # kept for callers that read it
+# Barycentric margin, relative to each triangle: a ray through the edge two occluder triangles share must hit one
+# of them whatever float32 rounds (without it a ray down a square occluder's diagonal fell through at some scales).
+B_EPS = 1e-5
+# The kernels see coordinates divided by a power of two near the link's (or segment set's) length, so every
+# threshold in _hits, including the determinant's, is relative to it and the division itself is exact.
 
 
 def _tri_components(tris):
@@ -42,7 +47,7 @@ def _hits(o, d, v0, e1, e2, valid):
     py = dz * e2[0] - dx * e2[2]
     pz = dx * e2[1] - dy * e2[0]
     det = e1[0] * px + e1[1] * py + e1[2] * pz
-    ok = jnp.abs(det) > 1e-20
+    ok = jnp.abs(det) > 1e-20  # coordinates are O(1) here (see _unit): relative to the length scale cubed
     inv = jnp.where(ok, 1.0 / jnp.where(ok, det, 1.0), 0.0)
     tx, ty, tz = ox - v0[0], oy - v0[1], oz - v0[2]
     u = (tx * px + ty * py + tz * pz) * inv
@@ -51,7 +56,8 @@ def _hits(o, d, v0, e1, e2, valid):
     qz = tx * e1[1] - ty * e1[0]
     v = (dx * qx + dy * qy + dz * qz) * inv
     t = (e2[0] * qx + e2[1] * qy + e2[2] * qz) * inv
-    return ok & valid & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > -T_NEAR) & (t < 1 - T_FAR)
+    inside = (u >= -B_EPS) & (v >= -B_EPS) & (u + v <= 1 + B_EPS)
+    return ok & valid & inside & (t > -T_NEAR) & (t < 1 - T_FAR)
 
 
 @partial(jax.jit, static_argnames=("chunk",))
@@ -71,15 +77,24 @@ def _segments_blocked(p0, p1, tris, tri_valid, chunk: int = 256):
     return out.reshape(r)
 
 
+def _unit(extent: np.ndarray) -> np.ndarray:
+    """The power of two nearest above each positive extent (1 where it is 0): an exact divisor."""
+    e = np.asarray(extent, np.float64)
+    return np.where(e > 0, np.exp2(np.ceil(np.log2(np.where(e > 0, e, 1.0)))), 1.0)
+
+
 def segments_blocked(p0: np.ndarray, p1: np.ndarray, occluders: np.ndarray, chunk: int = 256) -> np.ndarray:
     """Whether each segment p0[i] -> p1[i] hits an occluder triangle: b[R]. occluders f[T,3,3]."""
     r = len(p0)
     if r == 0 or len(occluders) == 0:
         return np.zeros(r, bool)
-    shift = np.asarray(p0, np.float64).mean(axis=0)  # float32 rounding relative to the segments, not the origin
-    p0 = np.asarray(np.asarray(p0, np.float64) - shift, np.float32)
-    p1 = np.asarray(np.asarray(p1, np.float64) - shift, np.float32)
-    occluders = np.asarray(occluders, np.float64) - shift
+    p0 = np.asarray(p0, np.float64)
+    p1 = np.asarray(p1, np.float64)
+    shift = p0.mean(axis=0)  # float32 rounding relative to the segments, not the origin
+    size = _unit(np.max(np.abs(np.concatenate([p0, p1]) - shift)))
+    p0 = np.asarray((p0 - shift) / size, np.float32)
+    p1 = np.asarray((p1 - shift) / size, np.float32)
+    occluders = (np.asarray(occluders, np.float64) - shift) / size
     rp = max(chunk, -(-r // chunk) * chunk)
     tp = bucket(len(occluders))
     a = np.zeros((rp, 3), np.float32)
@@ -175,7 +190,12 @@ def link_fractions(x, y, w_y, tris, tri_valid, nx=None, ny=None) -> np.ndarray:
     o = np.asarray(x, np.float64)[:, :1, :]
     x = np.asarray(x, np.float64) - o
     y = np.asarray(y, np.float64) - o
-    tris = np.where(np.asarray(tri_valid)[..., None], np.asarray(tris, np.float64) - np.tile(o, (1, 1, 3)), 0.0)
+    # and divided by the link's length scale (the farthest receiver point or emitter sample from o)
+    size = _unit(np.maximum(np.abs(x).max(axis=(1, 2)), np.abs(y).max(axis=(1, 2))))[:, None, None]
+    x, y = x / size, y / size
+    tris = np.where(
+        np.asarray(tri_valid)[..., None], (np.asarray(tris, np.float64) - np.tile(o, (1, 1, 3))) / size, 0.0
+    )
     nx = np.zeros((L, 3)) if nx is None else nx
     ny = np.zeros((L, 3)) if ny is None else ny
     args = (f32(x), f32(y), f32(w_y), f32(nx), f32(ny), f32(tris), np.asarray(tri_valid))
