@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import wavjax as wj  # noqa: E402
-from wavjax import energy, exact_power  # noqa: E402
+from wavjax import energy  # noqa: E402
 from wavjax import solver as solver_mod  # noqa: E402
 from wavjax.reference.exact import ff_perpendicular_rectangles  # noqa: E402
 from wavjax.scene import PointLight, Scene  # noqa: E402
@@ -126,14 +126,7 @@ def test_check_catches_a_broken_kernel_float64(monkeypatch):
         dR, er, ee, P = real(*args, **kw)
         return dR * 1.05, er, ee, P * 1.05
 
-    real_correct = exact_power.correct
-
-    def broken_correct(*args, **kw):  # the exact-power constant term would repair the kernel's: perturb it too
-        dR, dH = real_correct(*args, **kw)
-        return dR * 1.05, dH * 1.05
-
     monkeypatch.setattr(solver_mod, "area_link_kernel", broken)
-    monkeypatch.setattr(exact_power, "correct", broken_correct)
     scene = _room(0.5)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

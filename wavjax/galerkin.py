@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import clustering, convergence, exact_power
+from . import clustering, convergence
 from .basis import CHILD_OFFSETS
 from .config import ConfigError
 from .solver import METHODS, Solver
@@ -292,9 +292,6 @@ class GalerkinSolver(Solver):
         dR, P_inc, V = res.dR, res.P_inc, res.V
         es = h.surface[e_b]
         split_e, split_r = self._decide(e_b, r_b, res, eps_surf[es], False)
-        # the power the frozen blocks give these links (exact for unoccluded whole-to-whole ones)
-        rho_b, Q = self.rho[h.surface[r_b]], self.q * self.q
-        dR, _ = exact_power.correct(h, e_b, r_b, res.dH, V[:, :Q], rho_b, self.k, self.q, self.oracle.last_exact)
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
             for s in np.unique(es[split_r]):  # the two-oracle test works per shooter, as in a shot
                 sel = np.nonzero(es == s)[0]

@@ -35,7 +35,6 @@ class Oracle:
         self.L_test = legendre_2d(solver.k, solver.st_t[:, 0], solver.st_t[:, 1])
         self.P_shot_max = 1.0
         self._leaf_cache: dict[int, np.ndarray] = {}
-        self.last_exact = None
 
     def start_shot(self, P_shot: np.ndarray) -> None:
         """A new shot of power P_shot: the emitter power check's scale; leaves are looked up anew."""
@@ -97,7 +96,6 @@ class Oracle:
         h = self.h
         dH = batch.dH
         err_e = np.zeros(len(r_b))
-        self.last_exact = None  # (links checked b[L], their exact power): exact_power.correct reuses it
         P_held = np.sqrt(h.area[r_b])[:, None] * np.einsum("na,nac->nc", h.moment[r_b], dH)
         if is_light:
             return np.max(np.abs(np.asarray(batch.P_inc) - P_held), axis=1), err_e
@@ -109,7 +107,6 @@ class Oracle:
                 h.geom(r_b[ok]), h.geom(e_b[ok]), h.U[e_b[ok]], batch.m_fine[ok], self.solver.k, st_f, w_f
             )
             err[ok] = np.nan_to_num(np.max(np.abs(P_held[ok] - exact), axis=1), nan=0.0)
-            self.last_exact = (ok, exact)
             err_e = self._emitter_power_error(e_b, r_b, ok, exact, scale)
         return err, err_e
 

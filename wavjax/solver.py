@@ -16,7 +16,7 @@ import time
 import numpy as np
 import shapely
 
-from . import convergence, energy, exact_power, sharding
+from . import convergence, energy, sharding
 from .checks import check_dtype_range
 from .config import SolverConfig
 from .discontinuity.driver import DiscontinuityDriver
@@ -399,9 +399,6 @@ class Solver:
             dR, dH, P_inc, Vq = res.dR, res.dH, res.P_inc, res.V[:, : self.q * self.q]
             err_r, err_e = self.oracle.errors(is_light, e_b, r_b, res)
             split_e, split_r = self.oracle.decide(e_b, r_b, err_r, err_e, eps_abs, is_light)
-            if not is_light:  # unoccluded whole-to-whole links deliver their exact power
-                rho_b = self.rho[h.surface[r_b]]
-                dR, dH = exact_power.correct(h, e_b, r_b, dH, Vq, rho_b, self.k, self.q, self.oracle.last_exact)
             accept = ~(split_e | split_r)
             new_e, new_r = [], []
             disc_kids = {}

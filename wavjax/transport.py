@@ -66,7 +66,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import exact_power, sharding
+from . import sharding
 from .basis import legendre_2d
 from .checks import reject_tracer
 from .kernels import bucket, point_constant, transport_blocks
@@ -493,8 +493,6 @@ class FrozenTransport:
                     q=self.q,
                 )
                 K[s + sel] = np.asarray(Kb)[:m]
-        # as the solver: unoccluded whole-to-whole links deliver their exact power
-        K[:L] = exact_power.correct_blocks(h, emi, rec, V_q, K[:L], self.k, self.q)
         self.n_area_links = L
         self._area_shot_ids = ids  # index into solution.links of each area shot
         self._area_shooter = [sl.shooter for sl in shots]
