@@ -61,9 +61,11 @@ def _cache_key(scene, cfg) -> str:
 
 def count_dm_splits(solution) -> int:
     """Nodes split along a discontinuity (children using special push-pull matrices, [HA04 3.2.4])."""
+    from wavjax.hierarchy import SplitKind
+
     h = solution.hierarchy
     inner = np.nonzero(h.n_children[: h.size] > 0)[0]
-    return int(np.sum(h.pull_idx[h.first_child[inner]] >= 8))
+    return int(np.sum(h.kind[h.first_child[inner]] == SplitKind.PIECE))
 
 
 def solve(scene, cfg, method: str) -> Run:

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import wavjax as wj
+from wavjax.hierarchy import SplitKind
 from wavjax.reference.exact import exact_direct_radiosity
 from wavjax.scenes import cube_rgb, figure2_area, figure2_point
 
@@ -62,7 +63,8 @@ def test_three_coloured_lights_intersecting_discontinuities(lights):
     d = sol.stats["discontinuities"]
     assert d["introduced"] >= 3
     # a piece cut again by another light's boundary [HA04 3.2.5]
-    recut = [i for i in range(h.size) if h.pull_idx[i] >= 8 and h.parent[i] >= 0 and h.pull_idx[h.parent[i]] >= 8]
+    piece = h.kind[: h.size] == SplitKind.PIECE
+    recut = [i for i in range(h.size) if piece[i] and piece[h.parent[i]]]
     assert recut
     # against a finer regular solve (full global illumination: the cube reflects light onto the floor)
     fine = wj.solve(scene, wj.SolverConfig(basis="M3", eps=1e-3, min_area=1e-4, dtype="float64"))

@@ -6,13 +6,20 @@ Numeric checks in float64 against the furnace's closed form B = E / (1 - rho)
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import tol
 
 import wavjax as wj
+from wavjax.hierarchy import SplitKind
 from wavjax.reference.exact import furnace_radiosity
-from wavjax.scenes import figure2_point, furnace_box
+from wavjax.scene import PointLight, Scene, Surface
+from wavjax.scenes import figure2_point, furnace_box, rectangle
+
+DATA = Path(__file__).parent / "data"
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +57,60 @@ def test_save_load_round_trip_float64(furnace_solution, tmp_path):
     pa, pb = sol.patch_arrays(), back.patch_arrays()
     np.testing.assert_array_equal(pa["coeffs"], pb["coeffs"])
     assert back.hierarchy.memory_bytes() == sol.hierarchy.memory_bytes()
+
+
+def test_saved_file_records_the_split_kinds_float64(furnace_solution, tmp_path):
+    sol = furnace_solution
+    back = wj.Solution.load(sol.save(tmp_path / "kinds"))
+    assert json.loads((tmp_path / "kinds.json").read_text())["version"] == wj.solution.FORMAT_VERSION == 3
+    h = sol.hierarchy
+    np.testing.assert_array_equal(back.hierarchy.kind[: h.size], h.kind[: h.size])
+    assert set(h.kind[: h.size].tolist()) == {SplitKind.ROOT, SplitKind.REGULAR}
+
+
+def _v2_scene() -> Scene:
+    """A floor, a triangle (a polygonal support: masked quarters), a point light and a small area lamp."""
+    floor = rectangle((2, 2, 0), (2, 0, 0), (0, 2, 0), reflectance=(0.5,) * 3, name="floor")
+    tri = Surface(
+        name="triangle",
+        vertices=[[1.4, 1.5, 1.0], [2.7, 1.8, 1.0], [1.9, 2.7, 1.0]],
+        reflectance=(0.6, 0.5, 0.4),
+        emission=(0, 0, 0),
+    )
+    lamp = rectangle(
+        (1.0, 3.0, 2.5), (0, 0.15, 0), (0.15, 0, 0), reflectance=(0, 0, 0), emission=(30.0,) * 3, name="lamp"
+    )
+    return Scene([floor, tri, lamp], [PointLight((2.0, 2.0, 2.0), (8.0,) * 3, name="bulb")], name="v2_fixture")
+
+
+def test_format_2_file_loads_with_its_split_kinds_float64():
+    """tests/data/solution_v2.* was written by the format 2 writer (split kinds implied by the matrix indices:
+    0-3 regular pushes, 4-7 regular pulls, later ones special) from ``_v2_scene``; loading derives the kinds."""
+    assert json.loads((DATA / "solution_v2.json").read_text())["version"] == 2
+    sol = wj.Solution.load(DATA / "solution_v2")
+    h = sol.hierarchy
+    kind, n = h.kind[: h.size], h.size
+    assert set(kind.tolist()) == set(SplitKind)
+    np.testing.assert_array_equal(kind == SplitKind.ROOT, h.parent[:n] < 0)
+    np.testing.assert_array_equal(kind == SplitKind.PIECE, h.push_idx[:n] >= 8)
+    # masked quarters only on the triangle (the one polygonal input), and only under a masked parent
+    masked = np.nonzero(kind == SplitKind.MASKED)[0]
+    assert set(h.surface[masked].tolist()) == {1}
+    assert all(h.support_kind(int(p)) == "masked" for p in h.parent[masked])
+    assert np.all(h.pull_idx[:n][kind == SplitKind.REGULAR] < 8)
+
+
+@pytest.mark.slow
+def test_format_2_file_loads_as_the_same_solve_today_float64():
+    """Every node array of the converted format 2 file equals a solve of the same scene now, bit for bit."""
+    old = wj.Solution.load(DATA / "solution_v2")
+    new = wj.solve(_v2_scene(), old.config)
+    ho, hn = old.hierarchy, new.hierarchy
+    assert ho.size == hn.size
+    for name in hn._array_names():
+        np.testing.assert_array_equal(getattr(ho, name)[: ho.size], getattr(hn, name)[: hn.size], err_msg=name)
+    pts = new.surface_points("floor", n=16)
+    np.testing.assert_array_equal(old.radiosity(pts, "floor"), new.radiosity(pts, "floor"))
 
 
 def test_round_trip_with_point_light_and_masked_surfaces_float32(tmp_path):

@@ -32,6 +32,7 @@ import numpy as np
 from . import clustering, convergence
 from .basis import CHILD_OFFSETS
 from .config import ConfigError
+from .hierarchy import SplitKind
 from .solver import METHODS, Solver
 from .transport import LINEAR_SOLVERS, FrozenTransport, Operator
 
@@ -136,7 +137,7 @@ def _split_full(h, nodes: np.ndarray) -> None:
         h.u[k], h.v[k], h.area[k] = hu, hv, area
         h.B[k] = np.einsum("ab,nbc->nac", h.mats[c], h.B[nodes])
         h.U[k] = np.einsum("ab,nbc->nac", h.mats[c], h.U[nodes])
-        h.push_idx[k], h.pull_idx[k] = c, 4 + c
+        h.push_idx[k], h.pull_idx[k], h.kind[k] = c, 4 + c, SplitKind.REGULAR
     k = kids.ravel()
     par = np.repeat(nodes, 4)
     h.surface[k], h.parent[k], h.level[k] = h.surface[par], par, h.level[par] + 1

@@ -5,7 +5,8 @@ Every node carries its parallelogram (origin, u, v), radiosity B and unshot
 radiosity U as n2 coefficients per colour, the masked weights of its real
 support (quadrature nodes and testing points), and how it relates to its
 parent: ``push_idx`` / ``pull_idx`` index a table of two-scale matrices, so
-regular children and discontinuity pieces [HA04 3.2.4] share one push-pull.
+regular children and discontinuity pieces [HA04 3.2.4] share one push-pull,
+and ``kind`` (a ``SplitKind``) says which of the two splits made it.
 
 Memory as stored (``memory_bytes``), per node:
     geometry 9 floats + B and U (2 * 3 * n2 floats) + support moments (n2 floats)
@@ -15,6 +16,8 @@ Memory as stored (``memory_bytes``), per node:
 
 from __future__ import annotations
 
+import enum
+
 import numpy as np
 import shapely
 
@@ -22,7 +25,16 @@ from .basis import CHILD_OFFSETS, legendre_2d, push_matrices
 from .geometry import Parallelogram, clean_polygonal, surface_parallelogram, to_local
 from .quadrature import N_TEST, gauss_square, integrate_over, mask_weights, point_mask, test_points
 
-__all__ = ["Hierarchy"]
+__all__ = ["Hierarchy", "SplitKind"]
+
+
+class SplitKind(enum.IntEnum):
+    """How a node came from its parent (``Hierarchy.kind``, uint8)."""
+
+    ROOT = 0  # a surface's root
+    REGULAR = 1  # a quarter of a regular 2x2 split, with the regular two-scale pull
+    MASKED = 2  # a quarter of a node with a polygonal input support: its pull projects over that support
+    PIECE = 3  # a discontinuity piece [HA04 3.2.3], with special push and pull matrices
 
 
 def _support_moments(support, k: int) -> np.ndarray:
@@ -94,7 +106,7 @@ class Hierarchy:
                 m = np.stack([par.u, par.v], axis=1)
                 st = np.linalg.lstsq(m, (surf.vertices - par.origin).T, rcond=None)[0].T
                 support = shapely.Polygon(st)
-            node = self.add(par, surface=i, parent=-1, push_idx=-1, pull_idx=-1, support=support)
+            node = self.add(par, surface=i, parent=-1, push_idx=-1, pull_idx=-1, support=support, kind=SplitKind.ROOT)
             self.roots[i] = node
             self.B[node, 0] = surf.emission * np.sqrt(par.area)  # constant E over the patch
             self.U[node, 0] = self.B[node, 0]
@@ -119,6 +131,7 @@ class Hierarchy:
         self.level = np.zeros(cap, np.int64)
         self.push_idx = np.full(cap, -1, np.int64)
         self.pull_idx = np.full(cap, -1, np.int64)
+        self.kind = np.zeros(cap, np.uint8)  # SplitKind
         self.empty = np.zeros(cap, bool)
 
     def _grow(self, need: int):
@@ -151,10 +164,13 @@ class Hierarchy:
             "level",
             "push_idx",
             "pull_idx",
+            "kind",
             "empty",
         )
 
-    def add(self, par: Parallelogram, *, surface: int, parent: int, push_idx: int, pull_idx: int, support) -> int:
+    def add(
+        self, par: Parallelogram, *, surface: int, parent: int, push_idx: int, pull_idx: int, support, kind: SplitKind
+    ) -> int:
         self._grow(self.size + 1)
         i = self.size
         self.size += 1
@@ -164,6 +180,7 @@ class Hierarchy:
         self.parent[i] = parent
         self.level[i] = 0 if parent < 0 else self.level[parent] + 1
         self.push_idx[i], self.pull_idx[i] = push_idx, pull_idx
+        self.kind[i] = kind
         self.support.append(support)
         self.moment[i] = 0.0
         self.moment[i, 0] = 1.0
@@ -216,7 +233,10 @@ class Hierarchy:
                     self.mats.append(pulls[c])
                     self.special_bytes += pulls[c].nbytes
                     pull = len(self.mats) - 1
-            j = self.add(sub, surface=self.surface[i], parent=i, push_idx=c, pull_idx=pull, support=child_support)
+            kind = SplitKind.REGULAR if pulls is None else SplitKind.MASKED
+            j = self.add(
+                sub, surface=self.surface[i], parent=i, push_idx=c, pull_idx=pull, support=child_support, kind=kind
+            )
             self.B[j] = self.mats[c] @ self.B[i]
             self.U[j] = self.mats[c] @ self.U[i]
             if i in self.known:
@@ -242,7 +262,13 @@ class Hierarchy:
             full = abs(local.area - 1.0) <= 1e-9
             push, pull = self.add_matrices(C[c], D[c])
             j = self.add(
-                sub, surface=self.surface[i], parent=i, push_idx=push, pull_idx=pull, support=None if full else local
+                sub,
+                surface=self.surface[i],
+                parent=i,
+                push_idx=push,
+                pull_idx=pull,
+                support=None if full else local,
+                kind=SplitKind.PIECE,
             )
             self.B[j] = C[c] @ self.B[i]
             self.U[j] = C[c] @ self.U[i]
@@ -258,7 +284,7 @@ class Hierarchy:
             return "full"
         j = i
         while j >= 0:
-            if self.push_idx[j] >= 8:  # a discontinuity piece's special push (masked splits keep the regular one)
+            if self.kind[j] == SplitKind.PIECE:
                 return "piece"
             j = self.parent[j]
         return "masked"

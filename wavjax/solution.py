@@ -16,6 +16,7 @@ from .basis import CHILD_OFFSETS, legendre_2d
 from .checks import reject_tracer
 from .config import SolverConfig
 from .geometry import to_st
+from .hierarchy import SplitKind
 from .scene import Scene, SceneError, scene_digest
 
 __all__ = [
@@ -80,11 +81,11 @@ class Solution:
             for n in np.unique(node[inner]):
                 sel = np.nonzero(node == n)[0]
                 kids = h.children(int(n))
-                if np.all(h.pull_idx[kids] < 8):  # regular 2x2 split
+                if np.all(h.kind[kids] == SplitKind.REGULAR):  # a regular 2x2 split: the quarter holds the point
                     c = (st[sel, 0] >= 0.5).astype(int) + 2 * (st[sel, 1] >= 0.5).astype(int)
                     node[sel] = kids[c]
                     st[sel] = 2.0 * st[sel] - 2.0 * CHILD_OFFSETS[c]
-                else:  # discontinuity pieces: the piece whose polygon holds the point
+                else:  # pieces, or quarters of a polygonal support: the child whose support is nearest the point
                     world = h.par(int(n)).point(st[sel, 0], st[sel, 1])
                     best = np.full(len(sel), -1)
                     dist = np.full(len(sel), np.inf)
@@ -228,6 +229,7 @@ class Solution:
                 arrays = {name: data[name] for name in data.files}
         except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
             raise SolutionFileError(f"{npz}: cannot read the arrays: {type(exc).__name__}: {exc}") from exc
+        arrays = _upgrade_arrays(arrays, meta["version"])
         try:
             scene = _scene_from_dict(meta["scene"])
             config = SolverConfig.from_dict(meta["config"])
@@ -254,7 +256,8 @@ class Solution:
 
 
 FORMAT_NAME = "wavjax-solution"
-FORMAT_VERSION = 2  # 1: no version key, no links, no history, no checksum
+FORMAT_VERSION = 3  # 3: each node's split kind; 2: kinds implied by the matrix indices; 1: no version key, no links
+READ_VERSIONS = (2, 3)  # load converts an older version's arrays to the current form
 _META_KEYS = (
     "config", "stats", "history", "supports", "special_bytes", "scene", "scene_digest", "npz_sha256", "arrays",
 )  # fmt: skip
@@ -308,10 +311,10 @@ def _read_meta(js: Path) -> dict:
             f"{js}: no format version: written by an older wavjax (format 1 keeps no links and no checksum); "
             f"solve again to write format {FORMAT_VERSION}"
         )
-    if meta.get("format") != FORMAT_NAME or meta["version"] != FORMAT_VERSION:
+    if meta.get("format") != FORMAT_NAME or meta["version"] not in READ_VERSIONS:
         raise SolutionVersionError(
             f"{js}: format {meta.get('format')!r} version {meta['version']!r}; this wavjax reads "
-            f"{FORMAT_NAME!r} version {FORMAT_VERSION}"
+            f"{FORMAT_NAME!r} versions {', '.join(map(str, READ_VERSIONS))}"
         )
     missing = [k for k in (*_META_KEYS, "checksum") if k not in meta]
     if missing:
@@ -353,6 +356,9 @@ def _check_arrays(npz: Path, arrays: dict, meta: dict, h, n_surfaces: int, n_lig
             raise SolutionMismatchError(f"{npz}: {k!r} indices outside the {n} patches")
     if n and (arrays["surface"].min() < 0 or arrays["surface"].max() >= n_surfaces):
         raise SolutionMismatchError(f"{npz}: 'surface' indices outside the {n_surfaces} surfaces")
+    kind = arrays["kind"]
+    if n and (kind.max() >= len(SplitKind) or np.any((kind == SplitKind.ROOT) != (arrays["parent"] < 0))):
+        raise SolutionMismatchError(f"{npz}: 'kind' holds values that are not split kinds of their nodes")
     cnt, e, r, V = (arrays[k] for k in ("link_count", "link_emitter", "link_receiver", "link_V_q"))
     L = len(r)
     if len(arrays["link_shooter"]) != len(cnt) or int(cnt.sum()) != L or len(e) != L or len(V) != L:
@@ -364,6 +370,17 @@ def _check_arrays(npz: Path, arrays: dict, meta: dict, h, n_surfaces: int, n_lig
     sh = arrays["link_shooter"]
     if len(sh) and (sh.min() < -n_lights or sh.max() >= n_surfaces):
         raise SolutionMismatchError(f"{npz}: link shooters outside the scene's surfaces and lights")
+
+
+def _upgrade_arrays(arrays: dict, version: int) -> dict:
+    """The arrays of a file in an older readable format, in the current format's form."""
+    if version < 3 and {"parent", "push_idx", "pull_idx"} <= arrays.keys():
+        # format 2: matrices 0-3 are the regular pushes, 4-7 the regular pulls, later ones special
+        push, pull = arrays["push_idx"], arrays["pull_idx"]
+        kind = np.where(pull >= 8, SplitKind.MASKED, SplitKind.REGULAR)
+        kind = np.where(push >= 8, SplitKind.PIECE, kind)
+        arrays["kind"] = np.where(arrays["parent"] < 0, SplitKind.ROOT, kind).astype(np.uint8)
+    return arrays
 
 
 def _links_to_arrays(links, Q: int) -> dict:
