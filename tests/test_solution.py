@@ -98,11 +98,41 @@ def test_format_2_file_loads_with_its_split_kinds_float64():
     assert set(h.surface[masked].tolist()) == {1}
     assert all(h.support_kind(int(p)) == "masked" for p in h.parent[masked])
     assert np.all(h.pull_idx[:n][kind == SplitKind.REGULAR] < 8)
+    # the bulb shot first, then the floor, the lamp, the triangle and the floor again (format 2: bulb = -1)
+    shots = [(sl.shooter_kind, sl.shooter) for sl in sol.links]
+    assert shots == [("light", 0), ("surface", 0), ("surface", 2), ("surface", 1), ("surface", 0)]
+    assert np.all(sol.links[0].emitter == -1) and np.all(sol.links[1].emitter >= 0)
+
+
+def test_format_2_file_saved_again_as_format_3_float64(tmp_path):
+    """A converted format 2 solution written as format 3 loads back with the same kinds, links and arrays."""
+    old = wj.Solution.load(DATA / "solution_v2")
+    back = wj.Solution.load(old.save(tmp_path / "v3"))
+    assert json.loads((tmp_path / "v3.json").read_text())["version"] == 3
+    ho, hb = old.hierarchy, back.hierarchy
+    for name in ho._array_names():
+        np.testing.assert_array_equal(getattr(hb, name)[: hb.size], getattr(ho, name)[: ho.size], err_msg=name)
+    assert len(back.links) == len(old.links)
+    for a, b in zip(old.links, back.links, strict=True):
+        assert (a.shooter_kind, a.shooter) == (b.shooter_kind, b.shooter)
+        for f in ("emitter", "receiver", "V_q"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+
+
+def test_shot_links_name_their_shooter_explicitly():
+    e = np.zeros(0, np.int64)
+    assert wj.solution.ShotLinks(2, e, e, np.zeros((0, 9))).shooter_kind == "surface"
+    assert wj.solution.ShotLinks(0, e, e, np.zeros((0, 9)), shooter_kind="light").is_light
+    with pytest.raises(ValueError, match="shooter must be an index >= 0"):
+        wj.solution.ShotLinks(-1, e, e, np.zeros((0, 9)), shooter_kind="light")
+    with pytest.raises(ValueError, match="shooter_kind must be one of"):
+        wj.solution.ShotLinks(0, e, e, np.zeros((0, 9)), shooter_kind="lamp")
 
 
 @pytest.mark.slow
 def test_format_2_file_loads_as_the_same_solve_today_float64():
-    """Every node array of the converted format 2 file equals a solve of the same scene now, bit for bit."""
+    """Every node array and recorded shot of the converted format 2 file equals a solve of the same scene now,
+    bit for bit, and so does the frozen operator's radiosity."""
     old = wj.Solution.load(DATA / "solution_v2")
     new = wj.solve(_v2_scene(), old.config)
     ho, hn = old.hierarchy, new.hierarchy
@@ -111,6 +141,14 @@ def test_format_2_file_loads_as_the_same_solve_today_float64():
         np.testing.assert_array_equal(getattr(ho, name)[: ho.size], getattr(hn, name)[: hn.size], err_msg=name)
     pts = new.surface_points("floor", n=16)
     np.testing.assert_array_equal(old.radiosity(pts, "floor"), new.radiosity(pts, "floor"))
+    assert [(a.shooter_kind, a.shooter) for a in old.links] == [(b.shooter_kind, b.shooter) for b in new.links]
+    for a, b in zip(old.links, new.links, strict=True):
+        for f in ("emitter", "receiver", "V_q"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    # the frozen operator replays the converted shots (the point light's included) as today's
+    np.testing.assert_array_equal(
+        np.asarray(wj.freeze(old).radiosity(pts, "floor")), np.asarray(wj.freeze(new).radiosity(pts, "floor"))
+    )
 
 
 def test_round_trip_with_point_light_and_masked_surfaces_float32(tmp_path):

@@ -371,11 +371,11 @@ class GalerkinSolver(Solver):
         o = np.argsort(es, kind="stable")
         cuts = np.flatnonzero(np.diff(es[o])) + 1
         for g in np.split(o, cuts) if len(o) else []:  # a loop over emitter surfaces
-            out.append(ShotLinks(int(es[g[0]]), area.e[g], area.r[g], area.V[g, :Q]))
+            out.append(ShotLinks(int(es[g[0]]), area.e[g], area.r[g], area.V[g, :Q], shooter_kind="surface"))
         o = np.argsort(point.j, kind="stable")
         cuts = np.flatnonzero(np.diff(point.j[o])) + 1
         for g in np.split(o, cuts) if len(o) else []:
-            out.append(ShotLinks(-(1 + int(point.j[g[0]])), point.e[g], point.r[g], point.V[g, :Q]))
+            out.append(ShotLinks(int(point.j[g[0]]), point.e[g], point.r[g], point.V[g, :Q], shooter_kind="light"))
         return out
 
     def _solve_links(self, area: _Links, point: _Links) -> None:

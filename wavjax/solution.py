@@ -29,17 +29,31 @@ __all__ = [
     "PointsOffSurfaceError",
     "FORMAT_VERSION",
     "ShotLinks",
+    "SHOOTER_KINDS",
 ]
+
+SHOOTER_KINDS = ("surface", "light")  # what a shot's ``shooter`` indexes: scene.surfaces or scene.point_lights
 
 
 @dataclass
 class ShotLinks:
     """The accepted links of one shot (recorded with ``record_links``)."""
 
-    shooter: int  # surface index, or -(1 + light index) for a point light
+    shooter: int  # index into scene.surfaces or scene.point_lights, as shooter_kind says
     emitter: np.ndarray  # node index (or -1 for a point light)
     receiver: np.ndarray
     V_q: np.ndarray  # f[L, Q] visible fractions at the receiver's quadrature nodes
+    shooter_kind: str = "surface"  # one of SHOOTER_KINDS
+
+    def __post_init__(self):
+        if self.shooter_kind not in SHOOTER_KINDS:
+            raise ValueError(f"ShotLinks.shooter_kind must be one of {SHOOTER_KINDS}, got {self.shooter_kind!r}")
+        if int(self.shooter) < 0:
+            raise ValueError(f"ShotLinks.shooter must be an index >= 0 (shooter_kind says what of), got {self.shooter}")
+
+    @property
+    def is_light(self) -> bool:
+        return self.shooter_kind == "light"
 
 
 class Solution:
@@ -256,12 +270,13 @@ class Solution:
 
 
 FORMAT_NAME = "wavjax-solution"
-FORMAT_VERSION = 3  # 3: each node's split kind; 2: kinds implied by the matrix indices; 1: no version key, no links
+# 3: split kinds and shooter kinds stored; 2: implied by matrix indices and shooter signs; 1: no version key, links
+FORMAT_VERSION = 3
 READ_VERSIONS = (2, 3)  # load converts an older version's arrays to the current form
 _META_KEYS = (
     "config", "stats", "history", "supports", "special_bytes", "scene", "scene_digest", "npz_sha256", "arrays",
 )  # fmt: skip
-_LINK_ARRAYS = ("link_shooter", "link_count", "link_emitter", "link_receiver", "link_V_q")
+_LINK_ARRAYS = ("link_shooter", "link_shooter_kind", "link_count", "link_emitter", "link_receiver", "link_V_q")
 
 
 class SolutionFileError(ValueError):
@@ -367,8 +382,11 @@ def _check_arrays(npz: Path, arrays: dict, meta: dict, h, n_surfaces: int, n_lig
         raise SolutionMismatchError(f"{npz}: link_V_q {V.shape} does not fit {h.Q} quadrature nodes")
     if L and (r.min() < 0 or r.max() >= n or e.min() < -1 or e.max() >= n):
         raise SolutionMismatchError(f"{npz}: link node indices outside the {n} patches")
-    sh = arrays["link_shooter"]
-    if len(sh) and (sh.min() < -n_lights or sh.max() >= n_surfaces):
+    sh, light = arrays["link_shooter"], arrays["link_shooter_kind"]
+    if len(light) != len(sh) or (len(sh) and light.max() >= len(SHOOTER_KINDS)):
+        raise SolutionMismatchError(f"{npz}: link_shooter_kind is not one of {SHOOTER_KINDS} per shot")
+    count = np.where(light == SHOOTER_KINDS.index("light"), n_lights, n_surfaces)
+    if len(sh) and (sh.min() < 0 or np.any(sh >= count)):
         raise SolutionMismatchError(f"{npz}: link shooters outside the scene's surfaces and lights")
 
 
@@ -380,6 +398,11 @@ def _upgrade_arrays(arrays: dict, version: int) -> dict:
         kind = np.where(pull >= 8, SplitKind.MASKED, SplitKind.REGULAR)
         kind = np.where(push >= 8, SplitKind.PIECE, kind)
         arrays["kind"] = np.where(arrays["parent"] < 0, SplitKind.ROOT, kind).astype(np.uint8)
+    if version < 3 and "link_shooter" in arrays:
+        # format 2: a point light j shot as -(1 + j)
+        sh = arrays["link_shooter"]
+        arrays["link_shooter_kind"] = (sh < 0).astype(np.uint8)
+        arrays["link_shooter"] = np.where(sh < 0, -1 - sh, sh)
     return arrays
 
 
@@ -387,6 +410,7 @@ def _links_to_arrays(links, Q: int) -> dict:
     """Recorded links (a list of ``ShotLinks``) as flat arrays: per shot its shooter and link count."""
     return {
         "link_shooter": np.array([sl.shooter for sl in links], np.int64),
+        "link_shooter_kind": np.array([SHOOTER_KINDS.index(sl.shooter_kind) for sl in links], np.uint8),
         "link_count": np.array([len(sl.receiver) for sl in links], np.int64),
         "link_emitter": np.concatenate([np.asarray(sl.emitter, np.int64) for sl in links] or [np.zeros(0, np.int64)]),
         "link_receiver": np.concatenate([np.asarray(sl.receiver, np.int64) for sl in links] or [np.zeros(0, np.int64)]),
@@ -403,8 +427,9 @@ def _links_from_arrays(arrays: dict) -> list:
             emitter=arrays["link_emitter"][a:b],
             receiver=arrays["link_receiver"][a:b],
             V_q=arrays["link_V_q"][a:b],
+            shooter_kind=SHOOTER_KINDS[int(kind)],
         )
-        for s, a, b in zip(arrays["link_shooter"], starts, ends, strict=True)
+        for s, kind, a, b in zip(arrays["link_shooter"], arrays["link_shooter_kind"], starts, ends, strict=True)
     ]
 
 

@@ -453,10 +453,11 @@ class Solver:
         if cfg.record_links and recorded:
             self.links.append(
                 ShotLinks(
-                    shooter=-(1 + shooter) if is_light else shooter,
+                    shooter=shooter,
                     emitter=np.concatenate([r[0] for r in recorded]),
                     receiver=np.concatenate([r[1] for r in recorded]),
                     V_q=np.concatenate([r[2] for r in recorded]),
+                    shooter_kind="light" if is_light else "surface",
                 )
             )
         return P_shot, delivered

@@ -187,27 +187,28 @@ def _padded_slots(levels, n_rows: int):
     return slots, starts, pos
 
 
-def _align_shots(solution) -> list[tuple[int, int | None]]:
-    """Every shot of the solve as (shooter, index into solution.links or None if it kept no link).
+def _align_shots(solution) -> list[tuple[tuple[str, int], int | None]]:
+    """Every shot of the solve as ((shooter kind, shooter index), index into solution.links or None if it
+    kept no link).
 
     ``history`` lists every shot, ``links`` only those that accepted links: match them in order.
     """
     scene = solution.scene
-    who = {s.name: i for i, s in enumerate(scene.surfaces)}
-    who.update({p.name: -(1 + j) for j, p in enumerate(scene.point_lights)})
+    who = {s.name: ("surface", i) for i, s in enumerate(scene.surfaces)}
+    who.update({p.name: ("light", j) for j, p in enumerate(scene.point_lights)})
     links = solution.links
     if getattr(solution.config, "method", "shooting") == "galerkin":  # one stored link set per emitter
-        return [(sl.shooter, i) for i, sl in enumerate(links)]
+        return [((sl.shooter_kind, sl.shooter), i) for i, sl in enumerate(links)]
     out, li = [], 0
     for h in solution.history:
         s = who[h["shooter"]]
-        if li < len(links) and links[li].shooter == s:
+        if li < len(links) and (links[li].shooter_kind, links[li].shooter) == s:
             out.append((s, li))
             li += 1
         else:
             out.append((s, None))
     if li != len(links):  # no history (e.g. a hand-made Solution): take the recorded shots alone
-        out = [(sl.shooter, i) for i, sl in enumerate(links)]
+        out = [((sl.shooter_kind, sl.shooter), i) for i, sl in enumerate(links)]
     return out
 
 
@@ -439,8 +440,8 @@ class FrozenTransport:
         self.leaf_real_area = f(pad(np.einsum("j,lj->l", h.w_q, h.m_q[self.leaves]) * h.area[self.leaves]))
 
         self.shots = _align_shots(solution)
-        area = [i for s, i in self.shots if s >= 0 and i is not None]
-        point = [i for s, i in self.shots if s < 0 and i is not None]
+        area = [i for (kind, _), i in self.shots if kind == "surface" and i is not None]
+        point = [i for (kind, _), i in self.shots if kind == "light" and i is not None]
         self._build_area(h, [solution.links[i] for i in area], area)
         self._build_point(h, scene, [solution.links[i] for i in point])
         # each emitter shot once (every galerkin solve): its weight is the identity, no replay needed
@@ -506,7 +507,7 @@ class FrozenTransport:
         """Rho-free vectors of every point-light link (``point_vectors`` on the recorded V_q)."""
         Q = self.q * self.q
         rec = np.concatenate([sl.receiver for sl in shots]) if shots else np.zeros(0, np.int64)
-        light = np.concatenate([np.full(len(sl.receiver), -(1 + sl.shooter)) for sl in shots]) if shots else rec
+        light = np.concatenate([np.full(len(sl.receiver), sl.shooter) for sl in shots]) if shots else rec
         V_q = np.concatenate([sl.V_q for sl in shots]) if shots else np.zeros((0, Q))
         L = len(rec)
         n = bucket(L)
@@ -542,8 +543,8 @@ class FrozenTransport:
         v, prec, plight = np.asarray(self.v), np.asarray(self.prec), np.asarray(self.plight)
         U_shot = []
         a = 0
-        for s, li in self.shots:
-            if s >= 0:
+        for (kind, s), li in self.shots:
+            if kind == "surface":
                 mine = leaf_surf == s
                 keep = jnp.asarray(~mine, U.dtype)
                 if li is None:
@@ -556,10 +557,10 @@ class FrozenTransport:
                 U, B = _replay_area(st, arrs, U, B, Ks, es, rs, keep, rho_node)
                 a += 1
             elif li is not None:
-                sel = np.nonzero(plight[: self.n_point_links] == -(1 + s))[0]
+                sel = np.nonzero(plight[: self.n_point_links] == s)[0]
                 n = bucket(len(sel))
                 vs, rs = _pad_rows(v[sel], n), _pad_rows(prec[sel], n)
-                U, B = _replay_point(st, arrs, U, B, vs, rs, I[-(1 + s)], rho_node)
+                U, B = _replay_point(st, arrs, U, B, vs, rs, I[s], rho_node)
         return U_shot, B[: len(self.leaves)]
 
     def _build_weights(self, U_shot):
