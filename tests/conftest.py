@@ -56,6 +56,20 @@ TOL = {
     },
 }
 
+# Unit-level comparisons (I/O, display, references, geometry helpers), each with the reason for its size.
+TOL["float64"].update(
+    {
+        "exact": 0.0,  # an identity that holds to the last bit
+        "radiometry": 1e-12,  # exitance from radiance (pi L) and similar one- or two-operation conversions (relative)
+        "material_colour": 1e-9,  # Radiance material RGB after grey / pattern arithmetic on decimal text (absolute)
+        "transform": 1e-15,  # 4x4 xform matrices from degrees and scales, entries of order 1 (absolute)
+        "transform_chain": 1e-14,  # an xform applied to a point or composed thrice, entries up to ~6 (absolute)
+        "import_geometry": 1e-9,  # imported scene after feet-to-metre scaling and xform chains (area, normal, centre)
+        "quoted_extent": 1e-6,  # scene extents compared with the 5-6 decimals they are quoted to (absolute)
+        "lamp_power_match": 1e-4,  # an area panel sized so E A / pi matches a point light's I to 4 digits (relative)
+    }
+)
+
 
 def pytest_addoption(parser):
     parser.addoption(

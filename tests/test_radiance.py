@@ -13,9 +13,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
+from conftest import tol
 
 from wavjax.io.radiance import load_radiance, simple_pieces, xform_matrix
 from wavjax.scene import Surface
+
+EXACT = tol("float64", "exact")
+GEOMETRY = tol("float64", "geometry")
+IMPORT_GEOMETRY = tol("float64", "import_geometry")
+LAMP_POWER_MATCH = tol("float64", "lamp_power_match")
+MATERIAL_COLOUR = tol("float64", "material_colour")
+QUOTED_EXTENT = tol("float64", "quoted_extent")
+RADIOMETRY = tol("float64", "radiometry")
+TRANSFORM = tol("float64", "transform")
+TRANSFORM_CHAIN = tol("float64", "transform_chain")
+
 
 CABIN = Path(__file__).resolve().parents[1] / "configs" / "scenes" / "radiance-cabin"
 FT = 0.3048
@@ -50,16 +62,16 @@ def test_polygon_plastic_reflectance_area_normal(tmp_path):
     res = _load(tmp_path, MATS + "grey polygon floor\n0\n0\n12\n0 0 0  2 0 0  2 3 0  0 3 0\n")
     (s,) = res.surfaces
     assert s.name == "grey.floor"
-    assert s.area == pytest.approx(6.0, abs=1e-12)
-    np.testing.assert_allclose(s.normal, [0, 0, 1], atol=1e-12)
-    np.testing.assert_allclose(s.reflectance, np.array([0.5, 0.4, 0.3]) * 0.9, rtol=0, atol=1e-9)
+    assert s.area == pytest.approx(6.0, abs=GEOMETRY)
+    np.testing.assert_allclose(s.normal, [0, 0, 1], atol=GEOMETRY)
+    np.testing.assert_allclose(s.reflectance, np.array([0.5, 0.4, 0.3]) * 0.9, rtol=0, atol=MATERIAL_COLOUR)
     np.testing.assert_array_equal(s.emission, 0.0)
     assert res.skipped == []
 
 
 def test_scale_multiplies_lengths(tmp_path):
     res = _load(tmp_path, MATS + "grey polygon floor\n0\n0\n12\n0 0 0  2 0 0  2 3 0  0 3 0\n", scale=FT)
-    assert res.surfaces[0].area == pytest.approx(6.0 * FT**2, rel=1e-12)
+    assert res.surfaces[0].area == pytest.approx(6.0 * FT**2, rel=GEOMETRY)
 
 
 @pytest.mark.parametrize(
@@ -72,7 +84,7 @@ def test_scale_multiplies_lengths(tmp_path):
 )
 def test_diffuse_materials(tmp_path, definition, rho):
     res = _load(tmp_path, definition + "m polygon p\n0\n0\n9\n0 0 0 1 0 0 0 1 0\n")
-    np.testing.assert_allclose(res.surfaces[0].reflectance, rho, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.surfaces[0].reflectance, rho, rtol=0, atol=MATERIAL_COLOUR)
 
 
 @pytest.mark.parametrize(
@@ -87,7 +99,7 @@ def test_diffuse_materials(tmp_path, definition, rho):
 def test_light_materials_emit_pi_radiance(tmp_path, definition, radiance):
     res = _load(tmp_path, definition + "m polygon p\n0\n0\n9\n0 0 0 1 0 0 0 1 0\n")
     s = res.surfaces[0]
-    np.testing.assert_allclose(s.emission, math.pi * np.array(radiance, float), rtol=1e-12)
+    np.testing.assert_allclose(s.emission, math.pi * np.array(radiance, float), rtol=RADIOMETRY)
     np.testing.assert_array_equal(s.reflectance, 0.0)
     assert ("spotlight" in definition) == any("spotlight" in w for w in res.skipped)
 
@@ -107,9 +119,9 @@ def test_alias_and_patterns_resolve_to_base_material(tmp_path):
     )
     res = _load(tmp_path, text)
     s = _by_name(res)
-    np.testing.assert_allclose(s["grey2.a"].reflectance, [0.45, 0.36, 0.27], atol=1e-9)
-    np.testing.assert_allclose(s["patterned.b"].reflectance, [0.2, 0.3, 0.4], atol=1e-9)
-    np.testing.assert_allclose(s["photo.c"].reflectance, [0.45, 0.36, 0.27], atol=1e-9)
+    np.testing.assert_allclose(s["grey2.a"].reflectance, [0.45, 0.36, 0.27], atol=MATERIAL_COLOUR)
+    np.testing.assert_allclose(s["patterned.b"].reflectance, [0.2, 0.3, 0.4], atol=MATERIAL_COLOUR)
+    np.testing.assert_allclose(s["photo.c"].reflectance, [0.45, 0.36, 0.27], atol=MATERIAL_COLOUR)
     # One warning per pattern used, naming file, line and the pattern.
     assert len(res.skipped) == 1
     assert "scene.rad:16" in res.skipped[0] and "'pict'" in res.skipped[0]
@@ -129,7 +141,7 @@ def test_surface_modified_by_a_texture_uses_the_material_below_it(tmp_path):
     res = _load(tmp_path, text)
     s = _by_name(res)
     assert sorted(s) == ["dirt.p", "dirt.q"]
-    np.testing.assert_allclose(s["dirt.p"].reflectance, [0.45, 0.36, 0.27], atol=1e-9)
+    np.testing.assert_allclose(s["dirt.p"].reflectance, [0.45, 0.36, 0.27], atol=MATERIAL_COLOUR)
     # One warning per pattern in the chain, and the surface whose chain ends in 'void' is listed.
     assert len(res.skipped) == 4
     assert "scene.rad:14" in res.skipped[0] and "'dirt'" in res.skipped[0]
@@ -156,7 +168,7 @@ def test_transparent_surfaces_left_out_and_listed(tmp_path):
 
 def test_mirror_becomes_grey_with_warning(tmp_path):
     res = _load(tmp_path, "void mirror m\n0\n0\n3 .8 .7 .6\nm polygon p\n0\n0\n9\n0 0 0 1 0 0 0 1 0\n")
-    np.testing.assert_allclose(res.surfaces[0].reflectance, [0.7, 0.7, 0.7], atol=1e-9)
+    np.testing.assert_allclose(res.surfaces[0].reflectance, [0.7, 0.7, 0.7], atol=MATERIAL_COLOUR)
     assert len(res.skipped) == 1 and "mirror" in res.skipped[0] and "scene.rad:1" in res.skipped[0]
 
 
@@ -211,9 +223,9 @@ def test_seamed_polygon_becomes_simple_pieces(tmp_path):
     res = _load(tmp_path, MATS + f"grey polygon wall\n0\n0\n30\n{ring}\n")
     assert res.skipped == []
     assert len(res.surfaces) == 4  # left, below and above the window, right
-    assert sum(s.area for s in res.surfaces) == pytest.approx(11.0, rel=1e-12)
+    assert sum(s.area for s in res.surfaces) == pytest.approx(11.0, rel=GEOMETRY)
     for s in res.surfaces:
-        np.testing.assert_allclose(s.normal, [0, -1, 0], atol=1e-12)
+        np.testing.assert_allclose(s.normal, [0, -1, 0], atol=GEOMETRY)
         assert shapely.Polygon(s.polygon2d).is_valid
 
 
@@ -222,9 +234,9 @@ def test_simple_pieces_of_polygon_with_two_holes():
     holes = [[(1, 1), (3, 1), (3, 3), (1, 3)], [(5, 2), (8, 2), (8, 4), (5, 4)]]
     poly = shapely.Polygon(outer, holes)
     pieces = simple_pieces(poly)
-    assert sum(shapely.Polygon(p).area for p in pieces) == pytest.approx(50 - 4 - 6, rel=1e-12)
+    assert sum(shapely.Polygon(p).area for p in pieces) == pytest.approx(50 - 4 - 6, rel=GEOMETRY)
     assert all(shapely.LinearRing(p).is_simple and shapely.Polygon(p).exterior.is_ccw for p in pieces)
-    assert shapely.union_all([shapely.Polygon(p) for p in pieces]).symmetric_difference(poly).area < 1e-12
+    assert shapely.union_all([shapely.Polygon(p) for p in pieces]).symmetric_difference(poly).area < GEOMETRY
 
 
 # --------------------------------------------------------------------------- curved primitives
@@ -241,14 +253,14 @@ def test_ring_disk_and_annulus(tmp_path):
     s = _by_name(res)
     disk = s["grey.disk"]
     assert len(disk.vertices) == n
-    np.testing.assert_allclose(disk.normal, [0, 0, -1], atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(disk.vertices - [1, 2, 3], axis=1), 1.5, rtol=1e-12)
-    assert disk.area == pytest.approx(_inscribed_area(n, 1.5), rel=1e-12)
+    np.testing.assert_allclose(disk.normal, [0, 0, -1], atol=GEOMETRY)
+    np.testing.assert_allclose(np.linalg.norm(disk.vertices - [1, 2, 3], axis=1), 1.5, rtol=GEOMETRY)
+    assert disk.area == pytest.approx(_inscribed_area(n, 1.5), rel=GEOMETRY)
     ann = [x for k, x in s.items() if k.startswith("grey.annulus")]
     assert len(ann) == n
     for a in ann:
-        np.testing.assert_allclose(a.normal, np.array([1, 1, 0]) / math.sqrt(2), atol=1e-12)
-    assert sum(a.area for a in ann) == pytest.approx(_inscribed_area(n, 2) - _inscribed_area(n, 1), rel=1e-12)
+        np.testing.assert_allclose(a.normal, np.array([1, 1, 0]) / math.sqrt(2), atol=GEOMETRY)
+    assert sum(a.area for a in ann) == pytest.approx(_inscribed_area(n, 2) - _inscribed_area(n, 1), rel=GEOMETRY)
 
 
 @pytest.mark.parametrize("ptype, sign", [("cylinder", 1), ("tube", -1)])
@@ -260,9 +272,9 @@ def test_cylinder_and_tube_orientation_and_area(tmp_path, ptype, sign):
         radial = s.vertices.mean(axis=0) - [1, 1, 0]
         radial[2] = 0
         assert sign * (s.normal @ radial) > 0
-        assert abs(s.normal[2]) < 1e-12
-    assert sum(s.area for s in res.surfaces) == pytest.approx(n * 2 * r * math.sin(math.pi / n) * length, rel=1e-12)
-    np.testing.assert_allclose(_closure(res.surfaces), 0, atol=1e-12)
+        assert abs(s.normal[2]) < GEOMETRY
+    assert sum(s.area for s in res.surfaces) == pytest.approx(n * 2 * r * math.sin(math.pi / n) * length, rel=GEOMETRY)
+    np.testing.assert_allclose(_closure(res.surfaces), 0, atol=GEOMETRY)
 
 
 @pytest.mark.parametrize("ptype, sign", [("cone", 1), ("cup", -1)])
@@ -271,7 +283,8 @@ def test_cone_and_cup(tmp_path, ptype, sign):
     res = _load(tmp_path, MATS + f"grey {ptype} c\n0\n0\n8\n0 0 0  0 0 {length}  {r0} {r1}\n", segments=n)
     assert len(res.surfaces) == n
     slant = math.hypot(length, (r0 - r1) * math.cos(math.pi / n))
-    assert sum(s.area for s in res.surfaces) == pytest.approx(n * (r0 + r1) * math.sin(math.pi / n) * slant, rel=1e-12)
+    area = n * (r0 + r1) * math.sin(math.pi / n) * slant
+    assert sum(s.area for s in res.surfaces) == pytest.approx(area, rel=GEOMETRY)
     for s in res.surfaces:
         c = s.vertices.mean(axis=0)
         assert sign * (s.normal @ [c[0], c[1], 0]) > 0
@@ -289,9 +302,9 @@ def test_sphere_and_bubble(tmp_path, ptype, sign):
     assert sorted({len(s.vertices) for s in res.surfaces}) == [3, 4]
     assert sum(len(s.vertices) == 3 for s in res.surfaces) == 2 * n
     for s in res.surfaces:
-        np.testing.assert_allclose(np.linalg.norm(s.vertices - c, axis=1), r, rtol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(s.vertices - c, axis=1), r, rtol=GEOMETRY)
         assert sign * (s.normal @ (s.vertices.mean(axis=0) - c)) > 0
-    np.testing.assert_allclose(_closure(res.surfaces), 0, atol=1e-12)
+    np.testing.assert_allclose(_closure(res.surfaces), 0, atol=GEOMETRY)
     area = sum(s.area for s in res.surfaces)
     assert 0.9 * 4 * math.pi * r * r < area < 4 * math.pi * r * r
 
@@ -308,10 +321,10 @@ def test_genbox_faces_outward_and_inward(tmp_path):
     centre = np.array([0.5, 1.0, 1.5])
     for f in box:
         assert f.normal @ (f.vertices.mean(axis=0) - centre) > 0
-        np.testing.assert_allclose(np.abs(f.normal).max(), 1.0, atol=1e-12)
-    assert sum(f.area for f in box) == pytest.approx(2 * (2 + 3 + 6), rel=1e-12)
-    np.testing.assert_allclose(s["grey.i.1540"].normal, -s["grey.b.1540"].normal, atol=1e-12)
-    np.testing.assert_allclose(s["grey.b.1540"].normal, [0, -1, 0], atol=1e-12)
+        np.testing.assert_allclose(np.abs(f.normal).max(), 1.0, atol=GEOMETRY)
+    assert sum(f.area for f in box) == pytest.approx(2 * (2 + 3 + 6), rel=GEOMETRY)
+    np.testing.assert_allclose(s["grey.i.1540"].normal, -s["grey.b.1540"].normal, atol=GEOMETRY)
+    np.testing.assert_allclose(s["grey.b.1540"].normal, [0, -1, 0], atol=GEOMETRY)
 
 
 def test_genbox_rounding_ignored_with_warning_and_unknown_option(tmp_path):
@@ -332,8 +345,8 @@ def test_genprism_orientation_ends_and_complete(tmp_path):
     centre = np.array([2 / 3, 2 / 3, -0.5])
     for f in s.values():
         assert f.normal @ (f.vertices.mean(axis=0) - centre) > 0
-    np.testing.assert_allclose(_closure(s.values()), 0, atol=1e-12)
-    assert sum(f.area for f in s.values()) == pytest.approx(2 * 2 + 2 + 2 + math.sqrt(8), rel=1e-12)
+    np.testing.assert_allclose(_closure(s.values()), 0, atol=GEOMETRY)
+    assert sum(f.area for f in s.values()) == pytest.approx(2 * 2 + 2 + 2 + math.sqrt(8), rel=GEOMETRY)
     res = _load(tmp_path, MATS + "!genprism grey p 3  0 0  2 0  0 2 -l 0 0 -1 -e\n")
     assert sorted(x.name for x in res.surfaces) == ["grey.p.1", "grey.p.2", "grey.p.3"]
     res = _load(tmp_path, MATS + "!genprism grey p 4  0 0  2 0  0 2  0 0 -l 0 0 -1 -c -e\n")
@@ -347,10 +360,10 @@ def test_genprism_with_seamed_hole_is_a_closed_solid(tmp_path):
     assert res.skipped == []
     ends = [x for x in res.surfaces if x.name.startswith(("grey.f.b", "grey.f.t"))]
     sides = [x for x in res.surfaces if not x.name.startswith(("grey.f.b", "grey.f.t"))]
-    assert sum(x.area for x in ends) == pytest.approx(2 * 12.0, rel=1e-12)
+    assert sum(x.area for x in ends) == pytest.approx(2 * 12.0, rel=GEOMETRY)
     assert len(sides) == 8  # 4 outer + 4 hole sides, none along the seam
-    assert sum(x.area for x in sides) == pytest.approx(0.5 * (16 + 8), rel=1e-12)
-    np.testing.assert_allclose(_closure(res.surfaces), 0, atol=1e-12)
+    assert sum(x.area for x in sides) == pytest.approx(0.5 * (16 + 8), rel=GEOMETRY)
+    np.testing.assert_allclose(_closure(res.surfaces), 0, atol=GEOMETRY)
     # Counter-clockwise and extruded upwards: Radiance's rule makes every face point into the solid.
     centroid_inside = np.array([0.5, 2.0, 0.25])
     left_outer = [x for x in sides if np.allclose(x.vertices[:, 0], 0)]
@@ -396,22 +409,22 @@ def _s(k):
 
 def test_xform_matrix_composition_against_hand_computed():
     m, sca = xform_matrix("-t 1 2 3 -rz 90 -s 2")
-    np.testing.assert_allclose(m, _s(2) @ _rz(90) @ _t(1, 2, 3), atol=1e-15)
+    np.testing.assert_allclose(m, _s(2) @ _rz(90) @ _t(1, 2, 3), atol=TRANSFORM)
     assert sca == 2.0
     # The matrix maps (1, 0, 0) -> translate (2, 2, 3) -> rotate (-2, 2, 3) -> scale (-4, 4, 6).
-    np.testing.assert_allclose(m @ [1, 0, 0, 1], [-4, 4, 6, 1], atol=1e-14)
+    np.testing.assert_allclose(m @ [1, 0, 0, 1], [-4, 4, 6, 1], atol=TRANSFORM_CHAIN)
     m, _ = xform_matrix("-rx 30 -ry -45 -t 0 0 -.5")
-    np.testing.assert_allclose(m, _t(0, 0, -0.5) @ _ry(-45) @ _rx(30), atol=1e-15)
-    np.testing.assert_allclose(_rx(90) @ [0, 1, 0, 1], [0, 0, 1, 1], atol=1e-15)  # right-handed
+    np.testing.assert_allclose(m, _t(0, 0, -0.5) @ _ry(-45) @ _rx(30), atol=TRANSFORM)
+    np.testing.assert_allclose(_rx(90) @ [0, 1, 0, 1], [0, 0, 1, 1], atol=TRANSFORM)  # right-handed
     m, sca = xform_matrix("-s .5 -mx -t 1 0 0")
-    np.testing.assert_allclose(m, _t(1, 0, 0) @ np.diag([-1.0, 1, 1, 1]) @ _s(0.5), atol=1e-15)
+    np.testing.assert_allclose(m, _t(1, 0, 0) @ np.diag([-1.0, 1, 1, 1]) @ _s(0.5), atol=TRANSFORM)
     assert sca == -0.5
     # -i N repeats the transforms after it N times; the ones before apply once, first.
     m, _ = xform_matrix("-t 5 -.5 0 -i 3 -t 2 0 0 -rz 90")
     g = _rz(90) @ _t(2, 0, 0)
-    np.testing.assert_allclose(m, g @ g @ g @ _t(5, -0.5, 0), atol=1e-14)
+    np.testing.assert_allclose(m, g @ g @ g @ _t(5, -0.5, 0), atol=TRANSFORM_CHAIN)
     m, _ = xform_matrix("-i 0 -rz 90")
-    np.testing.assert_allclose(m, np.eye(4), atol=0)
+    np.testing.assert_allclose(m, np.eye(4), atol=EXACT)
 
 
 def test_xform_matrix_errors():
@@ -442,8 +455,8 @@ def test_xform_of_file_names_modifier_arrays(tmp_path):
     for i in range(3):
         for j in range(2):
             f = s[f"grey.w.{i}.{j}.sq"]
-            np.testing.assert_allclose(f.vertices[0], [5 + 2 * i, 10 * j, 0], atol=1e-12)
-            np.testing.assert_allclose(f.reflectance, [0.45, 0.36, 0.27], atol=1e-9)  # -m grey
+            np.testing.assert_allclose(f.vertices[0], [5 + 2 * i, 10 * j, 0], atol=GEOMETRY)
+            np.testing.assert_allclose(f.reflectance, [0.45, 0.36, 0.27], atol=MATERIAL_COLOUR)  # -m grey
     # Without -n, arrays name their copies a0, a1, ...
     res = _load(tmp_path, "!xform -a 2 -t 0 0 1 unit.rad\n")
     assert sorted(x.name for x in res.surfaces) == ["m.a0.sq", "m.a1.sq"]
@@ -453,9 +466,9 @@ def test_xform_pipe_mirror_and_invert(tmp_path):
     text = MATS + "!genbox grey b 1 2 3 | xform -t 1 1 1 -rz 90\n"
     s = _by_name(_load(tmp_path, text))
     f = s["grey.b.1540"]  # the y = 0 face (normal -y) turned by 90 degrees about z faces +x
-    np.testing.assert_allclose(f.normal, [1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(f.normal, [1, 0, 0], atol=GEOMETRY)
     m, _ = xform_matrix("-t 1 1 1 -rz 90")
-    np.testing.assert_allclose(f.vertices[0], (m @ [1, 0, 0, 1])[:3], atol=1e-12)
+    np.testing.assert_allclose(f.vertices[0], (m @ [1, 0, 0, 1])[:3], atol=GEOMETRY)
     # A mirror keeps every face pointing out of the mirrored box.
     res = _load(tmp_path, MATS + "!genbox grey b 1 2 3 | xform -mx -t 4 0 0\n")
     centre = np.array([3.5, 1.0, 1.5])
@@ -469,7 +482,7 @@ def test_xform_pipe_mirror_and_invert(tmp_path):
     res = _load(tmp_path, "!xform -I -s 2 ball.rad\n", segments=6)
     for f in res.surfaces:
         assert f.normal @ f.vertices.mean(axis=0) < 0
-        np.testing.assert_allclose(np.linalg.norm(f.vertices, axis=1), 2.0, rtol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(f.vertices, axis=1), 2.0, rtol=GEOMETRY)
 
 
 def test_nested_files_resolve_against_their_own_folder(tmp_path):
@@ -480,7 +493,7 @@ def test_nested_files_resolve_against_their_own_folder(tmp_path):
     res = _load(tmp_path, "!xform -n top -t 1 0 0 sub/group.rad\n")
     (f,) = res.surfaces
     assert f.name == "m.top.g.sq"
-    np.testing.assert_allclose(f.vertices[0], [1, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(f.vertices[0], [1, 0, 1], atol=GEOMETRY)
 
 
 # --------------------------------------------------------------------------- errors
@@ -538,16 +551,16 @@ def test_cabin_living_room_loads(cabin):
     assert len(names) == len(set(names))
     # Regression numbers recorded from this loader (float64), and independent sanity bounds.
     assert len(res.surfaces) == 2619
-    assert sum(s.area for s in res.surfaces) == pytest.approx(637.4068205572933, rel=1e-9)
+    assert sum(s.area for s in res.surfaces) == pytest.approx(637.4068205572933, rel=IMPORT_GEOMETRY)
     s = {x.name: x for x in res.surfaces}
-    assert s["wood_floor.floor"].area == pytest.approx(27 * 18 * FT**2, rel=1e-12)
-    np.testing.assert_allclose(s["wood_floor.floor"].normal, [0, 0, 1], atol=1e-12)
+    assert s["wood_floor.floor"].area == pytest.approx(27 * 18 * FT**2, rel=GEOMETRY)
+    np.testing.assert_allclose(s["wood_floor.floor"].normal, [0, 0, 1], atol=GEOMETRY)
     # The south wall's inner face (27 x 8 ft with windows of 6 x 4 and 8 x 4 ft) is cut into simple pieces.
     inner = [x for n, x in s.items() if n.startswith("wood_panel.south_wall.t")]
     assert len(inner) > 1
-    assert sum(x.area for x in inner) == pytest.approx((27 * 8 - 24 - 32) * FT**2, rel=1e-9)
+    assert sum(x.area for x in inner) == pytest.approx((27 * 8 - 24 - 32) * FT**2, rel=IMPORT_GEOMETRY)
     for x in inner:
-        np.testing.assert_allclose(x.normal, [0, 1, 0], atol=1e-9)  # facing into the room
+        np.testing.assert_allclose(x.normal, [0, 1, 0], atol=IMPORT_GEOMETRY)  # facing into the room
     # Only rounding, genrev/genworm, the mirror material and the picture pattern are reported.
     assert len(res.skipped) == 26
     assert all(("'-r'" in w) or ("'!genrev'" in w) or ("'!genworm'" in w) or ("mirror" in w) or ("pattern" in w)
@@ -557,8 +570,8 @@ def test_cabin_living_room_loads(cabin):
     # Lights are off: nothing emits; everything is inside the cabin's footprint (with eaves and porch).
     assert not any(x.is_emitter for x in res.surfaces)
     pts = np.concatenate([x.vertices for x in res.surfaces]) / FT
-    assert pts.min(axis=0) == pytest.approx([-1.0, -1.5, -3.3], abs=1e-6)
-    assert pts.max(axis=0) == pytest.approx([28.25, 21.5, 20.16662], abs=1e-6)
+    assert pts.min(axis=0) == pytest.approx([-1.0, -1.5, -3.3], abs=QUOTED_EXTENT)
+    assert pts.max(axis=0) == pytest.approx([28.25, 21.5, 20.16662], abs=QUOTED_EXTENT)
 
 
 def _distance(point: np.ndarray, surface) -> float:
@@ -588,8 +601,8 @@ def test_cabin_scene_configs_match_the_geometry(cabin):
         assert min(_distance(pos, s) for s in cabin.surfaces) > 0.3, name
     for spec in area["surface"]:
         panel = Surface(spec["vertices"], spec["reflectance"], spec["emission"], spec["name"])
-        np.testing.assert_allclose(panel.normal, [0, 0, -1], atol=1e-12)
-        assert panel.area == pytest.approx(0.04, rel=1e-9)
-        np.testing.assert_allclose(panel.vertices.mean(axis=0), lights[spec["name"]], atol=1e-9)
+        np.testing.assert_allclose(panel.normal, [0, 0, -1], atol=GEOMETRY)
+        assert panel.area == pytest.approx(0.04, rel=IMPORT_GEOMETRY)
+        np.testing.assert_allclose(panel.vertices.mean(axis=0), lights[spec["name"]], atol=IMPORT_GEOMETRY)
         # Same irradiance straight below as the point light: E A / pi = I.
-        assert max(spec["emission"]) * panel.area / math.pi == pytest.approx(10.0, rel=1e-4)
+        assert max(spec["emission"]) * panel.area / math.pi == pytest.approx(10.0, rel=LAMP_POWER_MATCH)
