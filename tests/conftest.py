@@ -61,7 +61,33 @@ TOL["float64"].update(
     {
         "exact": 0.0,  # an identity that holds to the last bit
         "radiometry": 1e-12,  # exitance from radiance (pi L) and similar one- or two-operation conversions (relative)
-        "material_colour": 1e-9,  # Radiance material RGB after grey / pattern arithmetic on decimal text (absolute)
+        "arith": 1e-12,  # a few float64 operations from exact or decimal inputs (relative, or absolute at scale 1)
+        "material_colour": 1e-9,  # material RGB after grey, pattern or colour-space maths on decimal text (absolute)
+        "colour_8bit": 1e-8,  # colours read from 8-bit mesh files against k / 255 (absolute)
+        "colour_byte_grid": 1e-9,  # reflectance x 255 of an 8-bit source colour lies on the integers (absolute)
+        "float32_field": 1e-7,  # a value that went through a float32 file field (glTF factors) (relative)
+        "quoted_6_digits": 2e-5,  # a scene file's values written to 6 significant digits, against their source
+        "continuity_across_edge": 1e-7,  # a leaf interpolant 1e-9 either side of a shared edge: slope x 2e-9 + rounding
+        "render_centre_pixel": 1e-3,  # a float32 render's centre pixel against the radiosity at the exact centre
+        "few_ulps": 1e-15,  # a closed form, or one sum in another order, for values near 1: a few ulps
+        "lambert_corner": 1e-13,  # Lambert's contour vs the corner closed form, moved: eps |x| / min(edge, distance)
+        "lambert_clipped": 1e-11,  # the contour over shapely-clipped pieces: clipping rounds the vertices (absolute)
+        "lambert_integrated": 1e-12,  # closed form vs a 40 x 40 Gauss integral of Lambert's point factor (absolute)
+        "lambert_integrated_edge": 1e-10,  # the same across a shared edge: graded Gauss on a singular integrand
+        "howell_table": 5e-6,  # Howell's catalogue gives form factors to 5 digits (absolute)
+        "far_field_limit": 1e-5,  # F -> A / (pi c^2) at c = 1000 side lengths (relative)
+        "reciprocity": 1e-14,  # w F(w, h) = h F(h, w) for form factors of order 0.1-1 (absolute)
+        "tall_wall_limit": 1e-3,  # a wall 1e4 tall and long takes half the floor's power, to O(1 / size) (absolute)
+        "region_ff": 1e-13,  # visible-region form factor vs F(light) - F(occluder), the same contours (absolute)
+        "point_light_exact": 1e-14,  # rho I h / r^3 in closed form vs the reference's evaluation (relative)
+        "edge_kernel": 1e-12,  # the polygon-edge kernel on a unit square vs the parallelogram one (of the max entry)
+        "edge_padding": 1e-14,  # edges padded to 8 vs the 4 real ones: zero lanes, another summation order (of max)
+        "triangle_lambert": 1e-10,  # triangle emitters' Lambert blocks vs the reference, in front (of the block scale)
+        "own_projection": 1e-14,  # a point inside a polygon is its own nearest point (absolute, coordinates < 1)
+        "fitted_weights": 1e-14,  # moment-fitted node weights integrate the polynomials they fit (least squares)
+        "push_pull_power": 1e-12,  # root power vs the leaves' after push-pull of random coefficients (of sum |P|)
+        "shot_delivery": 1e-3,  # a triangle emitter's shot in a closed box at the default eps: escaped / emitted
+        "shot_delivery_shadowed": 3e-3,  # the same with ray visibility and blocks casting shadows
         "transform": 1e-15,  # 4x4 xform matrices from degrees and scales, entries of order 1 (absolute)
         "transform_chain": 1e-14,  # an xform applied to a point or composed thrice, entries up to ~6 (absolute)
         "import_geometry": 1e-9,  # imported scene after feet-to-metre scaling and xform chains (area, normal, centre)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+from conftest import tol
 from PIL import Image
 
 import wavjax as wj
@@ -19,6 +20,12 @@ from wavjax.display.camera import Camera
 from wavjax.display.gl import count_wire_edges, render_patches, wire_edges
 from wavjax.display.gouraud import interpolate, vertex_values
 from wavjax.display.png import auto_exposure, tone_map, write_png
+
+ARITH = tol("float64", "arith")
+CONTINUITY_ACROSS_EDGE = tol("float64", "continuity_across_edge")
+GEOMETRY = tol("float64", "geometry")
+RENDER_CENTRE_PIXEL = tol("float64", "render_centre_pixel")
+
 
 RTOL = 1e-4
 
@@ -154,12 +161,12 @@ def test_gouraud_vertex_values_and_continuity_with_t_vertices():
     values = vertex_values(patches)
     const = patches.coeffs[:, 0, :]
     # Corner (0.5, 0.5) is shared by leaves 0, 1, 2 and 6 (child 0's top-right grandchild): their mean.
-    np.testing.assert_allclose(values[0][3], const[[0, 1, 2, 6]].mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(values[0][3], const[[0, 1, 2, 6]].mean(axis=0), rtol=ARITH)
     # T-vertex (0.25, 0.5) on leaf 1's bottom edge samples that edge: the mean of its ends' values.
     # Corners run (0,0), (1,0), (1,1), (0,1): (.25, .5) is corner 2 of leaf 5 = [0, .25] x [.25, .5], and leaf 1 =
     # [0, .5] x [.5, 1] has it inside its bottom edge from corner 0 = (0, .5) to corner 1 = (.5, .5).
-    np.testing.assert_allclose(values[5][2], 0.5 * (values[1][0] + values[1][1]), rtol=1e-12)
-    np.testing.assert_allclose(values[6][3], values[5][2], rtol=1e-12)
+    np.testing.assert_allclose(values[5][2], 0.5 * (values[1][0] + values[1][1]), rtol=ARITH)
+    np.testing.assert_allclose(values[6][3], values[5][2], rtol=ARITH)
 
     def leaf_value(x, y):
         for p, (x0, x1, y0, y1) in enumerate(rects):
@@ -172,8 +179,8 @@ def test_gouraud_vertex_values_and_continuity_with_t_vertices():
         for line in (0.25, 0.5):
             if line == 0.25 and a > 0.5:
                 continue
-            np.testing.assert_allclose(leaf_value(line - d, a), leaf_value(line + d, a), atol=1e-7)
-            np.testing.assert_allclose(leaf_value(a, line - d), leaf_value(a, line + d), atol=1e-7)
+            np.testing.assert_allclose(leaf_value(line - d, a), leaf_value(line + d, a), atol=CONTINUITY_ACROSS_EDGE)
+            np.testing.assert_allclose(leaf_value(a, line - d), leaf_value(a, line + d), atol=CONTINUITY_ACROSS_EDGE)
 
 
 def test_gouraud_render_is_continuous_across_a_shared_edge():
@@ -186,7 +193,7 @@ def test_gouraud_render_is_continuous_across_a_shared_edge():
     pid, st, _ = trace(patches, cam, W, H)
     values = vertex_values(patches)
     for p in (0, 1):
-        np.testing.assert_allclose(values[p][[1, 2] if p == 0 else [0, 3]], 2.0, rtol=1e-12)  # shared edge x = 1
+        np.testing.assert_allclose(values[p][[1, 2] if p == 0 else [0, 3]], 2.0, rtol=ARITH)  # shared edge x = 1
     hit = interior(np.where(pid >= 0, 0, -1))  # away from the outer silhouette only
     ref = np.zeros((H, W, 3))
     for p in (0, 1):
@@ -242,7 +249,7 @@ def test_triangulate_nonconvex_polygon_covers_its_area():
     a, b, c = poly[tris[:, 0]], poly[tris[:, 1]], poly[tris[:, 2]]
     areas = 0.5 * ((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0])
     assert tris.shape == (3, 3) and np.all(areas > 0)
-    assert areas.sum() == pytest.approx(shapely.Polygon(poly).area, rel=1e-12)
+    assert areas.sum() == pytest.approx(shapely.Polygon(poly).area, rel=GEOMETRY)
 
 
 def test_missing_osmesa_gives_the_promised_error(monkeypatch):
@@ -291,9 +298,9 @@ def test_camera_matrices_and_rays():
     cam = Camera(position=(1.0, 2.0, 3.0), look_at=(4.0, 6.0, 3.0), up=(0, 0, 1), fov=60.0)
     view = cam.view_matrix()
     eye = view @ np.array([4.0, 6.0, 3.0, 1.0])
-    np.testing.assert_allclose(eye, [0, 0, -5.0, 1], atol=1e-12)
+    np.testing.assert_allclose(eye, [0, 0, -5.0, 1], atol=GEOMETRY)
     clip = cam.projection_matrix(2.0, 0.1, 100.0) @ view @ np.array([4.0, 6.0, 3.0 + 5 * np.tan(np.pi / 6), 1.0])
-    np.testing.assert_allclose(clip[:2] / clip[3], [0.0, 1.0], atol=1e-12)  # top of the image at fov / 2
+    np.testing.assert_allclose(clip[:2] / clip[3], [0.0, 1.0], atol=GEOMETRY)  # top of the image at fov / 2
     d = cam.ray_directions(4, 2)
     assert d.shape == (2, 4, 3) and np.allclose(np.linalg.norm(d, axis=-1), 1.0)
     assert d[0, 0, 2] > 0 > d[1, 0, 2]  # row 0 is the top
@@ -319,7 +326,7 @@ def test_png_exposure_gamma_and_roundtrip(tmp_path):
     img = np.zeros((10, 20, 3))
     img[:, :, :] = np.linspace(0.0, 100.0, 200).reshape(10, 20)[..., None]
     p99 = np.percentile(img[..., 0], 99.0)
-    assert auto_exposure(img) == pytest.approx(0.9 / p99, rel=1e-12)
+    assert auto_exposure(img) == pytest.approx(0.9 / p99, rel=ARITH)
     out = write_png(tmp_path / "x.png", img)
     with Image.open(out) as im:
         back = np.asarray(im)
@@ -399,13 +406,13 @@ def test_render_is_radiosity_not_radiance_and_the_png_says_so(tmp_path):
     cam = {"position": (centre + [0, 0, 3]).tolist(), "look_at": centre.tolist(), "up": [0, 1, 0], "fov": 30.0}
     img = wj.render(sol, cam, 33, 33)
     B = sol.radiosity(centre[None], surf.name)[0]
-    np.testing.assert_allclose(img[16, 16], B, rtol=1e-3)
+    np.testing.assert_allclose(img[16, 16], B, rtol=RENDER_CENTRE_PIXEL)
     out = write_png(tmp_path / "b.png", img, exposure=0.5)
     with Image.open(out) as im:
         assert im.text["Quantity"] == QUANTITY and "radiosity B in W/m^2" in QUANTITY
         assert float(im.text["Exposure"]) == 0.5
     with Image.open(write_png(tmp_path / "auto.png", img)) as im:
-        assert float(im.text["Exposure"]) == pytest.approx(auto_exposure(img), rel=1e-12)
+        assert float(im.text["Exposure"]) == pytest.approx(auto_exposure(img), rel=ARITH)
 
 
 def test_watertight_triangles_share_t_vertices_and_keep_the_area():
@@ -423,14 +430,14 @@ def test_watertight_triangles_share_t_vertices_and_keep_the_area():
     tri = world.reshape(-1, 3, 3)
     area = 0.5 * np.abs(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2])
     for p, (_, _, w, h) in enumerate(rects):
-        assert np.sum(area[pid[::3] == p]) == pytest.approx(w * h, rel=1e-12)
+        assert np.sum(area[pid[::3] == p]) == pytest.approx(w * h, rel=GEOMETRY)
     t_vertex = np.array([1.0, y, 0.0])
     in_coarse = world[pid == 0]
     assert np.any(np.all(in_coarse == t_vertex, axis=1))  # the very same coordinates as the pieces'
     assert np.any(np.all(world[pid == 1] == t_vertex, axis=1))
-    np.testing.assert_allclose(bary.sum(axis=1), 1.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(bary.sum(axis=1), 1.0, rtol=0, atol=GEOMETRY)
     # st and world agree: each vertex is its patch's parametrisation at st (to rounding)
-    np.testing.assert_allclose(origin[pid] + st[:, :1] * u[pid] + st[:, 1:] * v[pid], world, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(origin[pid] + st[:, :1] * u[pid] + st[:, 1:] * v[pid], world, rtol=0, atol=GEOMETRY)
 
 
 def test_rendered_discontinuity_mesh_has_no_pinholes():

@@ -26,6 +26,19 @@ from wavjax.scene import Scene, Surface
 from wavjax.scenes import box_faces, cornell_box
 from wavjax.supports import UNIT_SQUARE_EDGES, SupportEdges, edge_bucket, fitted_weights, support_edges
 
+ARITH = tol("float64", "arith")
+EDGE_KERNEL = tol("float64", "edge_kernel")
+EDGE_PADDING = tol("float64", "edge_padding")
+FEW_ULPS = tol("float64", "few_ulps")
+FITTED_WEIGHTS = tol("float64", "fitted_weights")
+GEOMETRY = tol("float64", "geometry")
+OWN_PROJECTION = tol("float64", "own_projection")
+PUSH_PULL_POWER = tol("float64", "push_pull_power")
+SHOT_DELIVERY = tol("float64", "shot_delivery")
+SHOT_DELIVERY_SHADOWED = tol("float64", "shot_delivery_shadowed")
+TRIANGLE_LAMBERT = tol("float64", "triangle_lambert")
+
+
 TRI = shapely.Polygon([(0, 0), (1, 0), (0, 1)])
 
 
@@ -86,9 +99,9 @@ def test_full_square_as_support_polygon_equals_unmasked_kernel_float64(k, rng, x
             a[7] = np.full(L, full)
             out = area_link_kernel(*a, edges, edge_ok, k=k, q=q)
             for o, r in zip(out, ref, strict=True):
-                np.testing.assert_allclose(np.asarray(o), np.asarray(r), rtol=0, atol=1e-12 * np.abs(r).max())
+                np.testing.assert_allclose(np.asarray(o), np.asarray(r), rtol=0, atol=EDGE_KERNEL * np.abs(r).max())
             K = np.asarray(transport_blocks(a[0], a[1], a[5], a[7], a[9], a[11], edges, edge_ok, k=k, q=q))
-            np.testing.assert_allclose(K, K_ref, rtol=0, atol=1e-12 * np.abs(K_ref).max())
+            np.testing.assert_allclose(K, K_ref, rtol=0, atol=EDGE_KERNEL * np.abs(K_ref).max())
 
 
 def _triangle_links(rng, L, q):
@@ -124,7 +137,7 @@ def test_triangle_support_constant_column_matches_brute_force_float64(k, rng, x6
     assert lit.sum() >= L // 2
     err = np.abs(K[:, :, 0] - ref[:, :, 0]).max(axis=1)
     err_old = np.abs(K_old[:, :, 0] - ref[:, :, 0]).max(axis=1)
-    assert np.max(err[lit] / scale[lit]) <= 1e-10, np.max(err[lit] / scale[lit])
+    assert np.max(err[lit] / scale[lit]) <= TRIANGLE_LAMBERT, np.max(err[lit] / scale[lit])
     assert np.max(err_old[lit] / scale[lit]) > 1e-3
 
 
@@ -146,7 +159,7 @@ def test_padded_edges_contribute_nothing_values_and_gradients_float64(rng, x64):
     K_junk = transport_blocks(rec, emi, m, zero, V_q, valid, junk, ok8, k=k, q=q)
     K_4 = transport_blocks(rec, emi, m, zero, V_q, valid, edges, edge_ok, k=k, q=q)
     assert np.array_equal(np.asarray(K_pad), np.asarray(K_junk))
-    np.testing.assert_allclose(np.asarray(K_pad), np.asarray(K_4), rtol=0, atol=1e-14 * np.abs(K_4).max())
+    np.testing.assert_allclose(np.asarray(K_pad), np.asarray(K_4), rtol=0, atol=EDGE_PADDING * np.abs(K_4).max())
     g_pad = jax.grad(total, argnums=(0, 1))(jnp.asarray(emi), jnp.asarray(e8))
     g_junk = jax.grad(total, argnums=(0, 1))(jnp.asarray(emi), jnp.asarray(junk))
     for g in g_pad + g_junk:
@@ -171,11 +184,11 @@ def test_nearest_support_point_lies_on_the_support_and_is_nearest_float64(rng, x
     s, t = _nearest_poly_st(x, eo, eu, ev, edges, e_ok)
     got = np.concatenate([np.asarray(s), np.asarray(t)], axis=1)
     want = np.array([shapely.ops.nearest_points(TRI, shapely.Point(p))[0].coords[0] for p in st])
-    np.testing.assert_allclose(got, want, atol=1e-12)
+    np.testing.assert_allclose(got, want, atol=GEOMETRY)
     inside = rng.uniform(0.05, 0.45, size=(P, 2))  # inside the triangle: the projection itself
     x = (jnp.asarray(inside[:, :1]), jnp.asarray(inside[:, 1:]), jnp.asarray(h[:, None]))
     s, t = _nearest_poly_st(x, eo, eu, ev, edges, e_ok)
-    np.testing.assert_allclose(np.concatenate([np.asarray(s), np.asarray(t)], 1), inside, atol=1e-14)
+    np.testing.assert_allclose(np.concatenate([np.asarray(s), np.asarray(t)], 1), inside, atol=OWN_PROJECTION)
 
 
 def test_support_edges_of_holes_and_multipolygons_give_exact_areas():
@@ -185,7 +198,7 @@ def test_support_edges_of_holes_and_multipolygons_give_exact_areas():
     for geom in (TRI, ring, multi, shapely.Polygon([(0, 0), (0, 1), (1, 0)])):  # the last one clockwise
         e = support_edges(geom)
         area = 0.5 * np.sum(e[:, 0] * e[:, 3] - e[:, 2] * e[:, 1])
-        assert area == pytest.approx(geom.area, abs=1e-15)
+        assert area == pytest.approx(geom.area, abs=FEW_ULPS)
     with pytest.raises(ValueError, match="support_edges"):
         support_edges(shapely.LineString([(0, 0), (1, 1)]))
 
@@ -200,15 +213,15 @@ def test_fitted_weights_integrate_tensor_polynomials_exactly_float64():
         st, w = gauss_square(q)
         m = fitted_weights(TRI, q)
         exact = integrate_over(TRI, lambda p, q=q: legendre_2d(q, p[:, 0], p[:, 1]), q + 1)
-        np.testing.assert_allclose((w * m) @ legendre_2d(q, st[:, 0], st[:, 1]), exact, atol=1e-14)
-        np.testing.assert_allclose(fitted_weights(shapely.box(0, 0, 1, 1), q), 1.0, atol=1e-14)
+        np.testing.assert_allclose((w * m) @ legendre_2d(q, st[:, 0], st[:, 1]), exact, atol=FITTED_WEIGHTS)
+        np.testing.assert_allclose(fitted_weights(shapely.box(0, 0, 1, 1), q), 1.0, atol=FITTED_WEIGHTS)
     q = 3
     st, w = gauss_square(q)
-    assert abs(np.sum(w * mask_weights(TRI, (0, 1, 0, 1), q)) - 0.5) < 1e-12  # fractions: the constant only
+    assert abs(np.sum(w * mask_weights(TRI, (0, 1, 0, 1), q)) - 0.5) < ARITH  # fractions: the constant only
     box = (0.5, 1.0, 0.0, 0.5)
     piece = shapely.intersection(TRI, shapely.box(0.5, 0.0, 1.0, 0.5))
     m = fitted_weights(TRI, q, box)
-    assert np.sum(w * m) == pytest.approx(piece.area / 0.25, abs=1e-14)
+    assert np.sum(w * m) == pytest.approx(piece.area / 0.25, abs=FITTED_WEIGHTS)
 
 
 # --------------------------------------------------------------------------- hierarchy
@@ -232,7 +245,7 @@ def test_pull_over_a_masked_support_preserves_power_float64(k, rng):
     P_leaves = h.power(leaves, dB).sum(axis=0)
     P_root = h.power(h.roots[[0]], dB)[0]
     scale = np.abs(h.power(leaves, dB)).sum(axis=0)  # the leaves' powers partly cancel (random signs)
-    np.testing.assert_allclose(P_root, P_leaves, rtol=0, atol=1e-12 * scale.max())
+    np.testing.assert_allclose(P_root, P_leaves, rtol=0, atol=PUSH_PULL_POWER * scale.max())
 
 
 def test_support_edges_cache_gathers_padded_per_node_arrays():
@@ -291,8 +304,8 @@ def test_closed_box_delivers_the_triangle_emitters_shot_float64(basis, triangle_
     st = wj.solve(_box(triangle_walls), cfg).stats
     emitted = np.array(st["emitted_power"])
     escaped, absorbed, unshot = (np.array(st[key]) for key in ("escaped_power", "absorbed_power", "unshot_power"))
-    assert np.all(np.abs(escaped) <= 1e-3 * emitted), escaped / emitted
-    np.testing.assert_allclose(absorbed + unshot, emitted, rtol=1e-3)
+    assert np.all(np.abs(escaped) <= SHOT_DELIVERY * emitted), escaped / emitted
+    np.testing.assert_allclose(absorbed + unshot, emitted, rtol=SHOT_DELIVERY)
     np.testing.assert_allclose(absorbed + unshot + escaped, emitted, rtol=tol("float64", "balance"))
 
 
@@ -318,7 +331,7 @@ def test_closed_box_of_triangles_delivers_a_floor_or_wall_triangles_shot_float64
     cfg = wj.SolverConfig(basis=basis, dtype="float64", visibility="none", min_area=4e-3, max_shots=1)
     st = wj.solve(_triangle_box(emitter), cfg).stats
     emitted, escaped = np.array(st["emitted_power"]), np.array(st["escaped_power"])
-    assert np.all(np.abs(escaped) <= 1e-3 * emitted), escaped / emitted
+    assert np.all(np.abs(escaped) <= SHOT_DELIVERY * emitted), escaped / emitted
 
 
 def _received_by_face(sol) -> dict[str, np.ndarray]:
@@ -346,13 +359,15 @@ def test_cornell_box_of_triangles_matches_the_quad_built_box_float64():
     quad = wj.solve(cornell_box(False), cfg.replace(max_shots=1))
     assert [h["shooter"] for h in tri.history] == ["light_a", "light_b"]
     emitted = np.array(quad.stats["emitted_power"])
-    np.testing.assert_allclose(tri.stats["emitted_power"], emitted, rtol=1e-12)
+    np.testing.assert_allclose(tri.stats["emitted_power"], emitted, rtol=ARITH)
     P_tri, P_quad = _received_by_face(tri), _received_by_face(quad)
     assert set(P_tri) == set(P_quad)
     diff = np.array([P_tri[f] - P_quad[f] for f in P_quad])
     assert np.all(np.abs(diff) <= eps * emitted), (np.abs(diff) / emitted).max()
     for sol in (tri, quad):
-        assert np.all(np.abs(sol.stats["escaped_power"]) <= 3e-3 * emitted), sol.stats["escaped_power"]
+        assert np.all(np.abs(sol.stats["escaped_power"]) <= SHOT_DELIVERY_SHADOWED * emitted), sol.stats[
+            "escaped_power"
+        ]
 
 
 def test_cornell_box_generator_is_closed_and_oriented():
@@ -360,7 +375,7 @@ def test_cornell_box_generator_is_closed_and_oriented():
     room and every block face out of its block."""
     tri, quad = cornell_box(True), cornell_box(False)
     area = lambda sc: sum(s.area for s in sc.surfaces)  # noqa: E731
-    assert area(tri) == pytest.approx(area(quad), rel=1e-12)
+    assert area(tri) == pytest.approx(area(quad), rel=GEOMETRY)
     assert len(tri.surfaces) == 40 and len(quad.surfaces) == 21
     light = [s for s in tri.surfaces if s.is_emitter]
     assert [s.name for s in light] == ["light_a", "light_b"]

@@ -10,10 +10,18 @@ import numpy as np
 import pytest
 import shapely
 import trimesh
+from conftest import tol
 from trimesh.visual import TextureVisuals
 from trimesh.visual.material import PBRMaterial, SimpleMaterial
 
 from wavjax.io.mesh import load_mesh
+
+ARITH = tol("float64", "arith")
+COLOUR_8BIT = tol("float64", "colour_8bit")
+COLOUR_BYTE_GRID = tol("float64", "colour_byte_grid")
+EXACT = tol("float64", "exact")
+FLOAT32_FIELD = tol("float64", "float32_field")
+GEOMETRY = tol("float64", "geometry")
 
 
 def _outward(surfaces, centre):
@@ -37,19 +45,19 @@ def test_obj_round_trip_merges_box_faces_into_quads(tmp_path):
     assert all(len(s.vertices) == 4 for s in surfaces)
     by = {n: [s for s in surfaces if s.name.startswith(n + ".")] for n in ("red", "blue")}
     assert len(by["red"]) == len(by["blue"]) == 6
-    assert sum(s.area for s in by["red"]) == pytest.approx(24.0, rel=1e-12)
-    assert sum(s.area for s in by["blue"]) == pytest.approx(6.0, rel=1e-12)
+    assert sum(s.area for s in by["red"]) == pytest.approx(24.0, rel=GEOMETRY)
+    assert sum(s.area for s in by["blue"]) == pytest.approx(6.0, rel=GEOMETRY)
     assert _outward(by["red"], np.zeros(3)) and _outward(by["blue"], np.array([3.0, 0, 0]))
     # trimesh keeps material colours as bytes: k / 255 is what the file holds.
     for s in by["red"]:
-        np.testing.assert_allclose(s.reflectance, np.round(np.array([0.6, 0.2, 0.1]) * 255) / 255, atol=1e-8)
+        np.testing.assert_allclose(s.reflectance, np.round(np.array([0.6, 0.2, 0.1]) * 255) / 255, atol=COLOUR_8BIT)
     for s in by["blue"]:
-        np.testing.assert_allclose(s.reflectance, np.round(np.array([0.1, 0.2, 0.7]) * 255) / 255, atol=1e-8)
+        np.testing.assert_allclose(s.reflectance, np.round(np.array([0.1, 0.2, 0.7]) * 255) / 255, atol=COLOUR_8BIT)
     assert len({s.name for s in surfaces}) == 12
     unmerged = load_mesh(path, merge_coplanar=False)
     assert len(unmerged) == 24 and all(len(s.vertices) == 3 for s in unmerged)
     scaled = load_mesh(path, scale=0.5)
-    assert sum(s.area for s in scaled) == pytest.approx(0.25 * 30.0, rel=1e-12)
+    assert sum(s.area for s in scaled) == pytest.approx(0.25 * 30.0, rel=GEOMETRY)
 
 
 def test_coplanar_group_with_a_hole_becomes_simple_pieces(tmp_path):
@@ -67,13 +75,13 @@ def test_coplanar_group_with_a_hole_becomes_simple_pieces(tmp_path):
     trimesh.Trimesh(verts, faces, process=False).export(path)
     surfaces = load_mesh(path)
     assert len(surfaces) == 4  # cut across the hole: left, below, above, right
-    assert sum(s.area for s in surfaces) == pytest.approx(8.0, rel=1e-12)
+    assert sum(s.area for s in surfaces) == pytest.approx(8.0, rel=GEOMETRY)
     union = shapely.union_all([shapely.Polygon(s.vertices[:, :2]) for s in surfaces])
-    assert union.area == pytest.approx(8.0, rel=1e-12) and len(union.interiors) == 1
+    assert union.area == pytest.approx(8.0, rel=GEOMETRY) and len(union.interiors) == 1
     for s in surfaces:
-        np.testing.assert_allclose(s.normal, [0, 0, 1], atol=1e-12)
-        np.testing.assert_allclose(s.vertices[:, 2], 1.0, atol=1e-12)
-        np.testing.assert_allclose(s.reflectance, 0.5, atol=0)  # STL has no colours: default grey
+        np.testing.assert_allclose(s.normal, [0, 0, 1], atol=GEOMETRY)
+        np.testing.assert_allclose(s.vertices[:, 2], 1.0, atol=GEOMETRY)
+        np.testing.assert_allclose(s.reflectance, 0.5, atol=EXACT)  # STL has no colours: default grey
 
 
 def test_ply_face_colours_keep_coplanar_faces_apart(tmp_path):
@@ -89,7 +97,7 @@ def test_ply_face_colours_keep_coplanar_faces_apart(tmp_path):
     got = sorted(tuple(np.round(s.reflectance * 255).astype(int)) for s in surfaces)
     assert got == [(10, 20, 30), (200, 100, 50)]
     for s in surfaces:
-        np.testing.assert_allclose(s.reflectance * 255, np.round(s.reflectance * 255), atol=1e-9)
+        np.testing.assert_allclose(s.reflectance * 255, np.round(s.reflectance * 255), atol=COLOUR_BYTE_GRID)
 
 
 def test_glb_emissive_material_is_an_area_light(tmp_path):
@@ -105,10 +113,10 @@ def test_glb_emissive_material_is_an_area_light(tmp_path):
     floors = [s for s in surfaces if s.name.startswith("floor.")]
     assert len(lamps) == 6 and len(floors) == 1
     for s in lamps:
-        np.testing.assert_allclose(s.emission, [1.0, 0.5, 0.25], rtol=1e-7)
-        np.testing.assert_allclose(s.reflectance, np.round(0.3 * 255) / 255, atol=1e-12)
-    assert floors[0].area == pytest.approx(16.0, rel=1e-12) and not floors[0].is_emitter
-    np.testing.assert_allclose(floors[0].reflectance, 0.5, atol=0)
+        np.testing.assert_allclose(s.emission, [1.0, 0.5, 0.25], rtol=FLOAT32_FIELD)
+        np.testing.assert_allclose(s.reflectance, np.round(0.3 * 255) / 255, atol=ARITH)
+    assert floors[0].area == pytest.approx(16.0, rel=GEOMETRY) and not floors[0].is_emitter
+    np.testing.assert_allclose(floors[0].reflectance, 0.5, atol=EXACT)
 
 
 OBJ = """mtllib lamp.mtl
@@ -140,11 +148,11 @@ def test_obj_ke_and_kd_read_exactly(tmp_path):
     (tmp_path / "lamp.mtl").write_text(MTL)
     surfaces = {s.name.split(".")[0]: s for s in load_mesh(tmp_path / "lamp.obj")}
     assert sorted(surfaces) == ["floor", "light"]
-    np.testing.assert_allclose(surfaces["floor"].reflectance, [0.25, 0.5, 0.75], atol=1e-12)
+    np.testing.assert_allclose(surfaces["floor"].reflectance, [0.25, 0.5, 0.75], atol=ARITH)
     np.testing.assert_array_equal(surfaces["floor"].emission, 0.0)
-    np.testing.assert_allclose(surfaces["light"].emission, [3.5, 2.25, 1.125], atol=1e-12)
-    np.testing.assert_allclose(surfaces["light"].normal, [0, 0, -1], atol=1e-12)  # faces down, as wound
-    assert surfaces["floor"].area == pytest.approx(1.0, rel=1e-12)
+    np.testing.assert_allclose(surfaces["light"].emission, [3.5, 2.25, 1.125], atol=ARITH)
+    np.testing.assert_allclose(surfaces["light"].normal, [0, 0, -1], atol=GEOMETRY)  # faces down, as wound
+    assert surfaces["floor"].area == pytest.approx(1.0, rel=GEOMETRY)
 
 
 def test_white_material_is_an_error_naming_it(tmp_path):
@@ -161,7 +169,7 @@ def test_degenerate_triangles_are_reported(tmp_path):
     trimesh.Trimesh(verts, faces, process=False).export(path)
     with pytest.warns(UserWarning, match=r"deg.ply: .*1 degenerate .*faces \[1\]"):
         surfaces = load_mesh(path)
-    assert len(surfaces) == 1 and surfaces[0].area == pytest.approx(0.5, rel=1e-12)
+    assert len(surfaces) == 1 and surfaces[0].area == pytest.approx(0.5, rel=GEOMETRY)
 
 
 def test_errors_name_the_file(tmp_path):

@@ -10,11 +10,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import tol
 
 import wavjax as wj
 from wavjax.io.errors import IncludeError, LoaderLimitError, SkippedInputWarning
 from wavjax.io.mgf import read_mgf, xyY_to_rgb
 from wavjax.scenes import cornell_box
+
+ARITH = tol("float64", "arith")
+GEOMETRY = tol("float64", "geometry")
+MATERIAL_COLOUR = tol("float64", "material_colour")
+QUOTED_6_DIGITS = tol("float64", "quoted_6_digits")
+
 
 SCENES = Path(__file__).resolve().parents[1] / "configs" / "scenes"
 
@@ -41,9 +48,9 @@ v d =
 
 def test_neutral_colour_is_grey_and_round_trips():
     # float64: the equal-energy white maps to equal RGB to 1e-12
-    np.testing.assert_allclose(xyY_to_rgb(1 / 3, 1 / 3, 0.5), [0.5, 0.5, 0.5], atol=1e-12)
+    np.testing.assert_allclose(xyY_to_rgb(1 / 3, 1 / 3, 0.5), [0.5, 0.5, 0.5], atol=ARITH)
     rgb = xyY_to_rgb(0.556142, 0.338226, 0.208783)  # the Cornell red, written to 6 digits
-    np.testing.assert_allclose(rgb, [0.63, 0.065, 0.05], rtol=2e-5)
+    np.testing.assert_allclose(rgb, [0.63, 0.065, 0.05], rtol=QUOTED_6_DIGITS)
 
 
 def test_cornell_box_mgf_is_the_python_cornell_box():
@@ -53,10 +60,10 @@ def test_cornell_box_mgf_is_the_python_cornell_box():
     # the same polygons (vertex sets to 1e-12 m), reflectances and emission to the 6 digits written (2e-5)
     key = lambda s: tuple(np.round(s.vertices.mean(axis=0), 9))  # noqa: E731
     for a, b in zip(sorted(scene.surfaces, key=key), sorted(ref.surfaces, key=key), strict=True):
-        np.testing.assert_allclose(np.sort(a.vertices, axis=0), np.sort(b.vertices, axis=0), atol=1e-12)
-        np.testing.assert_allclose(a.normal, b.normal, atol=1e-12)
-        np.testing.assert_allclose(a.reflectance, b.reflectance, rtol=2e-5, atol=1e-9)
-        np.testing.assert_allclose(a.emission, b.emission, rtol=2e-5)
+        np.testing.assert_allclose(np.sort(a.vertices, axis=0), np.sort(b.vertices, axis=0), atol=GEOMETRY)
+        np.testing.assert_allclose(a.normal, b.normal, atol=GEOMETRY)
+        np.testing.assert_allclose(a.reflectance, b.reflectance, rtol=QUOTED_6_DIGITS, atol=MATERIAL_COLOUR)
+        np.testing.assert_allclose(a.emission, b.emission, rtol=QUOTED_6_DIGITS)
     assert scene.metadata["skipped"] == []
 
 
@@ -68,17 +75,17 @@ def test_corridor_arrays_includes_and_holes():
     # the fixture included four times along x, 3 m apart, 1 cm below the ceiling, facing down (exact)
     np.testing.assert_allclose(sorted(s.vertices.mean(axis=0)[0] for s in lights), [1.5, 4.5, 7.5, 10.5])
     for s in lights:
-        np.testing.assert_allclose(s.normal, [0, 0, -1], atol=1e-12)
-        np.testing.assert_allclose(s.vertices[:, 2], 2.49, atol=1e-12)
+        np.testing.assert_allclose(s.normal, [0, 0, -1], atol=GEOMETRY)
+        np.testing.assert_allclose(s.vertices[:, 2], 2.49, atol=GEOMETRY)
     # the south wall (y = 0, facing +y) is the wall minus three 1.2 m x 1.1 m windows, as simple pieces
     south = [s for s in scene.surfaces if np.allclose(s.vertices[:, 1], 0.0) and s.normal[1] > 0.5]
-    assert sum(s.area for s in south) == pytest.approx(12 * 2.5 - 3 * 1.2 * 1.1, rel=1e-12)
+    assert sum(s.area for s in south) == pytest.approx(12 * 2.5 - 3 * 1.2 * 1.1, rel=GEOMETRY)
     panels = [s for s in scene.surfaces if np.allclose(s.vertices[:, 1], -0.15)]
-    np.testing.assert_allclose(sorted(s.vertices.mean(axis=0)[0] for s in panels), [2.0, 6.0, 10.0], atol=1e-12)
+    np.testing.assert_allclose(sorted(s.vertices.mean(axis=0)[0] for s in panels), [2.0, 6.0, 10.0], atol=GEOMETRY)
     # closed room: the surfaces' areas add up to the corridor's walls plus the recesses' reveals
     reveals = 3 * 2 * (1.2 + 1.1) * 0.15
     shell = 2 * 12 * 2 + 2 * 12 * 2.5 + 2 * 2 * 2.5
-    assert sum(s.area for s in scene.surfaces if not s.is_emitter) == pytest.approx(shell + reveals, rel=1e-12)
+    assert sum(s.area for s in scene.surfaces if not s.is_emitter) == pytest.approx(shell + reveals, rel=GEOMETRY)
 
 
 def test_transforms_nest_in_order_and_mirrors_keep_the_front(tmp_path):
@@ -87,11 +94,11 @@ def test_transforms_nest_in_order_and_mirrors_keep_the_front(tmp_path):
     )
     a, b = read_mgf(p).surfaces
     # inner transform first: scale 2, rotate 90 about z, then translate by 10 along x (exact to 1e-12)
-    np.testing.assert_allclose(a.vertices[1], [10, 2, 0], atol=1e-12)
+    np.testing.assert_allclose(a.vertices[1], [10, 2, 0], atol=GEOMETRY)
     np.testing.assert_allclose(a.area, 4.0)
-    np.testing.assert_allclose(a.normal, [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(a.normal, [0, 0, 1], atol=GEOMETRY)
     # a mirror in z turns the vertex order round so the face still faces away from its material's side
-    np.testing.assert_allclose(b.normal, [0, 0, -1], atol=1e-12)
+    np.testing.assert_allclose(b.normal, [0, 0, -1], atol=GEOMETRY)
 
 
 def test_array_and_include_with_transform(tmp_path):
@@ -100,7 +107,7 @@ def test_array_and_include_with_transform(tmp_path):
     scene = read_mgf(p)
     centres = np.array(sorted(tuple(s.vertices.mean(axis=0)) for s in scene.surfaces))
     expect = sorted((0.25 + 2 * i, 0.25 + 5 * j, 1.0) for i in range(3) for j in range(2))
-    np.testing.assert_allclose(centres, expect, atol=1e-12)
+    np.testing.assert_allclose(centres, expect, atol=GEOMETRY)
     assert len({s.name for s in scene.surfaces}) == 6
 
 

@@ -15,6 +15,7 @@ import math
 import numpy as np
 import pytest
 import shapely
+from conftest import tol
 
 from wavjax.reference.exact import (
     direct_irradiance_area,
@@ -31,6 +32,20 @@ from wavjax.reference.exact import (
 )
 from wavjax.scene import PointLight, Scene, SceneError
 from wavjax.scenes import cube_rgb, figure2_area, figure2_point, rectangle
+
+EXACT = tol("float64", "exact")
+FAR_FIELD_LIMIT = tol("float64", "far_field_limit")
+FEW_ULPS = tol("float64", "few_ulps")
+HOWELL_TABLE = tol("float64", "howell_table")
+LAMBERT_CLIPPED = tol("float64", "lambert_clipped")
+LAMBERT_CORNER = tol("float64", "lambert_corner")
+LAMBERT_INTEGRATED = tol("float64", "lambert_integrated")
+LAMBERT_INTEGRATED_EDGE = tol("float64", "lambert_integrated_edge")
+POINT_LIGHT_EXACT = tol("float64", "point_light_exact")
+RECIPROCITY = tol("float64", "reciprocity")
+REGION_FF = tol("float64", "region_ff")
+TALL_WALL_LIMIT = tol("float64", "tall_wall_limit")
+
 
 N_SIGMA = 4.0  # Monte Carlo tolerance in standard errors
 
@@ -209,7 +224,7 @@ def test_lambert_corner_closed_form_float64(a, b, c):
     exact = _corner_ff(a, b, c)
     f = point_polygon_form_factor(np.zeros((1, 3)), [0.0, 0.0, 1.0], rect)
     assert f.dtype == np.float64
-    assert abs(f[0] - exact) <= 1e-13 * exact
+    assert abs(f[0] - exact) <= LAMBERT_CORNER * exact
     for _ in range(5):
         rot, shift = _random_rotation(rng), rng.normal(size=3)
         moved = rect @ rot.T + shift
@@ -272,7 +287,7 @@ def test_lambert_clipping_equals_shapely_clipped_contour_float64():
             ring = np.asarray(shapely.geometry.polygon.orient(piece, 1.0).exterior.coords)[:-1]
             expected += _plain_contour(x, n, centre + ring[:, :1] * e1 + ring[:, 1:] * e2)
         f = point_polygon_form_factor(x[None], n, poly)[0]
-        assert abs(f - expected) <= 1e-11, (f, expected)
+        assert abs(f - expected) <= LAMBERT_CLIPPED, (f, expected)
         checked += 1
     assert checked >= 10
 
@@ -290,7 +305,7 @@ def test_lambert_one_sided_and_degenerate_positions_float64():
     assert f[4] == 0.0  # emitter behind the receiver's tangent plane
     # Reversing the vertex order turns the emitter away: 0 from below, the same value from above.
     g = point_polygon_form_factor(x[:2], n[:2], sq[::-1])
-    assert g[0] == 0.0 and abs(g[1] - f[0]) <= 1e-15
+    assert g[0] == 0.0 and abs(g[1] - f[0]) <= FEW_ULPS
 
 
 # --------------------------------------------------------------------------- closed forms
@@ -298,15 +313,15 @@ def test_lambert_one_sided_and_degenerate_positions_float64():
 
 def test_closed_forms_table_values_float64():
     """float64: Howell's tables (5 digits), limits and reciprocity."""
-    assert abs(ff_parallel_rectangles(1, 1, 1) - 0.19982) <= 5e-6
-    assert abs(ff_perpendicular_rectangles(1, 1, 1) - 0.20004) <= 5e-6
+    assert abs(ff_parallel_rectangles(1, 1, 1) - 0.19982) <= HOWELL_TABLE
+    assert abs(ff_perpendicular_rectangles(1, 1, 1) - 0.20004) <= HOWELL_TABLE
     # Far apart: F -> A / (pi c^2); very close: F -> 1.
-    assert abs(ff_parallel_rectangles(1, 1, 1e3) * math.pi * 1e6 - 1) <= 1e-5
+    assert abs(ff_parallel_rectangles(1, 1, 1e3) * math.pi * 1e6 - 1) <= FAR_FIELD_LIMIT
     assert ff_parallel_rectangles(1, 1, 1e-4) > 1 - 2e-4
     # Reciprocity w F(w, h) = h F(h, w); a very tall wall takes half of what leaves the floor.
     for w, h, l in [(1, 2, 1), (0.3, 1.7, 1.2), (5, 0.1, 2)]:
-        assert abs(w * ff_perpendicular_rectangles(w, h, l) - h * ff_perpendicular_rectangles(h, w, l)) <= 1e-14
-    assert abs(ff_perpendicular_rectangles(1, 1e4, 1e4) - 0.5) <= 1e-3
+        assert abs(w * ff_perpendicular_rectangles(w, h, l) - h * ff_perpendicular_rectangles(h, w, l)) <= RECIPROCITY
+    assert abs(ff_perpendicular_rectangles(1, 1e4, 1e4) - 0.5) <= TALL_WALL_LIMIT
 
 
 def _gauss(a, b, k):
@@ -339,7 +354,7 @@ def test_ff_parallel_vs_integrated_point_ff_float64(a, b, c):
     pts = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
     f = point_polygon_form_factor(pts, [0, 0, 1], emitter)
     integral = (f * np.outer(wx, wy).ravel()).sum() / (a * b)
-    assert abs(integral - ff_parallel_rectangles(a, b, c)) <= 1e-12
+    assert abs(integral - ff_parallel_rectangles(a, b, c)) <= LAMBERT_INTEGRATED
 
 
 @pytest.mark.parametrize("w,h,l", [(1.0, 1.0, 1.0), (2.0, 0.5, 1.0), (0.3, 1.7, 1.2)])
@@ -354,13 +369,13 @@ def test_ff_perpendicular_vs_integrated_point_ff_float64(w, h, l):
     pts = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
     f = point_polygon_form_factor(pts, [0, 0, 1], wall)
     integral = (f * np.outer(wx, wy).ravel()).sum() / (w * l)
-    assert abs(integral - ff_perpendicular_rectangles(w, h, l)) <= 1e-10
+    assert abs(integral - ff_perpendicular_rectangles(w, h, l)) <= LAMBERT_INTEGRATED_EDGE
 
 
 def test_furnace_radiosity_and_validation():
     """float64: B = E / (1 - rho), per channel; rho outside [0, 1) and bad E raise ValueError."""
     assert furnace_radiosity(1.0, 0.5) == 2.0
-    np.testing.assert_allclose(furnace_radiosity([1, 2, 3], [0.0, 0.5, 0.75]), [1, 4, 12], rtol=1e-15)
+    np.testing.assert_allclose(furnace_radiosity([1, 2, 3], [0.0, 0.5, 0.75]), [1, 4, 12], rtol=FEW_ULPS)
     for rho in (1.0, -0.1, float("nan")):
         with pytest.raises(ValueError, match="rho"):
             furnace_radiosity(1.0, rho)
@@ -395,10 +410,10 @@ def test_visible_region_with_hole_float64():
     ext, holes = region[0]
     assert np.allclose(ext[:, 2], 2.0) and np.allclose(holes[0][:, 2], 2.0)
     expected = point_polygon_form_factor(x[None], n, light)[0] - point_polygon_form_factor(x[None], n, occ)[0]
-    assert abs(region_form_factor(x, n, region, light) - expected) <= 1e-13
-    assert abs(visible_form_factor(x[None], n, light, [occ])[0] - expected) <= 1e-13
+    assert abs(region_form_factor(x, n, region, light) - expected) <= REGION_FF
+    assert abs(visible_form_factor(x[None], n, light, [occ])[0] - expected) <= REGION_FF
     # The same occluder flipped (its back faces x) blocks the same light.
-    assert abs(visible_form_factor(x[None], n, light, [occ[::-1]])[0] - expected) <= 1e-13
+    assert abs(visible_form_factor(x[None], n, light, [occ[::-1]])[0] - expected) <= REGION_FF
 
 
 def test_occluders_that_cannot_block_float64():
@@ -415,7 +430,7 @@ def test_occluders_that_cannot_block_float64():
         assert visible_form_factor(x, n, light, [occ])[0] == free
     region = visible_light_region(x[0], light, [behind, beyond, coplanar, light_plane, wall])
     assert len(region) == 1 and not region[0][1]
-    assert abs(region_form_factor(x[0], n, region, light) - free) <= 1e-15
+    assert abs(region_form_factor(x[0], n, region, light) - free) <= FEW_ULPS
     # Seen from behind the light, nothing is visible.
     assert visible_light_region(np.array([0.0, 0.0, 3.0]), light, []) == []
 
@@ -455,13 +470,13 @@ def test_figure2_area_umbra_and_fully_lit_float64():
     assert B.shape == (4, 3) and B.dtype == np.float64
     assert np.all(B[:2] == 0.0)  # umbra is [1.25, 2.75]^2
     free = point_polygon_form_factor(pts[2:], [0, 0, 1], light.vertices)
-    np.testing.assert_allclose(B[2:], 0.5 * 40.0 * free[:, None] * np.ones(3), rtol=1e-15, atol=0)
+    np.testing.assert_allclose(B[2:], 0.5 * 40.0 * free[:, None] * np.ones(3), rtol=FEW_ULPS, atol=EXACT)
     # The occluder's top (index 1) sees the light unoccluded; its front faces up.
     top = exact_direct_radiosity(scene, 1, np.array([[2.1, 1.9, 1.0]]))
     np.testing.assert_allclose(
         top,
         0.5 * 40 * point_polygon_form_factor([[2.1, 1.9, 1.0]], [0, 0, 1], light.vertices)[0] * np.ones((1, 3)),
-        rtol=1e-15,
+        rtol=FEW_ULPS,
     )
 
 
@@ -509,12 +524,12 @@ def test_figure2_point_exact_shadow_float64():
     shadow = np.all((pts[:, :2] > 1) & (pts[:, :2] < 3), axis=1)
     r = np.linalg.norm(pts - np.array([2.0, 2.0, 2.0]), axis=1)
     expected = np.where(shadow, 0.0, 0.5 * 10.0 * 2.0 / r**3)
-    np.testing.assert_allclose(B, expected[:, None] * np.ones(3), rtol=1e-14, atol=0)
+    np.testing.assert_allclose(B, expected[:, None] * np.ones(3), rtol=POINT_LIGHT_EXACT, atol=EXACT)
     assert shadow[-4:].tolist() == [False, True, False, True]
     # The same through the building blocks, with the segment test on its own.
     occ = scene.surfaces[1].vertices
     h = direct_irradiance_point(pts, [0, 0, 1], [2, 2, 2], 10.0, [occ])
-    np.testing.assert_allclose(0.5 * h, expected, rtol=1e-14, atol=0)
+    np.testing.assert_allclose(0.5 * h, expected, rtol=POINT_LIGHT_EXACT, atol=EXACT)
     np.testing.assert_array_equal(point_visibility(pts, [2, 2, 2], [occ]), np.where(shadow, 0.0, 1.0))
     # Polygons beyond the light, below the receiver, or through the light's position block nothing more.
     ceiling, basement = _down_square((2, 2), 3.0, 3.0), _down_square((2, 2), 3.0, -1.0)
@@ -525,7 +540,7 @@ def test_figure2_point_exact_shadow_float64():
         point_visibility(pts, [2, 2, 2], [occ, ceiling, basement, through]), np.where(shadow, 0.0, 1.0)
     )
     hrgb = direct_irradiance_point(pts[:3], [0, 0, 1], [2, 2, 2], [1.0, 2.0, 0.0], [occ])
-    assert hrgb.shape == (3, 3) and np.all(hrgb[:, 2] == 0) and np.allclose(hrgb[:, 1], 2 * hrgb[:, 0], rtol=1e-15)
+    assert hrgb.shape == (3, 3) and np.all(hrgb[:, 2] == 0) and np.allclose(hrgb[:, 1], 2 * hrgb[:, 0], rtol=FEW_ULPS)
 
 
 def test_emitting_receiver_and_point_light_behind_float64():
@@ -536,7 +551,7 @@ def test_emitting_receiver_and_point_light_behind_float64():
     x = np.array([[0.3, -0.2, 0.0]])
     B = exact_direct_radiosity(scene, "floor", x)
     F = point_polygon_form_factor(x, [0, 0, 1], lamp.vertices)[0]
-    np.testing.assert_allclose(B, [[2.0 + 0.5 * 10.0 * F] * 3], rtol=1e-15)
+    np.testing.assert_allclose(B, [[2.0 + 0.5 * 10.0 * F] * 3], rtol=FEW_ULPS)
     assert direct_irradiance_area(x, [0, 0, 1], lamp.vertices, [10.0, 0.0]).shape == (1, 2)
 
 
