@@ -56,6 +56,15 @@ TOL = {
     },
 }
 
+TOL["float32"].update(
+    {
+        "mitsuba_float32": 1e-5,  # Mitsuba's float32 estimate of an exact (noise-free) value, relative
+        "same_error_twice": 1e-6,  # one float32 error measure computed by two routes (relative)
+        "same_error_twice_abs": 1e-9,  # its absolute floor, where the error is near zero
+        "ray_weighted_fraction": 1e-6,  # the float32 ray backend's weighted visible fraction vs numpy (absolute)
+    }
+)
+
 # Unit-level comparisons (I/O, display, references, geometry helpers), each with the reason for its size.
 TOL["float64"].update(
     {
@@ -88,6 +97,20 @@ TOL["float64"].update(
         "push_pull_power": 1e-12,  # root power vs the leaves' after push-pull of random coefficients (of sum |P|)
         "shot_delivery": 1e-3,  # a triangle emitter's shot in a closed box at the default eps: escaped / emitted
         "shot_delivery_shadowed": 3e-3,  # the same with ray visibility and blocks casting shadows
+        "wall_contact": 1e-9,  # a generated furniture vertex counts as on a room wall within this (absolute, m)
+        "fitted_parallelogram": 1e-9,  # parallelograms fitted to polygons by least squares: areas, angles (relative)
+        "export_vertex_value": 1e-5,  # exported vertex values vs radiosity looked up 1e-6 of the way to the centre
+        "ply_position": 1e-5,  # PLY vertex positions, written as float32 (absolute, metres)
+        "ply_value": 1e-6,  # PLY linear radiosity, written as float32 (relative and absolute)
+        "shared_vertex_spread": 1e-6,  # one vertex's values as written by each patch sharing it (of max(1, |B|))
+        "split_direct_abs": 1e-14,  # exact direct light where it is near zero (absolute, W/m^2)
+        "converged_ref": 1e-2,  # a converged reference at its own stopping tolerance 1e-2
+        "padded_batch": 1e-13,  # a padded batch's real rows vs the unpadded kernel: another fusion's rounding
+        "denormal_floor": 1e-300,  # an absolute floor so exact zeros compare equal (no real tolerance)
+        "far_field": 1e-4,  # far-field Gauss blocks vs singularity-subtracted ones beyond FAR_RATIO (its design bound)
+        "dim_light_share": 0.05,  # a 1e-6 W light's rho I h / r^3 read as a difference of two solves at eps 1e-3
+        "gl_sample_count": 1e-12,  # a GL area fraction that counts whole sample columns, vs that count (absolute)
+        "gl_vs_ray_grazing": 1e-3,  # share of points where the GL and float32 ray point tests differ (grazing)
         "transform": 1e-15,  # 4x4 xform matrices from degrees and scales, entries of order 1 (absolute)
         "transform_chain": 1e-14,  # an xform applied to a point or composed thrice, entries up to ~6 (absolute)
         "import_geometry": 1e-9,  # imported scene after feet-to-metre scaling and xform chains (area, normal, centre)

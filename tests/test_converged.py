@@ -5,6 +5,7 @@ All solves here run in float64 (the reference always does); tolerances are state
 
 import numpy as np
 import pytest
+from conftest import tol
 
 import wavjax as wj
 from wavjax import scenes
@@ -17,6 +18,10 @@ from wavjax.reference.converged import (
     scene_digest,
 )
 from wavjax.reference.exact import exact_direct_radiosity
+
+ARITH = tol("float64", "arith")
+CONVERGED_REF = tol("float64", "converged_ref")
+SPLIT_DIRECT_ABS = tol("float64", "split_direct_abs")
 
 
 def test_sample_points_match_solution_grid():
@@ -58,8 +63,8 @@ def test_split_direct_single_plane_is_exact(tmp_path):
     scene = scenes.open_plane_point()
     ref = converged_reference(scene, ["plane"], 8, eps=1e-2, min_area=1e-2, cache_dir=tmp_path)
     exact = exact_direct_radiosity(scene, "plane", ref.points["plane"])
-    np.testing.assert_allclose(ref.values["plane"], exact, rtol=1e-12, atol=1e-14)
-    assert ref.converged and ref.change < 1e-12
+    np.testing.assert_allclose(ref.values["plane"], exact, rtol=ARITH, atol=SPLIT_DIRECT_ABS)
+    assert ref.converged and ref.change < ARITH
 
 
 def test_furnace_reference_converges_to_closed_form(tmp_path):
@@ -70,9 +75,9 @@ def test_furnace_reference_converges_to_closed_form(tmp_path):
     with pytest.raises(ValueError, match="emitting surface 'bottom' reflects"):
         converged_reference(scene, [0, 3], 6, **kw)
     ref = converged_reference(scene, [0, 3], 6, split_direct=False, **kw)
-    assert ref.converged and ref.change < 1e-2
+    assert ref.converged and ref.change < CONVERGED_REF
     # shoot_tol 1e-5 leaves at most rho x 1e-5 of the radiosity unshot; the discretisation adds the rest
-    assert relative_l2(ref.stacked(), np.full_like(ref.stacked(), 2.0)) < 1e-2
+    assert relative_l2(ref.stacked(), np.full_like(ref.stacked(), 2.0)) < CONVERGED_REF
 
 
 def test_cache_hit_refresh_and_key(tmp_path):

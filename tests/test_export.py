@@ -8,11 +8,17 @@ import struct
 import numpy as np
 import pytest
 import trimesh
+from conftest import tol
 
 import wavjax as wj
 from wavjax.display.png import srgb_encode
 from wavjax.io.export import DEFAULT_GRID, _square_grid, _triangle_grid, bake, export_solution
 from wavjax.scenes import figure2_point, open_plane_point
+
+EXPORT_VERTEX_VALUE = tol("float64", "export_vertex_value")
+PLY_POSITION = tol("float64", "ply_position")
+PLY_VALUE = tol("float64", "ply_value")
+SHARED_VERTEX_SPREAD = tol("float64", "shared_vertex_spread")
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +71,7 @@ def test_bake_samples_the_polynomials_exactly(plane_m3):
     centre = pa["origin"] + 0.5 * (pa["u"] + pa["v"])
     inside = b["vertices"] + 1e-6 * (centre[b["patch"]] - b["vertices"])
     ref = plane_m3.radiosity(inside, "plane")
-    assert np.allclose(b["B"], ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+    assert np.allclose(b["B"], ref, rtol=EXPORT_VERTEX_VALUE, atol=EXPORT_VERTEX_VALUE * np.abs(ref).max())
 
 
 @pytest.mark.parametrize("suffix", [".glb", ".ply"])
@@ -93,10 +99,10 @@ def test_round_trip(plane_m3, tmp_path, suffix):
         xyz = mesh.vertices
         assert b"comment wavjax" in path.read_bytes()[:2000]
     assert len(mesh.vertices) == len(b["vertices"]) and len(mesh.faces) == len(b["faces"])
-    assert np.allclose(xyz, b["vertices"], atol=1e-5)
+    assert np.allclose(xyz, b["vertices"], atol=PLY_POSITION)
     assert np.array_equal(np.asarray(colours)[:, :3], want.astype(np.uint8))
     assert np.all(np.asarray(colours)[:, 3] == 255)
-    assert np.allclose(linear, b["B"], rtol=1e-6, atol=1e-6)
+    assert np.allclose(linear, b["B"], rtol=PLY_VALUE, atol=PLY_VALUE)
 
 
 def test_m1_gouraud_and_masked_supports(shadow_m1, tmp_path):
@@ -117,7 +123,7 @@ def test_m1_gouraud_and_masked_supports(shadow_m1, tmp_path):
     np.minimum.at(lo, inv, b["B"])
     np.maximum.at(hi, inv, b["B"])
     spread = hi - lo
-    assert np.all(spread <= 1e-6 * max(1.0, np.abs(b["B"]).max()))
+    assert np.all(spread <= SHARED_VERTEX_SPREAD * max(1.0, np.abs(b["B"]).max()))
     path = export_solution(shadow_m1, tmp_path / "m1.ply")
     mesh = trimesh.load(path, process=False)
     assert len(mesh.vertices) == len(b["vertices"])

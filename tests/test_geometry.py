@@ -23,6 +23,10 @@ from wavjax.geometry import (
 )
 from wavjax.scene import Surface
 
+FITTED_PARALLELOGRAM = tol("float64", "fitted_parallelogram")
+GEOMETRY = tol("float64", "geometry")
+
+
 G = tol("float64", "geometry")
 
 
@@ -57,7 +61,7 @@ def test_triangle_enclosing_parallelogram_has_twice_its_area_float64(rng):
         o, u, v = enclosing_parallelogram_2d(tri)
         area = u[0] * v[1] - u[1] * v[0]
         assert area > 0
-        assert area == pytest.approx(2 * shapely.Polygon(tri).area, rel=1e-9)
+        assert area == pytest.approx(2 * shapely.Polygon(tri).area, rel=FITTED_PARALLELOGRAM)
         assert _contains(o, u, v, tri, 1e-9)
 
 
@@ -104,7 +108,7 @@ def test_surface_parallelogram_of_a_triangle_float64():
     par, exact = surface_parallelogram(s)
     assert not exact
     np.testing.assert_allclose(par.normal, s.normal, atol=G)
-    assert par.area == pytest.approx(2 * s.area, rel=1e-9)
+    assert par.area == pytest.approx(2 * s.area, rel=FITTED_PARALLELOGRAM)
     st = to_st(par, s.vertices)
     assert np.all(st >= -1e-9) and np.all(st <= 1 + 1e-9)
 
@@ -172,17 +176,17 @@ def test_least_sheared_parallelogram_of_a_triangle_runs_along_its_largest_angle_
     for _ in range(20):
         tri = rng.normal(size=(3, 2))
         o, u, v = enclosing_parallelogram_2d(tri, least_sheared=True)
-        assert u[0] * v[1] - u[1] * v[0] == pytest.approx(2 * shapely.Polygon(tri).area, rel=1e-9)
+        assert u[0] * v[1] - u[1] * v[0] == pytest.approx(2 * shapely.Polygon(tri).area, rel=FITTED_PARALLELOGRAM)
         assert _contains(o, u, v, tri, 1e-9)
         legs = [(tri[(i + 1) % 3] - tri[i], tri[(i + 2) % 3] - tri[i]) for i in range(3)]
         cos = [abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b)) for a, b in legs]  # |cos| of each angle
         i = int(np.argmin(cos))  # the largest angle is the one closest to 90 degrees
-        assert abs(u @ v) / (np.linalg.norm(u) * np.linalg.norm(v)) == pytest.approx(cos[i], abs=1e-9)
+        assert abs(u @ v) / (np.linalg.norm(u) * np.linalg.norm(v)) == pytest.approx(cos[i], abs=FITTED_PARALLELOGRAM)
     for order in ([0, 1, 2], [1, 2, 0], [2, 0, 1], [0, 2, 1]):
         tri = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 1.0]])[order]
         o, u, v = enclosing_parallelogram_2d(tri, least_sheared=True)
-        assert abs(u @ v) <= 1e-12
-        assert sorted([np.linalg.norm(u), np.linalg.norm(v)]) == pytest.approx([1.0, 3.0], rel=1e-12)
+        assert abs(u @ v) <= GEOMETRY
+        assert sorted([np.linalg.norm(u), np.linalg.norm(v)]) == pytest.approx([1.0, 3.0], rel=GEOMETRY)
 
 
 def test_surface_parallelogram_of_a_split_quads_triangle_is_the_quad_float64():

@@ -16,6 +16,10 @@ from wavjax.geometry import to_st
 from wavjax.hierarchy import Hierarchy
 from wavjax.scene import PointLight, Scene, Surface
 
+FITTED_PARALLELOGRAM = tol("float64", "fitted_parallelogram")
+PUSH_PULL_POWER = tol("float64", "push_pull_power")
+
+
 TS = tol("float64", "two_scale")
 
 
@@ -104,8 +108,8 @@ def test_push_pull_preserves_power_float64(k, rng):
     R = rng.normal(size=(h.size, k * k, 3))
     dB = h.push_pull(R, h.roots)
     P_in = h.power(np.arange(h.size), R).sum(axis=0)
-    np.testing.assert_allclose(h.power(h.leaves(), dB).sum(axis=0), P_in, rtol=1e-12)
-    np.testing.assert_allclose(h.power(np.array([root]), dB)[0], P_in, rtol=1e-12)
+    np.testing.assert_allclose(h.power(h.leaves(), dB).sum(axis=0), P_in, rtol=PUSH_PULL_POWER)
+    np.testing.assert_allclose(h.power(np.array([root]), dB)[0], P_in, rtol=PUSH_PULL_POWER)
 
 
 def test_roots_carry_the_emission_and_power_is_exitance_times_area_float64():
@@ -124,8 +128,8 @@ def test_masked_triangle_support_float64():
     h = Hierarchy(Scene([tri]), 2, q=3)
     root = int(h.roots[0])
     assert not h.exact[0]
-    assert h.area[root] == pytest.approx(4.0, rel=1e-9)
-    assert h.support[root].area == pytest.approx(0.5, rel=1e-9)  # in (s, t) of the parallelogram
+    assert h.area[root] == pytest.approx(4.0, rel=FITTED_PARALLELOGRAM)
+    assert h.support[root].area == pytest.approx(0.5, rel=FITTED_PARALLELOGRAM)  # in (s, t) of the parallelogram
     assert np.all((h.m_q[root] >= 0) & (h.m_q[root] <= 1)) and np.any(h.m_q[root] < 1)
     kids = h.split_regular(root)
     # the hypotenuse is a diagonal of the parallelogram: one quarter full, two cut, one empty
@@ -134,7 +138,7 @@ def test_masked_triangle_support_float64():
     assert sum(full) == 1
     # supports in each child's own (s, t): a quarter of the parent's parameter area each
     areas = [1.0 if h.support[int(c)] is None else h.support[int(c)].area for c in kids]
-    assert 0.25 * sum(areas) == pytest.approx(0.5, rel=1e-9)
+    assert 0.25 * sum(areas) == pytest.approx(0.5, rel=FITTED_PARALLELOGRAM)
 
 
 def test_memory_bytes_formula():

@@ -36,6 +36,11 @@ from wavjax.reference.exact import (
     point_polygon_form_factor,
 )
 
+DENORMAL_FLOOR = tol("float64", "denormal_floor")
+FAR_FIELD = tol("float64", "far_field")
+FEW_ULPS = tol("float64", "few_ulps")
+PADDED_BATCH = tol("float64", "padded_batch")
+
 T = N_TEST * N_TEST
 DT = {"float64": np.float64, "float32": np.float32}
 
@@ -156,7 +161,7 @@ def test_area_link_constant_emitter_vs_exact_form_factor_at_nodes_float64(k, x64
         F = point_polygon_form_factor(x, normal(rec[li]), corners(emi[li]))
         A_r = np.linalg.norm(np.cross(rec[li, 1], rec[li, 2]))
         ref = np.einsum("i,ia->a", w * F * E * np.sqrt(A_r), La)[:, None] * rho[li][None, :]
-        np.testing.assert_allclose(np.asarray(dR[li]), ref, rtol=tol("float64", "lambert"), atol=1e-15)
+        np.testing.assert_allclose(np.asarray(dR[li]), ref, rtol=tol("float64", "lambert"), atol=FEW_ULPS)
         P_ref = A_r * np.dot(w, F) * E
         np.testing.assert_allclose(np.asarray(P_inc[li]), np.full(3, P_ref), rtol=tol("float64", "lambert"))
 
@@ -312,7 +317,7 @@ def test_padded_lanes_contribute_exactly_zero_float64(k, fill, rng, x64):
         o = np.asarray(o)
         assert np.all(np.isfinite(o))
         assert np.all(o[2:] == 0.0)
-        np.testing.assert_allclose(o[:2], np.asarray(r), rtol=1e-13, atol=1e-300)
+        np.testing.assert_allclose(o[:2], np.asarray(r), rtol=PADDED_BATCH, atol=DENORMAL_FLOOR)
     K = np.asarray(transport_blocks(rec, emi, np.ones((len(rec), q * q)), np.ones(len(rec)), V_q, valid, k=k, q=q))
     assert np.all(np.isfinite(K)) and np.all(K[2:] == 0.0)
     light = np.where(valid[:, None], [[0.5, 0.5, 1.0]], rng.normal(size=(len(rec), 3)) if fill == "garbage" else 0.0)
@@ -479,7 +484,7 @@ def test_far_field_blocks_match_subtracted_beyond_the_criterion_float64(k, rng, 
     nrm = lambda a: np.linalg.norm(a.reshape(n, -1), axis=1)  # noqa: E731
     live = nrm(Kn) > 0
     assert live.mean() > 0.9
-    assert np.max(nrm(Kf - Kn)[live] / nrm(Kn)[live]) < 1e-4
+    assert np.max(nrm(Kf - Kn)[live] / nrm(Kn)[live]) < FAR_FIELD
     # the same links through area_link_kernel: received coefficients and incident power
     U = rng.normal(size=(n, k * k, 3))
     U[:, 0] = np.abs(U[:, 0]) + 3.0
@@ -490,7 +495,7 @@ def test_far_field_blocks_match_subtracted_beyond_the_criterion_float64(k, rng, 
         a, b = np.asarray(far[i]).reshape(n, -1), np.asarray(near[i]).reshape(n, -1)
         scale = np.linalg.norm(b, axis=1)
         ok = scale > 0
-        assert np.max(np.linalg.norm(a - b, axis=1)[ok] / scale[ok]) < 1e-4
+        assert np.max(np.linalg.norm(a - b, axis=1)[ok] / scale[ok]) < FAR_FIELD
 
 
 @pytest.mark.parametrize("dtype", ["float64", "float32"])

@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import tol
 
 from wavjax.scene import SceneError
 from wavjax.scenes.office import office_room
+
+GEOMETRY = tol("float64", "geometry")
+WALL_CONTACT = tol("float64", "wall_contact")
+
 
 W, D, H = 6.0, 4.5, 2.8
 
@@ -28,10 +33,10 @@ def test_counts_and_lights(area_scene, point_scene):
     panels = [s for s in area_scene.surfaces if s.is_emitter]
     assert [s.name for s in panels] == [f"light{k}" for k in range(4)]
     for s in panels:
-        np.testing.assert_allclose(s.normal, [0, 0, -1], atol=1e-12)
-        assert s.area == pytest.approx(0.36, rel=1e-12)
+        np.testing.assert_allclose(s.normal, [0, 0, -1], atol=GEOMETRY)
+        assert s.area == pytest.approx(0.36, rel=GEOMETRY)
         np.testing.assert_allclose(s.emission, 35.0, rtol=0)
-        np.testing.assert_allclose(s.vertices[:, 2], H - 0.01, atol=1e-12)
+        np.testing.assert_allclose(s.vertices[:, 2], H - 0.01, atol=GEOMETRY)
     for p in point_scene.point_lights:
         assert 0 < p.position[0] < W and 0 < p.position[1] < D and p.position[2] == pytest.approx(H - 0.3)
         np.testing.assert_allclose(p.intensity, 4.0, rtol=0)
@@ -40,13 +45,13 @@ def test_counts_and_lights(area_scene, point_scene):
 
 def test_closed_room_faces_inward_and_contains_everything(area_scene):
     s = {x.name: x for x in area_scene.surfaces}
-    assert s["floor_bottom"].area == pytest.approx(W * D, rel=1e-12)
-    np.testing.assert_allclose(s["floor_bottom"].normal, [0, 0, 1], atol=1e-12)
-    np.testing.assert_allclose(s["ceiling_top"].normal, [0, 0, -1], atol=1e-12)
+    assert s["floor_bottom"].area == pytest.approx(W * D, rel=GEOMETRY)
+    np.testing.assert_allclose(s["floor_bottom"].normal, [0, 0, 1], atol=GEOMETRY)
+    np.testing.assert_allclose(s["ceiling_top"].normal, [0, 0, -1], atol=GEOMETRY)
     centre = np.array([W, D, H]) / 2
     room = [x for n, x in s.items() if n.startswith(("wall_", "floor_", "ceiling_"))]
     assert len(room) == 6
-    assert sum(x.area for x in room) == pytest.approx(2 * (W * D + W * H + D * H), rel=1e-12)
+    assert sum(x.area for x in room) == pytest.approx(2 * (W * D + W * H + D * H), rel=GEOMETRY)
     for x in room:
         assert x.normal @ (centre - x.vertices.mean(axis=0)) > 0
     pts = np.concatenate([x.vertices for x in area_scene.surfaces])
@@ -56,7 +61,7 @@ def test_closed_room_faces_inward_and_contains_everything(area_scene):
         if x.name.startswith(("wall_", "floor_", "ceiling_")):
             continue
         for axis, bound in ((0, 0.0), (0, W), (1, 0.0), (1, D), (2, 0.0), (2, H)):
-            assert not np.allclose(x.vertices[:, axis], bound, atol=1e-9), x.name
+            assert not np.allclose(x.vertices[:, axis], bound, atol=WALL_CONTACT), x.name
 
 
 def test_furniture_is_there(area_scene):

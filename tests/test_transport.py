@@ -16,12 +16,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import tol
 from jax.test_util import check_grads
 
 import wavjax as wj
 from wavjax import scenes
 from wavjax.kernels import N_TEST, point_link_kernel
 from wavjax.transport import FrozenTransport, Probe, freeze, point_vectors
+
+ARITH = tol("float64", "arith")
+
 
 # float64 tolerances of this file (relative unless stated)
 TOL = {
@@ -208,9 +212,9 @@ def test_mean_radiosity_and_power():
     X = fr.coefficients()
     light = fr.scene.surface_index("light")
     E = fr.scene.surfaces[light].emission
-    np.testing.assert_allclose(np.asarray(fr.mean_radiosity(X, "light")), E, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(fr.mean_radiosity(X, "light")), E, rtol=ARITH)
     P = np.asarray(fr.power(X))[np.asarray(fr.leaf_surface) == light].sum(axis=0)
-    np.testing.assert_allclose(P, E * fr.scene.surfaces[light].area, rtol=1e-12)
+    np.testing.assert_allclose(P, E * fr.scene.surfaces[light].area, rtol=ARITH)
 
 
 def test_memory_is_reported():
