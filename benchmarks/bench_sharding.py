@@ -62,9 +62,7 @@ def child(args) -> dict:
     else:  # the sharded path's overhead on one device, the three variants in shuffled order so load hits all alike
         import random
 
-        from wavjax.sharding import _sharded
-
-        forced = _sharded(transport_blocks, 1, (("k", k), ("q", q)))
+        forced = sharding.sharded(transport_blocks, 1, k=k, q=q)
         fns = {"plain_s": lambda: transport_blocks(*tb, k=k, q=q), "kernel_s": call, "forced_s": lambda: forced(*tb)}
         times = {key: [] for key in fns}
         for fn in fns.values():

@@ -51,11 +51,11 @@ def _cache_key(scene, cfg) -> str:
     global _SOURCE_HASH
     if _SOURCE_HASH is None:
         _SOURCE_HASH = _source_hash()
-    from wavjax.solution import _scene_to_dict
+    from wavjax.solution import scene_to_dict
 
     d = cfg.to_dict()
     d.pop("progress", None)
-    blob = json.dumps([_SOURCE_HASH, _scene_to_dict(scene), d], sort_keys=True)
+    blob = json.dumps([_SOURCE_HASH, scene_to_dict(scene), d], sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 

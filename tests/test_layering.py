@@ -130,3 +130,26 @@ def test_data_structures_do_not_import_the_algorithms_above_them():
     assert not {
         d for m in ("wavjax.display.gl", "wavjax.display.gouraud") for d in g[m] if d.startswith("wavjax.visibility")
     }
+
+
+HARNESSES = ("paper_repro", "experiments", "benchmarks", "scripts")
+
+
+def test_harnesses_import_no_private_name_of_the_library():
+    """Studies, figures and benchmarks use wavjax through its public names only (ast, nothing imported)."""
+    bad = []
+    for folder in HARNESSES:
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            where = path.relative_to(ROOT)
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                if isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith("wavjax"):
+                    bad += [f"{where}: {node.module}.{a.name}" for a in node.names if a.name.startswith("_")]
+                    if any(p.startswith("_") for p in node.module.split(".")):
+                        bad.append(f"{where}: {node.module}")
+                elif isinstance(node, ast.Import):
+                    bad += [
+                        f"{where}: {a.name}"
+                        for a in node.names
+                        if a.name.startswith("wavjax") and any(p.startswith("_") for p in a.name.split("."))
+                    ]
+    assert bad == []

@@ -23,7 +23,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-__all__ = ["AXIS", "call", "devices", "local_rows", "limit"]
+__all__ = ["AXIS", "call", "devices", "local_rows", "limit", "sharded"]
 
 AXIS = "links"
 _limit: list[int | None] = [None]  # devices cap set by ``limit`` (benchmarks, tests)
@@ -76,6 +76,11 @@ def _sharded(kernel, n: int, static: tuple, gather: bool = False, absent: tuple 
     # check_vma off: the kernels' own lax.cond guards return unsharded zeros beside sharded values
     out_spec = PartitionSpec() if gather else spec
     return jax.jit(jax.shard_map(body, mesh=_mesh(n), in_specs=spec, out_specs=out_spec, check_vma=False))
+
+
+def sharded(kernel, n: int, **static):
+    """The kernel as ``call`` runs it split over n devices, also for n = 1 (to measure the split's overhead)."""
+    return _sharded(kernel, n, tuple(sorted(static.items())))
 
 
 def _pad(a, rows: int):

@@ -30,6 +30,7 @@ __all__ = [
     "FORMAT_VERSION",
     "ShotLinks",
     "SHOOTER_KINDS",
+    "scene_to_dict",
 ]
 
 SHOOTER_KINDS = ("surface", "light")  # what a shot's ``shooter`` indexes: scene.surfaces or scene.point_lights
@@ -206,7 +207,7 @@ class Solution:
             "history": self.history,
             "supports": supports,
             "special_bytes": h.special_bytes,
-            "scene": _scene_to_dict(self.scene),
+            "scene": scene_to_dict(self.scene),
             "scene_digest": scene_digest(self.scene),
             "npz_sha256": digest,
             "arrays": {k: [list(np.shape(v)), np.asarray(v).dtype.str] for k, v in arrays.items()},
@@ -472,7 +473,8 @@ def _geometry(text: str):
     return shapely.from_wkb(text)
 
 
-def _scene_to_dict(scene: Scene) -> dict:
+def scene_to_dict(scene: Scene) -> dict:
+    """The scene as the JSON-ready dict a saved solution keeps (names, vertices, colours, lights)."""
     return {
         "name": scene.name,
         "surfaces": [
