@@ -10,11 +10,17 @@ import importlib.util
 
 import numpy as np
 import pytest
+from conftest import tol
 
 import wavjax as wj
 from wavjax.compare import direct_light_error, mitsuba_radiosity, run_compare, speed_table, to_mitsuba_dict
 from wavjax.reference.converged import exact_reference, relative_l2, sample_points
 from wavjax.scenes import box_faces, figure2_area, figure2_point, furnace_box
+
+MITSUBA_FLOAT32 = tol("float32", "mitsuba_float32")
+SAME_ERROR_TWICE = tol("float32", "same_error_twice")
+SAME_ERROR_TWICE_ABS = tol("float32", "same_error_twice_abs")
+
 
 needs_mitsuba = pytest.mark.skipif(importlib.util.find_spec("mitsuba") is None, reason="Mitsuba 3 not installed")
 
@@ -116,7 +122,7 @@ def test_one_sided_surfaces_and_units():
     assert d["surface_1"].emitter() is not None and d["surface_0"].emitter() is None
     # the panel's own radiosity, seen from below: its emission E (the floor is black on the panel's side)
     B = mitsuba_radiosity(scene, {"panel": np.array([[0.5, 0.5, 1.0]])}, 4).values["panel"]
-    np.testing.assert_allclose(B[0], [3.0, 6.0, 9.0], rtol=1e-5)
+    np.testing.assert_allclose(B[0], [3.0, 6.0, 9.0], rtol=MITSUBA_FLOAT32)
 
 
 @needs_mitsuba
@@ -147,7 +153,7 @@ def test_compare_cli_writes_both_curves(tmp_path):
     assert [r["renderer"] for r in res.rows] == ["wavjax", "mitsuba"]
     assert res.csv.exists() and res.plot.exists() and res.plot.stat().st_size > 1000
     mitsuba = res.rows[1]
-    assert float(mitsuba["l2_error"]) <= 1e-5  # a point light: Mitsuba is exact up to float32
+    assert float(mitsuba["l2_error"]) <= MITSUBA_FLOAT32  # a point light: Mitsuba is exact up to float32
     table = speed_table(res.rows, levels=[1e-3])
     assert table[0]["faster"] == "mitsuba" and table[0]["wavjax"] is None
     with pytest.raises(ValueError, match="methods"):
@@ -161,7 +167,7 @@ def test_direct_light_error_is_the_full_error_without_interreflection():
     e = direct_light_error(sol, ["floor"], 12)
     ref = exact_reference(scene, ["floor"], 12)
     full = relative_l2(sol.radiosity(ref.points["floor"], "floor"), ref.stacked())
-    assert e["l2_error"] == pytest.approx(full, rel=1e-6, abs=1e-9)
+    assert e["l2_error"] == pytest.approx(full, rel=SAME_ERROR_TWICE, abs=SAME_ERROR_TWICE_ABS)
     assert 0 < e["l2_error"] < 0.6 and 0 < e["max_error"] <= 1.0 + 1e-6
 
 

@@ -10,9 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import tol
 
 from wavjax import glcontext
 from wavjax.visibility import gl as glvis
+
+GL_SAMPLE_COUNT = tol("float64", "gl_sample_count")
+GL_VS_RAY_GRAZING = tol("float64", "gl_vs_ray_grazing")
 
 
 def mt_blocked(origins: np.ndarray, targets: np.ndarray, tris: np.ndarray, eps: float = glvis.RAY_EPS) -> np.ndarray:
@@ -127,7 +131,7 @@ def test_area_fraction_half_plane_closed_form_and_close_points():
         cases.append((p, tri, 1.0 - blocked_cols / m))
     for p, tri, expect in cases:
         got = glvis.area_fraction(p[None], emitter[None], tri[None], samples=m * m)
-        assert got[0] == pytest.approx(expect, abs=1e-12)
+        assert got[0] == pytest.approx(expect, abs=GL_SAMPLE_COUNT)
 
 
 def test_area_fraction_degenerate_positions_do_not_crash():
@@ -206,7 +210,7 @@ def test_point_fraction_matches_exact_segments(seed):
     np.testing.assert_array_equal(got, ref)
     ray = pytest.importorskip("wavjax.visibility.ray")
     other = ray.point_fraction(points, light, tris)  # float32 JAX: may differ on a grazing segment
-    assert np.mean(got != other) <= 1e-3
+    assert np.mean(got != other) <= GL_VS_RAY_GRAZING
 
 
 def test_point_fraction_bad_input():

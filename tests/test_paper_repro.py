@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import tol
 
 ROOT = Path(__file__).resolve().parent.parent
 # An editable install made before paper_repro/__init__.py existed maps paper_repro to a namespace package;
@@ -13,6 +14,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from paper_repro import SCRIPTS, cache, common  # noqa: E402
+
+ARITH = tol("float64", "arith")
+
 
 SCENE = (ROOT / "configs" / "scenes" / "figure2_point.toml").as_posix()
 
@@ -145,7 +149,7 @@ def test_direct_reference_l2_error_metric(tmp_path):
             return ref.exact[name][i : i + len(x)] * (1 + self.d)
 
     assert ref.l2_error(Scaled(0.0)) == 0.0
-    assert abs(ref.l2_error(Scaled(-0.1)) - 0.1) < 1e-12
+    assert abs(ref.l2_error(Scaled(-0.1)) - 0.1) < ARITH
 
 
 def test_figure_with_error_points_reports_l2_against_exact(tmp_path, monkeypatch):

@@ -13,6 +13,9 @@ from conftest import tol
 
 from wavjax.visibility import ray
 
+RAY_WEIGHTED_FRACTION = tol("float32", "ray_weighted_fraction")
+
+
 MARGIN = 1e-3  # barycentric / segment-parameter margin of the unambiguous cases
 
 
@@ -143,7 +146,7 @@ def test_link_fractions_with_per_link_candidates_and_weights(rng):
             if not ambiguous.any():
                 checked += 1
                 ref = np.sum(w[li] * ~hit.any(axis=1)) / w[li].sum()
-                assert frac[li, p] == pytest.approx(ref, abs=1e-6)
+                assert frac[li, p] == pytest.approx(ref, abs=RAY_WEIGHTED_FRACTION)
     assert checked > L * P // 2
 
 

@@ -9,10 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import tol
 
 import wavjax as wj
 from wavjax.reference.exact import exact_direct_radiosity
 from wavjax.studies.sweep import COLUMNS, main, numeric_params, parse_spec, read_rows, run_sweep, summarize
+
+ARITH = tol("float64", "arith")
+
 
 CONFIG = """
 generator = "open_plane_point"
@@ -94,8 +98,8 @@ def test_sweep_rows_resume_and_plots(config):
     pts = sol.surface_points("plane", 8)
     B, R = sol.radiosity(pts, "plane"), exact_direct_radiosity(rc_scene, "plane", pts)
     assert int(row["patches"]) == sol.stats["patches"] and int(row["links"]) == sol.stats["links"]
-    assert float(row["l2_error"]) == pytest.approx(np.linalg.norm(B - R) / np.linalg.norm(R), rel=1e-12)
-    assert float(row["max_error"]) == pytest.approx(np.max(np.abs(B - R)) / np.max(np.abs(R)), rel=1e-12)
+    assert float(row["l2_error"]) == pytest.approx(np.linalg.norm(B - R) / np.linalg.norm(R), rel=ARITH)
+    assert float(row["max_error"]) == pytest.approx(np.max(np.abs(B - R)) / np.max(np.abs(R)), rel=ARITH)
     assert float(row["solve_seconds"]) >= 0 and float(row["memory_bytes"]) > 0
     for p in res.plots:
         assert p.exists() and p.stat().st_size > 1000
