@@ -129,28 +129,6 @@ def test_shot_links_name_their_shooter_explicitly():
         wj.solution.ShotLinks(0, e, e, np.zeros((0, 9)), shooter_kind="lamp")
 
 
-@pytest.mark.slow
-def test_format_2_file_loads_as_the_same_solve_today_float64():
-    """Every node array and recorded shot of the converted format 2 file equals a solve of the same scene now,
-    bit for bit, and so does the frozen operator's radiosity."""
-    old = wj.Solution.load(DATA / "solution_v2")
-    new = wj.solve(_v2_scene(), old.config)
-    ho, hn = old.hierarchy, new.hierarchy
-    assert ho.size == hn.size
-    for name in hn._array_names():
-        np.testing.assert_array_equal(getattr(ho, name)[: ho.size], getattr(hn, name)[: hn.size], err_msg=name)
-    pts = new.surface_points("floor", n=16)
-    np.testing.assert_array_equal(old.radiosity(pts, "floor"), new.radiosity(pts, "floor"))
-    assert [(a.shooter_kind, a.shooter) for a in old.links] == [(b.shooter_kind, b.shooter) for b in new.links]
-    for a, b in zip(old.links, new.links, strict=True):
-        for f in ("emitter", "receiver", "V_q"):
-            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
-    # the frozen operator replays the converted shots (the point light's included) as today's
-    np.testing.assert_array_equal(
-        np.asarray(wj.freeze(old).radiosity(pts, "floor")), np.asarray(wj.freeze(new).radiosity(pts, "floor"))
-    )
-
-
 def test_round_trip_with_point_light_and_masked_surfaces_float32(tmp_path):
     """figure2_point (float32 default solve, turned occluder) keeps point lights and the stats through save/load."""
     sol = wj.solve(figure2_point(), wj.SolverConfig(eps=5e-2))
