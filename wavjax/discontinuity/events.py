@@ -55,7 +55,7 @@ from shapely.geometry import LineString, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from wavjax.checks import finite_array
-from wavjax.geometry import Parallelogram, clean_polygonal, edge_connected_groups
+from wavjax.geometry import CLEAN_AREA_RTOL, Parallelogram, clean_polygonal, edge_connected_groups
 from wavjax.geometry import newell_normal as _newell
 from wavjax.geometry import plane_frame as _frame
 
@@ -163,6 +163,8 @@ def _clip3(p: np.ndarray, n: np.ndarray, d: float) -> np.ndarray:
     if len(p) == 0:
         return p
     g = p @ n - d
+    if np.all(g >= 0):  # wholly kept: the loop below would copy every vertex unchanged
+        return p
     out = []
     for i in range(len(p)):
         a, b, ga, gb = p[i], p[(i + 1) % len(p)], g[i], g[(i + 1) % len(p)]
@@ -225,6 +227,28 @@ def _separating_planes_many(light: np.ndarray, pieces: list[np.ndarray], tol: fl
         for q, j in enumerate(idx):
             sel = first[bounds[q] : bounds[q + 1]]
             out[j] = (rows[sel].reshape(-1, 4), kinds2[t_of[sel]])
+    return out
+
+
+_PLANES_CACHE: dict = {}  # (light, piece, tol) bytes -> that piece's separating planes (read-only arrays)
+_PLANES_CACHE_MAX = 50_000
+
+
+def _separating_planes_memo(light: np.ndarray, pieces: list[np.ndarray], tol: float) -> list[tuple]:
+    """``_separating_planes_many``, remembered per (light, piece): the patches of one surface under one light
+    ask for the planes of the same occluder pieces at every split. The arithmetic is row by row, so a piece
+    computed with others gives the same planes (to the bit) as alone."""
+    lk = (light.shape, light.tobytes(), float(tol))
+    keys = [(lk, pc.shape, pc.tobytes()) for pc in pieces]
+    out = [_PLANES_CACHE.get(k) for k in keys]
+    miss = [j for j, o in enumerate(out) if o is None]
+    if miss:
+        if len(_PLANES_CACHE) + len(miss) > _PLANES_CACHE_MAX:
+            _PLANES_CACHE.clear()
+        for j, res in zip(miss, _separating_planes_many(light, [pieces[j] for j in miss], tol), strict=True):
+            for a in res:
+                a.setflags(write=False)
+            out[j] = _PLANES_CACHE[keys[j]] = res
     return out
 
 
@@ -339,8 +363,16 @@ def _halfplane_regions(sets: list, receiver: Parallelogram, box: np.ndarray, cou
         ring[rows, : clipped.shape[1]] = clipped
     out = [Polygon()] * R
     box_area = shapely.Polygon(box).area
-    for r in np.nonzero(alive & (count >= 3))[0]:
-        out[r] = clean_polygonal(Polygon(ring[r, : count[r]]), box_area)
+    live = np.nonzero(alive & (count >= 3))[0]
+    if len(live):
+        # all rings built in one call; clean_polygonal's valid-Polygon case done on arrays, the rest by it
+        cnt = count[live]
+        coords = ring[live][np.arange(ring.shape[1])[None] < cnt[:, None]]
+        polys = shapely.polygons(shapely.linearrings(coords, indices=np.repeat(np.arange(len(live)), cnt)))
+        valid = shapely.is_valid(polys)
+        big = shapely.area(polys) > CLEAN_AREA_RTOL * box_area
+        for r, p, ok, keep in zip(live, polys, valid, big, strict=True):
+            out[r] = (p if keep else Polygon()) if ok else clean_polygonal(p, box_area)
     return out
 
 
@@ -482,6 +514,23 @@ def _closed_convex_groups(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float,
         if closed:
             out.append(members)
     return out
+
+
+_GROUPS_CACHE: dict = {}  # (pieces, receiver plane, tol) bytes -> _closed_convex_groups
+_GROUPS_CACHE_MAX = 20_000
+
+
+def _closed_convex_groups_memo(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float, tol: float) -> list[list[int]]:
+    """``_closed_convex_groups``, remembered: the patches of one surface ask it for the same pieces."""
+    key = (np.asarray(n_r, np.float64).tobytes(), float(d_r), float(tol)) + tuple(
+        (pc.shape, pc.tobytes()) for pc in pieces
+    )
+    hit = _GROUPS_CACHE.get(key)
+    if hit is None:
+        if len(_GROUPS_CACHE) >= _GROUPS_CACHE_MAX:
+            _GROUPS_CACHE.clear()
+        hit = _GROUPS_CACHE[key] = _closed_convex_groups(pieces, n_r, d_r, tol)
+    return [list(g) for g in hit]
 
 
 def _umbra_memo(x: np.ndarray, light: np.ndarray, pieces, memo) -> np.ndarray:
@@ -655,30 +704,35 @@ def shadow_regions(
     vertices = np.concatenate(light_pieces) if kind == "area" else L[None]
     vertices = np.unique(np.round(vertices, 15), axis=0)
     # Point shadows S_i(O) for every light vertex i and occluder piece O.
-    point_shadows = [
-        _halfplane_regions(_separating_planes_many(vtx[None], pieces, tol), receiver, box, counts) for vtx in vertices
-    ]
+    # one batch of half-plane clips for every (light vertex, piece) and (light piece, piece) set
+    sets = [s for vtx in vertices for s in _separating_planes_memo(vtx[None], pieces, tol)]
+    if kind == "area":
+        sets += [s for lp in light_pieces for s in _separating_planes_memo(lp, pieces, tol)]
+    regions = _halfplane_regions(sets, receiver, box, counts)
+    P = len(pieces)
+    point_shadows = [regions[i * P : (i + 1) * P] for i in range(len(vertices))]
     if kind == "point":
         umbra = clean_polygonal(shapely.union_all(point_shadows[0]) if pieces else empty, ref_area)
         penumbra, band, n_eee, refined = empty, empty, 0, False
     else:
-        per_light = [_separating_planes_many(lp, pieces, tol) for lp in light_pieces]
-        per_light_regions = [_halfplane_regions(sp, receiver, box, counts) for sp in per_light]
+        off = len(vertices) * P
+        per_light_regions = [regions[off + i * P : off + (i + 1) * P] for i in range(len(light_pieces))]
         piece_shadows = list(shapely.union_all(_object_array(per_light_regions), axis=0)) if pieces else []
         shadow = clean_polygonal(shapely.union_all(piece_shadows) if pieces else empty, ref_area)
         if pieces:
-            unions = [shapely.union_all(ps) for ps in point_shadows]
-            u_sup = clean_polygonal(shapely.intersection_all(unions), ref_area)
+            shadows_vp = _object_array(point_shadows)  # [vertex, piece]
+            u_sup = clean_polygonal(shapely.intersection_all(shapely.union_all(shadows_vp, axis=1)), ref_area)
             # own umbrae: of each convex piece, and of each closed convex solid as a whole
-            groups = _closed_convex_groups(pieces, n_r, d_r, tol)
+            groups = _closed_convex_groups_memo(pieces, n_r, d_r, tol)
             grouped = {j for g in groups for j in g}
             units = groups + [[j] for j in range(len(pieces)) if j not in grouped]
-            own = [
-                shapely.intersection_all(
-                    [shapely.union_all([point_shadows[i][j] for j in unit]) for i in range(len(vertices))]
-                )
-                for unit in units
-            ]
+            # per unit and vertex the union of its pieces' point shadows (None pads: union_all ignores it), then
+            # per unit the intersection over vertices, all in two array calls
+            idx = np.full((len(units), max(len(u) for u in units)), -1)
+            for r, unit in enumerate(units):
+                idx[r, : len(unit)] = unit
+            per_unit = np.where(idx[None] >= 0, shadows_vp[:, idx], None)  # [vertex, unit, member]
+            own = shapely.intersection_all(shapely.union_all(per_unit, axis=2), axis=0)
             u_inf = clean_polygonal(shapely.union_all(own), ref_area)
         else:
             u_sup = u_inf = empty
