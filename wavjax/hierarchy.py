@@ -20,9 +20,36 @@ import shapely
 
 from .basis import CHILD_OFFSETS, legendre_2d, push_matrices
 from .geometry import Parallelogram, clean_polygonal, surface_parallelogram, to_local
-from .quadrature import N_TEST, gauss_square, integrate_over, mask_weights, point_mask, test_points
+from .quadrature import (
+    N_TEST,
+    gauss_square,
+    integrate_over,
+    mask_weights,
+    point_mask,
+    polygon_moments,
+    support_masks,
+    test_points,
+)
 
 __all__ = ["Hierarchy"]
+
+
+def _support_data(supports: list, k: int, q: int) -> list[tuple]:
+    """(moments f[k*k], quadrature mask f[q*q], testing mask f[T], empty) of many supports in a few array calls.
+
+    Exact moments by Green's theorem (``polygon_moments``) where the support is valid, else as
+    ``_support_moments`` (its cleaned-copy fallback); masks exactly as ``mask_weights`` / ``point_mask``.
+    """
+    if not supports:
+        return []
+    arr = np.asarray(supports, dtype=object)
+    area = shapely.area(arr)
+    moments = polygon_moments(arr, k)
+    moments[area <= 0] = 0.0
+    for i in np.nonzero(~shapely.is_valid(arr) & (area > 0))[0]:
+        moments[i] = _support_moments(supports[i], k)
+    m_q, m_t = support_masks(arr, q, test_points(N_TEST))
+    return list(zip(moments, m_q, m_t, area <= 1e-12, strict=True))
 
 
 def _support_moments(support, k: int) -> np.ndarray:
@@ -154,7 +181,11 @@ class Hierarchy:
             "empty",
         )
 
-    def add(self, par: Parallelogram, *, surface: int, parent: int, push_idx: int, pull_idx: int, support) -> int:
+    def add(
+        self, par: Parallelogram, *, surface: int, parent: int, push_idx: int, pull_idx: int, support, data=None
+    ) -> int:
+        """Append a node; data: its support's ``_support_data`` entry when already computed (a split's children
+        are computed together)."""
         self._grow(self.size + 1)
         i = self.size
         self.size += 1
@@ -167,11 +198,13 @@ class Hierarchy:
         self.support.append(support)
         self.moment[i] = 0.0
         self.moment[i, 0] = 1.0
-        if support is not None:
+        if support is not None and data is None:
             self.moment[i] = _support_moments(support, self.k)
             self.m_q[i] = mask_weights(support, (0.0, 1.0, 0.0, 1.0), self.q)
             self.m_t[i] = point_mask(support, test_points(N_TEST))
             self.empty[i] = support.area <= 1e-12
+        elif support is not None:
+            self.moment[i], self.m_q[i], self.m_t[i], self.empty[i] = data
         return i
 
     # -- structure --------------------------------------------------------------------------------------
@@ -203,20 +236,30 @@ class Hierarchy:
             pieces = [p if p.geom_type in ("Polygon", "MultiPolygon") else clean_polygonal(p, 0.25) for p in pieces]
             if self.support_kind(i) == "masked":  # discontinuity pieces keep the regular pull
                 pulls = _masked_pulls(self.k, support, pieces)
+        child_supports = [None] * 4
+        if support is not None:
+            for c, (s0, t0) in enumerate(CHILD_OFFSETS):
+                if pieces[c].area < 0.25 * (1 - 1e-12):
+                    # to the child's own (s, t): scale by 2 around its corner
+                    child_supports[c] = shapely.affinity.affine_transform(pieces[c], [2, 0, 0, 2, -2 * s0, -2 * t0])
+        masked = [c for c in range(4) if child_supports[c] is not None]
+        data = dict(zip(masked, _support_data([child_supports[c] for c in masked], self.k, self.q), strict=True))
         for c, (s0, t0) in enumerate(CHILD_OFFSETS):
             sub = par.sub(s0, s0 + 0.5, t0, t0 + 0.5)
-            child_support = None
             pull = 4 + c
-            if support is not None:
-                inter = pieces[c]
-                if inter.area < 0.25 * (1 - 1e-12):
-                    # to the child's own (s, t): scale by 2 around its corner
-                    child_support = shapely.affinity.affine_transform(inter, [2, 0, 0, 2, -2 * s0, -2 * t0])
-                if pulls is not None:
-                    self.mats.append(pulls[c])
-                    self.special_bytes += pulls[c].nbytes
-                    pull = len(self.mats) - 1
-            j = self.add(sub, surface=self.surface[i], parent=i, push_idx=c, pull_idx=pull, support=child_support)
+            if pulls is not None:
+                self.mats.append(pulls[c])
+                self.special_bytes += pulls[c].nbytes
+                pull = len(self.mats) - 1
+            j = self.add(
+                sub,
+                surface=self.surface[i],
+                parent=i,
+                push_idx=c,
+                pull_idx=pull,
+                support=child_supports[c],
+                data=data.get(c),
+            )
             self.B[j] = self.mats[c] @ self.B[i]
             self.U[j] = self.mats[c] @ self.U[i]
             if i in self.known:
@@ -233,16 +276,26 @@ class Hierarchy:
         """
         par = self.par(i)
         first = self.size
-        for c, ((o2, u2, v2), piece) in enumerate(zip(pars, pieces, strict=True)):
-            sub = Parallelogram(par.point(o2[0], o2[1]), u2[0] * par.u + u2[1] * par.v, v2[0] * par.u + v2[1] * par.v)
+        supports = []
+        for (o2, u2, v2), piece in zip(pars, pieces, strict=True):
             ring = np.asarray(piece.exterior.coords)
             local = shapely.Polygon(to_local((o2, u2, v2), ring))
             if not local.is_valid:  # rounding in the map to local (s, t) can cross a pinched outline
                 local = clean_polygonal(local)
-            full = abs(local.area - 1.0) <= 1e-9
+            supports.append(None if abs(local.area - 1.0) <= 1e-9 else local)
+        masked = [c for c, sup in enumerate(supports) if sup is not None]
+        data = dict(zip(masked, _support_data([supports[c] for c in masked], self.k, self.q), strict=True))
+        for c, (o2, u2, v2) in enumerate(pars):
+            sub = Parallelogram(par.point(o2[0], o2[1]), u2[0] * par.u + u2[1] * par.v, v2[0] * par.u + v2[1] * par.v)
             push, pull = self.add_matrices(C[c], D[c])
             j = self.add(
-                sub, surface=self.surface[i], parent=i, push_idx=push, pull_idx=pull, support=None if full else local
+                sub,
+                surface=self.surface[i],
+                parent=i,
+                push_idx=push,
+                pull_idx=pull,
+                support=supports[c],
+                data=data.get(c),
             )
             self.B[j] = C[c] @ self.B[i]
             self.U[j] = C[c] @ self.U[i]
