@@ -26,6 +26,7 @@ __all__ = [
     "test_points",
     "influence_cells",
     "mask_weights",
+    "mask_weights_boxes",
     "cell_fractions",
     "point_mask",
     "integrate_over",
@@ -90,6 +91,16 @@ def mask_weights(support, box: tuple[float, float, float, float], q: int) -> np.
     ct0 = t0 + (t1 - t0) * cells[:, 2]
     ct1 = t0 + (t1 - t0) * cells[:, 3]
     return cell_fractions(support, np.stack([cs0, cs1, ct0, ct1], axis=1))
+
+
+def mask_weights_boxes(support, boxes, q: int) -> np.ndarray:
+    """``mask_weights`` of one support over several boxes, concatenated, in one array call: f[len(boxes) * q*q]."""
+    cells = influence_cells(q)
+    b = np.asarray(boxes, dtype=np.float64)[:, None]  # [B, 1, 4] as (s0, s1, t0, t1)
+    s0, s1, t0, t1 = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    cs0, cs1 = s0 + (s1 - s0) * cells[None, :, 0], s0 + (s1 - s0) * cells[None, :, 1]
+    ct0, ct1 = t0 + (t1 - t0) * cells[None, :, 2], t0 + (t1 - t0) * cells[None, :, 3]
+    return cell_fractions(support, np.stack([cs0, cs1, ct0, ct1], axis=-1).reshape(-1, 4))
 
 
 def cell_fractions(support, cells: np.ndarray) -> np.ndarray:

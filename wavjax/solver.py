@@ -25,7 +25,7 @@ from .hierarchy import Hierarchy
 from .kernels import N_TEST, area_link_kernel, far_field, point_link_kernel
 from .linkbatch import LinkBatch, LinkResult
 from .oracle import Oracle
-from .quadrature import fine_square, gauss_square, mask_weights, point_mask, test_points
+from .quadrature import fine_square, gauss_square, mask_weights_boxes, point_mask, test_points
 from .runtime import CompileClock, require_x64
 from .scene import Scene
 from .solution import ShotLinks
@@ -142,12 +142,11 @@ class Solver:
         m = self._fine_mask_cache.get(i)
         if m is None:
             fit = self.support_edges.fitted([i])[0]
-            m = np.concatenate(
-                [
-                    fitted_weights(sup, self.q, box) if fit else mask_weights(sup, box, self.q)
-                    for box in ((0, 0.5, 0, 0.5), (0.5, 1, 0, 0.5), (0, 0.5, 0.5, 1), (0.5, 1, 0.5, 1))
-                ]
-            )
+            boxes = ((0, 0.5, 0, 0.5), (0.5, 1, 0, 0.5), (0, 0.5, 0.5, 1), (0.5, 1, 0.5, 1))
+            if fit:
+                m = np.concatenate([fitted_weights(sup, self.q, box) for box in boxes])
+            else:
+                m = mask_weights_boxes(sup, boxes, self.q)
             self._fine_mask_cache[i] = m
         return m
 
