@@ -64,20 +64,20 @@ class DiscontinuityDriver:
             return None
         out = np.full(len(r_idx), -1.0)
         facing = self._facing(e_idx, r_idx, is_light)
-        anc = {}  # emitter node -> its ancestors, itself first
-        for li in np.nonzero(facing)[0]:
-            r = r_idx[li]
-            e0 = -1 if is_light else int(e_idx[li])
-            chain = anc.get(e0)
-            if chain is None:
-                chain = [e0]
-                while chain[-1] >= 0 and h.parent[chain[-1]] >= 0:
-                    chain.append(int(h.parent[chain[-1]]))
-                anc[e0] = chain
-            for k, e_node, side in h.known.get(int(r), ()):
-                if k == key and e_node in chain:
-                    out[li] = side
-                    break
+        anc = {}  # emitter node -> its ancestors, itself first (one chain per distinct emitter, not per link)
+        for e0 in [-1] if is_light else np.unique(np.asarray(e_idx)[facing]).tolist():
+            chain = [e0]
+            while chain[-1] >= 0 and h.parent[chain[-1]] >= 0:
+                chain.append(int(h.parent[chain[-1]]))
+            anc[e0] = chain
+        if h.known and anc:
+            recorded = np.isin(r_idx, np.fromiter(h.known, np.int64, len(h.known)))
+            for li in np.nonzero(facing & recorded)[0]:  # only links whose receiver has recorded sides
+                chain = anc[-1 if is_light else int(e_idx[li])]
+                for k, e_node, side in h.known[int(r_idx[li])]:
+                    if k == key and e_node in chain:
+                        out[li] = side
+                        break
         if mine and len(anc):
             self._classify_on_surfaces(out, e_idx, r_idx, key, mine, anc, is_light, facing)
         return None if np.all(out < 0) else out
@@ -130,12 +130,18 @@ class DiscontinuityDriver:
         h = self.h
         rsurf = h.surface[r_idx]
         todo: dict = {}
-        for li in np.nonzero((out < 0) & facing)[0]:
-            chain = anc[-1 if is_light else int(e_idx[li])]
-            for e in chain:
-                if (key, e, int(rsurf[li])) in mine:
-                    todo.setdefault((e, int(rsurf[li])), []).append(li)
+        open_ = np.nonzero((out < 0) & facing)[0]
+        if not len(open_):
+            return
+        e0s = np.full(len(open_), -1, np.int64) if is_light else np.asarray(e_idx, np.int64)[open_]
+        pairs, inv = np.unique(np.stack([e0s, rsurf[open_]], axis=1), axis=0, return_inverse=True)
+        for p, (e0, rs) in enumerate(pairs.tolist()):  # per distinct (emitter, receiver surface), not per link
+            for e in anc[e0]:
+                if (key, e, rs) in mine:
+                    todo.setdefault((e, rs), []).append(open_[inv.ravel() == p])
                     break
+        todo = {er: np.sort(np.concatenate(lists)) for er, lists in todo.items()}
+        todo = dict(sorted(todo.items(), key=lambda item: item[1][0]))  # in the order of their first link
         for (e, rs), links in todo.items():
             regions = mine[(key, e, rs)]
             links = np.array(links)
@@ -152,11 +158,10 @@ class DiscontinuityDriver:
             dark = np.zeros(len(links), bool)
             if regions.n_eee == 0 and not regions.umbra.is_empty:
                 dark = shapely.contains(self._prepared(regions, "umbra"), polys) & ~lit
-            for li, node, is_lit, is_dark in zip(links, r, lit, dark, strict=True):
-                if is_lit or is_dark:
-                    side = 1.0 if is_lit else 0.0
-                    out[li] = side
-                    h.known[int(node)] = h.known.get(int(node), ()) + ((key, e, side),)
+            for li, node, is_lit in zip(links[lit | dark], r[lit | dark], lit[lit | dark], strict=True):
+                side = 1.0 if is_lit else 0.0
+                out[li] = side
+                h.known[int(node)] = h.known.get(int(node), ()) + ((key, e, side),)
 
     def _prepared(self, regions, which: str):
         """The regions' shadow or umbra as a prepared geometry (kept with the regions' memo entry)."""
