@@ -81,3 +81,33 @@ def test_point_mask_counts_boundary_as_inside():
     sq = shapely.box(0, 0, 0.5, 1)
     st = np.array([[0.25, 0.5], [0.5, 0.5], [0.75, 0.5], [0.0, 0.0]])
     assert point_mask(sq, st).tolist() == [1.0, 1.0, 0.0, 1.0]
+
+
+def test_polygon_moments_match_the_triangulated_rule_and_masks_match_one_at_a_time():
+    # float64: Green's theorem moments against the exact triangulated collapsed rule (both exact for L_i L_j)
+    # on a box, a clockwise triangle, a box with a hole (either orientation), a multipolygon; empty gives 0
+    from wavjax.basis import legendre_2d
+    from wavjax.quadrature import integrate_over, mask_weights_boxes, polygon_moments, support_masks
+
+    holed = shapely.box(0, 0, 1, 1).difference(shapely.box(0.2, 0.2, 0.5, 0.6))
+    geoms = [
+        shapely.box(0.1, 0.2, 0.7, 0.9),
+        shapely.Polygon([(0, 0), (1, 0), (0.3, 0.8)]).reverse(),
+        holed,
+        holed.reverse(),
+        shapely.MultiPolygon([shapely.box(0, 0, 0.3, 0.3), shapely.box(0.5, 0.5, 1, 0.9)]),
+        shapely.Polygon(),
+    ]
+    for k in (1, 2, 3):
+        got = polygon_moments(geoms, k)
+        ref = [integrate_over(g, lambda st, k=k: legendre_2d(k, st[:, 0], st[:, 1]), k + 1) for g in geoms]
+        np.testing.assert_allclose(got, np.array(ref), rtol=0, atol=1e-14)
+    assert np.all(polygon_moments(geoms, 3)[-1] == 0.0)
+    st = quadrature.test_points(5)
+    m_q, m_t = support_masks(geoms[:5], 3, st)
+    for i, g in enumerate(geoms[:5]):
+        assert np.array_equal(m_q[i], mask_weights(g, (0.0, 1.0, 0.0, 1.0), 3))
+        assert np.array_equal(m_t[i], point_mask(g, st))
+    boxes = ((0, 0.5, 0, 0.5), (0.5, 1, 0, 0.5), (0, 0.5, 0.5, 1), (0.5, 1, 0.5, 1))
+    one = np.concatenate([mask_weights(geoms[1], b, 3) for b in boxes])
+    assert np.array_equal(mask_weights_boxes(geoms[1], boxes, 3), one)
