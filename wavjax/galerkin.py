@@ -29,8 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import clustering, convergence
-from .basis import CHILD_OFFSETS
+from . import clustering, convergence, refine
 from .config import ConfigError
 from .solver import METHODS, Solver
 from .transport import LINEAR_SOLVERS, FrozenTransport, Operator
@@ -109,44 +108,8 @@ class _CompileClock:
 _CLOCK = _CompileClock()
 
 
-def _expand(h, parents: np.ndarray, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Links (parent, other) -> (child, other) for every non-empty child of each parent, vectorised."""
-    nc = h.n_children[parents]
-    rep = np.repeat(np.arange(len(parents)), nc)
-    kid = h.first_child[parents][rep] + (np.arange(len(rep)) - np.repeat(np.cumsum(nc) - nc, nc))
-    keep = ~h.empty[kid]
-    return kid[keep], others[rep][keep]
-
-
-def _split_full(h, nodes: np.ndarray) -> None:
-    """``Hierarchy.split_regular`` of many nodes whose support is their whole parallelogram, as array
-    operations: children of node i at first + 4 i + c, c in CHILD_OFFSETS order, B and U pushed down."""
-    n = len(nodes)
-    if n == 0:
-        return
-    first = h.size
-    h._grow(first + 4 * n)
-    kids = first + np.arange(4 * n).reshape(n, 4)
-    o, u, v = h.origin[nodes], h.u[nodes], h.v[nodes]
-    hu, hv = 0.5 * u, 0.5 * v
-    area = np.linalg.norm(np.cross(hu, hv), axis=1)
-    for c, (s0, t0) in enumerate(CHILD_OFFSETS):  # four quarters, each for all nodes at once
-        k = kids[:, c]
-        h.origin[k] = o + s0 * u + t0 * v
-        h.u[k], h.v[k], h.area[k] = hu, hv, area
-        h.B[k] = np.einsum("ab,nbc->nac", h.mats[c], h.B[nodes])
-        h.U[k] = np.einsum("ab,nbc->nac", h.mats[c], h.U[nodes])
-        h.push_idx[k], h.pull_idx[k] = c, 4 + c
-    k = kids.ravel()
-    par = np.repeat(nodes, 4)
-    h.surface[k], h.parent[k], h.level[k] = h.surface[par], par, h.level[par] + 1
-    h.first_child[k], h.n_children[k], h.empty[k] = -1, 0, False
-    h.m_q[k], h.m_t[k] = 1.0, 1.0
-    h.moment[k] = 0.0
-    h.moment[k, 0] = 1.0
-    h.support.extend([None] * (4 * n))
-    h.size = first + 4 * n
-    h.first_child[nodes], h.n_children[nodes] = kids[:, 0], 4
+_expand = refine.expand
+_split_full = refine.split_full
 
 
 class _Links:
@@ -275,7 +238,7 @@ class GalerkinSolver(Solver):
         arrays for full parallelograms, ``Hierarchy.split_regular`` (shapely) for masked supports."""
         h = self.h
         todo = np.unique(nodes[h.n_children[nodes] == 0])
-        full = np.fromiter((h.support[int(i)] is None for i in todo), bool, len(todo))
+        full = ~refine.has_support(h, todo)
         _split_full(h, todo[full])
         for i in todo[~full]:
             h.split_regular(int(i))

@@ -280,10 +280,8 @@ class Hierarchy:
             cur = cur[self.n_children[cur] > 0]
             if len(cur) == 0:
                 return out
-            kids = np.concatenate(
-                [np.arange(self.first_child[c], self.first_child[c] + self.n_children[c]) for c in cur]
-            )
-            out.append(kids)
+            nc = self.n_children[cur]  # children of every node of the level at once, in node then child order
+            out.append(np.repeat(self.first_child[cur] - np.cumsum(nc) + nc, nc) + np.arange(int(nc.sum())))
 
     # -- push-pull ----------------------------------------------------------------------------------------
     def push_pull(self, R: np.ndarray, roots: np.ndarray) -> np.ndarray:

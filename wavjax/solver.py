@@ -16,7 +16,7 @@ import time
 import numpy as np
 import shapely
 
-from . import convergence, energy, exact_power, sharding
+from . import convergence, energy, exact_power, refine, sharding
 from .checks import check_dtype_range
 from .config import SolverConfig
 from .discontinuity.driver import DiscontinuityDriver
@@ -215,7 +215,7 @@ class Solver:
             self.c.vis_culled_points += L * P
             return V
         x = self._points(r_idx, st)  # [L, P, 3]
-        for li in np.nonzero([h.support[int(r)] is not None for r in r_idx])[0]:
+        for li in np.nonzero(refine.has_support(h, r_idx))[0]:
             x[li] = self._points(r_idx[li : li + 1], self._inside_st(int(r_idx[li]), st))[0]
         if extra_st is not None:
             xe = h.origin[r_idx] + extra_st[:, :1] * h.u[r_idx] + extra_st[:, 1:] * h.v[r_idx]
@@ -328,7 +328,7 @@ class Solver:
         # the foot of the light on each patch: a close light's peak lies between the testing points
         st_x = np.clip(_foot_st(light.position, h.origin[r_idx], h.u[r_idx], h.v[r_idx]), 0.0, 1.0)
         m_x = np.ones(L)
-        for i in np.nonzero([h.support[int(r)] is not None for r in r_idx])[0]:
+        for i in np.nonzero(refine.has_support(h, r_idx))[0]:
             m_x[i] = point_mask(h.support[int(r_idx[i])], st_x[i : i + 1])[0]
         if force_visible:
             V = np.ones((L, self.q * self.q + len(self.st_t) + 1))
@@ -407,16 +407,9 @@ class Solver:
             disc_kids = {}
             if cfg.discontinuities and self.vis.queries:
                 disc_kids = self.dm.splits(shooter, is_light, e_b, r_b, split_r, eps_abs, res.V)
-            for li in np.nonzero(split_r)[0]:
-                kids = disc_kids.get(int(li))
-                if kids is None:
-                    kids = self._nonempty_children(int(r_b[li]))
-                new_r.append(kids)
-                new_e.append(np.full(len(kids), e_b[li]))
-            for li in np.nonzero(split_e)[0]:
-                kids = self._nonempty_children(int(e_b[li]))
-                new_e.append(kids)
-                new_r.append(np.full(len(kids), r_b[li]))
+            if split_r.any() or split_e.any():  # children from the hierarchy's tables, whole arrays
+                ne, nr = refine.child_links(h, e_b, r_b, split_e, split_r, disc_kids)
+                new_e, new_r = [ne], [nr]
             self.c.refined_receiver += int(split_r.sum())
             self.c.refined_emitter += int(split_e.sum())
             if h.cap > len(R):

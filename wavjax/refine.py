@@ -1,0 +1,147 @@
+"""Array-native refinement bookkeeping: regular splits of many nodes and the links to their children.
+
+Both solver modes refuse links in padded batches; the refused links are replaced by links to the
+non-empty children of their receiver (or emitter). Here that is done on whole arrays: nodes whose
+support is their whole parallelogram are split in one pass of array writes (``split_full``), masked
+supports (shapely) node by node through ``Hierarchy.split_regular``; the children of every split
+link come from the hierarchy's children table (first child, child count, empty mask) with np.repeat.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .basis import CHILD_OFFSETS
+
+__all__ = ["split_full", "split_nodes", "expand", "child_links", "has_support"]
+
+
+def has_support(h, idx: np.ndarray) -> np.ndarray:
+    """Whether each node's real support is a polygon (not its whole parallelogram): b[len(idx)].
+
+    The flags are cached on the hierarchy and extended to the nodes added since the last call, so each
+    node's support is looked at once."""
+    flags = getattr(h, "_has_support", None)
+    n = len(h.support)
+    if flags is None or len(flags) != n:
+        old = 0 if flags is None else len(flags)
+        new = np.fromiter((s is not None for s in h.support[old:]), bool, n - old)
+        flags = new if flags is None else np.concatenate([flags, new])
+        h._has_support = flags
+    return flags[np.asarray(idx, np.int64)]
+
+
+def split_full(h, nodes: np.ndarray) -> None:
+    """``Hierarchy.split_regular`` of many unsplit nodes whose support is their whole parallelogram, as
+    array operations: children of nodes[i] at first + 4 i + c (c in CHILD_OFFSETS order, the numbering of
+    splitting them one after the other), B and U pushed down, known sides inherited."""
+    nodes = np.asarray(nodes, np.int64)
+    n = len(nodes)
+    if n == 0:
+        return
+    first = h.size
+    h._grow(first + 4 * n)
+    kids = first + np.arange(4 * n).reshape(n, 4)
+    o, u, v = h.origin[nodes], h.u[nodes], h.v[nodes]
+    hu, hv = 0.5 * u, 0.5 * v
+    area = np.linalg.norm(np.cross(hu, hv), axis=1)
+    for c, (s0, t0) in enumerate(CHILD_OFFSETS):  # four quarters, each for all nodes at once
+        k = kids[:, c]
+        h.origin[k] = o + s0 * u + t0 * v
+        h.u[k], h.v[k], h.area[k] = hu, hv, area
+        h.B[k] = np.matmul(h.mats[c], h.B[nodes])
+        h.U[k] = np.matmul(h.mats[c], h.U[nodes])
+        h.push_idx[k], h.pull_idx[k] = c, 4 + c
+    k = kids.ravel()
+    par = np.repeat(nodes, 4)
+    h.surface[k], h.parent[k], h.level[k] = h.surface[par], par, h.level[par] + 1
+    h.first_child[k], h.n_children[k], h.empty[k] = -1, 0, False
+    h.m_q[k], h.m_t[k] = 1.0, 1.0
+    h.moment[k] = 0.0
+    h.moment[k, 0] = 1.0
+    h.support.extend([None] * (4 * n))
+    h.size = first + 4 * n
+    h.first_child[nodes], h.n_children[nodes] = kids[:, 0], 4
+    if h.known:  # sides known for a discontinuity piece hold for its quarters (a loop over such pieces only)
+        keys = np.fromiter(h.known.keys(), np.int64, len(h.known))
+        for i in np.nonzero(np.isin(nodes, keys))[0]:
+            for j in kids[i]:
+                h.known[int(j)] = h.known[int(nodes[i])]
+
+
+def split_nodes(h, nodes: np.ndarray) -> None:
+    """Regular 2x2 split of every node in ``nodes`` that has no children yet, in order of first occurrence
+    (the numbering of splitting them one by one): runs of full parallelograms as arrays (``split_full``),
+    masked supports through ``Hierarchy.split_regular`` (shapely)."""
+    nodes = np.asarray(nodes, np.int64)
+    if len(nodes) == 0:
+        return
+    _, first = np.unique(nodes, return_index=True)
+    todo = nodes[np.sort(first)]
+    todo = todo[h.n_children[todo] == 0]
+    if len(todo) == 0:
+        return
+    masked = has_support(h, todo)
+    cuts = np.flatnonzero(np.diff(masked.astype(np.int8))) + 1
+    for run in np.split(np.arange(len(todo)), cuts):  # alternating runs: full nodes at once, masked one by one
+        if masked[run[0]]:
+            for i in todo[run]:
+                h.split_regular(int(i))
+        else:
+            split_full(h, todo[run])
+
+
+def expand(h, parents: np.ndarray, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Links (parent, other) -> (child, other) for every non-empty child of each (split) parent, in order:
+    the children of parents[0] first, each parent's in child order."""
+    parents = np.asarray(parents, np.int64)
+    nc = h.n_children[parents]
+    rep = np.repeat(np.arange(len(parents)), nc)
+    kid = h.first_child[parents][rep] + (np.arange(len(rep)) - np.repeat(np.cumsum(nc) - nc, nc))
+    keep = ~h.empty[kid]
+    return kid[keep], np.asarray(others)[rep][keep]
+
+
+def child_links(h, e_b, r_b, split_e, split_r, disc_kids: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The links that replace the refused ones of a batch: (emitter, receiver) node arrays.
+
+    Receiver splits first, in link order, then emitter splits; a receiver split along a discontinuity
+    takes its pieces from ``disc_kids`` ({link: non-empty pieces}), every other refused link's node is
+    split regularly (if it is not split yet) and linked to its non-empty children."""
+    lr = np.nonzero(split_r)[0]
+    le = np.nonzero(split_e)[0]
+    if disc_kids:
+        in_disc = np.isin(lr, np.fromiter(disc_kids.keys(), np.int64, len(disc_kids)))
+    else:
+        in_disc = np.zeros(len(lr), bool)
+    reg = lr[~in_disc]
+    split_nodes(h, np.concatenate([r_b[reg], e_b[le]]))
+    kr, link = expand(h, r_b[reg], reg)
+    if disc_kids:  # merged back in link order (a stable sort on the link index)
+        dl = lr[in_disc]
+        dk = [np.asarray(disc_kids[int(li)], np.int64) for li in dl]
+        kr = np.concatenate([kr] + dk)
+        link = np.concatenate([link, np.repeat(dl, [len(k) for k in dk])])
+        o = np.argsort(link, kind="stable")
+        kr, link = kr[o], link[o]
+    ke, other = expand(h, e_b[le], r_b[le])
+    return np.concatenate([e_b[link], ke]), np.concatenate([kr, other])
+
+
+def child_links_per_link(h, e_b, r_b, split_e, split_r, disc_kids: dict) -> tuple[np.ndarray, np.ndarray]:
+    """``child_links`` one refused link at a time (``Hierarchy.split_regular`` per link): the reference that
+    tests/test_refine.py and benchmarks/bench_refine.py hold the array version to."""
+    new_e, new_r = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    for li in np.nonzero(split_r)[0]:
+        kids = disc_kids.get(int(li))
+        if kids is None:
+            kids = h.split_regular(int(r_b[li]))
+            kids = kids[~h.empty[kids]]
+        new_r.append(kids)
+        new_e.append(np.full(len(kids), e_b[li]))
+    for li in np.nonzero(split_e)[0]:
+        kids = h.split_regular(int(e_b[li]))
+        kids = kids[~h.empty[kids]]
+        new_e.append(kids)
+        new_r.append(np.full(len(kids), r_b[li]))
+    return np.concatenate(new_e).astype(np.int64), np.concatenate(new_r).astype(np.int64)
