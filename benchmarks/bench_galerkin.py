@@ -57,6 +57,7 @@ def main():
     ap.add_argument("--ref-eps", type=float, default=5e-4)
     ap.add_argument("--n", type=int, default=16)
     ap.add_argument("--dtype", default="float32")
+    ap.add_argument("--oracle-areas", default="reach", help="SolverConfig.oracle_area values to compare: reach,scene")
     args = ap.parse_args()
     scene = closed_cornell()
     names = [s.name for s in scene.surfaces if not s.is_emitter]
@@ -70,20 +71,22 @@ def main():
         f"({time.perf_counter() - t0:.0f} s), change vs eps x2: {relative_l2(coarse, ref):.2%}"
     )
     print(
-        f"{'method':9s} {'basis':5s} {'eps':>7s} {'solve s':>8s} {'compile':>8s} {'patches':>8s} "
+        f"{'method':9s} {'area':6s} {'basis':5s} {'eps':>7s} {'solve s':>8s} {'compile':>8s} {'patches':>8s} "
         f"{'links':>8s} {'L2 err':>7s}"
     )
-    for method in args.methods.split(","):
+    for method, area in ((m, a) for m in args.methods.split(",") for a in args.oracle_areas.split(",")):
         for basis in args.bases.split(","):
             reached = {}
             for eps in (float(e) for e in args.eps.split(",")):
-                cfg = wj.SolverConfig(method=method, basis=basis, eps=eps, min_area=1e-4, dtype=args.dtype)
+                cfg = wj.SolverConfig(
+                    method=method, basis=basis, eps=eps, min_area=1e-4, dtype=args.dtype, oracle_area=area
+                )
                 compile_s = wj.solve(scene, cfg).stats["compile_seconds"]  # the first run compiles
                 sol = wj.solve(scene, cfg)
                 s = sol.stats
                 err = relative_l2(_values(sol, pts), ref)
                 print(
-                    f"{method:9s} {basis:5s} {eps:7.3g} {s['solve_seconds']:8.2f} {compile_s:8.2f} "
+                    f"{method:9s} {area:6s} {basis:5s} {eps:7.3g} {s['solve_seconds']:8.2f} {compile_s:8.2f} "
                     f"{s['patches']:8d} {s['links']:8d} {err:7.2%}",
                     flush=True,
                 )
@@ -91,7 +94,7 @@ def main():
                     if err <= goal and goal not in reached:
                         reached[goal] = s["solve_seconds"]
             print(
-                f"  {method} {basis}: time to "
+                f"  {method} {area} {basis}: time to "
                 + ", ".join(
                     f"{g:.0%}: {reached[g]:.2f} s" if g in reached else f"{g:.0%}: not reached"
                     for g in (0.05, 0.02, 0.01)

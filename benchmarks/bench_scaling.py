@@ -58,7 +58,7 @@ def rooms(kind: str, k: int) -> wj.Scene:
     return wj.Scene(out, name=f"{kind}_x{k}")
 
 
-def one(kind: str, k: int, run: str, eps: float, min_area: float) -> dict:
+def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: str = "reach") -> dict:
     scene = rooms(kind, k)
     n_emit = sum(s.is_emitter for s in scene.surfaces)
     method = "galerkin" if run.startswith("galerkin") else "shooting"
@@ -68,6 +68,7 @@ def one(kind: str, k: int, run: str, eps: float, min_area: float) -> dict:
         min_area=min_area,
         max_shots=n_emit if run == "direct" else 100_000,
         clustering=run != "galerkin_nc",
+        oracle_area=oracle_area,
     )
     t0 = time.perf_counter()
     first = wj.solve(scene, cfg).stats
@@ -80,6 +81,7 @@ def one(kind: str, k: int, run: str, eps: float, min_area: float) -> dict:
         solve_seconds=s["seconds"],
         patches=s["patches"],
         links=s["links"],
+        links_per_room=s["links"] / k,
         blocked=((s.get("galerkin") or {}).get("clustering") or {}).get("blocked", 0),
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     )
@@ -92,21 +94,22 @@ def main():
     ap.add_argument("--runs", default="direct,shooting,galerkin")
     ap.add_argument("--eps", type=float, default=1e-2)
     ap.add_argument("--min-area", type=float, default=1e-2)
+    ap.add_argument("--oracle-area", default="reach", choices=("reach", "scene"), help="SolverConfig.oracle_area")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per run before it is reported as not done")
     ap.add_argument("--one", nargs=2, metavar=("K", "RUN"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        print(json.dumps(one(args.room, int(args.one[0]), args.one[1], args.eps, args.min_area)))
+        print(json.dumps(one(args.room, int(args.one[0]), args.one[1], args.eps, args.min_area, args.oracle_area)))
         return
-    print(f"room {args.room}, M3, eps {args.eps:g}, min_area {args.min_area:g}, float32")
-    head = ("run", "k", "polys", "solve s", "compile", "patches", "links", "RSS MB", "blocked")
-    widths = ("11", ">3", ">6", ">8", ">8", ">8", ">9", ">7", ">8")
+    print(f"room {args.room}, M3, eps {args.eps:g}, min_area {args.min_area:g}, float32, oracle {args.oracle_area}")
+    head = ("run", "k", "polys", "solve s", "compile", "patches", "links", "RSS MB", "blocked", "links/room")
+    widths = ("11", ">3", ">6", ">8", ">8", ">8", ">9", ">7", ">8", ">10")
     print(" ".join(f"{h:{w}s}" for h, w in zip(head, widths, strict=True)))
     for run in args.runs.split(","):
         rows = []
         for k in (int(x) for x in args.ks.split(",")):
             cmd = [sys.executable, __file__, "--room", args.room, "--eps", str(args.eps), "--min-area",
-                   str(args.min_area), "--one", str(k), run]  # fmt: skip
+                   str(args.min_area), "--oracle-area", args.oracle_area, "--one", str(k), run]  # fmt: skip
             try:
                 out = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout, check=True)
             except subprocess.TimeoutExpired:
@@ -119,7 +122,8 @@ def main():
             rows.append(r)
             print(
                 f"{run:11s} {k:3d} {r['polygons']:6d} {r['solve_seconds']:8.2f} {r['compile_seconds']:8.2f} "
-                f"{r['patches']:8d} {r['links']:9d} {r['peak_rss_mb']:7.0f} {r['blocked']:8d}",
+                f"{r['patches']:8d} {r['links']:9d} {r['peak_rss_mb']:7.0f} {r['blocked']:8d} "
+                f"{r['links_per_room']:10.0f}",
                 flush=True,
             )
         if len(rows) >= 2:

@@ -39,6 +39,7 @@ class SolverConfig:
     method: str = "shooting"  # "shooting" (HA04, links not stored) | "galerkin" (stored links, linear solve)
     clustering: bool = True  # galerkin: first links between clusters of surfaces (wavjax.clustering)
     positivity: bool = False  # the oracle also refines links whose received light dips below zero (M2/M3 lobes)
+    oracle_area: str = "reach"  # the oracle's area scale: "reach" (what the emitter's light can reach) | "scene"
 
     def __post_init__(self):
         if self.basis not in BASES:
@@ -48,6 +49,8 @@ class SolverConfig:
             raise ConfigError(f"visibility: must be one of {known}, got {self.visibility!r}")
         if self.method not in ("shooting", "galerkin"):
             raise ConfigError(f"method: must be 'shooting' or 'galerkin', got {self.method!r}")
+        if self.oracle_area not in ("reach", "scene"):
+            raise ConfigError(f"oracle_area: must be 'reach' or 'scene', got {self.oracle_area!r}")
         if self.dtype not in ("float32", "float64"):
             raise ConfigError(f"dtype: must be 'float32' or 'float64', got {self.dtype!r}")
         for key in ("eps", "min_area", "shoot_tol"):

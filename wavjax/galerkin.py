@@ -31,6 +31,7 @@ import numpy as np
 
 from . import clustering, convergence, refine
 from .config import ConfigError
+from .oracle import reach_area
 from .solver import METHODS, Solver
 from .transport import LINEAR_SOLVERS, FrozenTransport, Operator
 
@@ -199,6 +200,7 @@ class GalerkinSolver(Solver):
             np.fill_diagonal(pair, False)
             s, r = np.nonzero(pair)
         area = _Links(h.roots[s], h.roots[r], np.full(len(s), -1), np.full((len(s), Wa), np.nan))
+        self.reach = reach_area(self, s, r, n, own=h.real_area)  # the oracle's area scale per emitter surface
         if scene.point_lights:
             pos = np.stack([p.position for p in scene.point_lights])
             lit = np.sum((pos[:, None] - self.centres[None]) * self.normals[None], axis=-1) > self.tol_geom
@@ -206,6 +208,7 @@ class GalerkinSolver(Solver):
         else:
             j = r = np.zeros(0, np.int64)
         point = _Links(np.full(len(j), -1), h.roots[r], j, np.full((len(j), Wp), np.nan))
+        self.reach_light = reach_area(self, j, r, len(scene.point_lights))  # the oracle's area scale per light
         return area, point
 
     def _cluster_pairs(self) -> tuple[np.ndarray, np.ndarray]:
@@ -218,11 +221,12 @@ class GalerkinSolver(Solver):
         self.cluster_stats["seconds"] = time.perf_counter() - t0
         return s, r
 
-    def _decide(self, e_b, r_b, res, eps_abs, is_light):
+    def _decide(self, e_b, r_b, res, eps_abs, is_light, area_ref):
         """The refinement decision of the shooting oracle, per link: (split emitter, split receiver); each
-        link's errors are measured against its emitter's power (eps_abs / eps), as a shot's are."""
+        link's errors are measured against its emitter's power (eps_abs / eps) and area scale (area_ref,
+        float or f[L]: ``oracle.reach_area``), as a shot's are."""
         scale = np.broadcast_to(eps_abs, (len(r_b),)) / self.cfg.eps
-        err_r, err_e = self.oracle.errors(is_light, e_b, r_b, res, scale=scale)
+        err_r, err_e = self.oracle.errors(is_light, e_b, r_b, res, scale=scale, area_ref=area_ref)
         return self.oracle.decide(e_b, r_b, err_r, err_e, eps_abs, is_light)
 
     def _delivered(self, r_b, dR, P_inc):
@@ -254,10 +258,11 @@ class GalerkinSolver(Solver):
             self._V_known = None
         dR, P_inc, V = res.dR, res.P_inc, res.V
         es = h.surface[e_b]
-        split_e, split_r = self._decide(e_b, r_b, res, eps_surf[es], False)
+        split_e, split_r = self._decide(e_b, r_b, res, eps_surf[es], False, self.reach[es])
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
             for s in np.unique(es[split_r]):  # the two-oracle test works per shooter, as in a shot
                 sel = np.nonzero(es == s)[0]
+                self.oracle.area_ref = self.reach[s]
                 self.dm.splits(int(s), False, e_b[sel], r_b[sel], split_r[sel], eps_surf[s], V[sel])
         self._split(r_b[split_r])
         self._split(e_b[split_e])
@@ -281,8 +286,9 @@ class GalerkinSolver(Solver):
         finally:
             self._V_known = None
         dR, P_inc, V = res.dR, res.P_inc, res.V
-        _, split_r = self._decide(L.e, r_b, res, eps_abs, True)
+        _, split_r = self._decide(L.e, r_b, res, eps_abs, True, self.reach_light[j])
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
+            self.oracle.area_ref = self.reach_light[j]
             self.dm.splits(j, True, L.e, r_b, split_r, eps_abs, V)
         self._split(r_b[split_r])
         acc = ~split_r

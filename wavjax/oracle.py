@@ -11,14 +11,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import convergence, energy
+from . import convergence, energy, refine
 from .basis import legendre_2d
 from .quadrature import fine_square
 
-__all__ = ["Oracle", "MAX_LEAF_PAIRS"]
+__all__ = ["Oracle", "MAX_LEAF_PAIRS", "reach_area"]
 
 # Link x leaf pairs per batch for the emitter's power check (Oracle._emitter_power_error).
 MAX_LEAF_PAIRS = 200_000
+
+
+def reach_area(solver, emitter: np.ndarray, receiver: np.ndarray, n: int, own=None) -> np.ndarray:
+    """Area scale of each of n emitters' links (``SolverConfig.oracle_area``): "reach", the area of the
+    surfaces its first links go to (link i from emitter index emitter[i] to surface receiver[i]) plus
+    ``own`` (f[n], the emitters' own areas; None for point lights); "scene", the whole scene's: f[n]."""
+    if solver.cfg.oracle_area == "scene":
+        return np.full(n, solver.area_total)
+    A = np.bincount(np.asarray(emitter, np.int64), weights=solver.h.real_area[receiver], minlength=n)
+    return np.maximum(A if own is None else A + own, 1e-300)
 
 
 class Oracle:
@@ -28,6 +38,7 @@ class Oracle:
         self.solver = solver
         self.h, self.cfg = solver.h, solver.cfg
         self.area_total = solver.area_total
+        self.area_ref = solver.area_total  # the area scale of the links being evaluated (``weight``)
         # every receiver's irradiance error is weighed by one scene-wide reflectance, the largest, so eps
         # stays a radiosity tolerance while dark receivers are refined exactly like the brightest one
         rho_max = float(solver.rho.max()) if solver.rho.size else 0.0
@@ -37,26 +48,32 @@ class Oracle:
         self._leaf_cache: dict[int, np.ndarray] = {}
         self.last_exact = None
 
-    def start_shot(self, P_shot: np.ndarray) -> None:
-        """A new shot of power P_shot: the emitter power check's scale; leaves are looked up anew."""
+    def start_shot(self, P_shot: np.ndarray, area_ref: float | None = None) -> None:
+        """A new shot of power P_shot: the emitter power check's scale; leaves are looked up anew.
+        ``area_ref``: the area scale of the shot's links (``reach_area``; default: the whole scene's)."""
         self.P_shot_max = float(np.max(P_shot))
+        self.area_ref = self.area_total if area_ref is None else area_ref
         self.new_pass()
 
     def new_pass(self) -> None:
         """The hierarchy may have changed since the last shot or pass: forget the leaves under each emitter."""
         self._leaf_cache = {}
 
-    def weight(self, r_idx: np.ndarray) -> np.ndarray:
+    def weight(self, r_idx: np.ndarray, area_ref=None) -> np.ndarray:
         """Oracle norm: the L2 norm of the irradiance error over the receiver, sqrt(A_r) * RMS (irradiance,
         not radiosity, so dark and black receivers are refined where their light is wrong), times the scene's
         largest reflectance ``rho_ref`` (the radiosity error of the brightest receiver: eps keeps its meaning),
-        made dimensionless by the scale P_shot / A_scene (and thus by sqrt(A_scene) / P_shot)."""
-        return self.rho_ref * np.sqrt(self.h.area[r_idx] * self.area_total)
+        made dimensionless by the scale P_shot / A_ref (and thus by sqrt(A_ref) / P_shot). A_ref (float or
+        f[L]; default ``self.area_ref``) is the area the emitter's light can reach (``reach_area``), not the
+        whole scene's: a room then refines the same alone or beside others it cannot light."""
+        A_ref = self.area_ref if area_ref is None else area_ref
+        return self.rho_ref * np.sqrt(self.h.area[r_idx] * A_ref)
 
-    def errors(self, is_light, e_b, r_b, batch, scale=None) -> tuple[np.ndarray, np.ndarray]:
+    def errors(self, is_light, e_b, r_b, batch, scale=None, area_ref=None) -> tuple[np.ndarray, np.ndarray]:
         """(receiver error, emitter error) of each link of a ``LinkResult``, in the shot's units: f[L] each.
-        ``scale``: the power each link's relative errors are measured against (default: the shot's)."""
-        w = self.weight(r_b)
+        ``scale``: the power each link's relative errors are measured against (default: the shot's);
+        ``area_ref``: the links' area scale (``weight``)."""
+        w = self.weight(r_b, area_ref)
         err_r, err_e = batch.err_r * w, batch.err_e * w
         scale = self.P_shot_max if scale is None else scale
         p_r, p_e = self.power_error(is_light, e_b, r_b, batch, scale)
@@ -101,7 +118,7 @@ class Oracle:
         P_held = np.sqrt(h.area[r_b])[:, None] * np.einsum("na,nac->nc", h.moment[r_b], dH)
         if is_light:
             return np.max(np.abs(np.asarray(batch.P_inc) - P_held), axis=1), err_e
-        ok = np.all(batch.V >= 1.0, axis=1) & np.fromiter((h.support[int(r)] is None for r in r_b), bool, len(r_b))
+        ok = np.all(batch.V >= 1.0, axis=1) & ~refine.has_support(h, r_b)
         err = np.zeros(len(r_b))
         if ok.any():
             st_f, w_f = fine_square(self.solver.q)

@@ -24,7 +24,7 @@ from .geometry import triangulate_surface
 from .hierarchy import Hierarchy
 from .kernels import N_TEST, area_link_kernel, far_field, point_link_kernel
 from .linkbatch import LinkBatch, LinkResult
-from .oracle import Oracle
+from .oracle import Oracle, reach_area
 from .quadrature import fine_square, gauss_square, mask_weights, point_mask, test_points
 from .runtime import CompileClock, require_x64
 from .scene import Scene
@@ -391,7 +391,9 @@ class Solver:
         # accurate as the first and a long run of weak shots cannot create or lose energy.
         eps_abs = cfg.eps * max(float(np.max(P_shot)), 1e-300)
         reference = self.audit.reference(self, shooter, is_light, receivers)
-        self.oracle.start_shot(P_shot)
+        rec = np.array(receivers, np.int64)
+        own = None if is_light else h.real_area[[shooter]]
+        self.oracle.start_shot(P_shot, area_ref=float(reach_area(self, np.zeros(len(rec)), rec, 1, own)[0]))
         while len(pend_r):
             e_b, r_b = pend_e[: cfg.max_batch], pend_r[: cfg.max_batch]
             pend_e, pend_r = pend_e[cfg.max_batch :], pend_r[cfg.max_batch :]
