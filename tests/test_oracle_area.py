@@ -36,7 +36,7 @@ def test_oracle_area_is_validated():
 def test_reach_is_own_area_plus_first_link_receivers_float64(clustering):
     sc = _two_rooms_apart()
     areas = np.array([s.area for s in sc.surfaces])
-    cfg = wj.SolverConfig(method="galerkin", basis="M1", dtype="float64", clustering=clustering)
+    cfg = wj.SolverConfig(method="galerkin", basis="M1", dtype="float64", clustering=clustering, oracle_area="reach")
     solver = GalerkinSolver(sc, cfg)
     area, _ = solver._initial_links()
     es, rs = solver.h.surface[area.e], solver.h.surface[area.r]

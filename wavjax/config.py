@@ -39,7 +39,7 @@ class SolverConfig:
     method: str = "shooting"  # "shooting" (HA04, links not stored) | "galerkin" (stored links, linear solve)
     clustering: bool = True  # galerkin: first links between clusters of surfaces (wavjax.clustering)
     positivity: bool = False  # the oracle also refines links whose received light dips below zero (M2/M3 lobes)
-    oracle_area: str = "reach"  # the oracle's area scale: "reach" (what the emitter's light can reach) | "scene"
+    oracle_area: str = "scene"  # the oracle's area scale: "scene" | "reach" (what the emitter's light reaches)
 
     def __post_init__(self):
         if self.basis not in BASES:
