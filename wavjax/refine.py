@@ -49,8 +49,8 @@ def split_full(h, nodes: np.ndarray) -> None:
         k = kids[:, c]
         h.origin[k] = o + s0 * u + t0 * v
         h.u[k], h.v[k], h.area[k] = hu, hv, area
-        h.B[k] = np.matmul(h.mats[c], h.B[nodes])
-        h.U[k] = np.matmul(h.mats[c], h.U[nodes])
+        h.B[k] = np.einsum("ab,nbc->nac", h.mats[c], h.B[nodes])
+        h.U[k] = np.einsum("ab,nbc->nac", h.mats[c], h.U[nodes])
         h.push_idx[k], h.pull_idx[k] = c, 4 + c
     k = kids.ravel()
     par = np.repeat(nodes, 4)
