@@ -29,10 +29,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import clustering, convergence
-from .basis import CHILD_OFFSETS
+from . import clustering, convergence, refine
 from .config import ConfigError
-from .hierarchy import SplitKind
+from .oracle import reach_area
 from .solver import METHODS, Solver
 from .transport import LINEAR_SOLVERS, FrozenTransport, Operator
 
@@ -110,44 +109,8 @@ class _CompileClock:
 _CLOCK = _CompileClock()
 
 
-def _expand(h, parents: np.ndarray, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Links (parent, other) -> (child, other) for every non-empty child of each parent, vectorised."""
-    nc = h.n_children[parents]
-    rep = np.repeat(np.arange(len(parents)), nc)
-    kid = h.first_child[parents][rep] + (np.arange(len(rep)) - np.repeat(np.cumsum(nc) - nc, nc))
-    keep = ~h.empty[kid]
-    return kid[keep], others[rep][keep]
-
-
-def _split_full(h, nodes: np.ndarray) -> None:
-    """``Hierarchy.split_regular`` of many nodes whose support is their whole parallelogram, as array
-    operations: children of node i at first + 4 i + c, c in CHILD_OFFSETS order, B and U pushed down."""
-    n = len(nodes)
-    if n == 0:
-        return
-    first = h.size
-    h._grow(first + 4 * n)
-    kids = first + np.arange(4 * n).reshape(n, 4)
-    o, u, v = h.origin[nodes], h.u[nodes], h.v[nodes]
-    hu, hv = 0.5 * u, 0.5 * v
-    area = np.linalg.norm(np.cross(hu, hv), axis=1)
-    for c, (s0, t0) in enumerate(CHILD_OFFSETS):  # four quarters, each for all nodes at once
-        k = kids[:, c]
-        h.origin[k] = o + s0 * u + t0 * v
-        h.u[k], h.v[k], h.area[k] = hu, hv, area
-        h.B[k] = np.einsum("ab,nbc->nac", h.mats[c], h.B[nodes])
-        h.U[k] = np.einsum("ab,nbc->nac", h.mats[c], h.U[nodes])
-        h.push_idx[k], h.pull_idx[k], h.kind[k] = c, 4 + c, SplitKind.REGULAR
-    k = kids.ravel()
-    par = np.repeat(nodes, 4)
-    h.surface[k], h.parent[k], h.level[k] = h.surface[par], par, h.level[par] + 1
-    h.first_child[k], h.n_children[k], h.empty[k] = -1, 0, False
-    h.m_q[k], h.m_t[k] = 1.0, 1.0
-    h.moment[k] = 0.0
-    h.moment[k, 0] = 1.0
-    h.support.extend([None] * (4 * n))
-    h.size = first + 4 * n
-    h.first_child[nodes], h.n_children[nodes] = kids[:, 0], 4
+_expand = refine.expand
+_split_full = refine.split_full
 
 
 class _Links:
@@ -237,6 +200,7 @@ class GalerkinSolver(Solver):
             np.fill_diagonal(pair, False)
             s, r = np.nonzero(pair)
         area = _Links(h.roots[s], h.roots[r], np.full(len(s), -1), np.full((len(s), Wa), np.nan))
+        self.reach = reach_area(self, s, r, n, own=h.real_area)  # the oracle's area scale per emitter surface
         if scene.point_lights:
             pos = np.stack([p.position for p in scene.point_lights])
             lit = np.sum((pos[:, None] - self.centres[None]) * self.normals[None], axis=-1) > self.tol_geom
@@ -244,6 +208,7 @@ class GalerkinSolver(Solver):
         else:
             j = r = np.zeros(0, np.int64)
         point = _Links(np.full(len(j), -1), h.roots[r], j, np.full((len(j), Wp), np.nan))
+        self.reach_light = reach_area(self, j, r, len(scene.point_lights))  # the oracle's area scale per light
         return area, point
 
     def _cluster_pairs(self) -> tuple[np.ndarray, np.ndarray]:
@@ -256,11 +221,12 @@ class GalerkinSolver(Solver):
         self.cluster_stats["seconds"] = time.perf_counter() - t0
         return s, r
 
-    def _decide(self, e_b, r_b, res, eps_abs, is_light):
+    def _decide(self, e_b, r_b, res, eps_abs, is_light, area_ref):
         """The refinement decision of the shooting oracle, per link: (split emitter, split receiver); each
-        link's errors are measured against its emitter's power (eps_abs / eps), as a shot's are."""
+        link's errors are measured against its emitter's power (eps_abs / eps) and area scale (area_ref,
+        float or f[L]: ``oracle.reach_area``), as a shot's are."""
         scale = np.broadcast_to(eps_abs, (len(r_b),)) / self.cfg.eps
-        err_r, err_e = self.oracle.errors(is_light, e_b, r_b, res, scale=scale)
+        err_r, err_e = self.oracle.errors(is_light, e_b, r_b, res, scale=scale, area_ref=area_ref)
         return self.oracle.decide(e_b, r_b, err_r, err_e, eps_abs, is_light)
 
     def _delivered(self, r_b, dR, P_inc):
@@ -276,7 +242,7 @@ class GalerkinSolver(Solver):
         arrays for full parallelograms, ``Hierarchy.split_regular`` (shapely) for masked supports."""
         h = self.h
         todo = np.unique(nodes[h.n_children[nodes] == 0])
-        full = np.fromiter((h.support[int(i)] is None for i in todo), bool, len(todo))
+        full = ~refine.has_support(h, todo)
         _split_full(h, todo[full])
         for i in todo[~full]:
             h.split_regular(int(i))
@@ -292,10 +258,11 @@ class GalerkinSolver(Solver):
             self._V_known = None
         dR, P_inc, V = res.dR, res.P_inc, res.V
         es = h.surface[e_b]
-        split_e, split_r = self._decide(e_b, r_b, res, eps_surf[es], False)
+        split_e, split_r = self._decide(e_b, r_b, res, eps_surf[es], False, self.reach[es])
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
             for s in np.unique(es[split_r]):  # the two-oracle test works per shooter, as in a shot
                 sel = np.nonzero(es == s)[0]
+                self.oracle.area_ref = self.reach[s]
                 self.dm.splits(int(s), False, e_b[sel], r_b[sel], split_r[sel], eps_surf[s], V[sel])
         self._split(r_b[split_r])
         self._split(e_b[split_e])
@@ -319,8 +286,9 @@ class GalerkinSolver(Solver):
         finally:
             self._V_known = None
         dR, P_inc, V = res.dR, res.P_inc, res.V
-        _, split_r = self._decide(L.e, r_b, res, eps_abs, True)
+        _, split_r = self._decide(L.e, r_b, res, eps_abs, True, self.reach_light[j])
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
+            self.oracle.area_ref = self.reach_light[j]
             self.dm.splits(j, True, L.e, r_b, split_r, eps_abs, V)
         self._split(r_b[split_r])
         acc = ~split_r
