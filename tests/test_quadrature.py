@@ -87,7 +87,8 @@ def test_polygon_moments_match_the_triangulated_rule_and_masks_match_one_at_a_ti
     # float64: Green's theorem moments against the exact triangulated collapsed rule (both exact for L_i L_j)
     # on a box, a clockwise triangle, a box with a hole (either orientation), a multipolygon; empty gives 0
     from wavjax.basis import legendre_2d
-    from wavjax.quadrature import integrate_over, mask_weights_boxes, polygon_moments, support_masks
+    from wavjax.hierarchy import polygon_moments
+    from wavjax.quadrature import integrate_over, mask_weights_boxes, support_masks
 
     holed = shapely.box(0, 0, 1, 1).difference(shapely.box(0.2, 0.2, 0.5, 0.6))
     geoms = [

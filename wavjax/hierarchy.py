@@ -21,15 +21,15 @@ import enum
 import numpy as np
 import shapely
 
-from .basis import CHILD_OFFSETS, legendre_2d, push_matrices
+from .basis import CHILD_OFFSETS, legendre, legendre_2d, push_matrices
 from .geometry import Parallelogram, clean_polygonal, surface_parallelogram, to_local
 from .quadrature import (
     N_TEST,
+    gauss_1d,
     gauss_square,
     integrate_over,
     mask_weights,
     point_mask,
-    polygon_moments,
     support_masks,
     test_points,
 )
@@ -44,6 +44,37 @@ class SplitKind(enum.IntEnum):
     REGULAR = 1  # a quarter of a regular 2x2 split, with the regular two-scale pull
     MASKED = 2  # a quarter of a node with a polygonal input support: its pull projects over that support
     PIECE = 3  # a discontinuity piece [HA04 3.2.3], with special push and pull matrices
+
+
+def polygon_moments(geoms, k: int) -> np.ndarray:
+    """int_g L_i(s) L_j(t) ds dt (index i * k + j) of each polygonal geometry, exact: f[n, k*k].
+
+    Green's theorem on every ring at once: int_g f = sum over edges of int F dt with F(s, t) = int_0^s f(x, t) dx,
+    exteriors counter-clockwise and holes clockwise whatever their stored orientation; k Gauss points on an edge
+    and k on [0, s] are exact for the degrees involved (2k - 1 along an edge). Lines and points add nothing.
+    """
+    geoms = np.asarray(geoms, dtype=object)
+    out = np.zeros((len(geoms), k * k))
+    parts, g_of = shapely.get_parts(geoms, return_index=True)
+    poly = shapely.get_type_id(parts) == 3
+    parts, g_of = parts[poly], g_of[poly]
+    if not len(parts):
+        return out
+    rings, p_of = shapely.get_rings(parts, return_index=True)
+    exterior = np.r_[True, p_of[1:] != p_of[:-1]]  # get_rings lists each polygon's exterior first
+    xy, r_of = shapely.get_coordinates(rings, return_index=True)
+    same = r_of[1:] == r_of[:-1]  # consecutive coordinates of one (closed) ring are its edges
+    a, b, e_ring = xy[:-1][same], xy[1:][same], r_of[:-1][same]
+    signed = np.bincount(e_ring, weights=a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1], minlength=len(rings))
+    sense = np.where(exterior, 1.0, -1.0) * np.sign(signed)
+    x, w = gauss_1d(k)
+    s = a[:, 0, None] + x[None] * (b - a)[:, 0, None]  # [E, G] edge points
+    t = a[:, 1, None] + x[None] * (b - a)[:, 1, None]
+    F = s[..., None] * np.einsum("h,eghi->egi", w, legendre(k, s[..., None] * x))  # int_0^s L_i: [E, G, k]
+    per_edge = np.einsum("g,egi,egj->eij", w, F, legendre(k, t)).reshape(-1, k * k)
+    per_edge *= ((b - a)[:, 1] * sense[e_ring])[:, None]
+    np.add.at(out, g_of[p_of[e_ring]], per_edge)
+    return out
 
 
 def _support_data(supports: list, k: int, q: int) -> list[tuple]:

@@ -30,7 +30,6 @@ __all__ = [
     "cell_fractions",
     "point_mask",
     "integrate_over",
-    "polygon_moments",
     "support_masks",
     "N_TEST",
 ]
@@ -163,36 +162,3 @@ def integrate_over(geom, f, n: int) -> np.ndarray:
     if len(w) == 0:
         return np.zeros(np.shape(f(np.zeros((1, 2))))[1:])
     return np.einsum("q,q...->...", w, f(pts))
-
-
-def polygon_moments(geoms, k: int) -> np.ndarray:
-    """int_g L_i(s) L_j(t) ds dt (index i * k + j) of each polygonal geometry, exact: f[n, k*k].
-
-    Green's theorem on every ring at once: int_g f = sum over edges of int F dt with F(s, t) = int_0^s f(x, t) dx,
-    exteriors counter-clockwise and holes clockwise whatever their stored orientation; k Gauss points on an edge
-    and k on [0, s] are exact for the degrees involved (2k - 1 along an edge). Lines and points add nothing.
-    """
-    from .basis import legendre
-
-    geoms = np.asarray(geoms, dtype=object)
-    out = np.zeros((len(geoms), k * k))
-    parts, g_of = shapely.get_parts(geoms, return_index=True)
-    poly = shapely.get_type_id(parts) == 3
-    parts, g_of = parts[poly], g_of[poly]
-    if not len(parts):
-        return out
-    rings, p_of = shapely.get_rings(parts, return_index=True)
-    exterior = np.r_[True, p_of[1:] != p_of[:-1]]  # get_rings lists each polygon's exterior first
-    xy, r_of = shapely.get_coordinates(rings, return_index=True)
-    same = r_of[1:] == r_of[:-1]  # consecutive coordinates of one (closed) ring are its edges
-    a, b, e_ring = xy[:-1][same], xy[1:][same], r_of[:-1][same]
-    signed = np.bincount(e_ring, weights=a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1], minlength=len(rings))
-    sense = np.where(exterior, 1.0, -1.0) * np.sign(signed)
-    x, w = gauss_1d(k)
-    s = a[:, 0, None] + x[None] * (b - a)[:, 0, None]  # [E, G] edge points
-    t = a[:, 1, None] + x[None] * (b - a)[:, 1, None]
-    F = s[..., None] * np.einsum("h,eghi->egi", w, legendre(k, s[..., None] * x))  # int_0^s L_i: [E, G, k]
-    per_edge = np.einsum("g,egi,egj->eij", w, F, legendre(k, t)).reshape(-1, k * k)
-    per_edge *= ((b - a)[:, 1] * sense[e_ring])[:, None]
-    np.add.at(out, g_of[p_of[e_ring]], per_edge)
-    return out
