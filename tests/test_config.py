@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import textwrap
+import warnings
+from pathlib import Path
 
 import pytest
 
 import wavjax as wj
 from wavjax.config import DEFAULT_QUAD, ConfigError, SolverConfig
 from wavjax.io.config import load_config, load_scene_config
+from wavjax.io.errors import SkippedInputWarning
 
 
 def test_defaults_match_the_api():
@@ -144,3 +147,38 @@ def test_bad_toml_entries_name_the_file(tmp_path, text, words):
         load_config(p)
     for w in words + ["bad.toml"]:
         assert w in str(info.value), (w, str(info.value))
+
+
+SCENE_CONFIGS = sorted((Path(__file__).parent.parent / "configs" / "scenes").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SCENE_CONFIGS, ids=lambda p: p.stem)
+def test_every_committed_scene_config_loads(path):
+    """Each scene the paper configs name loads (a loader check must not refuse a shipped scene)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SkippedInputWarning)
+        scene = wj.load_scene(path)
+    assert len(scene.surfaces) > 0
+
+
+def test_scale_with_surface_entries_needs_their_units_said(tmp_path):
+    body = """
+        generator = "furnace_box"
+        scale = 2.0
+        [[surface]]
+        name = "lamp"
+        vertices = [[0, 0, 0.5], [0.1, 0, 0.5], [0.1, 0.1, 0.5], [0, 0.1, 0.5]]
+        reflectance = [0, 0, 0]
+        emission = [1, 1, 1]
+    """
+    p = tmp_path / "s.toml"
+    p.write_text(textwrap.dedent(body))
+    with pytest.raises(ValueError, match='surface_units = "final"'):
+        load_scene_config(p)
+    p.write_text(textwrap.dedent(body).replace("scale = 2.0", 'scale = 2.0\nsurface_units = "final"'))
+    scene, _, _ = load_scene_config(p)
+    lamp = next(s for s in scene.surfaces if s.name == "lamp")
+    assert lamp.vertices[1][0] == 0.1  # as written, not scaled
+    p.write_text(textwrap.dedent(body).replace("scale = 2.0", 'scale = 2.0\nsurface_units = "metres"'))
+    with pytest.raises(ValueError, match="surface_units"):
+        load_scene_config(p)

@@ -28,6 +28,7 @@ SCENE_KEYS = {
     "mesh",
     "scene",
     "scale",
+    "surface_units",
     "segments",
     "surface",
     "point_light",
@@ -92,7 +93,7 @@ def load_scene_config(
 
     ``scale`` multiplies the lengths of the geometry source (generator, radiance, mesh or scene);
     ``[[surface]]`` and ``[[point_light]]`` entries are in the final units, so ``scale`` with
-    ``[[surface]]`` entries is refused as ambiguous."""
+    ``[[surface]]`` entries is refused as ambiguous unless ``surface_units = "final"`` says so."""
     from ..scenes import GENERATORS
 
     path = Path(path)
@@ -117,10 +118,14 @@ def load_scene_config(
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale <= 0:
         raise ValueError(f"{path}: scale: must be a positive finite number, got {scale!r}")
     scale = float(scale)
-    if scale != 1.0 and extra_surfaces:
+    units = d.get("surface_units")
+    if units is not None and units != "final":
+        raise ValueError(f'{path}: surface_units: only "final" ([[surface]] entries not scaled), got {units!r}')
+    if scale != 1.0 and extra_surfaces and units is None:
         raise ValueError(
             f"{path}: scale = {scale:g} with [[surface]] entries: scale applies to the geometry source only and "
-            "[[surface]] vertices are taken in final units; give them scaled, or drop scale"
+            '[[surface]] vertices are taken in final units; give them scaled and say surface_units = "final", '
+            "or drop scale"
         )
     if scale != 1.0 and not sources:
         raise ValueError(
