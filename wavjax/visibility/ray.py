@@ -26,7 +26,9 @@ T_FAR = 1e-6
 T_EPS = T_FAR  # kept for callers that read it
 # Barycentric margin, relative to each triangle: a ray through the edge two occluder triangles share must hit one
 # of them whatever float32 rounds (without it a ray down a square occluder's diagonal fell through at some scales).
-B_EPS = 1e-5
+# A few float32 ulps of the O(1) coordinates: 1e-5 already grew occluders enough to shade the testing points that
+# discontinuity meshing puts on the exact shadow boundary (Figure 2(a), M2 + DM: 5.7 % error against 1.5 %).
+B_EPS = 1e-6
 # The kernels see coordinates divided by a power of two near the link's (or segment set's) length, so every
 # threshold in _hits, including the determinant's, is relative to it and the division itself is exact.
 
