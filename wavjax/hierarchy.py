@@ -307,23 +307,28 @@ class Hierarchy:
                 self.special_bytes += pulls[c].nbytes
                 pull = len(self.mats) - 1
             kind = SplitKind.REGULAR if pulls is None else SplitKind.MASKED
-            j = self.add(
-                sub,
-                surface=self.surface[i],
-                parent=i,
-                push_idx=c,
-                pull_idx=pull,
-                support=child_supports[c],
-                kind=kind,
-                data=data.get(c),
-            )
-            self.B[j] = self.mats[c] @ self.B[i]
-            self.U[j] = self.mats[c] @ self.U[i]
-            if i in self.known:
-                self.known[j] = self.known[i]
+            self._add_child(i, sub, c, pull, child_supports[c], kind, data.get(c), self.mats[c])
         self.first_child[i] = first
         self.n_children[i] = 4
         return np.arange(first, first + 4)
+
+    def _add_child(self, i: int, sub, push: int, pull: int, support, kind, data, C: np.ndarray) -> int:
+        """Append a child of node i with push matrix C: its B and U pushed from i's, i's known sides inherited."""
+        j = self.add(
+            sub,
+            surface=self.surface[i],
+            parent=i,
+            push_idx=push,
+            pull_idx=pull,
+            support=support,
+            kind=kind,
+            data=data,
+        )
+        self.B[j] = C @ self.B[i]
+        self.U[j] = C @ self.U[i]
+        if i in self.known:
+            self.known[j] = self.known[i]
+        return j
 
     def split_pieces(self, i: int, pars, pieces, C: np.ndarray, D: np.ndarray) -> np.ndarray:
         """Split node i along a discontinuity into pieces [HA04 3.2.3-3.2.4].
@@ -345,20 +350,7 @@ class Hierarchy:
         for c, (o2, u2, v2) in enumerate(pars):
             sub = Parallelogram(par.point(o2[0], o2[1]), u2[0] * par.u + u2[1] * par.v, v2[0] * par.u + v2[1] * par.v)
             push, pull = self.add_matrices(C[c], D[c])
-            j = self.add(
-                sub,
-                surface=self.surface[i],
-                parent=i,
-                push_idx=push,
-                pull_idx=pull,
-                support=supports[c],
-                kind=SplitKind.PIECE,
-                data=data.get(c),
-            )
-            self.B[j] = C[c] @ self.B[i]
-            self.U[j] = C[c] @ self.U[i]
-            if i in self.known:
-                self.known[j] = self.known[i]
+            self._add_child(i, sub, push, pull, supports[c], SplitKind.PIECE, data.get(c), C[c])
         self.first_child[i] = first
         self.n_children[i] = len(pars)
         return np.arange(first, first + len(pars))
