@@ -7,6 +7,7 @@ deterministic (a point light's next-event estimate has no variance).
 """
 
 import importlib.util
+import os
 
 import numpy as np
 import pytest
@@ -22,7 +23,11 @@ SAME_ERROR_TWICE = tol("float32", "same_error_twice")
 SAME_ERROR_TWICE_ABS = tol("float32", "same_error_twice_abs")
 
 
-needs_mitsuba = pytest.mark.skipif(importlib.util.find_spec("mitsuba") is None, reason="Mitsuba 3 not installed")
+# CI sets WAVJAX_REQUIRE_REFERENCE=1 (.ci/run): there a missing Mitsuba fails these tests instead of skipping them
+needs_mitsuba = pytest.mark.skipif(
+    importlib.util.find_spec("mitsuba") is None and os.environ.get("WAVJAX_REQUIRE_REFERENCE") != "1",
+    reason="Mitsuba 3 not installed (pip install 'wavjax[reference]')",
+)
 
 F32 = 1e-5  # float32 rounding of Mitsuba's estimate, relative to the largest value
 Z = 5.0  # standard errors allowed per point
@@ -89,7 +94,7 @@ def test_closed_room_global_illumination_matches_wavjax():
     """Full global illumination (float32 wavjax M3 solve, shot to 0.1 % unshot) within Mitsuba's noise.
 
     Per receiver the mean over its points must agree within 5 standard errors of Mitsuba's mean plus 1 %
-    (wavjax's discretisation at eps 1e-2; measured 0.1-0.3 % at these settings).
+    (wavjax's discretisation at eps 1e-2; measured 0.1-0.45 % at these settings).
     """
     scene = _closed_room()
     recv = ["bottom", "west", "top"]
@@ -101,6 +106,11 @@ def test_closed_room_global_illumination_matches_wavjax():
         mean_sigma = np.sqrt(np.sum(s**2, axis=0)) / len(s)
         assert np.all(np.abs(M.mean(axis=0) - W.mean(axis=0)) <= Z * mean_sigma + 0.01 * W.mean(axis=0)), name
         assert np.all(np.abs(M - W) <= Z * s + 0.03 * W.max()), name
+    # what makes it global illumination: interreflection is 24-42 % of B on floor and wall here, so a solve that
+    # missed a bounce would miss the 1 % above by far (Mitsuba's direct light alone: paths of length 2)
+    direct = mitsuba_radiosity(scene, {n: pts[n] for n in ("bottom", "west")}, 256, seed=5, max_depth=2)
+    for name, D in direct.values.items():
+        assert np.all(D.mean(axis=0) < 0.8 * sol.radiosity(pts[name], name).mean(axis=0)), name
 
 
 @needs_mitsuba
