@@ -14,7 +14,14 @@ import pytest
 from conftest import tol
 
 import wavjax as wj
-from wavjax.compare import direct_light_error, mitsuba_radiosity, run_compare, speed_table, to_mitsuba_dict
+from wavjax.compare import (
+    direct_light_error,
+    mitsuba_radiosity,
+    run_compare,
+    speed_table,
+    speed_table_markdown,
+    to_mitsuba_dict,
+)
 from wavjax.reference.converged import exact_reference, relative_l2, sample_points
 from wavjax.scenes import box_faces, figure2_area, figure2_point, furnace_box
 
@@ -189,3 +196,18 @@ def test_solve_output_reference_must_be_direct(tmp_path, capsys):
     cfg.write_text('generator = "figure2_point"\n[output]\nreference = "mitsuba"\n')
     assert main(["solve", str(cfg), "--out", str(tmp_path / "out"), "--quiet"]) == 2
     assert "reference" in capsys.readouterr().err
+
+
+def test_speed_table_markdown_says_who_is_faster():
+    """Per level: the fastest run at or below it of each renderer, the winner and the ratio (times are rows' own)."""
+    rows = [
+        dict(renderer="wavjax", method="M3", setting="eps=0.01", seconds=2.0, l2_error=0.05),
+        dict(renderer="wavjax", method="M3+dm", setting="eps=0.001", seconds=4.0, l2_error=0.008),
+        dict(renderer="mitsuba", method="llvm_ad_rgb", setting="spp=64", seconds=0.5, l2_error=0.04),
+        dict(renderer="mitsuba", method="llvm_ad_rgb", setting="spp=4096", seconds=30.0, l2_error=0.02),
+    ]
+    lines = speed_table_markdown({"s (exact)": rows}, levels=[0.1, 0.03, 0.01, 0.001]).splitlines()[2:]
+    assert lines[0] == "| s (exact) | 10 % | 2 s (M3 eps=0.01) | 0.5 s (spp=64) | **mitsuba**, 4.0x |"
+    assert lines[1] == "| s (exact) | 3 % | 4 s (M3+dm eps=0.001) | 30 s (spp=4096) | **wavjax**, 7.5x |"
+    assert lines[2] == "| s (exact) | 1 % | 4 s (M3+dm eps=0.001) | not reached | **wavjax** (only one) |"
+    assert lines[3] == "| s (exact) | 0.1 % | not reached | not reached | - |"

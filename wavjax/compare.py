@@ -428,6 +428,37 @@ def speed_table(rows: list[dict], levels=ERROR_LEVELS) -> list[dict]:
     return out
 
 
+def read_compare_csv(path) -> list[dict]:
+    """The rows of a compare.csv, values as written (``speed_table`` reads the numbers it needs)."""
+    import csv
+
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _fmt_seconds(t: float) -> str:
+    return f"{t:.2g} s" if t < 10 else f"{t:.0f} s"
+
+
+def speed_table_markdown(scenes: dict, levels=ERROR_LEVELS) -> str:
+    """The README's table: per scene (label -> compare rows) and error level, who reaches it first, by how much."""
+    out = [
+        "| scene (reference) | L2 error | wavjax: time (setting) | Mitsuba: time (spp) | faster |",
+        "|---|---|---|---|---|",
+    ]
+    for label, rows in scenes.items():
+        for r in speed_table(rows, levels):
+            w, m = r["wavjax"], r["mitsuba"]
+            ws = f"{_fmt_seconds(w[0])} ({w[1]})" if w else "not reached"
+            ms = f"{_fmt_seconds(m[0])} ({m[1].split()[-1]})" if m else "not reached"
+            if r["ratio"] is not None:
+                verdict = f"**{r['faster']}**, {r['ratio']:.1f}x"
+            else:
+                verdict = "-" if r["faster"] == "neither" else f"**{r['faster']}** (only one)"
+            out.append(f"| {label} | {100 * r['level']:g} % | {ws} | {ms} | {verdict} |")
+    return "\n".join(out)
+
+
 def plot_compare(rows: list[dict], path, title: str = "") -> object:
     """Log-log relative L2 error against time: a curve per wavjax method and one for Mitsuba (spp labelled)."""
     import matplotlib
