@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import clustering, convergence, refine
+from . import clustering, convergence, exact_power, refine
 from .config import ConfigError
 from .oracle import reach_area
 from .solver import METHODS, Solver
@@ -116,18 +116,20 @@ _split_full = refine.split_full
 class _Links:
     """Stored links of one kind: emitter node (-1 for a point light), receiver node, light index (-1 for
     an area link), visible fractions V at the receiver's quadrature and testing points (NaN: not yet
-    computed), and the power each delivered when the oracle last saw it."""
+    computed), the power each delivered when the oracle last saw it, and whether that power came from its
+    power links (``exact_power``)."""
 
-    def __init__(self, e, r, j, V, P=None):
+    def __init__(self, e, r, j, V, P=None, X=None):
         self.e, self.r, self.j, self.V = e, r, j, V
         self.P = np.zeros((len(r), 3)) if P is None else P
+        self.X = np.zeros(len(r), bool) if X is None else X
 
     @staticmethod
     def cat(parts: list, width: int) -> _Links:
         if not parts:
             z = np.zeros(0, np.int64)
             return _Links(z, z, z, np.zeros((0, width)))
-        return _Links(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("e", "r", "j", "V", "P")))
+        return _Links(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("e", "r", "j", "V", "P", "X")))
 
     def __len__(self):
         return len(self.r)
@@ -154,6 +156,7 @@ class GalerkinSolver(Solver):
         self.timing = {"oracle": 0.0, "solve": 0.0}
         self.bvh = None
         self.cluster_stats = None
+        self._power_links: list = []  # the last pass's power links (exact_power)
 
     # -- visibility: reuse what each stored link already knows ------------------------------------------
     def _visibility(self, e_idx, r_idx, shooter, light_pos=None, extra_st=None):
@@ -259,6 +262,10 @@ class GalerkinSolver(Solver):
         dR, P_inc, V = res.dR, res.P_inc, res.V
         es = h.surface[e_b]
         split_e, split_r = self._decide(e_b, r_b, res, eps_surf[es], False, self.reach[es])
+        # as a shot: unoccluded links onto whole receivers deliver their exact power (stored as power links)
+        acc = ~(split_e | split_r)
+        dR, _, exact, power = exact_power.apply(h, r_b, res.dH, self.rho[h.surface[r_b]], self.oracle.link_power, acc)
+        self._power_links.append(power)
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
             for s in np.unique(es[split_r]):  # the two-oracle test works per shooter, as in a shot
                 sel = np.nonzero(es == s)[0]
@@ -269,7 +276,8 @@ class GalerkinSolver(Solver):
         acc = ~(split_e | split_r)
         self.c.refined_receiver += int(split_r.sum())
         self.c.refined_emitter += int(split_e.sum())
-        keep = _Links(e_b[acc], r_b[acc], L.j[acc], V[acc], self._delivered(r_b[acc], dR[acc], P_inc[acc]))
+        P_acc = self._delivered(r_b[acc], dR[acc], P_inc[acc])
+        keep = _Links(e_b[acc], r_b[acc], L.j[acc], V[acc], P_acc, exact[acc])
         kr, ke = _expand(h, r_b[split_r], e_b[split_r])
         ke2, kr2 = _expand(h, e_b[split_e], r_b[split_e])
         e_new, r_new = np.concatenate([ke, ke2]), np.concatenate([kr, kr2])
@@ -306,6 +314,7 @@ class GalerkinSolver(Solver):
         self.c.links = len(area) + len(point)  # stored links, for the max_links budget
         self.oracle.new_pass()
         eps_surf = cfg.eps * np.maximum(h.power(h.roots, h.B).max(axis=1), 1e-300)
+        self._power_links = []  # (source, receiver, rule) of this pass's accepted exact links
         kept_a, pend = [], area
         while len(pend):
             nb = cfg.max_batch
@@ -338,8 +347,14 @@ class GalerkinSolver(Solver):
         es = self.h.surface[area.e]
         o = np.argsort(es, kind="stable")
         cuts = np.flatnonzero(np.diff(es[o])) + 1
+        pw = [np.concatenate([p[i] for p in self._power_links]) for i in range(3)] if self._power_links else None
+        p_surf = self.h.surface[pw[0]] if pw else np.zeros(0, np.int64)
         for g in np.split(o, cuts) if len(o) else []:  # a loop over emitter surfaces
-            out.append(ShotLinks(int(es[g[0]]), area.e[g], area.r[g], area.V[g, :Q], shooter_kind="surface"))
+            sel = np.nonzero(p_surf == es[g[0]])[0]
+            power = dict(power_emitter=pw[0][sel], power_receiver=pw[1][sel], power_rule=pw[2][sel]) if pw else {}
+            out.append(
+                ShotLinks(int(es[g[0]]), area.e[g], area.r[g], area.V[g, :Q], "surface", exact=area.X[g], **power)
+            )
         o = np.argsort(point.j, kind="stable")
         cuts = np.flatnonzero(np.diff(point.j[o])) + 1
         for g in np.split(o, cuts) if len(o) else []:

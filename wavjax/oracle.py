@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import convergence, energy, refine
+from . import convergence, energy, exact_power, refine
 from .basis import legendre_2d
 from .quadrature import fine_square
 
@@ -46,6 +46,7 @@ class Oracle:
         self.L_test = legendre_2d(solver.k, solver.st_t[:, 0], solver.st_t[:, 1])
         self.P_shot_max = 1.0
         self._leaf_cache: dict[int, np.ndarray] = {}
+        self.link_power = None  # exact_power.LinkPower of the last area batch whose power was checked
 
     def start_shot(self, P_shot: np.ndarray, area_ref: float | None = None) -> None:
         """A new shot of power P_shot: the emitter power check's scale; leaves are looked up anew.
@@ -113,6 +114,7 @@ class Oracle:
         h = self.h
         dH = batch.dH
         err_e = np.zeros(len(r_b))
+        self.link_power = exact_power.none(len(r_b))
         P_held = np.sqrt(h.area[r_b])[:, None] * np.einsum("na,nac->nc", h.moment[r_b], dH)
         if is_light:
             return np.max(np.abs(np.asarray(batch.P_inc) - P_held), axis=1), err_e
@@ -124,19 +126,21 @@ class Oracle:
                 h.geom(r_b[ok]), h.geom(e_b[ok]), h.U[e_b[ok]], batch.m_fine[ok], self.solver.k, st_f, w_f
             )
             err[ok] = np.nan_to_num(np.max(np.abs(P_held[ok] - exact), axis=1), nan=0.0)
-            err_e = self._emitter_power_error(e_b, r_b, ok, exact, scale)
+            err_e, leaves = self._emitter_power_error(e_b, r_b, ok, exact, scale)
+            self.link_power = exact_power.from_oracle(h, e_b, ok, exact, *leaves)
         return err, err_e
 
     def _emitter_power_error(self, e_b, r_b, ok, exact, scale) -> np.ndarray:
         """Hierarchical transport from an inner emitter node uses its U, the average of its leaves' U: not
         conservative (a light's spot on the floor sends its walls 4 % less from the floor's root than from its
         leaves). The link's power from the leaves under the emitter against that from its own U, relative
-        to the link's power and scaled by ``scale`` (float, or f[L]: the oracle's units): f[L]."""
+        to the link's power and scaled by ``scale`` (float, or f[L]: the oracle's units): f[L]; and the leaf
+        powers (links checked, link and leaf of each pair, their power f[M, 3]) for ``exact_power``."""
         h = self.h
         out = np.zeros(len(e_b))
         sel = np.nonzero(ok & (h.n_children[e_b] > 0))[0]
         if len(sel) == 0:
-            return out
+            return out, ()
         cache = self._leaf_cache
         leaves = []
         for e in e_b[sel]:
@@ -147,7 +151,7 @@ class Oracle:
             leaves.append(lv)
         counts = np.array([len(lv) for lv in leaves])
         if counts.sum() > MAX_LEAF_PAIRS:  # too much work for one batch: keep the other criteria only
-            return out
+            return out, ()
         rep = np.repeat(sel, counts)
         lf = np.concatenate(leaves)
         uniq, inv = np.unique(lf, return_inverse=True)
@@ -162,4 +166,4 @@ class Oracle:
         ex[pos] = exact
         rel = np.abs(fine[sel] - ex[sel]) / np.maximum(np.abs(ex[sel]), 1e-300)
         out[sel] = np.nan_to_num(np.max(rel, axis=1), nan=0.0) * np.broadcast_to(scale, (len(e_b),))[sel]
-        return out
+        return out, (sel, rep, lf, P_leaf)

@@ -45,6 +45,11 @@ class ShotLinks:
     receiver: np.ndarray
     V_q: np.ndarray  # f[L, Q] visible fractions at the receiver's quadrature nodes
     shooter_kind: str = "surface"  # one of SHOOTER_KINDS
+    # links whose constant row comes from power links (source node, receiver, rule): see wavjax.exact_power
+    exact: np.ndarray | None = None  # b[L]
+    power_emitter: np.ndarray | None = None  # i[M]
+    power_receiver: np.ndarray | None = None  # i[M]
+    power_rule: np.ndarray | None = None  # u8[M]
 
     def __post_init__(self):
         if self.shooter_kind not in SHOOTER_KINDS:
@@ -389,6 +394,13 @@ def _check_arrays(npz: Path, arrays: dict, meta: dict, h, n_surfaces: int, n_lig
     count = np.where(light == SHOOTER_KINDS.index("light"), n_lights, n_surfaces)
     if len(sh) and (sh.min() < 0 or np.any(sh >= count)):
         raise SolutionMismatchError(f"{npz}: link shooters outside the scene's surfaces and lights")
+    if "link_power_count" in arrays:
+        pc, pe, pr = (arrays[k] for k in ("link_power_count", "link_power_emitter", "link_power_receiver"))
+        M = int(pc.sum())
+        if len(pc) != len(cnt) or len(arrays["link_exact"]) != L or len(pe) != M or len(pr) != M:
+            raise SolutionMismatchError(f"{npz}: power link arrays of inconsistent lengths")
+        if M and (min(pe.min(), pr.min()) < 0 or max(pe.max(), pr.max()) >= n):
+            raise SolutionMismatchError(f"{npz}: power link node indices outside the {n} patches")
 
 
 def _upgrade_arrays(arrays: dict, version: int) -> dict:
@@ -416,13 +428,28 @@ def _links_to_arrays(links, Q: int) -> dict:
         "link_emitter": np.concatenate([np.asarray(sl.emitter, np.int64) for sl in links] or [np.zeros(0, np.int64)]),
         "link_receiver": np.concatenate([np.asarray(sl.receiver, np.int64) for sl in links] or [np.zeros(0, np.int64)]),
         "link_V_q": np.concatenate([np.asarray(sl.V_q) for sl in links] or [np.zeros((0, Q))]),
+        **_power_links_to_arrays(links),
+    }
+
+
+def _power_links_to_arrays(links) -> dict:
+    """The power links of each shot (``ShotLinks.exact`` and ``power_*``; absent: none) as flat arrays."""
+    z = np.zeros(0, np.int64)
+    get = lambda sl, f, n, dt: np.zeros(n, dt) if getattr(sl, f) is None else np.asarray(getattr(sl, f), dt)  # noqa: E731
+    cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
+    return {
+        "link_exact": cat([get(sl, "exact", len(sl.receiver), bool) for sl in links], np.uint8),
+        "link_power_count": np.array([0 if sl.power_emitter is None else len(sl.power_emitter) for sl in links], np.int64),
+        "link_power_emitter": cat([get(sl, "power_emitter", 0, np.int64) for sl in links] or [z], np.int64),
+        "link_power_receiver": cat([get(sl, "power_receiver", 0, np.int64) for sl in links] or [z], np.int64),
+        "link_power_rule": cat([get(sl, "power_rule", 0, np.uint8) for sl in links] or [z], np.uint8),
     }
 
 
 def _links_from_arrays(arrays: dict) -> list:
     ends = np.cumsum(arrays["link_count"])
     starts = ends - arrays["link_count"]
-    return [
+    links = [
         ShotLinks(
             shooter=int(s),
             emitter=arrays["link_emitter"][a:b],
@@ -432,6 +459,13 @@ def _links_from_arrays(arrays: dict) -> list:
         )
         for s, kind, a, b in zip(arrays["link_shooter"], arrays["link_shooter_kind"], starts, ends, strict=True)
     ]
+    if "link_power_count" in arrays:  # solutions saved before power links have none
+        pe = np.cumsum(arrays["link_power_count"])
+        for sl, a, b, pa, pb in zip(links, starts, ends, pe - arrays["link_power_count"], pe, strict=True):
+            sl.exact = arrays["link_exact"][a:b].astype(bool)
+            sl.power_emitter, sl.power_receiver = arrays["link_power_emitter"][pa:pb], arrays["link_power_receiver"][pa:pb]
+            sl.power_rule = arrays["link_power_rule"][pa:pb]
+    return links
 
 
 ON_SURFACE_RTOL = 1e-6  # points within this fraction of the surface's diameter count as on it

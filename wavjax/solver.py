@@ -16,7 +16,7 @@ import time
 import numpy as np
 import shapely
 
-from . import convergence, energy, refine, sharding
+from . import convergence, energy, exact_power, refine, sharding
 from .checks import check_dtype_range
 from .config import SolverConfig
 from .discontinuity.driver import DiscontinuityDriver
@@ -401,6 +401,10 @@ class Solver:
             err_r, err_e = self.oracle.errors(is_light, e_b, r_b, res)
             split_e, split_r = self.oracle.decide(e_b, r_b, err_r, err_e, eps_abs, is_light)
             accept = ~(split_e | split_r)
+            exact = power = None
+            if not is_light:  # unoccluded links onto whole receivers deliver their exact power
+                rho_b = self.rho[h.surface[r_b]]
+                dR, dH, exact, power = exact_power.apply(h, r_b, dH, rho_b, self.oracle.link_power, accept)
             new_e, new_r = [], []
             disc_kids = {}
             if cfg.discontinuities and self.vis.queries:
@@ -426,7 +430,7 @@ class Solver:
             self.absorbed += ((1.0 - rho_r) * P_inc[acc]).sum(axis=0)
             self.c.links += len(acc)
             if cfg.record_links and len(acc):
-                recorded.append((e_b[acc], r_b[acc], Vq[acc]))
+                recorded.append((e_b[acc], r_b[acc], Vq[acc], None if exact is None else exact[acc], power))
             if new_r:
                 pend_e = np.concatenate([pend_e] + new_e)
                 pend_r = np.concatenate([pend_r] + new_r)
@@ -452,6 +456,7 @@ class Solver:
                     receiver=np.concatenate([r[1] for r in recorded]),
                     V_q=np.concatenate([r[2] for r in recorded]),
                     shooter_kind="light" if is_light else "surface",
+                    **({} if is_light else exact_power.recorded([r[3] for r in recorded], [r[4] for r in recorded])),
                 )
             )
         return P_shot, delivered

@@ -66,7 +66,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import sharding
+from . import exact_power, sharding
 from .basis import legendre_2d
 from .checks import reject_tracer
 from .kernels import bucket, point_constant, transport_blocks
@@ -494,6 +494,13 @@ class FrozenTransport:
                     q=self.q,
                 )
                 K[s + sel] = np.asarray(Kb)[:m]
+        # as the solver: links with exact power get their constant row from their power links
+        exact, p_emi, p_rec, p_shot, K_p = exact_power.frozen(h, shots, self.k, self.q, self._np_dtype)
+        if len(p_emi) or exact.any():
+            K[np.nonzero(exact)[0], 0, :] = 0.0
+            K = np.concatenate([K[:L], K_p, np.zeros((bucket(L + len(p_emi)) - L - len(p_emi),) + K.shape[1:], K.dtype)])
+            emi, rec, shot = np.concatenate([emi, p_emi]), np.concatenate([rec, p_rec]), np.concatenate([shot, p_shot])
+            L, n = len(rec), len(K)
         self.n_area_links = L
         self._area_shot_ids = ids  # index into solution.links of each area shot
         self._area_shooter = [sl.shooter for sl in shots]

@@ -1,0 +1,151 @@
+"""Area links that deliver the power their emitter's light carries: power links.
+
+Hierarchical transport from an emitter node uses the node's coefficients, the average of the function on the
+leaves under it. Where that function is correlated with the form factor (more unshot light near the shared
+edges of a closed box, which see far receivers at grazing angles), coarse links to far receivers and fine
+links to near ones do not add up to the shot's power: an M1 furnace at rho 0.9 creates 3 % of the emitted
+power that way. And the kernel's q x q rule on a receiver adjacent to its emitter integrates an irradiance
+with a logarithmic edge: 0.2-1 % low, booked as escaped in a closed room.
+
+For a link that nothing occludes (every receiver quadrature node and testing point sees the whole emitter)
+onto a whole receiver parallelogram, the oracle's power check computes the exact power
+(``energy.area_link_power``, Lambert's formula) from the emitter itself (a leaf) or from each leaf under it
+(an inner node). Such a link's constant coefficient is set to deliver that power; its higher coefficients
+(the shape of the light) keep the kernel's values. The power is linear in the coefficients of its sources,
+so each (source, receiver) pair is kept as a *power link*: a block whose only nonzero row is the constant
+one, and the link's own block loses its constant row. The shooting solver records them
+(``ShotLinks.exact`` and ``power_*``), the Galerkin mode stores them per pass, and ``transport`` builds their
+rows with the same quadrature, so the frozen transport, its replay and the Galerkin solve deliver what the
+oracle booked.
+
+Rules (``ShotLinks.power_rule``): FINE, the fine 2x2 rule over a whole emitter leaf (the oracle's exact
+power); LEAF, the q x q rule with the leaf's quadrature masks (the oracle's emitter check).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from . import energy
+from .quadrature import fine_square, gauss_square
+
+__all__ = ["FINE", "LEAF", "LinkPower", "from_oracle", "apply", "power_rows", "recorded", "frozen"]
+
+FINE, LEAF = 0, 1
+
+
+class LinkPower(NamedTuple):
+    """The exact powers of one batch of L links: ``mask`` b[L] links that get them, ``P`` f[L, 3] (NaN where
+    not masked), and their sources: node ``src`` i[M], link ``link`` i[M] (index in the batch), ``rule`` u8[M]."""
+
+    mask: np.ndarray
+    P: np.ndarray
+    src: np.ndarray
+    link: np.ndarray
+    rule: np.ndarray
+
+
+def none(L: int) -> LinkPower:
+    z = np.zeros(0, np.int64)
+    return LinkPower(np.zeros(L, bool), np.full((L, 3), np.nan), z, z, np.zeros(0, np.uint8))
+
+
+def from_oracle(h, e_b, ok, exact, leaf_sel=None, leaf_rep=None, leaf_nodes=None, P_leaf=None) -> LinkPower:
+    """The LinkPower of a batch from the oracle's power checks: ``ok`` b[L] the links checked, ``exact``
+    f[ok.sum(), 3] their power from the emitter node (FINE rule, m_fine masks); ``leaf_sel`` the links whose
+    inner emitter's leaves were checked, ``leaf_rep`` / ``leaf_nodes`` i[M] link and leaf of each pair and
+    ``P_leaf`` f[M, 3] their powers (LEAF rule). A leaf emitter qualifies if its support is whole (its fine
+    masks are ones, as ``power_rows`` assumes), an inner one if its leaves were checked; every power finite."""
+    L = len(e_b)
+    out = none(L)
+    P = out.P
+    pos = np.nonzero(ok)[0]
+    P[pos] = exact
+    leaf = h.n_children[e_b] == 0
+    whole = np.fromiter((h.support[int(i)] is None for i in e_b), bool, L)
+    m_leaf = ok & leaf & whole & np.isfinite(P).all(axis=1)
+    m_inner = np.zeros(L, bool)
+    src, link, rule = [e_b[m_leaf]], [np.nonzero(m_leaf)[0]], [np.full(int(m_leaf.sum()), FINE)]
+    if leaf_sel is not None and len(leaf_sel):
+        bad = np.zeros(L, np.int64)
+        np.add.at(bad, leaf_rep, ~np.isfinite(P_leaf).all(axis=1))
+        fine = np.zeros((L, 3))
+        np.add.at(fine, leaf_rep, np.nan_to_num(P_leaf, nan=0.0))
+        m_inner[leaf_sel] = bad[leaf_sel] == 0
+        P[m_inner] = fine[m_inner]
+        keep = m_inner[leaf_rep]
+        src.append(leaf_nodes[keep])
+        link.append(leaf_rep[keep])
+        rule.append(np.full(int(keep.sum()), LEAF))
+    mask = m_leaf | m_inner
+    P[~mask] = np.nan
+    cat = lambda xs, dt: np.concatenate(xs).astype(dt)  # noqa: E731
+    return LinkPower(mask, P, cat(src, np.int64), cat(link, np.int64), cat(rule, np.uint8))
+
+
+def _scale(h, r_idx) -> np.ndarray:
+    """Power per unit constant coefficient of each (whole) receiver: sqrt(A_r) * moment_0."""
+    return np.sqrt(h.area[r_idx]) * h.moment[r_idx, 0]
+
+
+def apply(h, r_b, dH, rho_r, lp: LinkPower, accept) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple]:
+    """(dR, dH, exact b[L], power links (src, receiver, rule) of the accepted exact links) of a batch: the
+    constant coefficient of the accepted exact links set to deliver their power. rho_r f[L, 3]."""
+    dH = np.array(dH, np.float64)
+    s = _scale(h, r_b)
+    fix = lp.mask & accept & (s > 0)
+    dH[fix, 0, :] = lp.P[fix] / s[fix, None]
+    keep = fix[lp.link]
+    links = (lp.src[keep], r_b[lp.link[keep]], lp.rule[keep])
+    return rho_r[:, None, :] * dH, dH, fix, links
+
+
+def power_rows(h, src, rec, rule, k: int, q: int) -> np.ndarray:
+    """Constant rows of the power links (source node src i[M] to whole receiver rec i[M] by ``rule``):
+    f[M, n2], so that row . U_src is the constant irradiance coefficient the shot delivered."""
+    M, n2 = len(src), k * k
+    rows = np.zeros((M, n2))
+    for r, (st, w) in ((FINE, fine_square(q)), (LEAF, gauss_square(q))):
+        sel = np.nonzero(rule == r)[0]
+        if len(sel) == 0:
+            continue
+        e, rc = src[sel], rec[sel]
+        masks = np.ones((len(sel), len(st))) if r == FINE else h.m_q[e]
+        for b0 in range(0, n2, 3):  # three emitter basis functions per call, one per colour channel
+            U = np.zeros((len(sel), n2, 3))
+            for c in range(min(3, n2 - b0)):
+                U[:, b0 + c, c] = 1.0
+            P = energy.area_link_power(h.geom(rc), h.geom(e), U, masks, k, st, w)
+            for c in range(min(3, n2 - b0)):
+                rows[sel, b0 + c] = P[:, c]
+    return rows / _scale(h, rec)[:, None]
+
+
+def recorded(exacts: list, powers: list) -> dict:
+    """``ShotLinks`` fields of one shot from its batches' ``apply`` results (exact b[L_i], power links)."""
+    cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
+    return dict(
+        exact=cat(exacts, bool),
+        power_emitter=cat([p[0] for p in powers], np.int64),
+        power_receiver=cat([p[1] for p in powers], np.int64),
+        power_rule=cat([p[2] for p in powers], np.uint8),
+    )
+
+
+def frozen(h, shots, k: int, q: int, dtype) -> tuple:
+    """The power links of recorded shots for the frozen transport: (exact b[L] over the shots' links, source
+    node i[M], receiver i[M], shot i[M] (position in ``shots``), blocks f[M, n2, n2] nonzero in row 0 only)."""
+    n2 = k * k
+    get = lambda sl, f, n, dt: np.zeros(n, dt) if getattr(sl, f, None) is None else np.asarray(getattr(sl, f), dt)  # noqa: E731
+    cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
+    exact = cat([get(sl, "exact", len(sl.receiver), bool) for sl in shots], bool)
+    src = cat([get(sl, "power_emitter", 0, np.int64) for sl in shots], np.int64)
+    rec = cat([get(sl, "power_receiver", 0, np.int64) for sl in shots], np.int64)
+    rule = cat([get(sl, "power_rule", 0, np.uint8) for sl in shots], np.uint8)
+    shot = cat([np.full(len(get(sl, "power_emitter", 0, np.int64)), j) for j, sl in enumerate(shots)], np.int64)
+    K = np.zeros((len(src), n2, n2), dtype)
+    if len(src):
+        K[:, 0, :] = power_rows(h, src, rec, rule, k, q)
+    return exact, src, rec, shot, K
