@@ -439,7 +439,7 @@ def _power_links_to_arrays(links) -> dict:
     cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
     return {
         "link_exact": cat([get(sl, "exact", len(sl.receiver), bool) for sl in links], np.uint8),
-        "link_power_count": np.array([0 if sl.power_emitter is None else len(sl.power_emitter) for sl in links], np.int64),
+        "link_power_count": np.array([len(get(sl, "power_emitter", 0, np.int64)) for sl in links], np.int64),
         "link_power_emitter": cat([get(sl, "power_emitter", 0, np.int64) for sl in links] or [z], np.int64),
         "link_power_receiver": cat([get(sl, "power_receiver", 0, np.int64) for sl in links] or [z], np.int64),
         "link_power_rule": cat([get(sl, "power_rule", 0, np.uint8) for sl in links] or [z], np.uint8),
@@ -463,7 +463,8 @@ def _links_from_arrays(arrays: dict) -> list:
         pe = np.cumsum(arrays["link_power_count"])
         for sl, a, b, pa, pb in zip(links, starts, ends, pe - arrays["link_power_count"], pe, strict=True):
             sl.exact = arrays["link_exact"][a:b].astype(bool)
-            sl.power_emitter, sl.power_receiver = arrays["link_power_emitter"][pa:pb], arrays["link_power_receiver"][pa:pb]
+            sl.power_emitter = arrays["link_power_emitter"][pa:pb]
+            sl.power_receiver = arrays["link_power_receiver"][pa:pb]
             sl.power_rule = arrays["link_power_rule"][pa:pb]
     return links
 

@@ -498,7 +498,8 @@ class FrozenTransport:
         exact, p_emi, p_rec, p_shot, K_p = exact_power.frozen(h, shots, self.k, self.q, self._np_dtype)
         if len(p_emi) or exact.any():
             K[np.nonzero(exact)[0], 0, :] = 0.0
-            K = np.concatenate([K[:L], K_p, np.zeros((bucket(L + len(p_emi)) - L - len(p_emi),) + K.shape[1:], K.dtype)])
+            pad = np.zeros((bucket(L + len(p_emi)) - L - len(p_emi),) + K.shape[1:], K.dtype)
+            K = np.concatenate([K[:L], K_p, pad])
             emi, rec, shot = np.concatenate([emi, p_emi]), np.concatenate([rec, p_rec]), np.concatenate([shot, p_shot])
             L, n = len(rec), len(K)
         self.n_area_links = L
