@@ -31,7 +31,7 @@ import numpy as np
 from . import energy
 from .quadrature import fine_square, gauss_square
 
-__all__ = ["FINE", "LEAF", "LinkPower", "from_oracle", "apply", "power_rows", "recorded", "frozen"]
+__all__ = ["FINE", "LEAF", "LinkPower", "from_oracle", "apply", "power_rows", "recorded", "frozen", "current"]
 
 FINE, LEAF = 0, 1
 
@@ -149,3 +149,24 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
     if len(src):
         K[:, 0, :] = power_rows(h, src, rec, rule, k, q)
     return exact, src, rec, shot, K
+
+
+def current(h, e, r) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Power links (source, receiver, rule) of exact links (e, r) i[L] on the hierarchy as it is now: a leaf
+    emitter by the FINE rule, an inner one by its present non-empty leaves (LEAF), as the oracle's power check
+    finds them on this tree (the Galerkin mode's frozen system then delivers what its last pass booked)."""
+    e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
+    leaf = h.n_children[e] == 0
+    src, rec, rule = [e[leaf]], [r[leaf]], [np.full(int(leaf.sum()), FINE, np.uint8)]
+    inner = np.nonzero(~leaf)[0]
+    if len(inner):
+        ue, inv = np.unique(e[inner], return_inverse=True)
+        under = []
+        for n in ue:  # one tree walk per emitter node (not per link)
+            nodes = np.concatenate(h.descendants_by_level(np.array([n])))
+            under.append(nodes[(h.n_children[nodes] == 0) & ~h.empty[nodes]])
+        counts = np.array([len(u) for u in under])[inv]
+        src.append(np.concatenate([under[i] for i in inv]))
+        rec.append(np.repeat(r[inner], counts))
+        rule.append(np.full(int(counts.sum()), LEAF, np.uint8))
+    return np.concatenate(src), np.concatenate(rec), np.concatenate(rule)

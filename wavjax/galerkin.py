@@ -156,7 +156,6 @@ class GalerkinSolver(Solver):
         self.timing = {"oracle": 0.0, "solve": 0.0}
         self.bvh = None
         self.cluster_stats = None
-        self._power_links: list = []  # the last pass's power links (exact_power)
 
     # -- visibility: reuse what each stored link already knows ------------------------------------------
     def _visibility(self, e_idx, r_idx, shooter, light_pos=None, extra_st=None):
@@ -264,8 +263,7 @@ class GalerkinSolver(Solver):
         split_e, split_r = self._decide(e_b, r_b, res, eps_surf[es], False, self.reach[es])
         # as a shot: unoccluded links onto whole receivers deliver their exact power (stored as power links)
         acc = ~(split_e | split_r)
-        dR, _, exact, power = exact_power.apply(h, r_b, res.dH, self.rho[h.surface[r_b]], self.oracle.link_power, acc)
-        self._power_links.append(power)
+        dR, _, exact, _ = exact_power.apply(h, r_b, res.dH, self.rho[h.surface[r_b]], self.oracle.link_power, acc)
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
             for s in np.unique(es[split_r]):  # the two-oracle test works per shooter, as in a shot
                 sel = np.nonzero(es == s)[0]
@@ -314,7 +312,6 @@ class GalerkinSolver(Solver):
         self.c.links = len(area) + len(point)  # stored links, for the max_links budget
         self.oracle.new_pass()
         eps_surf = cfg.eps * np.maximum(h.power(h.roots, h.B).max(axis=1), 1e-300)
-        self._power_links = []  # (source, receiver, rule) of this pass's accepted exact links
         kept_a, pend = [], area
         while len(pend):
             nb = cfg.max_batch
@@ -347,11 +344,12 @@ class GalerkinSolver(Solver):
         es = self.h.surface[area.e]
         o = np.argsort(es, kind="stable")
         cuts = np.flatnonzero(np.diff(es[o])) + 1
-        pw = [np.concatenate([p[i] for p in self._power_links]) for i in range(3)] if self._power_links else None
-        p_surf = self.h.surface[pw[0]] if pw else np.zeros(0, np.int64)
+        # power links on the tree as it is now: leaves under an emitter may have been split after its link was seen
+        pw = exact_power.current(self.h, area.e[area.X], area.r[area.X])
+        p_surf = self.h.surface[pw[0]]
         for g in np.split(o, cuts) if len(o) else []:  # a loop over emitter surfaces
             sel = np.nonzero(p_surf == es[g[0]])[0]
-            power = dict(power_emitter=pw[0][sel], power_receiver=pw[1][sel], power_rule=pw[2][sel]) if pw else {}
+            power = dict(power_emitter=pw[0][sel], power_receiver=pw[1][sel], power_rule=pw[2][sel])
             out.append(
                 ShotLinks(int(es[g[0]]), area.e[g], area.r[g], area.V[g, :Q], "surface", exact=area.X[g], **power)
             )
