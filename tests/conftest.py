@@ -40,6 +40,9 @@ TOL = {
         "direct_l2": 5e-2,  # Figure 2 area light vs exact direct radiosity, relative L2
         "direct_l2_haar": 0.15,  # the same with M1 (piecewise constants) on Figure 2(a) at eps 3e-3
         "shot_energy": 1e-2,  # each shot in a closed scene delivers what it shoots (relative)
+        "shot_energy_exact": 5e-4,  # the same where every link is unoccluded (exact link powers, relative)
+        "closed_escape": 1e-3,  # power escaped from a closed scene, or created in it, relative to the emitted
+        "furnace_energy": 1e-2,  # a converged furnace against B = E / (1 - rho), relative, max over points
         "balance": 1e-9,  # emitted = absorbed + unshot + escaped (relative to emitted)
         "ray_fraction": 0.0,  # ray backend vs numpy Moller-Trumbore away from edges: identical
         "exact_visibility": 1e-10,  # exact visibility kernel vs the shapely reference form factor (absolute)

@@ -11,9 +11,10 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")  # before OpenGL is importe
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from conftest import tol  # noqa: E402
 
 import wavjax as wj  # noqa: E402
-from wavjax import energy  # noqa: E402
+from wavjax import energy, exact_power  # noqa: E402
 from wavjax import solver as solver_mod  # noqa: E402
 from wavjax.reference.exact import ff_perpendicular_rectangles  # noqa: E402
 from wavjax.scene import PointLight, Scene  # noqa: E402
@@ -106,6 +107,50 @@ def test_closed_box_point_light_escapes_little_float64():
     assert esc < 1e-3 or warned
 
 
+def _closed_box_point(max_shots):
+    faces = box_faces((0, 0, 0), (1, 1, 1), inward=True, prefix="", reflectance=(0.5,) * 3)
+    scene = Scene(faces, [PointLight((0.5, 0.5, 0.5), (1.0,) * 3)])
+    return _solve(scene, basis="M3", dtype="float64", eps=1e-2, min_area=1e-2, max_shots=max_shots)
+
+
+def test_closed_box_point_light_wall_shots_deliver_their_power_float64():
+    """A point light in a closed box (M3, eps 1e-2, min_area 1e-2, 4 shots): the walls' shots, whose links
+    nothing occludes, deliver their power (exact link powers) and less than 1e-3 of the emitted escapes.
+    Measured: wall shots 0.99933-0.99999 of their power, escaped 1.2e-4; kernel quadrature alone 0.9895-0.9912,
+    2.6e-3."""
+    sol = _closed_box_point(4)
+    for row in sol.history[1:]:
+        ratio = np.asarray(row["delivered"]) / np.asarray(row["shot_power"])
+        assert np.all(np.abs(ratio - 1) < 1e-3), ratio
+    em = np.max(sol.stats["emitted_power"])
+    assert np.max(np.abs(sol.stats["escaped_power"])) / em < tol("float64", "closed_escape")
+    assert sol.stats["energy_checked"] == 1.0
+    assert np.max(np.abs(sol.stats["energy_error"])) < tol("float64", "closed_escape")
+
+
+def test_furnace_m1_shots_deliver_their_power_float64():
+    """M1 furnace (rho 0.9, eps 3e-2, 12 shots): links from inner emitter nodes carry the power of the leaves
+    under them, so coarse and fine links of a shot add up to its power. Measured: shots 0.99973-1.00007 of
+    their power, energy_error +1.4e-4 after 30 shots; with the node's own coefficients 0.9992-1.0077, +1.8e-2
+    (rho 0.9 amplifies it tenfold at convergence: B 3 % high)."""
+    sol = _solve(wj.scenes.furnace_box(rho=0.9), basis="M1", dtype="float64", eps=3e-2, max_shots=12)
+    for row in sol.history:
+        ratio = np.asarray(row["delivered"]) / np.asarray(row["shot_power"])
+        assert np.all(np.abs(ratio - 1) < tol("float64", "shot_energy_exact")), (row["shot"], ratio)
+    assert sol.stats["energy_checked"] == 1.0
+    assert np.max(np.abs(sol.stats["energy_error"])) < tol("float64", "closed_escape")
+
+
+@pytest.mark.slow  # a converged furnace: a few hundred shots
+def test_furnace_m1_rho09_converged_float64():
+    """M1 furnace at rho 0.9, default eps, converged: B = E / (1 - rho) within 1 %, energy error below 1e-3."""
+    sol = _solve(wj.scenes.furnace_box(rho=0.9), basis="M1", dtype="float64")
+    for i in range(6):
+        B = sol.radiosity(sol.surface_points(i, 7), i)
+        assert np.max(np.abs(B / 10.0 - 1.0)) < tol("float64", "furnace_energy"), i
+    assert np.max(np.abs(sol.stats["energy_error"])) < tol("float64", "closed_escape")
+
+
 @pytest.mark.parametrize("basis", ["M1", "M2", "M3"])
 def test_closed_room_dark_floor_float64(basis):
     """Closed room, ceiling emits, dark floor (rho = 1e-3): the delivered power of the first shot is the
@@ -126,7 +171,15 @@ def test_check_catches_a_broken_kernel_float64(monkeypatch):
         dR, er, ee, P = real(*args, **kw)
         return dR * 1.05, er, ee, P * 1.05
 
+    real_apply = exact_power.apply
+
+    def broken_apply(*args, **kw):  # links with exact power would otherwise repair the kernel's constant term
+        dR, dH, exact, links = real_apply(*args, **kw)
+        f = np.where(exact, 1.05, 1.0)[:, None, None]
+        return dR * f, dH * f, exact, links
+
     monkeypatch.setattr(solver_mod, "area_link_kernel", broken)
+    monkeypatch.setattr(exact_power, "apply", broken_apply)
     scene = _room(0.5)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

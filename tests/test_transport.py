@@ -87,6 +87,30 @@ def test_replay_with_recorded_visibility_is_the_solve(name):
     assert np.abs(np.asarray(B) - ref).max() <= TOL["replay"] * np.abs(ref).max()
 
 
+def test_power_links_replay_and_survive_save(tmp_path):
+    """float64, M1 furnace (rho 0.9, eps 3e-2, 5 shots): links nothing occludes deliver the exact power of
+    their emitter leaf (FINE) or of the leaves under their emitter node (LEAF); the recorded power links
+    make the replay reproduce the solve, and a saved and loaded solution freezes to the same system."""
+    from wavjax import exact_power
+    from wavjax.solution import Solution
+
+    cfg = wj.SolverConfig(basis="M1", eps=3e-2, max_shots=5, record_links=True, dtype="float64")
+    sol = wj.solve(scenes.furnace_box(rho=0.9), cfg)
+    rules = np.concatenate([sl.power_rule for sl in sol.links])
+    assert {exact_power.FINE, exact_power.LEAF} <= set(rules.tolist())
+    assert all(sl.exact.any() for sl in sol.links)
+    fr = freeze(sol)
+    _, B = fr.replay()
+    ref = sol.hierarchy.B[fr.leaves]
+    assert np.abs(np.asarray(B) - ref).max() <= TOL["replay"] * np.abs(ref).max()
+    sol.save(tmp_path / "furnace")
+    loaded = Solution.load(tmp_path / "furnace")
+    for a, b in zip(sol.links, loaded.links, strict=True):
+        for f in ("exact", "power_emitter", "power_receiver", "power_rule"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    np.testing.assert_array_equal(np.asarray(freeze(loaded).K), np.asarray(fr.K))
+
+
 def test_point_vectors_are_the_point_kernel_without_rho(rng, x64):
     """float64: rho * point_vectors * I equals point_link_kernel's delivered coefficients, also with V < 1."""
     L, k, q = 7, 3, 3

@@ -17,7 +17,7 @@ from .quadrature import fine_square
 
 __all__ = ["Oracle", "MAX_LEAF_PAIRS", "reach_area"]
 
-# Link x leaf pairs per batch for the emitter's power check (Oracle._emitter_power_error).
+# Link x leaf pairs per call of the emitter's power check (Oracle._emitter_power_error).
 MAX_LEAF_PAIRS = 200_000
 
 
@@ -150,15 +150,15 @@ class Oracle:
                 lv = cache[int(e)] = nodes[(h.n_children[nodes] == 0) & ~h.empty[nodes]]
             leaves.append(lv)
         counts = np.array([len(lv) for lv in leaves])
-        if counts.sum() > MAX_LEAF_PAIRS:  # too much work for one batch: keep the other criteria only
-            return out, ()
         rep = np.repeat(sel, counts)
         lf = np.concatenate(leaves)
-        uniq, inv = np.unique(lf, return_inverse=True)
         # leaves are small next to the link: their own q x q rule (and quadrature masks) is enough
-        masks = h.m_q[uniq][inv]
         st_q, w_q = self.solver.st_q, self.solver.w_q
-        P_leaf = energy.area_link_power(h.geom(r_b[rep]), h.geom(lf), h.U[lf], masks, self.solver.k, st_q, w_q)
+        P_leaf = np.zeros((len(lf), 3))
+        for a in range(0, len(lf), MAX_LEAF_PAIRS):  # bounded temporaries; the result does not depend on batching
+            c = slice(a, a + MAX_LEAF_PAIRS)
+            r_c, l_c = r_b[rep[c]], lf[c]
+            P_leaf[c] = energy.area_link_power(h.geom(r_c), h.geom(l_c), h.U[l_c], h.m_q[l_c], self.solver.k, st_q, w_q)
         fine = np.zeros((len(e_b), 3))
         np.add.at(fine, rep, np.nan_to_num(P_leaf, nan=0.0))
         pos = np.nonzero(ok)[0]
