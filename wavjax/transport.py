@@ -46,7 +46,9 @@ carried by the frozen solve; solve with a small ``shoot_tol`` to compare.
 The blocks are recomputed once, with ``kernels.transport_blocks`` (area links)
 and ``point_vectors`` (point lights), from the visible fractions V_q that the
 solve recorded at each receiver's quadrature nodes: freezing makes no
-visibility query. Link arrays are padded to bucket sizes; padded lanes carry
+visibility query. Links that delivered their exact power (``exact_power``) lose
+their constant row, which their recorded power links (one per source leaf,
+constant row only) carry instead, as the solve delivered it. Link arrays are padded to bucket sizes; padded lanes carry
 zero blocks, index 0 and ``valid = False`` and contribute exactly zero, also
 to gradients.
 
