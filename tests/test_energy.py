@@ -141,13 +141,20 @@ def test_furnace_m1_shots_deliver_their_power_float64():
     assert np.max(np.abs(sol.stats["energy_error"])) < tol("float64", "closed_escape")
 
 
-@pytest.mark.slow  # a converged furnace: a few hundred shots
+@pytest.mark.slow  # a converged furnace: 200 shots (about 1.5 min)
 def test_furnace_m1_rho09_converged_float64():
-    """M1 furnace at rho 0.9, default eps, converged: B = E / (1 - rho) within 1 %, energy error below 1e-3."""
-    sol = _solve(wj.scenes.furnace_box(rho=0.9), basis="M1", dtype="float64")
-    for i in range(6):
-        B = sol.radiosity(sol.surface_points(i, 7), i)
-        assert np.max(np.abs(B / 10.0 - 1.0)) < tol("float64", "furnace_energy"), i
+    """M1 furnace at rho 0.9 (eps 5e-2, min_area 1e-2), converged: each face's mean radiosity (its power over
+    its area) is E / (1 - rho) within 1 %, the energy error below 1e-3. Measured: faces -0.21 % to -0.05 %,
+    energy_error -4.2e-4; with the emitter nodes' own coefficients +9.9 % energy created (faces about +10 %).
+    Pointwise M1 B is piecewise constant and not bounded this way (up to 34 % off at cell centres here)."""
+    sol = _solve(wj.scenes.furnace_box(rho=0.9), basis="M1", dtype="float64", eps=5e-2, min_area=1e-2)
+    assert sol.stats["converged"]
+    h = sol.hierarchy
+    leaves = h.leaves()
+    face = np.zeros((6, 3))
+    np.add.at(face, h.surface[leaves], h.power(leaves, h.B))
+    area = np.array([s.area for s in sol.scene.surfaces])[:, None]
+    assert np.max(np.abs(face / area / 10.0 - 1.0)) < tol("float64", "furnace_energy")
     assert np.max(np.abs(sol.stats["energy_error"])) < tol("float64", "closed_escape")
 
 
