@@ -116,6 +116,7 @@ TOL["float64"].update(
         "import_geometry": 1e-9,  # imported scene after feet-to-metre scaling and xform chains (area, normal, centre)
         "quoted_extent": 1e-6,  # scene extents compared with the 5-6 decimals they are quoted to (absolute)
         "lamp_power_match": 1e-4,  # an area panel sized so E A / pi matches a point light's I to 4 digits (relative)
+        "backend_lit_umbra": 5e-7,  # a backend's V where all or none of the emitter is seen: float32 ratio, 4 ulps of 1
     }
 )
 

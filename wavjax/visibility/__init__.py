@@ -4,28 +4,11 @@ Backends share two functions (see ``ray``):
 ``area_fraction(points, emitters, occluders, samples=16)`` and
 ``point_fraction(points, light, occluders)``. ``culling`` decides which
 occluders can lie between two patches, so most pairs need no query at all.
-``backends`` is the registry the config and the solver read (``ray``, ``gl``,
-``exact``, ``none``); ``exact`` computes the visible part of a polygonal
-emitter exactly (backprojection and Lambert's formula).
+``backends`` is the one registry the config and the solver read (``ray``, ``gl``,
+``exact``, ``none`` and whatever else calls ``register``); ``exact`` computes the
+visible part of a polygonal emitter exactly (backprojection and Lambert's formula).
 """
 
-from .backends import names as _names
+from .backends import VisibilityBackend, get_backend, names, register
 
-BACKENDS = _names()
-
-
-def get_backend(name: str):
-    """The visibility module named by a config ("ray", "gl" or "exact"); "none" has no module."""
-    if name == "ray":
-        from . import ray
-
-        return ray
-    if name == "gl":
-        from . import gl
-
-        return gl
-    if name == "exact":
-        from . import exact
-
-        return exact
-    raise ValueError(f"visibility must be one of {BACKENDS}, got {name!r}")
+__all__ = ["VisibilityBackend", "get_backend", "names", "register"]
