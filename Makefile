@@ -7,7 +7,8 @@ export PYOPENGL_PLATFORM := osmesa
 
 .PHONY: setup demo test test-fast lint bench figures
 
-# Unit tests that need no converged solve: basis, quadrature, geometry, scene, I/O, display, visibility, layering.
+# Unit tests of basis, quadrature, geometry, scene, I/O, display, visibility, layering; tests marked solve (a
+# converged solve of a whole scene) run in make test only.
 FAST_TESTS := tests/test_basis.py tests/test_quadrature.py tests/test_geometry.py tests/test_scene.py \
 	tests/test_config.py tests/test_layering.py tests/test_culling.py tests/test_ray.py tests/test_gl_visibility.py \
 	tests/test_hierarchy.py tests/test_discontinuity_split.py tests/test_discontinuity_pushpull.py \
@@ -26,7 +27,7 @@ test: setup
 	$(PY) -m pytest -q -ra
 
 test-fast: setup
-	$(PY) -m pytest -q -ra -m "not slow" $(FAST_TESTS)
+	$(PY) -m pytest -q -ra -m "not slow and not solve" $(FAST_TESTS)
 
 lint: setup
 	.venv/bin/ruff check . && .venv/bin/ruff format --check .

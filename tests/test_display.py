@@ -440,10 +440,11 @@ def test_watertight_triangles_share_t_vertices_and_keep_the_area():
     np.testing.assert_allclose(origin[pid] + st[:, :1] * u[pid] + st[:, 1:] * v[pid], world, rtol=0, atol=GEOMETRY)
 
 
+@pytest.mark.solve
 def test_rendered_discontinuity_mesh_has_no_pinholes():
     """float64 DM solve of Figure 2(b), float32 render: no background pixel shows through between patches
     (T-junctions of pieces and regular patches), and no lit pixel is darker than half its neighbours'
-    minimum. Before the welding and T-vertex fans: 1 hole at 400 x 300 and 2 at 1200 x 900."""
+    minimum. Two sizes, since a T-junction's hole shows at some resolutions only."""
     import tomllib
     from pathlib import Path
 

@@ -27,6 +27,13 @@ def furnace_solution():
     return wj.solve(furnace_box(rho=0.5), wj.SolverConfig(dtype="float64"))
 
 
+@pytest.fixture(scope="module")
+def coarse_furnace():
+    """A quick M3 furnace solve (a few levels of regular splits) for what needs a solution, not its accuracy."""
+    return wj.solve(furnace_box(rho=0.5), wj.SolverConfig(dtype="float64", eps=0.1, min_area=0.05, shoot_tol=1e-2))
+
+
+@pytest.mark.solve
 def test_radiosity_on_points_of_each_surface_float64(furnace_solution):
     sol = furnace_solution
     B_ref = furnace_radiosity(1.0, 0.5)
@@ -43,8 +50,8 @@ def test_radiosity_on_points_of_each_surface_float64(furnace_solution):
     np.testing.assert_allclose(B, B_ref, rtol=tol("float64", "furnace_default"))
 
 
-def test_save_load_round_trip_float64(furnace_solution, tmp_path):
-    sol = furnace_solution
+def test_save_load_round_trip_float64(coarse_furnace, tmp_path):
+    sol = coarse_furnace
     npz = sol.save(tmp_path / "furnace")
     assert npz.exists() and npz.with_suffix(".json").exists()
     back = wj.Solution.load(tmp_path / "furnace")
@@ -59,8 +66,8 @@ def test_save_load_round_trip_float64(furnace_solution, tmp_path):
     assert back.hierarchy.memory_bytes() == sol.hierarchy.memory_bytes()
 
 
-def test_saved_file_records_the_split_kinds_float64(furnace_solution, tmp_path):
-    sol = furnace_solution
+def test_saved_file_records_the_split_kinds_float64(coarse_furnace, tmp_path):
+    sol = coarse_furnace
     back = wj.Solution.load(sol.save(tmp_path / "kinds"))
     assert json.loads((tmp_path / "kinds.json").read_text())["version"] == wj.solution.FORMAT_VERSION == 3
     h = sol.hierarchy
@@ -140,8 +147,8 @@ def test_round_trip_with_point_light_and_masked_surfaces_float32(tmp_path):
     assert back.stats["shots"] == sol.stats["shots"]
 
 
-def test_bad_queries_raise(furnace_solution, tmp_path):
-    sol = furnace_solution
+def test_bad_queries_raise(coarse_furnace, tmp_path):
+    sol = coarse_furnace
     with pytest.raises(ValueError, match="no surface named 'roof'"):
         sol.radiosity(np.zeros((1, 3)), "roof")
     with pytest.raises(ValueError, match="shape"):
@@ -152,9 +159,9 @@ def test_bad_queries_raise(furnace_solution, tmp_path):
         wj.Solution.load(tmp_path / "nothing")
 
 
-def test_patch_arrays_describe_the_leaves(furnace_solution):
-    pa = furnace_solution.patch_arrays()
-    h = furnace_solution.hierarchy
+def test_patch_arrays_describe_the_leaves(coarse_furnace):
+    pa = coarse_furnace.patch_arrays()
+    h = coarse_furnace.hierarchy
     n = len(pa["origin"])
     assert n == len(h.leaves()) and pa["order"] == 3
     assert pa["coeffs"].shape == (n, 9, 3) and len(pa["polygons"]) == n

@@ -24,6 +24,7 @@ def _floor_values(visibility: str):
     return sol, sol.radiosity(pts, "floor")
 
 
+@pytest.mark.solve
 def test_gl_and_ray_solutions_agree_within_2_percent():
     pytest.importorskip("OpenGL")
     sol_ray, b_ray = _floor_values("ray")
@@ -34,6 +35,7 @@ def test_gl_and_ray_solutions_agree_within_2_percent():
     assert sol_gl.stats["visibility"]["queried_points"] > 0
 
 
+@pytest.mark.solve
 def test_convex_room_makes_no_visibility_query_and_none_backend_is_identical():
     scene = furnace_box(rho=0.5)
     a = wj.solve(scene, wj.SolverConfig(basis="M2", visibility="ray", dtype="float64"))
