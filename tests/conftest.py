@@ -62,6 +62,12 @@ TOL["float32"].update(
         "same_error_twice": 1e-6,  # one float32 error measure computed by two routes (relative)
         "same_error_twice_abs": 1e-9,  # its absolute floor, where the error is near zero
         "ray_weighted_fraction": 1e-6,  # the float32 ray backend's weighted visible fraction vs numpy (absolute)
+        "ray_scale_invariance": 1e-6,  # ray fractions of a scene scaled by 1e-4 and 1e4 vs unscaled (absolute)
+        "umbra_vs_lit": 1e-3,  # radiosity in a point light's umbra (indirect light only) of a lit point's
+        "gl_one_sample_of_256": 1.0 / 256,  # a GL area fraction of 256 samples vs a 16 x 16 grid: one sample
+        "study_balance": 1e-4,  # a stability study's solve: balance relative to emitted
+        "wedge_balance": 1e-8,  # masked weights of a 1e-4 rad wedge vs the coefficient power (measured 4e-9)
+        "stiff_furnace_m1": 1e-2,  # M1 furnace at rho 0.9 after 120 shots (measured 0.56 %: shared-edge excess)
     }
 )
 
@@ -116,6 +122,45 @@ TOL["float64"].update(
         "import_geometry": 1e-9,  # imported scene after feet-to-metre scaling and xform chains (area, normal, centre)
         "quoted_extent": 1e-6,  # scene extents compared with the 5-6 decimals they are quoted to (absolute)
         "lamp_power_match": 1e-4,  # an area panel sized so E A / pi matches a point light's I to 4 digits (relative)
+        "shadow_region": 1e-12,  # shadow regions in the unit (s, t) square: what a set identity or closed form leaves
+        "shadow_projection": 1e-13,  # a point light's shadow vs its projected polygon (area, unit square)
+        "shadow_projection_exact": 1e-14,  # a shadow scaled by a power of two: exact to a few ulps (unit square)
+        "eee_refined_subset": 1e-9,  # the EEE-refined umbra inside U_sup: shapely clips of its polylines (area)
+        "split_area": 1e-12,  # a split's pieces, cells and parallelograms: areas, what a set identity leaves (of patch)
+        "rule_sum": 1e-14,  # a composite rule's weights or cell areas summing to 1 (relative)
+        "piece_mask": 1e-13,  # per-cell fractions of a piece from shapely areas, of order 1 (absolute)
+        "st_round_trip": 1e-13,  # polygon coordinates mapped onto a parallelogram and back to (s, t) < 1 (absolute)
+        "special_pp_energy": 1e-6,  # special push-pull's own energy check (its default rtol): what it refines to
+        "fan_integral": 1e-10,  # D entries and piece integrals vs a fan-triangulated conical rule of another order
+        "fan_integral_abs": 1e-12,  # its absolute floor, for integrals near zero
+        "polynomial_reproduction": 1e-11,  # degree < k polynomials pushed onto pieces, evaluated back (absolute)
+        "regular_special_push": 1e-13,  # special push-pull on the four quarters vs basis.push_matrices (absolute)
+        "dm_balance": 1e-5,  # a DM solve's balance residual, of emitted: the special push-pull projects across pieces
+        "mesh_area": 1e-9,  # display triangles of a DM mesh summed per surface vs the surface's area (relative)
+        "known_sides": 1e-12,  # known sides vs every point queried: the same V, other batches (absolute, W/m^2)
+        "moments_green": 1e-14,  # support moments by Green's theorem vs the triangulated Gauss rule (absolute)
+        "child_links_batched": 1e-14,  # children made in one array pass vs the per-link loop (relative and absolute)
+        "exact_direct_point": 1e-12,  # the exact direct reference of a point light vs rho I h / r^3 (relative)
+        "study_balance": 1e-9,  # a stability study's solve: balance relative to emitted
+        "wedge_balance": 1e-8,  # masked weights of a 1e-4 rad wedge vs the coefficient power (measured 4e-9)
+        "stiff_furnace_m1": 1e-2,  # M1 furnace at rho 0.9 after 120 shots (measured 0.56 %: shared-edge excess)
+        "contact_closed_form": 0.05,  # mean floor radiosity by a perpendicular wall vs rho E F (Howell C-14)
+        "exact_full_occlusion": 1e-14,  # exact visible form factor under a large occluder, of the unoccluded one
+        "exact_unoccluded_fraction": 1e-12,  # exact visible fraction with occluders off the shaft (absolute)
+        "clustering_same": 1e-9,  # clustered vs unclustered radiosity, relative max-abs (the same links survive)
+        "clustering_balance": 1e-8,  # emitted - absorbed - escaped, relative to emitted (solved to 1e-11)
+        "clustering_furnace": 1e-2,  # max relative error vs E / (1 - rho)
+        "gauss_seidel_furnace": 1e-2,  # max relative error of B vs E / (1 - rho) (the refinement's accuracy, eps 1e-3)
+        "gauss_seidel_same": 1e-9,  # Gauss-Seidel vs GMRES leaf coefficients on the same links, relative max-abs
+        "inverse_homogeneous": 1e-10,  # T(S) = J S (relative)
+        "inverse_homogeneous_abs": 1e-14,  # its absolute floor where B is near zero
+        "inverse_fit": 1e-6,  # recovered emission / reflectance from an exact target (relative)
+        "frozen_reproduce": 1e-3,  # frozen B vs solution.radiosity, max over a surface's points / max |B| there
+        "frozen_replay": 1e-10,  # shooting replayed with the recomputed blocks vs the solver's coefficients
+        "frozen_kernel": 1e-12,  # point_vectors vs point_link_kernel's dR
+        "frozen_linear": 1e-10,  # B(aE1 + bE2) vs aB(E1) + bB(E2)
+        "frozen_transpose": 1e-12,  # <A x, y> vs <x, A^T y>
+        "frozen_fd": 1e-7,  # gradient vs the difference of two frozen solves (linear in E: only solve tolerance)
         "backend_lit_umbra": 5e-7,  # a backend's V where all or none of the emitter is seen: float32 ratio, 4 ulps of 1
     }
 )

@@ -12,6 +12,7 @@ from functools import cache
 
 import numpy as np
 import pytest
+from conftest import tol
 
 import wavjax as wj
 from wavjax import clustering
@@ -19,11 +20,7 @@ from wavjax.config import ConfigError
 from wavjax.reference.exact import furnace_radiosity
 from wavjax.scenes import box_faces, furnace_box, rectangle
 
-TOL = {
-    "same": 1e-9,  # clustered vs unclustered radiosity, relative max-abs (float64; the same links survive)
-    "balance": 1e-8,  # emitted - absorbed - escaped, relative to emitted (float64, solved to 1e-11)
-    "furnace": 1e-2,  # max relative error vs E / (1 - rho)
-}
+TOL = {k: tol("float64", f"clustering_{k}") for k in ("same", "balance", "furnace")}
 
 
 def _room(i: int, width: float = 2.0) -> list:

@@ -11,11 +11,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+from conftest import tol
 from shapely.geometry import Polygon
 
 from wavjax.discontinuity.events import shadow_regions, umbra_at
 from wavjax.discontinuity.query import LIT, PENUMBRA, UMBRA, RegionQuery
 from wavjax.geometry import Parallelogram
+
+SHADOW = tol("float64", "shadow_region")
+PROJ = tol("float64", "shadow_projection")
+PROJ_EXACT = tol("float64", "shadow_projection_exact")
+EEE_SUBSET = tol("float64", "eee_refined_subset")
 
 RECEIVER = Parallelogram(np.zeros(3), np.array([4.0, 0.0, 0.0]), np.array([0.0, 4.0, 0.0]))  # st = xy / 4
 
@@ -35,8 +41,8 @@ def assert_valid(regions):
     for g in (regions.umbra, regions.penumbra, regions.shadow):
         assert g.is_valid
         assert g.geom_type in ("Polygon", "MultiPolygon")
-        assert shapely.difference(g, regions.domain).area <= 1e-12
-    assert shapely.intersection(regions.umbra, regions.penumbra).area <= 1e-12
+        assert shapely.difference(g, regions.domain).area <= SHADOW
+    assert shapely.intersection(regions.umbra, regions.penumbra).area <= SHADOW
     for line in regions.boundaries:
         assert line.is_valid and line.length > 0
 
@@ -95,14 +101,16 @@ def test_point_light_square_occluder_is_exact_projected_square():
     regions = shadow_regions(RECEIVER, [2.0, 2.0, 2.0], [square(2.0, 2.0, 1.0, 0.5)])
     assert_valid(regions)
     assert regions.penumbra.is_empty
-    assert regions.umbra.area == pytest.approx(4.0 / 16.0, rel=1e-12)
+    assert regions.umbra.area == pytest.approx(4.0 / 16.0, rel=SHADOW)
     expect = Polygon([(0.25, 0.25), (0.75, 0.25), (0.75, 0.75), (0.25, 0.75)])
-    assert shapely.symmetric_difference(regions.umbra, expect).area <= 1e-14
+    assert shapely.symmetric_difference(regions.umbra, expect).area <= PROJ_EXACT
     verts = np.asarray(regions.umbra.exterior.coords)[:-1]
     assert len(verts) == 4
-    assert np.allclose(np.sort(verts, axis=0), np.sort(np.asarray(expect.exterior.coords)[:-1], axis=0), atol=1e-14)
+    assert np.allclose(
+        np.sort(verts, axis=0), np.sort(np.asarray(expect.exterior.coords)[:-1], axis=0), atol=PROJ_EXACT
+    )
     assert regions.n_ev == 4 and regions.n_ve == 0 and regions.n_eee == 0
-    assert sum(line.length for line in regions.boundaries) == pytest.approx(2.0, rel=1e-12)
+    assert sum(line.length for line in regions.boundaries) == pytest.approx(2.0, rel=SHADOW)
 
 
 def test_point_light_tilted_occluder_matches_projected_vertices():
@@ -122,7 +130,7 @@ def test_point_light_tilted_occluder_matches_projected_vertices():
         expect = shapely.convex_hull(shapely.MultiPoint(proj[:, :2] / 4.0))
         regions = shadow_regions(RECEIVER, light, [occ])
         assert_valid(regions)
-        assert shapely.symmetric_difference(regions.umbra, expect).area <= 1e-12 * expect.area
+        assert shapely.symmetric_difference(regions.umbra, expect).area <= SHADOW * expect.area
 
 
 def test_point_light_occluder_standing_on_receiver():
@@ -137,7 +145,7 @@ def test_point_light_occluder_standing_on_receiver():
     for occ in (wall, sunk):
         regions = shadow_regions(RECEIVER, light, [occ])
         assert_valid(regions)
-        assert shapely.symmetric_difference(regions.umbra, expect).area <= 1e-13
+        assert shapely.symmetric_difference(regions.umbra, expect).area <= PROJ
     # Monte Carlo with a tiny "area" light degenerates to the point: check a few points by rays.
     st = np.random.default_rng(2).random((500, 2))
     hit = _hits(RECEIVER.point(st[:, 0], st[:, 1]), light[None], wall)[:, 0]
@@ -156,7 +164,7 @@ def test_non_convex_occluder():
     r = shadow_regions(RECEIVER, [2.0, 2.0, 2.0], [L_SHAPE])
     assert_valid(r)
     expect = Polygon((2.0 + 2.0 * (L_SHAPE[:, :2] - 2.0)) / 4.0)
-    assert shapely.symmetric_difference(r.umbra, expect).area <= 1e-13
+    assert shapely.symmetric_difference(r.umbra, expect).area <= PROJ
     light = light_square(2.0, 2.0, 2.0, 0.2)
     r = shadow_regions(RECEIVER, light, [L_SHAPE], eec_tol=2e-3)
     assert_valid(r)
@@ -180,7 +188,7 @@ def test_point_light_unbounded_shadow_is_clipped_to_domain():
     assert_valid(r0)
     assert_valid(r1)
     assert r1.domain.area == pytest.approx(4.0)
-    assert shapely.difference(r0.umbra, r1.umbra).area <= 1e-12
+    assert shapely.difference(r0.umbra, r1.umbra).area <= SHADOW
     assert r1.umbra.area > r0.umbra.area
     st = np.random.default_rng(3).uniform(-0.5, 1.5, (2000, 2))
     hit = _hits(RECEIVER.point(st[:, 0], st[:, 1]), np.array([light]), occ)[:, 0]
@@ -195,8 +203,8 @@ def test_area_light_parallel_squares_closed_form():
     # umbra side 2 * 1 - 0.5 = 1.5 m, outer penumbra side 2 * 1 + 0.5 = 2.5 m.
     regions = shadow_regions(RECEIVER, light_square(2, 2, 2, 0.25), [square(2, 2, 1, 0.5)])
     assert_valid(regions)
-    assert regions.umbra.area == pytest.approx(1.5**2 / 16, rel=1e-12)
-    assert regions.penumbra.area == pytest.approx((2.5**2 - 1.5**2) / 16, rel=1e-12)
+    assert regions.umbra.area == pytest.approx(1.5**2 / 16, rel=SHADOW)
+    assert regions.penumbra.area == pytest.approx((2.5**2 - 1.5**2) / 16, rel=SHADOW)
     assert regions.n_eee == 0 and not regions.umbra_refined
     assert regions.n_ev > 0 and regions.n_ve > 0
 
@@ -239,7 +247,7 @@ def test_area_light_two_occluders_eee_band():
     assert_valid(regions)
     assert_valid(rough)
     assert regions.n_eee >= 1 and regions.umbra_refined
-    assert shapely.difference(regions.umbra, rough.umbra).area <= 1e-9
+    assert shapely.difference(regions.umbra, rough.umbra).area <= EEE_SUBSET
     assert rough.umbra.area > regions.umbra.area + 1e-4  # the band matters here
     g = 24
     band = 2 * 0.6 / g * (1.3 / 1.2) / 4 * 1.5 + 2 * eec_tol
@@ -330,15 +338,15 @@ def test_degenerate_occluders_give_valid_regions():
     for occ in (edge_on, coplanar, below, above_point, zero_area):
         r = shadow_regions(RECEIVER, light_pt, [occ])
         assert_valid(r)
-        assert r.umbra.area <= 1e-12, occ
+        assert r.umbra.area <= SHADOW, occ
     for occ in (coplanar, below, behind_area, zero_area):
         r = shadow_regions(RECEIVER, area, [occ])
         assert_valid(r)
-        assert r.shadow.area <= 1e-12
+        assert r.shadow.area <= SHADOW
     # Edge-on to a point light but not to an area light: a thin penumbra only.
     r = shadow_regions(RECEIVER, area, [edge_on])
     assert_valid(r)
-    assert r.umbra.area <= 1e-12 < r.penumbra.area
+    assert r.umbra.area <= SHADOW < r.penumbra.area
     # An occluder touching the light: valid, the shadow reaches the domain's border.
     touching = square(2.5, 2.0, 1.999999, 0.25)
     r = shadow_regions(RECEIVER, area, [touching])
@@ -346,7 +354,7 @@ def test_degenerate_occluders_give_valid_regions():
     # The light and the receiver themselves in the occluder list hide nothing.
     r = shadow_regions(RECEIVER, area, [area, RECEIVER.corners])
     assert_valid(r)
-    assert r.shadow.area <= 1e-12
+    assert r.shadow.area <= SHADOW
     # No occluders at all.
     r = shadow_regions(RECEIVER, area, [])
     assert_valid(r)
@@ -361,14 +369,14 @@ def test_coincident_and_touching_occluders():
     once = shadow_regions(RECEIVER, light, [occ])
     twice = shadow_regions(RECEIVER, light, [occ, occ.copy()])
     assert_valid(twice)
-    assert shapely.symmetric_difference(once.umbra, twice.umbra).area <= 1e-12
-    assert shapely.symmetric_difference(once.penumbra, twice.penumbra).area <= 1e-12
+    assert shapely.symmetric_difference(once.umbra, twice.umbra).area <= SHADOW
+    assert shapely.symmetric_difference(once.penumbra, twice.penumbra).area <= SHADOW
     left, right = square(1.75, 2, 1, 0.25), square(2.25, 2, 1, 0.25)
     left[:, 1] = occ[:, 1]
     right[:, 1] = occ[:, 1]
     joined = shadow_regions(RECEIVER, light, [left, right], eec_tol=1e-3)
     assert_valid(joined)
-    assert shapely.symmetric_difference(once.shadow, joined.shadow).area <= 1e-12
+    assert shapely.symmetric_difference(once.shadow, joined.shadow).area <= SHADOW
     assert shapely.symmetric_difference(once.umbra, joined.umbra).area <= 4 * 1e-3 * once.umbra.length
 
 
@@ -528,8 +536,8 @@ def test_umbra_work_bound_falls_back_to_u_sup_and_says_so():
     rough = shadow_regions(RECEIVER, light, occs, refine_eee=False)
     assert full.umbra_exact and full.umbra_refined
     assert not capped.umbra_exact and not capped.umbra_refined and not rough.umbra_exact
-    assert shapely.symmetric_difference(capped.umbra, rough.umbra).area <= 1e-12
-    assert shapely.symmetric_difference(capped.shadow, full.shadow).area <= 1e-12
+    assert shapely.symmetric_difference(capped.umbra, rough.umbra).area <= SHADOW
+    assert shapely.symmetric_difference(capped.shadow, full.shadow).area <= SHADOW
 
 
 def test_batched_halfplane_regions_equal_the_one_at_a_time_reference():

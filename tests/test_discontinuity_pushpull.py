@@ -10,11 +10,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+from conftest import tol
 from shapely.geometry import Polygon
 
 from wavjax.basis import BASES
 from wavjax.discontinuity.pushpull import basis_at, special_push_pull
 from wavjax.discontinuity.split import extend_to_cover, parallelogram_polygon, split_patch
+
+ENERGY = tol("float64", "special_pp_energy")
+TWO_SCALE = tol("float64", "two_scale")
+QUAD = tol("float64", "quadrature")
+FAN = tol("float64", "fan_integral")
+FAN_ABS = tol("float64", "fan_integral_abs")
+POLY = tol("float64", "polynomial_reproduction")
+REGULAR = tol("float64", "regular_special_push")
 
 
 def random_convex(rng, centre, radius, n):
@@ -70,7 +79,7 @@ def test_random_splits_conserve_energy(k):
         parent = random_parent(rng)
         split = random_split(rng, parent)
         pp = special_push_pull(k, parent, split.parallelograms, split.pieces)
-        assert pp.error <= 1e-6
+        assert pp.error <= ENERGY
         n = len(split)
         assert pp.C.shape == pp.D.shape == (n, k * k, k * k)
         assert pp.nbytes == 2 * n * k**4 * 8
@@ -87,9 +96,9 @@ def test_random_splits_conserve_energy(k):
         for i, value in enumerate(piece_integrals):
             if value is not None:
                 own = np.sqrt(area(parent)) * pp.D[i, 0] @ b_children[i]
-                assert own == pytest.approx(value, rel=1e-10, abs=1e-12)
+                assert own == pytest.approx(value, rel=FAN, abs=FAN_ABS)
         total = np.sqrt(area(parent)) * sum(pp.D[i, 0] @ b_children[i] for i in range(n))
-        assert parent_integral == pytest.approx(total, rel=1e-12, abs=1e-12)
+        assert parent_integral == pytest.approx(total, rel=TWO_SCALE, abs=TWO_SCALE)
         # Independent D entries on convex pieces.
         for i, (piece, par, convex) in enumerate(zip(split.pieces, split.parallelograms, split.convex, strict=True)):
             if convex:
@@ -99,7 +108,7 @@ def test_random_splits_conserve_energy(k):
                         basis_at(k, parent, p)[:, :, None] * basis_at(k, par, p)[:, None, :]
                     ),
                 )
-                assert np.allclose(pp.D[i], ref, rtol=0, atol=1e-10)
+                assert np.allclose(pp.D[i], ref, rtol=0, atol=FAN)
 
 
 @pytest.mark.parametrize("k", sorted(BASES.values()))
@@ -115,9 +124,9 @@ def test_constant_and_low_degree_polynomials_round_trip(k):
     e0[0] = np.sqrt(area(parent))  # the constant 1
     pushed = pp.push(e0)
     for i, par in enumerate(split.parallelograms):
-        assert pushed[i, 0] == pytest.approx(np.sqrt(area(par)), rel=1e-12)
-        assert np.allclose(pushed[i, 1:], 0.0, atol=1e-12)
-    assert np.allclose(pp.pull(pushed), e0, rtol=0, atol=1e-12)
+        assert pushed[i, 0] == pytest.approx(np.sqrt(area(par)), rel=TWO_SCALE)
+        assert np.allclose(pushed[i, 1:], 0.0, atol=TWO_SCALE)
+    assert np.allclose(pp.pull(pushed), e0, rtol=0, atol=TWO_SCALE)
     # p(s, t) = sum of c_ij s^i t^j over i + j < k: its parent coefficients by exact projection.
     powers = [(i, j) for i in range(k) for j in range(k) if i + j < k]
     c = rng.normal(size=len(powers))
@@ -136,8 +145,8 @@ def test_constant_and_low_degree_polynomials_round_trip(k):
     for i, (piece, par) in enumerate(zip(split.pieces, split.parallelograms, strict=True)):
         pts = np.asarray(piece.representative_point().coords)[:1]
         pts = np.concatenate([pts, np.asarray(piece.exterior.coords)])
-        assert np.allclose(basis_at(k, par, pts) @ children[i], poly(pts), atol=1e-11)
-    assert np.allclose(pp.pull(children), b, atol=1e-11)
+        assert np.allclose(basis_at(k, par, pts) @ children[i], poly(pts), atol=POLY)
+    assert np.allclose(pp.pull(children), b, atol=POLY)
 
 
 def test_recut_nonconvex_piece_with_extended_cells():
@@ -154,8 +163,8 @@ def test_recut_nonconvex_piece_with_extended_cells():
         pp = special_push_pull(k, parent, cover.parallelograms, cover.cells)
         e0 = np.zeros(k * k)
         e0[0] = 1.0
-        assert np.allclose(pp.pull(pp.push(e0)), e0, atol=1e-12)
-        assert pp.error <= 1e-6
+        assert np.allclose(pp.pull(pp.push(e0)), e0, atol=TWO_SCALE)
+        assert pp.error <= ENERGY
 
 
 def test_too_coarse_rules_are_refined_or_rejected():
@@ -168,11 +177,11 @@ def test_too_coarse_rules_are_refined_or_rejected():
     split = random_split(rng, parent)
     exact = special_push_pull(3, parent, split.parallelograms, split.pieces)
     refined = special_push_pull(3, parent, split.parallelograms, split.pieces, order=1)
-    assert refined.order > 1 and refined.error <= 1e-6
+    assert refined.order > 1 and refined.error <= ENERGY
     assert refined.order == 4
-    assert np.allclose(refined.C, exact.C, atol=1e-12)  # 4 points: exact to degree 7 per variable
-    assert np.allclose(refined.D[:, 0, :], exact.D[:, 0, :], atol=1e-12)
-    assert np.allclose(refined.D[:, :, 0], exact.D[:, :, 0], atol=1e-12)
+    assert np.allclose(refined.C, exact.C, atol=QUAD)  # 4 points: exact to degree 7 per variable
+    assert np.allclose(refined.D[:, 0, :], exact.D[:, 0, :], atol=QUAD)
+    assert np.allclose(refined.D[:, :, 0], exact.D[:, :, 0], atol=QUAD)
     assert not np.allclose(refined.D, exact.D, atol=1e-6)
     with pytest.raises(ValueError, match="did not conserve energy"):
         special_push_pull(3, parent, split.parallelograms, split.pieces, order=1, max_refinements=0)
@@ -188,8 +197,8 @@ def test_regular_split_matches_basis_push_matrices():
         cells = [parallelogram_polygon(c) for c in kids]
         pp = special_push_pull(k, parent, kids, cells)
         P = push_matrices(k)
-        assert np.allclose(pp.C, P, atol=1e-13)
-        assert np.allclose(pp.D, np.transpose(P, (0, 2, 1)), atol=1e-13)
+        assert np.allclose(pp.C, P, atol=REGULAR)
+        assert np.allclose(pp.D, np.transpose(P, (0, 2, 1)), atol=REGULAR)
 
 
 def test_bad_input():

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import tol
 
 import wavjax as wj
 from wavjax.hierarchy import SplitKind
@@ -78,8 +79,8 @@ def test_three_coloured_lights_intersecting_discontinuities(lights):
     assert err(B) <= 1.1 * err(plain.radiosity(pts, "floor")), (err(B), err(plain.radiosity(pts, "floor")))
     em = np.array(sol.stats["emitted_power"])
     # power is integrated exactly over the pieces (support moments); the special push-pull projects
-    # across pieces, measured residual <= 2e-6 of the emitted power
-    assert np.all(np.abs(np.array(sol.stats["balance_residual"])) <= 1e-5 * em)
+    # across pieces, measured residual 2e-6 of the emitted power
+    assert np.all(np.abs(np.array(sol.stats["balance_residual"])) <= tol("float64", "dm_balance") * em)
 
 
 def test_pieces_stay_valid_and_the_display_covers_every_surface(tmp_path):
@@ -107,7 +108,7 @@ def test_pieces_stay_valid_and_the_display_covers_every_surface(tmp_path):
     a, b, c = world[0::3], world[1::3], world[2::3]
     area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
     per_surface = np.bincount(patches.surface_id[pid[0::3]], weights=area, minlength=len(scene.surfaces))
-    np.testing.assert_allclose(per_surface, [s.area for s in scene.surfaces], rtol=1e-9)
+    np.testing.assert_allclose(per_surface, [s.area for s in scene.surfaces], rtol=tol("float64", "mesh_area"))
     img = wj.render(
         sol, {"position": [6.0, -2.0, 4.0], "look_at": [2.0, 2.0, 0.4], "up": [0, 0, 1], "fov": 45.0}, 64, 48
     )
@@ -164,7 +165,9 @@ def test_known_sides_give_the_solution_the_queries_give(monkeypatch):
     assert queried.stats["visibility"]["known_points"] == 0
     assert known.stats["visibility"]["queried_points"] < 0.7 * queried.stats["visibility"]["queried_points"]
     assert known.stats["leaves"] == queried.stats["leaves"]
-    np.testing.assert_allclose(known.radiosity(pts, "floor"), queried.radiosity(pts, "floor"), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        known.radiosity(pts, "floor"), queried.radiosity(pts, "floor"), rtol=0, atol=tol("float64", "known_sides")
+    )
 
 
 def _box_two_lights(rho_red: float):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+from conftest import tol
 from shapely.geometry import MultiPolygon, Polygon
 
 from wavjax.discontinuity.split import (
@@ -16,6 +17,10 @@ from wavjax.discontinuity.split import (
     to_local,
     vertex_count,
 )
+
+SPLIT = tol("float64", "split_area")
+RULE_SUM = tol("float64", "rule_sum")
+MASK = tol("float64", "piece_mask")
 
 UNIT = shapely.box(0.0, 0.0, 1.0, 1.0)
 
@@ -41,13 +46,13 @@ def random_convex(rng, centre, radius, n):
 
 def assert_pieces(result, patch):
     total = sum(p.area for p in result.pieces)
-    assert total == pytest.approx(patch.area, rel=1e-12)
-    assert shapely.union_all(result.pieces).symmetric_difference(patch).area <= 1e-12 * patch.area
+    assert total == pytest.approx(patch.area, rel=SPLIT)
+    assert shapely.union_all(result.pieces).symmetric_difference(patch).area <= SPLIT * patch.area
     for piece, (o, u, v) in zip(result.pieces, result.parallelograms, strict=True):
         assert piece.geom_type == "Polygon" and piece.is_valid
         assert u[0] * v[1] - u[1] * v[0] > 0  # same orientation as the receiver
         par = parallelogram_polygon((o, u, v))
-        assert shapely.difference(piece, par).area <= 1e-12 * piece.area
+        assert shapely.difference(piece, par).area <= SPLIT * piece.area
 
 
 def test_split_by_random_convex_polygons_and_minimal_parallelograms():
@@ -79,11 +84,11 @@ def test_split_half_plane_exact():
     assert_pieces(result, UNIT)
     assert result.convex == [True, True]
     inside = result.pieces[result.inside.index(True)]
-    assert inside.area == pytest.approx(1 - 0.45, rel=1e-12)  # trapezoid right of x = 0.4 + 0.1 y
+    assert inside.area == pytest.approx(1 - 0.45, rel=SPLIT)  # trapezoid right of x = 0.4 + 0.1 y
     assert vertex_count(inside) == 4
     # A convex piece's parallelogram is flush with two of its edges: the trapezoid's is exact here.
     o, u, v = result.parallelograms[result.inside.index(True)]
-    assert abs(u[0] * v[1] - u[1] * v[0]) == pytest.approx(0.6, rel=1e-12)
+    assert abs(u[0] * v[1] - u[1] * v[0]) == pytest.approx(0.6, rel=SPLIT)
 
 
 def test_split_multipolygon_gives_connected_pieces():
@@ -134,18 +139,18 @@ def test_extend_to_cover_tiles_parent():
         used += 1
         cover = extend_to_cover(result.parallelograms, parent, result.pieces)
         pp = parallelogram_polygon(parent)
-        assert sum(c.area for c in cover.cells) == pytest.approx(1.0, rel=1e-12)
-        assert shapely.union_all(cover.cells).symmetric_difference(pp).area <= 1e-12
+        assert sum(c.area for c in cover.cells) == pytest.approx(1.0, rel=SPLIT)
+        assert shapely.union_all(cover.cells).symmetric_difference(pp).area <= SPLIT
         for i, (cell, piece, par) in enumerate(zip(cover.cells, result.pieces, cover.parallelograms, strict=True)):
             assert cell.is_valid
-            assert shapely.difference(piece, cell).area <= 1e-12
-            assert shapely.difference(cell, parallelogram_polygon(par)).area <= 1e-12
+            assert shapely.difference(piece, cell).area <= SPLIT
+            assert shapely.difference(cell, parallelogram_polygon(par)).area <= SPLIT
             assert par[1][0] * par[2][1] - par[1][1] * par[2][0] > 0
             for other in cover.cells[:i]:
-                assert shapely.intersection(cell, other).area <= 1e-12
+                assert shapely.intersection(cell, other).area <= SPLIT
         assert (
             shapely.difference(pp, shapely.union_all([parallelogram_polygon(p) for p in cover.parallelograms])).area
-            <= 1e-12
+            <= SPLIT
         )
     assert used >= 3
     # Children already covering the parent keep their parallelograms unchanged.
@@ -162,13 +167,13 @@ def test_composite_rule():
     for q, sd in ((1, 1), (3, 1), (2, 3)):
         nodes, w, cells = composite_rule(q, sd)
         assert nodes.shape == (sd * sd * q * q, 2) and w.shape == (sd * sd * q * q,)
-        assert w.sum() == pytest.approx(1.0, rel=1e-14)
-        assert ((cells[:, 1] - cells[:, 0]) * (cells[:, 3] - cells[:, 2])).sum() == pytest.approx(1.0, rel=1e-14)
+        assert w.sum() == pytest.approx(1.0, rel=RULE_SUM)
+        assert ((cells[:, 1] - cells[:, 0]) * (cells[:, 3] - cells[:, 2])).sum() == pytest.approx(1.0, rel=RULE_SUM)
         assert np.all((cells[:, 0] <= nodes[:, 0]) & (nodes[:, 0] <= cells[:, 1]))
         assert np.all((cells[:, 2] <= nodes[:, 1]) & (nodes[:, 1] <= cells[:, 3]))
         # Exact for polynomials of degree 2q - 1 per variable.
         assert np.sum(w * nodes[:, 0] ** (2 * q - 1) * nodes[:, 1] ** (2 * q - 1)) == pytest.approx(
-            1 / (2 * q) ** 2, rel=1e-12
+            1 / (2 * q) ** 2, rel=tol("float64", "quadrature")
         )
 
 
@@ -185,10 +190,10 @@ def test_piece_mask_weights_exact_fractions_and_area():
     assert mask.shape == (q * q,)
     _, w, cells = composite_rule(q, 1)
     expect = np.clip((0.37 - cells[:, 0]) / (cells[:, 1] - cells[:, 0]), 0, 1)
-    assert np.allclose(mask, expect, atol=1e-13)
+    assert np.allclose(mask, expect, atol=MASK)
     full = piece_mask_weights(parallelogram_polygon(par), par, q)
-    assert np.allclose(full, 1.0, atol=1e-13)
-    assert np.sum(w * full) * area == pytest.approx(area, rel=1e-13)
+    assert np.allclose(full, 1.0, atol=MASK)
+    assert np.sum(w * full) * area == pytest.approx(area, rel=MASK)
     # A random convex piece: error <= (#cut sub-squares) * sum|w - cell| / subdiv^2.
     rng = np.random.default_rng(4)
     blob_local = random_convex(rng, np.array([0.5, 0.5]), 0.45, 7)
@@ -211,4 +216,4 @@ def test_piece_mask_weights_exact_fractions_and_area():
     assert errors[-1] < 0.2 * errors[0]
     assert np.all((0 <= m) & (m <= 1))
     local = to_local(par, np.asarray(blob.exterior.coords))
-    assert np.allclose(local, np.asarray(blob_local.exterior.coords), atol=1e-13)
+    assert np.allclose(local, np.asarray(blob_local.exterior.coords), atol=tol("float64", "st_round_trip"))

@@ -7,16 +7,14 @@ one-group sweeps (which are Jacobi sweeps) for the sweep count.
 from __future__ import annotations
 
 import numpy as np
+from conftest import tol
 
 import wavjax as wj
 from wavjax.galerkin import GalerkinSolver, _gauss_seidel
 from wavjax.reference.exact import furnace_radiosity
 from wavjax.scenes import furnace_box
 
-TOL = {
-    "furnace": 1e-2,  # max relative error of B vs E / (1 - rho) (the refinement's accuracy at eps 1e-3)
-    "same": 1e-9,  # Gauss-Seidel vs GMRES leaf coefficients on the same links, relative max-abs
-}
+TOL = {k: tol("float64", f"gauss_seidel_{k}") for k in ("furnace", "same")}
 
 
 def test_gauss_seidel_furnace_float64():

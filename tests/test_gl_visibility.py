@@ -140,7 +140,8 @@ def test_area_fraction_degenerate_positions_do_not_crash():
     points = np.array([[0.5, 0.5, 2.0], [3.0, 0.5, 1.0], [0.5, 0.5, 1.0]])  # behind, in the plane, on the emitter
     got = glvis.area_fraction(points, np.broadcast_to(emitter, (3, 3, 3)), tri, samples=256)
     ref = reference_fraction(points[:1], emitter[None], tri, grid(16))
-    assert got[0] == pytest.approx(ref[0], abs=1.0 / 256)  # from behind: the same geometric segment test
+    # from behind: the same geometric segment test
+    assert got[0] == pytest.approx(ref[0], abs=tol("float32", "gl_one_sample_of_256"))
     assert got[0] < 0.9
     assert np.all(got[1:] == 1.0)
 

@@ -13,6 +13,7 @@ from functools import cache
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import tol
 
 import wavjax as wj
 from wavjax import scenes
@@ -30,10 +31,7 @@ from wavjax.inverse import (
     target_function,
 )
 
-TOL = {
-    "homogeneous": 1e-10,  # T(S) = J S (relative)
-    "fit": 1e-6,  # recovered emission / reflectance from an exact target (relative)
-}
+TOL = {k: tol("float64", f"inverse_{k}") for k in ("homogeneous", "homogeneous_abs", "fit")}
 
 
 @cache
@@ -76,7 +74,9 @@ def test_sensitivity_map_is_radiosity_per_unit_emission():
     pts, keep = fr.surface_grid("floor", 8)
     B = np.asarray(fr.radiosity(pts, "floor"))
     E = fr.scene.surfaces[fr.scene.surface_index("light")].emission
-    np.testing.assert_allclose(maps[0].reshape(-1, 3)[keep], B / E, rtol=TOL["homogeneous"], atol=1e-14)
+    np.testing.assert_allclose(
+        maps[0].reshape(-1, 3)[keep], B / E, rtol=TOL["homogeneous"], atol=TOL["homogeneous_abs"]
+    )
 
 
 def test_fit_recovers_emission_and_reflectance():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import tol
 
 import wavjax as wj
 from wavjax.config import ConfigError
@@ -41,10 +42,10 @@ def test_reach_is_own_area_plus_first_link_receivers_float64(clustering):
     area, _ = solver._initial_links()
     es, rs = solver.h.surface[area.e], solver.h.surface[area.r]
     expect = areas + np.bincount(es, weights=areas[rs], minlength=len(areas))
-    np.testing.assert_allclose(solver.reach[:4], np.maximum(expect, 1e-300), rtol=1e-15)
+    np.testing.assert_allclose(solver.reach[:4], np.maximum(expect, 1e-300), rtol=tol("float64", "few_ulps"))
     # the lower lamp reaches its own floor only: the upper pair does not enlarge its scale
-    np.testing.assert_allclose(solver.reach[1], areas[1] + areas[0], rtol=1e-15)
+    np.testing.assert_allclose(solver.reach[1], areas[1] + areas[0], rtol=tol("float64", "few_ulps"))
     scene_cfg = cfg.replace(oracle_area="scene")
     solver = GalerkinSolver(sc, scene_cfg)
     solver._initial_links()
-    np.testing.assert_allclose(solver.reach, areas.sum(), rtol=1e-15)
+    np.testing.assert_allclose(solver.reach, areas.sum(), rtol=tol("float64", "few_ulps"))

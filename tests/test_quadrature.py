@@ -102,7 +102,7 @@ def test_polygon_moments_match_the_triangulated_rule_and_masks_match_one_at_a_ti
     for k in (1, 2, 3):
         got = polygon_moments(geoms, k)
         ref = [integrate_over(g, lambda st, k=k: legendre_2d(k, st[:, 0], st[:, 1]), k + 1) for g in geoms]
-        np.testing.assert_allclose(got, np.array(ref), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(got, np.array(ref), rtol=0, atol=tol("float64", "moments_green"))
     assert np.all(polygon_moments(geoms, 3)[-1] == 0.0)
     st = quadrature.test_points(5)
     m_q, m_t = support_masks(geoms[:5], 3, st)

@@ -204,4 +204,4 @@ def test_link_fractions_scale_invariant(rng):
     ref = ray.link_fractions(x, y, w, tris.reshape(L, C, 9), tv, nz, -nz)
     for f in (1e-4, 1e4):
         frac = ray.link_fractions(x * f, y * f, w, tris.reshape(L, C, 9) * f, tv, nz, -nz)
-        np.testing.assert_allclose(frac, ref, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(frac, ref, rtol=0, atol=tol("float32", "ray_scale_invariance"))

@@ -11,6 +11,7 @@ import copy
 
 import numpy as np
 import pytest
+from conftest import tol
 
 from wavjax import refine
 from wavjax.hierarchy import Hierarchy
@@ -18,6 +19,7 @@ from wavjax.scene import Scene, Surface
 
 FIELDS = ("origin", "u", "v", "area", "B", "U", "m_q", "m_t", "moment", "parent", "first_child", "n_children")
 FIELDS += ("surface", "level", "push_idx", "pull_idx", "empty")
+BATCHED = tol("float64", "child_links_batched")
 
 
 def _scene():
@@ -58,7 +60,7 @@ def test_child_links_match_the_per_link_loop_float64(k):
     np.testing.assert_array_equal(ea, eb)
     np.testing.assert_array_equal(ra, rb)
     for f in FIELDS:
-        np.testing.assert_allclose(getattr(ha, f)[: ha.size], getattr(hb, f)[: hb.size], rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(getattr(ha, f)[: ha.size], getattr(hb, f)[: hb.size], rtol=BATCHED, atol=BATCHED)
     assert [s is None for s in ha.support] == [s is None for s in hb.support]
     n_known = len(h0.known)
     assert ha.known == hb.known and len(ha.known) > n_known

@@ -2,7 +2,7 @@
 
 - two facing / perpendicular unit squares: received / emitted power of the first shot vs the
   closed-form form factors (float64, 1e-4);
-- point light over an open plane: B = rho I h / r^3, M3 relative L2 <= 5e-3 (float64, eps 1e-4);
+- point light over an open plane: B = rho I h / r^3, M3 relative L2 within point_plane_l2 (float64, eps 1e-4);
 - furnace box, rho 0.5 and 0.9: B = E / (1 - rho) within 2 % at the default eps and 0.5 % at
   eps 1e-4, in float32 and float64 (M3);
 - Figure 2 area light past the turned occluder vs the exact direct radiosity (float64, no
@@ -83,7 +83,9 @@ def test_point_light_over_open_plane_M3_float64():
         err = np.linalg.norm(B[:, c] - B_ref) / np.linalg.norm(B_ref)
         assert err <= tol("float64", "point_plane_l2"), err
     # the exact reference agrees with the closed form (it is what the Figure 2 test relies on)
-    np.testing.assert_allclose(exact_direct_radiosity(sc, "plane", pts)[:, 0], B_ref, rtol=1e-12)
+    np.testing.assert_allclose(
+        exact_direct_radiosity(sc, "plane", pts)[:, 0], B_ref, rtol=tol("float64", "exact_direct_point")
+    )
     # open scene: what the plane does not absorb escapes; nothing is left unshot beyond shoot_tol
     assert_balanced(sol, "float64")
     assert np.all(np.asarray(sol.stats["escaped_power"]) > 0)
@@ -189,7 +191,7 @@ def test_default_float32_solve_runs_and_reports_stats():
     assert_balanced(sol, "float32")
     # under the occluder's centre the floor is in shadow; far from it, lit
     B = sol.radiosity(np.array([[2.0, 2.0, 0.0], [0.2, 0.2, 0.0]]), "floor")
-    assert B[0, 0] < 1e-3 * B[1, 0]
+    assert B[0, 0] < tol("float32", "umbra_vs_lit") * B[1, 0]
 
 
 def test_solve_rejects_wrong_argument_types():

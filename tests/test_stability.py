@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import tol
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -18,7 +19,7 @@ from wavjax import scenes
 from wavjax.scenes import rectangle
 from wavjax.studies.stability import balance_rel, markdown, run_case
 
-BALANCE = {"float32": 1e-4, "float64": 1e-9}
+BALANCE = {d: tol(d, "study_balance") for d in ("float32", "float64")}
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
@@ -40,7 +41,7 @@ def test_grazing_and_degenerate_are_finite_or_clear_errors(dtype):
         elif r.setting.startswith("nearly parallel"):
             # measured 4.0e-9 in both dtypes: the masked quadrature weights of a 1e-4 rad wedge (host float64)
             # and the coefficient power disagree at that level; not a precision effect
-            assert r.balance_rel < 1e-8, r
+            assert r.balance_rel < tol(dtype, "wedge_balance"), r
         else:
             assert r.balance_rel < BALANCE[dtype], r
     in_plane, coplanar = rows[0], rows[1]
@@ -55,14 +56,18 @@ def test_stiff_furnace_short_run_both_dtypes():
         assert r.finite and r.balance_rel < BALANCE[dtype], r
         # measured +0.56 % in both dtypes (M1): the shots deliver ~0.3 % more power than they carry at the box's
         # shared edges (negative escaped power), which rho = 0.9 amplifies; figures/stability.md reports it
-        assert r.error < 1e-2, r
+        assert r.error < tol(dtype, "stiff_furnace_m1"), r
 
 
 def test_perpendicular_contact_matches_closed_form():
     # float64: mean floor radiosity against rho E F (Howell C-14), pointwise against Lambert's formula
     rows = run_case("contact", "float64")
     perp = next(r for r in rows if r.setting.startswith("perpendicular"))
-    assert perp.status == "ok" and perp.error < 0.05 and perp.balance_rel < 1e-9
+    assert (
+        perp.status == "ok"
+        and perp.error < tol("float64", "contact_closed_form")
+        and perp.balance_rel < BALANCE["float64"]
+    )
 
 
 def test_unknown_case_and_dtype():

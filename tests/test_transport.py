@@ -28,14 +28,7 @@ ARITH = tol("float64", "arith")
 
 
 # float64 tolerances of this file (relative unless stated)
-TOL = {
-    "reproduce": 1e-3,  # frozen B vs solution.radiosity, max over a surface's points / max |B| there
-    "replay": 1e-10,  # shooting replayed with the recomputed blocks vs the solver's coefficients
-    "kernel": 1e-12,  # point_vectors vs point_link_kernel's dR
-    "linear": 1e-10,  # B(aE1 + bE2) vs aB(E1) + bB(E2)
-    "transpose": 1e-12,  # <A x, y> vs <x, A^T y>
-    "fd": 1e-7,  # gradient vs the difference of two frozen solves (linear in E: only solve tolerance)
-}
+TOL = {k: tol("float64", f"frozen_{k}") for k in ("reproduce", "replay", "kernel", "linear", "transpose", "fd")}
 
 
 @cache

@@ -121,7 +121,7 @@ def test_zero_when_fully_occluded_and_lambert_when_nothing_blocks(x64, rng):
     pts = np.c_[rng.uniform(1.9, 2.1, (32, 2)), np.zeros(32)]
     F = ex.visible_form_factor(pts, UP, LIGHT, np.array(_tris(big)))
     free = ref.point_polygon_form_factor(pts, UP, LIGHT)
-    assert np.all(np.abs(F) <= 1e-14 * free)
+    assert np.all(np.abs(F) <= tol("float64", "exact_full_occlusion") * free)
     aside = [_quad([0.3, 0.3], 0.2, 0.3, 1.0), _quad([3.8, 0.5], 0.1, 0.0, 2.5)]  # one beside, one above the light
     pts = np.c_[rng.uniform(1.0, 3.0, (64, 2)), np.zeros(64)]
     F = ex.visible_form_factor(pts, UP, LIGHT, np.array(sum((_tris(p) for p in aside), [])))
@@ -133,7 +133,7 @@ def test_zero_when_fully_occluded_and_lambert_when_nothing_blocks(x64, rng):
         np.array(sum((_tris(p) for p in aside), [])),
         normals=np.broadcast_to(UP, (64, 3)),
     )
-    np.testing.assert_allclose(V, 1.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(V, 1.0, rtol=0, atol=tol("float64", "exact_unoccluded_fraction"))
 
 
 def test_no_nan_on_shadow_planes_and_on_the_light_plane(x64, rng):
