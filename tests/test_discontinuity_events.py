@@ -281,7 +281,7 @@ def test_box_standing_on_the_receiver_is_one_convex_occluder():
     regions = shadow_regions(RECEIVER, light, faces, eec_tol=eec_tol)
     assert_valid(regions)
     assert regions.n_eee == 0 and not regions.umbra_refined and regions.umbra.area > 0.01
-    # the same faces, but apart (no shared edges): the old path, quadtree in the band
+    # the same faces, but apart (no shared edges): the general path, EEE events and the quadtree in the band
     apart = [f + 1e-3 * (i + 1) * np.array([1.0, 1.0, 0.0]) for i, f in enumerate(faces)]
     loose = shadow_regions(RECEIVER, light, apart, eec_tol=eec_tol)
     assert loose.n_eee >= 1 and loose.umbra_refined
@@ -483,8 +483,8 @@ def test_umbra_memo_gives_the_same_regions(monkeypatch):
 def test_umbra_at_pieces_reaching_the_point_level_recorded_cabin_case():
     # float64, recorded from the Cabin living room (area light, a wall and a door frame cut into triangles):
     # pieces running down to the receiver point's own level project to ~1e12 light sizes, where GEOS's
-    # overlay lost the light's precision and left a false hole (the test said "lit"). A 300 x 300 ray cast
-    # of the light finds no sample visible; pieces are now clipped to what projects near the light.
+    # overlay loses the light's precision and can leave a false hole, hence pieces clipped to what projects
+    # near the light. A 300 x 300 ray cast of the light finds no sample visible.
     x = np.array([[0.46475297198489196, 0.9346899917419879, 0.0]])
     light = np.array([[5.18369, 1.9574, 2.4384], [5.18369, 2.1574, 2.4384], [5.38369, 2.1574, 2.4384],
                       [5.38369, 1.9574, 2.4384]])  # fmt: skip

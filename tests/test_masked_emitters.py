@@ -122,7 +122,7 @@ def test_triangle_support_constant_column_matches_brute_force_float64(k, rng, x6
     ref = _brute_blocks(rec, emi, V_q, k, q)
     zero, valid = np.zeros(L), np.ones(L, bool)
     K = np.asarray(transport_blocks(rec, emi, m, zero, V_q, valid, edges, edge_ok, k=k, q=q))
-    K_old = np.asarray(transport_blocks(rec, emi, m, zero, V_q, valid, k=k, q=q))
+    K_masked = np.asarray(transport_blocks(rec, emi, m, zero, V_q, valid, k=k, q=q))
     scale = np.abs(ref[:, :, 0]).max(axis=1)
     corners = (
         emi[:, 0, None]
@@ -136,9 +136,9 @@ def test_triangle_support_constant_column_matches_brute_force_float64(k, rng, x6
     lit = (scale > 1e-6 * scale.max()) & front
     assert lit.sum() >= L // 2
     err = np.abs(K[:, :, 0] - ref[:, :, 0]).max(axis=1)
-    err_old = np.abs(K_old[:, :, 0] - ref[:, :, 0]).max(axis=1)
+    err_masked = np.abs(K_masked[:, :, 0] - ref[:, :, 0]).max(axis=1)
     assert np.max(err[lit] / scale[lit]) <= TRIANGLE_LAMBERT, np.max(err[lit] / scale[lit])
-    assert np.max(err_old[lit] / scale[lit]) > 1e-3
+    assert np.max(err_masked[lit] / scale[lit]) > 1e-3
 
 
 def test_padded_edges_contribute_nothing_values_and_gradients_float64(rng, x64):
