@@ -187,8 +187,11 @@ def strict_promotion():
 
 @pytest.fixture(autouse=True)
 def _float64_tests_promote_strictly(request):
-    """Tests named ``*float64*`` run under strict dtype promotion (a float32 operand in them is an error)."""
-    if "float64" in request.node.name and not request.node.get_closest_marker("standard_promotion"):
+    """Tests named ``*float64*`` (or parametrised with it), and float64 tests asking for ``x64``, run under strict
+    dtype promotion (a float32 operand in them is an error)."""
+    name = request.node.name
+    wants = "float64" in name or ("x64" in request.fixturenames and "float32" not in name)
+    if wants and not request.node.get_closest_marker("standard_promotion"):
         with jax.numpy_dtype_promotion("strict"):
             yield
     else:
