@@ -1,15 +1,24 @@
-"""Link batches sharded over the local JAX devices: the one place that decides mesh, padding and placement.
+"""Link batches split over the JAX devices: the one place that decides blocks, padding and placement.
 
-Every kernel batch is a set of independent links along its leading axis, so a batch is split into one
-contiguous block of links per device (``shard_map`` over a 1-D mesh named ``links``): each device runs
-the unchanged kernel on its block, with no collective. The leading axis is padded with zeros to a
-multiple of the device count; a zero ``valid`` mask (or zero weights) makes padded lanes contribute
-nothing, and they are sliced off the outputs. On one device ``call`` is the plain jitted call.
+Every kernel batch is a set of independent links along its leading axis. It is computed in **blocks** of
+``block_rows(rows)`` links, a size that depends on the batch alone, never on the device count: the blocks
+are dealt out in contiguous runs, one run per device, and each device maps the unchanged kernel over its
+run (``lax.map``) in the same single-device program. Every real link is therefore computed by the same
+compiled block, at the same position in it, on 1, 2, 3 or 4 devices, and the results are identical bit
+for bit (one call on a whole batch of another size is not: XLA's CPU matmuls and fusions round
+differently for different shapes). The leading axis is padded with zeros to devices x blocks per device x
+block rows; a zero ``valid`` mask (or zero weights) makes padded lanes contribute nothing, and they are
+sliced off the outputs. On one device a batch of one block is the plain jitted call.
 
-Under ``jax.distributed`` (several processes, see wavjax/distributed.py) the mesh spans every process's
-devices. Each process holds the whole host-side hierarchy (replicated: every process runs the same
-deterministic driver, so no hierarchy is ever sent between hosts); each places only its own devices'
-blocks of a batch, and the outputs are all-gathered so that every process sees the whole result.
+Two entry points: ``call`` for a host-side batch (numpy in, numpy out), and ``per_link`` inside a jitted
+computation (the frozen transport's matvec: each device multiplies its links' blocks, the products are
+all-gathered, and the scatter into receivers runs replicated in one fixed order).
+
+Under ``jax.distributed`` (several processes, see wavjax/distributed.py) ``call`` deals the runs over
+every process's devices. Each process holds the whole host-side hierarchy (replicated: every process runs
+the same deterministic driver, so no hierarchy is ever sent between hosts); each computes only its own
+devices' runs of a batch, and the outputs are all-gathered so that every process sees the whole result.
+``per_link`` runs inside one jitted solve whose arrays are process-local, so it spans the local devices.
 
     out = sharding.call(kernels.transport_blocks, rec, emi, m_emi, full, V_q, valid, k=3, q=4)
 """
@@ -20,18 +29,30 @@ import contextlib
 import functools
 
 import jax
+import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh, PartitionSpec
 
-__all__ = ["AXIS", "call", "devices", "local_rows", "limit", "sharded"]
+__all__ = [
+    "AXIS", "BLOCK", "block_rows", "call", "devices", "layout", "limit", "local_devices", "local_rows", "per_link"
+]  # fmt: skip
 
 AXIS = "links"
+# Links per block: large enough that a block's matmuls run at full speed and the per-block loop costs
+# nothing, small enough that batches of a few thousand links fill four devices.
+BLOCK = 256
 _limit: list[int | None] = [None]  # devices cap set by ``limit`` (benchmarks, tests)
 
 
 def devices() -> int:
     """Number of devices a link batch is sharded over (those of every process under jax.distributed)."""
     n = jax.device_count()
+    return n if _limit[0] is None else min(n, _limit[0])
+
+
+def local_devices() -> int:
+    """Devices ``per_link`` splits over (this process's, within ``limit``)."""
+    n = jax.local_device_count()
     return n if _limit[0] is None else min(n, _limit[0])
 
 
@@ -47,40 +68,57 @@ def limit(n: int):
         _limit[0] = old
 
 
-def local_rows(rows: int, n: int | None = None) -> int:
-    """Rows of one device's block of a batch of ``rows`` links (after padding to a multiple of n)."""
+def block_rows(rows: int, block: int = BLOCK) -> int:
+    """Rows of one block of a batch of ``rows`` links: min(rows, block), whatever the device count."""
+    if rows < 1:
+        raise ValueError(f"sharding.block_rows: rows must be positive, got {rows}")
+    return min(int(rows), int(block))
+
+
+def layout(rows: int, n: int, block: int = BLOCK) -> tuple[int, int, int]:
+    """(block rows B, blocks per device, padded rows = n * blocks per device * B) of a batch on n devices."""
+    B = block_rows(rows, block)
+    blocks = -(-rows // B)
+    per = -(-blocks // n)
+    return B, per, n * per * B
+
+
+def local_rows(rows: int, n: int | None = None, block: int = BLOCK) -> int:
+    """Rows of one device's run of blocks of a batch of ``rows`` links."""
     n = devices() if n is None else n
-    return -(-rows // n)
+    B, per, _ = layout(rows, n, block)
+    return per * B
 
 
 @functools.cache
-def _mesh(n: int) -> Mesh:
-    return Mesh(np.asarray(jax.devices()[:n]), (AXIS,))
+def _mesh(n: int, local: bool = False) -> Mesh:
+    return Mesh(np.asarray((jax.local_devices() if local else jax.devices())[:n]), (AXIS,))
 
 
-@functools.cache
-def _sharded(kernel, n: int, static: tuple, gather: bool = False, absent: tuple = (), n_args: int = 0):
-    """jit(shard_map(kernel)) over n devices, every argument split along its leading axis; the outputs
-    too, or all-gathered (replicated on every device) with ``gather``. ``absent``: positions of optional
-    arguments passed as None (not sharded, given back to the kernel as None)."""
-    kw = dict(static)
-    spec = PartitionSpec(AXIS)
+def _blocked(kernel, per: int, B: int, kw: dict, absent: tuple = (), n_args: int = 0):
+    """The kernel mapped over ``per`` blocks of B rows of its arguments (one block: the kernel itself)."""
 
-    def body(*a):
+    def run(*a):
         if absent:
             it = iter(a)
             a = [None if i in absent else next(it) for i in range(n_args)]
-        out = kernel(*a, **kw)
-        return jax.tree.map(lambda o: jax.lax.all_gather(o, AXIS, tiled=True), out) if gather else out
+        return kernel(*a, **kw)
 
-    # check_vma off: the kernels' own lax.cond guards return unsharded zeros beside sharded values
-    out_spec = PartitionSpec() if gather else spec
-    return jax.jit(jax.shard_map(body, mesh=_mesh(n), in_specs=spec, out_specs=out_spec, check_vma=False))
+    if per == 1:
+        return run
+
+    def mapped(*a):
+        split = [x.reshape((per, B) + x.shape[1:]) for x in a]
+        out = jax.lax.map(lambda blk: run(*blk), split)
+        return jax.tree.map(lambda o: o.reshape((per * B,) + o.shape[2:]), out)
+
+    return mapped
 
 
-def sharded(kernel, n: int, **static):
-    """The kernel as ``call`` runs it split over n devices, also for n = 1 (to measure the split's overhead)."""
-    return _sharded(kernel, n, tuple(sorted(static.items())))
+@functools.cache
+def _blocked_jit(kernel, per: int, B: int, static: tuple, absent: tuple, n_args: int):
+    """jit of the kernel mapped over ``per`` blocks of B rows: the one program every device runs."""
+    return jax.jit(_blocked(kernel, per, B, dict(static), absent, n_args))
 
 
 def _pad(a, rows: int):
@@ -92,15 +130,23 @@ def _pad(a, rows: int):
     return out
 
 
-def _place_global(a: np.ndarray, place: NamedSharding):
-    return jax.make_array_from_callback(a.shape, place, lambda idx: a[idx])
+def _ordered_devices(n: int) -> list:
+    """The first n devices, each process's devices contiguous and in process order (the gather's order)."""
+    return sorted(jax.devices(), key=lambda d: (d.process_index, d.id))[:n]
 
 
 def call(kernel, *args, n: int | None = None, **static):
-    """kernel(*args, **static) with the leading (link) axis of every argument sharded over n devices.
+    """kernel(*args, **static) with the leading (link) axis of every argument split into blocks over n devices.
 
-    args: arrays with the same leading length L (the link axis); static: the kernel's static arguments.
-    n: devices to use (default ``devices()``). Returns the kernel's outputs, each with leading length L.
+    args: arrays with the same leading length L (the link axis), None for an optional argument left out;
+    static: the kernel's static arguments. n: devices to use (default ``devices()``). Returns the kernel's
+    outputs, each with leading length L, identical whatever n.
+
+    Each device runs the same single-device program (the kernel mapped over its run of blocks), dispatched
+    asynchronously so that the devices work at once. Not one SPMD program (``shard_map``): XLA compiles a
+    program partitioned over several devices with other fusions, and with them other rounding (fused
+    multiply-adds), than the same program on one device, measured as 1-2 ulp in the transport blocks.
+    The cost is one compilation of each kernel shape per device.
     """
     n = devices() if n is None else n
     if not 1 <= n <= jax.device_count():
@@ -108,21 +154,66 @@ def call(kernel, *args, n: int | None = None, **static):
     multi = jax.process_count() > 1
     if multi and n != jax.device_count():
         raise ValueError(f"sharding.call: under jax.distributed n must be every device ({jax.device_count()}), got {n}")
-    if n == 1 and not multi:
-        return kernel(*args, **static)
     absent = tuple(i for i, a in enumerate(args) if a is None)  # optional kernel arguments left out
-    n_args = len(args)
-    args = [a for a in args if a is not None]
-    L = {np.shape(a)[0] if np.ndim(a) else None for a in args}
-    if len(L) != 1 or None in L:
-        shapes = [np.shape(a) for a in args]
-        raise ValueError(f"sharding.call({kernel.__name__}): arguments need one leading link axis, got {shapes}")
+    given = [a for a in args if a is not None]
+    L = {np.shape(a)[0] if np.ndim(a) else None for a in given}
+    if len(L) != 1 or None in L or 0 in L:
+        shapes = [np.shape(a) for a in given]
+        raise ValueError(f"sharding.call({kernel.__name__}): arguments need one non-empty leading link axis: {shapes}")
     (L,) = L
-    rows = n * local_rows(L, n)
-    place = NamedSharding(_mesh(n), PartitionSpec(AXIS))
-    if multi:  # every process holds the whole batch and places its own devices' blocks
-        placed = [_place_global(_pad(a, rows), place) for a in args]
+    B, per, rows = layout(L, n)
+    if n == 1 and per == 1 and not multi:  # one block on one device: the plain jitted call
+        return kernel(*args, **static)
+    fn = _blocked_jit(kernel, per, B, tuple(sorted(static.items())), absent, len(args))
+    padded = [_pad(a, rows) for a in given]
+    run = per * B  # rows of each device's run of blocks
+    devs = _ordered_devices(n)
+    me = jax.process_index()
+    outs = [  # dispatched to every local device before any result is read back
+        fn(*[jax.device_put(a[i * run : (i + 1) * run], d) for a in padded])
+        for i, d in enumerate(devs)
+        if d.process_index == me
+    ]
+    local = jax.tree.map(lambda *o: np.concatenate([np.asarray(x) for x in o]), *outs)
+    if multi:  # every process computed its devices' runs: gather them all (a copy, no arithmetic)
+        from jax.experimental import multihost_utils
+
+        local = jax.tree.map(np.asarray, multihost_utils.process_allgather(local, tiled=True))
+    return local if rows == L else jax.tree.map(lambda o: o[:L], local)
+
+
+def per_link(fn, links: tuple, shared: tuple = (), *, n: int | None = None, block: int = BLOCK):
+    """fn(*link_blocks, *shared) inside a jitted computation, over blocks of the links' leading axis.
+
+    links: traced arrays with one leading link axis L; shared: arrays every block reads whole (replicated).
+    fn maps a block of links to outputs with the same leading block axis. The blocks are split over n devices
+    (default ``local_devices()``) and the outputs all-gathered, so the caller continues on replicated arrays,
+    in the same order whatever n. Returns the outputs for the L links.
+    """
+    n = local_devices() if n is None else n
+    L = links[0].shape[0]
+    B, per, rows = layout(L, n, block)
+    padded = [x if rows == L else jnp.pad(x, [(0, rows - L)] + [(0, 0)] * (x.ndim - 1)) for x in links]
+    k = len(padded)
+
+    def body(*a):
+        blk, sh = a[:k], a[k:]
+        if per == 1:
+            return fn(*blk, *sh)
+        split = [x.reshape((per, B) + x.shape[1:]) for x in blk]
+        out = jax.lax.map(lambda b: fn(*b, *sh), split)
+        return jax.tree.map(lambda o: o.reshape((per * B,) + o.shape[2:]), out)
+
+    if n == 1:
+        out = body(*padded, *shared)
     else:
-        placed = [jax.device_put(_pad(a, rows), place) for a in args]
-    out = _sharded(kernel, n, tuple(sorted(static.items())), multi, absent, n_args)(*placed)
+
+        def device(*a):
+            return jax.tree.map(lambda o: jax.lax.all_gather(o, AXIS, tiled=True), body(*a))
+
+        specs = (PartitionSpec(AXIS),) * k + (PartitionSpec(),) * len(shared)
+        mesh = _mesh(n, local=True)
+        out = jax.shard_map(device, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(), check_vma=False)(
+            *padded, *shared
+        )
     return out if rows == L else jax.tree.map(lambda o: o[:L], out)

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 import shapely
 
+from .. import sharding
 from ..padding import bucket
 from ..scene import plane_frame
 
@@ -591,7 +592,7 @@ def _blocked(x, p, tris, tv):
 def points_blocked(x, p, tris, tv) -> np.ndarray:
     """Exact segment test, padded arrays: x f[L, P, 3], p f[L, 3], tris f[L, C, 3, 3], tv b[L, C] -> b[L, P]."""
     dt = _dtype()
-    return np.asarray(_blocked(x.astype(dt), p.astype(dt), tris.astype(dt), np.asarray(tv)))
+    return np.asarray(sharding.call(_blocked, x.astype(dt), p.astype(dt), tris.astype(dt), np.asarray(tv)))
 
 
 def point_fraction(points, light, occluders) -> np.ndarray:
@@ -711,7 +712,7 @@ def _run_points(xf, q_of, data, dt, active: int, compiled):
         ne[r:] = 0  # padded lanes: no emitter, no occluder, exactly zero
         vv[r:] = False
         args = (xx.astype(dt), nn.astype(dt), ff.astype(dt), ee.astype(dt), ne, tt.astype(dt), vv)
-        res = _vff_flat(*args, **static) if compiled is None else compiled(_vff_flat, args, static)
+        res = sharding.call(_vff_flat, *args, **static) if compiled is None else compiled(_vff_flat, args, static)
         for o, v in zip(out, res, strict=True):
             o[start:stop] = np.asarray(v)[:r]
         start = stop

@@ -182,9 +182,9 @@ def link_fractions(x, y, w_y, tris, tri_valid, nx=None, ny=None) -> np.ndarray:
     S, C = y.shape[1], tris.shape[1]
     # keep a chunk's working set around a few MB
     chunk = int(max(1, min(64, 2 ** int(np.log2(max(1, 400_000 // max(1, P * S * C)))))))
-    Ld = sharding.local_rows(L)  # rows of one device's block: the chunk must divide it
-    chunk = min(chunk, Ld)
-    while Ld % chunk:
+    B = sharding.block_rows(L)  # rows of one block (whatever the device count): the chunk must divide it
+    chunk = min(chunk, B)
+    while B % chunk:
         chunk //= 2
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     # coordinates relative to each link's first receiver point: float32 rounding scales with the link, so a
