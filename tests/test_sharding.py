@@ -2,15 +2,11 @@
 solver's float64 mode; the ray visibility kernel is float32 by design).
 
 Several CPU devices exist only if XLA_FLAGS asks for them before jax is imported, so the comparison runs
-in a subprocess (tests/sharding_worker.py, 4 forced host devices) that solves twice, on one device
-(plain jitted calls) and sharded over four, and replays every kernel's first batch sharded over 4 and
-over 3 devices (3 needs padding of the link axis).
-
-What is exact and what is not: a sharded kernel equals, bit for bit, the same kernel run on one device
-over the same per-device blocks (asserted exactly). Against one call on the whole batch it differs by a
-few ulp: XLA's CPU dot and reductions round differently for different batch shapes, with no sharding at
-all (see test_batch_shape_changes_rounding). Through the float32 visibility (1-2 float32 ulp) that gives
-a whole float64 solve about 4e-10 relative; the refinement (patches, links, shots) is identical.
+in a subprocess (tests/sharding_worker.py, 4 forced host devices) that solves each scene twice, on one
+device and split over four, and replays every kernel's largest batch over 4 and over 3 devices (3 needs
+padding of the block count). Every comparison is exact (==): a batch is computed in blocks whose size does
+not depend on the device count, each device running the same single-device program, so no result may
+change by a single bit with the number of devices.
 """
 
 from __future__ import annotations
@@ -31,14 +27,8 @@ import wavjax as wj
 from wavjax import sharding
 
 ROOT = Path(__file__).resolve().parents[1]
-EPS64 = np.finfo(np.float64).eps
-TOL = {
-    "kernel_ulp": 8,  # sharded vs whole-batch kernel output, in ulp of the output's largest magnitude
-    "error_abs": 1e-15,  # oracle error estimates (near-cancellations), absolute: far below any eps
-    # whole solve B, absorbed power and frozen operator vs their max: the ray backend's visible fractions are
-    # float32 and its chunking follows the rows per device, so V differs by float32 ulps between 1 and 4 devices
-    "solve_rel": float(np.finfo(np.float32).eps),
-}
+KERNELS = {"area_link_kernel", "point_link_kernel", "transport_blocks", "point_vectors", "_link_fractions", "_vff_flat"}
+SOLVES = ("figure2_point", "figure2_area_galerkin", "figure2_area_exact")
 
 
 @cache
@@ -58,68 +48,70 @@ def worker(tmp_path_factory):
 
 @pytest.mark.slow
 def test_every_kernel_sharded_equals_one_device(worker):
-    """float64: each kernel's outputs on 4 and 3 devices; bit-exact against the per-block reference."""
+    """float64 (ray visibility float32): each kernel's largest batch of the one-device solves, replayed on 4
+    and on 3 devices, gives the one-device outputs bit for bit."""
     assert int(worker["local_devices"]) == 4
-    names = set(worker["kernels"].tolist())
-    assert names == {"area_link_kernel", "point_link_kernel", "transport_blocks", "point_vectors", "_link_fractions"}
+    assert set(worker["kernels"].tolist()) == KERNELS
     keys = [k[: -len("/one")] for k in worker if k.startswith("kernel/") and k.endswith("/one")]
-    assert len(keys) >= 2 * 10
+    assert len(keys) >= 2 * 12
     for key in keys:
-        one, many, blocks = worker[key + "/one"], worker[key + "/many"], worker[key + "/blocks"]
+        one, many = worker[key + "/one"], worker[key + "/many"]
         assert one.shape == many.shape and one.dtype == many.dtype, key
         assert np.isfinite(many).all(), key
-        np.testing.assert_array_equal(many, blocks, err_msg=key)  # sharding itself changes no bit
-        name, out = key.split("/")[1:3]
-        is_error = (name, out) in {("area_link_kernel", "1"), ("area_link_kernel", "2"), ("point_link_kernel", "1")}
-        if name == "_link_fractions":
-            assert np.abs(many - one).max() <= 4 * np.finfo(np.float32).eps, key
-        elif is_error:
-            assert np.abs(many - one).max() <= TOL["error_abs"], key
-        else:
-            scale = np.abs(one).max()
-            assert np.abs(many - one).max() <= TOL["kernel_ulp"] * EPS64 * scale, key
+        np.testing.assert_array_equal(many, one, err_msg=key)
+    # the batches span several blocks of the worker's 32 links, so the devices each computed a share
+    assert max(int(worker[f"rows/{name}"]) for name in KERNELS) > 4 * 32
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scene", ["figure2_point", "figure2_area"])
+@pytest.mark.parametrize("scene", SOLVES)
 def test_whole_solve_sharded_equals_one_device(worker, scene):
-    """float64: a whole solve and its freeze on 4 devices vs on 1 (M2, coarse eps, ray visibility)."""
+    """float64: a whole solve (and its freeze and frozen solve) on 4 devices equals the one-device solve
+    bit for bit: the same refinement, radiosity, energy and frozen operator."""
     get = lambda key, tag: worker[f"{scene}/{key}/{tag}"]  # noqa: E731
     assert int(get("devices", "one")) == 1 and int(get("devices", "many")) == 4
     for key in ("size", "links"):
-        assert int(get(key, "one")) == int(get(key, "many")), key  # same refinement
-    np.testing.assert_array_equal(get("emitted", "one"), get("emitted", "many"))
-    B1, B4 = get("B", "one"), get("B", "many")
-    scale = np.abs(B1).max()
-    assert scale > 0
-    assert np.abs(B1 - B4).max() <= TOL["solve_rel"] * scale
-    a1, a4 = get("absorbed", "one"), get("absorbed", "many")
-    assert np.abs(a1 - a4).max() <= TOL["solve_rel"] * np.abs(a1).max()
-    for key in ("frozen_K", "frozen_v", "frozen_X"):
-        x1, x4 = get(key, "one"), get(key, "many")
-        assert x1.shape == x4.shape
-        assert np.abs(x1 - x4).max() <= TOL["solve_rel"] * max(np.abs(x1).max(), 1e-300), key
+        assert int(get(key, "one")) == int(get(key, "many")), key
+    assert np.abs(get("B", "one")).max() > 0
+    for key in ("B", "emitted", "absorbed", "frozen_K", "frozen_v", "frozen_X"):
+        if f"{scene}/{key}/one" in worker:
+            np.testing.assert_array_equal(get(key, "many"), get(key, "one"), err_msg=key)
+    assert scene == "figure2_area_exact" or f"{scene}/frozen_X/one" in worker
 
 
-def test_batch_shape_changes_rounding(x64):
-    """float64, one device, no sharding: a dot over 16 rows vs over 4 blocks of 4 rows may differ by
-    ulp, which is why sharded kernels are compared bit for bit with per-block calls only."""
-    r = np.random.default_rng(0)
-    A, Bm = r.standard_normal((16, 9)), r.standard_normal((9, 4))
-    f = jax.jit(lambda a, b: jnp.einsum("lp,pa->la", a, b))
-    full = np.asarray(f(A, Bm))
-    part = np.concatenate([np.asarray(f(A[i : i + 4], Bm)) for i in range(0, 16, 4)])
-    assert np.abs(full - part).max() <= TOL["kernel_ulp"] * EPS64 * np.abs(full).max()
+def test_blocks_do_not_depend_on_the_device_count():
+    """The block size is the batch's alone; the padded rows are a multiple of devices x block."""
+    for rows in (1, 16, 100, 256, 600, 4096):
+        B = sharding.block_rows(rows)
+        assert B == min(rows, sharding.BLOCK)
+        for n in (1, 2, 3, 4):
+            b, per, padded = sharding.layout(rows, n)
+            assert b == B and padded == n * per * B and padded >= rows and (per - 1) * n * B < rows
+    assert sharding.local_rows(600, 4) == 256 and sharding.local_rows(4096, 4) == 4 * 256
 
 
 def test_one_device_is_the_plain_call(x64):
-    """float64: on one device call() is the kernel itself (same object out, no placement)."""
-    f = jax.jit(lambda x, valid: jnp.where(valid[:, None], 2.0 * x, 0.0))
+    """float64: on one device a batch of one block is the kernel itself; several blocks equal per-block calls."""
+    f = jax.jit(lambda x, valid: jnp.where(valid[:, None], 2.0 * x + jnp.sin(x), 0.0))
     x, valid = np.arange(12.0).reshape(6, 2), np.arange(6) < 5
     with sharding.limit(1):
         assert sharding.devices() == 1
         np.testing.assert_array_equal(np.asarray(sharding.call(f, x, valid)), np.asarray(f(x, valid)))
-    assert sharding.local_rows(18, 4) == 5 and sharding.local_rows(16, 4) == 4
+        r = np.random.default_rng(0)
+        X, V = r.standard_normal((600, 3)), r.random(600) < 0.9
+        got = np.asarray(sharding.call(f, X, V))
+        B = sharding.block_rows(600)
+        Xp, Vp = np.concatenate([X, np.zeros((3 * B - 600, 3))]), np.concatenate([V, np.zeros(3 * B - 600, bool)])
+        ref = np.concatenate([np.asarray(f(Xp[i : i + B], Vp[i : i + B])) for i in range(0, 3 * B, B)])[:600]
+        np.testing.assert_array_equal(got, ref)
+
+
+def test_per_link_inside_jit_equals_plain(x64):
+    """float64, one device: per_link over blocks inside jit equals the unblocked product."""
+    r = np.random.default_rng(1)
+    K, idx, X = r.standard_normal((300, 4, 4)), r.integers(0, 50, 300), r.standard_normal((50, 4, 3))
+    f = jax.jit(lambda K, i, X: sharding.per_link(lambda K, i, X: K @ X[i], (K, i), (X,), block=64))
+    np.testing.assert_allclose(np.asarray(f(K, idx, X)), np.matmul(K, X[idx]), rtol=1e-14, atol=1e-14)
 
 
 def test_bad_arguments_are_named():
@@ -128,6 +120,10 @@ def test_bad_arguments_are_named():
             pass
     with pytest.raises(ValueError, match="sharding.call: n must be"):
         sharding.call(jnp.sin, np.zeros(4), n=jax.local_device_count() + 1)
+    with pytest.raises(ValueError, match="leading link axis"):
+        sharding.call(jnp.add, np.zeros(4), np.zeros(5))
+    with pytest.raises(ValueError, match="block_rows"):
+        sharding.block_rows(0)
 
 
 def _free_port() -> int:
@@ -139,13 +135,13 @@ def _free_port() -> int:
 @pytest.mark.slow
 def test_two_process_solve_equals_one_process(worker, tmp_path):
     """float64: figure2_point solved by two processes on loopback (jax.distributed, gloo, 2 CPU devices
-    each) equals, bit for bit, the one-process solve on 4 devices (the same per-device blocks)."""
+    each) equals, bit for bit, the one-process solves on 4 devices and on 1."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", PYTHONPATH=str(ROOT))
     env.pop("JAX_PLATFORMS", None)
     port, out = _free_port(), tmp_path / "solution"
     cmd = [sys.executable, "-m", "wavjax.distributed", str(ROOT / "configs/scenes/figure2_point.toml")]
     cmd += ["--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--basis", "M2", "--eps", "2e-2"]
-    cmd += ["--min-area", "2e-2", "--dtype", "float64", "--out", str(out)]
+    cmd += ["--min-area", "2e-2", "--dtype", "float64", "--block", "32", "--out", str(out)]
     procs = [subprocess.Popen(cmd + ["--process-id", str(i)], env=env, cwd=ROOT) for i in range(2)]
     try:
         assert [p.wait(timeout=300) for p in procs] == [0, 0]
@@ -158,5 +154,4 @@ def test_two_process_solve_equals_one_process(worker, tmp_path):
     assert sol.stats["devices"] == 4
     assert h.size == int(worker["figure2_point/size/many"])
     np.testing.assert_array_equal(h.B[: h.size], worker["figure2_point/B/many"])
-    B1 = worker["figure2_point/B/one"]
-    assert np.abs(h.B[: h.size] - B1).max() <= TOL["solve_rel"] * np.abs(B1).max()
+    np.testing.assert_array_equal(h.B[: h.size], worker["figure2_point/B/one"])

@@ -46,13 +46,19 @@ def main(argv=None) -> int:
     ap.add_argument("--eps", type=float, default=1e-2)
     ap.add_argument("--min-area", type=float, default=1e-3)
     ap.add_argument("--dtype", default="float32")
+    ap.add_argument("--block", type=int, default=None, help="links per kernel block (default sharding.BLOCK)")
     ap.add_argument("--out", required=True, help="path stem process 0 saves the solution to")
     args = ap.parse_args(argv)
     initialize(args.coordinator, args.num_processes, args.process_id)
     if args.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
     import wavjax as wj
+    from wavjax import sharding
 
+    if args.block is not None:
+        if args.block < 1:
+            raise ValueError(f"--block: must be a positive int, got {args.block}")
+        sharding.BLOCK = args.block
     scene = wj.load_scene(args.scene)
     cfg = wj.SolverConfig(basis=args.basis, eps=args.eps, min_area=args.min_area, dtype=args.dtype)
     sol = wj.solve(scene, cfg)

@@ -71,7 +71,7 @@ def _gauss_seidel(static, arrays, E, I, rho, tol: float, max_iter: int, groups: 
 
     def group(c, g):
         x, R, Ys = c
-        Y = jnp.matmul(K[g], op._pull_shots(x)[emi[g]])
+        Y = op._link_products(K[g], emi[g], op._pull_shots(x))
         R = R.at[rec[g]].add(Y - Ys[g], indices_are_sorted=True)
         return (b + op._push(R * rho_n), R, Ys.at[g].set(Y)), None
 

@@ -41,6 +41,7 @@ AXIS = "links"
 # Links per block: large enough that a block's matmuls run at full speed and the per-block loop costs
 # nothing, small enough that batches of a few thousand links fill four devices.
 BLOCK = 256
+MATVEC_BLOCK = 2048  # links per block of the frozen matvec's products (a few flops per link: larger blocks)
 _limit: list[int | None] = [None]  # devices cap set by ``limit`` (benchmarks, tests)
 
 
@@ -68,14 +69,15 @@ def limit(n: int):
         _limit[0] = old
 
 
-def block_rows(rows: int, block: int = BLOCK) -> int:
-    """Rows of one block of a batch of ``rows`` links: min(rows, block), whatever the device count."""
+def block_rows(rows: int, block: int | None = None) -> int:
+    """Rows of one block of a batch of ``rows`` links: min(rows, block (default BLOCK)), whatever the device count."""
+    block = BLOCK if block is None else block
     if rows < 1:
         raise ValueError(f"sharding.block_rows: rows must be positive, got {rows}")
     return min(int(rows), int(block))
 
 
-def layout(rows: int, n: int, block: int = BLOCK) -> tuple[int, int, int]:
+def layout(rows: int, n: int, block: int | None = None) -> tuple[int, int, int]:
     """(block rows B, blocks per device, padded rows = n * blocks per device * B) of a batch on n devices."""
     B = block_rows(rows, block)
     blocks = -(-rows // B)
@@ -83,7 +85,7 @@ def layout(rows: int, n: int, block: int = BLOCK) -> tuple[int, int, int]:
     return B, per, n * per * B
 
 
-def local_rows(rows: int, n: int | None = None, block: int = BLOCK) -> int:
+def local_rows(rows: int, n: int | None = None, block: int | None = None) -> int:
     """Rows of one device's run of blocks of a batch of ``rows`` links."""
     n = devices() if n is None else n
     B, per, _ = layout(rows, n, block)
@@ -182,7 +184,7 @@ def call(kernel, *args, n: int | None = None, **static):
     return local if rows == L else jax.tree.map(lambda o: o[:L], local)
 
 
-def per_link(fn, links: tuple, shared: tuple = (), *, n: int | None = None, block: int = BLOCK):
+def per_link(fn, links: tuple, shared: tuple = (), *, n: int | None = None, block: int | None = None):
     """fn(*link_blocks, *shared) inside a jitted computation, over blocks of the links' leading axis.
 
     links: traced arrays with one leading link axis L; shared: arrays every block reads whole (replicated).

@@ -227,7 +227,8 @@ class Operator:
     """
 
     def __init__(self, static: tuple, arrays: dict):
-        self.levels, self.xlevels, self.N, self.NX, self.NL, self.n2, self.has_area, self.has_point = static
+        self.levels, self.xlevels, self.N, self.NX, self.NL, self.n2, self.has_area, self.has_point = static[:8]
+        self.devices = static[8] if len(static) > 8 else 1  # the link products split over this many devices
         for name, a in arrays.items():
             setattr(self, name, a)
 
@@ -269,11 +270,16 @@ class Operator:
         Bx = Bx.at[self.xleaf_pos].add(share, indices_are_sorted=True, unique_indices=True)
         return self._up(Bx, self.xlevels, self.xparent, self.xpull_idx)
 
+    def _link_products(self, K, idx, X, transpose=False):
+        """K[l] X[idx[l]] (or K[l]^T X[idx[l]]) per link f[L,n2,3], in link blocks over the devices (sharding)."""
+        mm = (lambda K, i, X: jnp.matmul(jnp.swapaxes(K, 1, 2), X[i])) if transpose else (lambda K, i, X: K @ X[i])
+        return sharding.per_link(mm, (K, idx), (X,), n=self.devices, block=sharding.MATVEC_BLOCK)
+
     def _transport(self, X, rho):
         """A X: leaves to leaves f[NL,n2,3], linear in X."""
         if not self.has_area:  # direct light only (e.g. one plane under a point light)
             return jnp.zeros_like(X)
-        Y = jnp.matmul(self.K, self._pull_shots(X)[self.emi])
+        Y = self._link_products(self.K, self.emi, self._pull_shots(X))
         R = jnp.zeros((self.N, self.n2, 3), X.dtype).at[self.rec].add(Y, indices_are_sorted=True)
         return self._push(R * rho[self.node_surface][:, None, :])
 
@@ -285,7 +291,7 @@ class Operator:
             self._up(self._leaves_to_nodes(Y), self.levels, self.parent, self.push_idx, transpose=True)
             * rho[self.node_surface][:, None, :]
         )
-        Z = jnp.matmul(jnp.swapaxes(self.K, 1, 2), G[self.rec])  # K^T (matmul: 3x faster than einsum here)
+        Z = self._link_products(self.K, self.rec, G, transpose=True)  # K^T (matmul: 3x faster than einsum)
         o = self.emi_sort
         Hx = jnp.zeros((self.NX, self.n2, 3), Y.dtype).at[self.emi[o]].add(Z[o], indices_are_sorted=True)
         Hx = self._down(Hx, self.xlevels, self.xparent, self.xpull_idx, transpose=True)[self.xleaf_pos]
@@ -701,7 +707,7 @@ class FrozenTransport:
         has_area, has_point = self.n_area_links > 0, getattr(self, "n_point_links", 0) > 0
         lv = lambda b: tuple((int(s), int(e)) for s, e in b)  # noqa: E731
         return (lv(self.levels), lv(getattr(self, "xlevels", ())), self.N, getattr(self, "NX", 0), self.NL, self.n2,
-                has_area, has_point)  # fmt: skip
+                has_area, has_point, sharding.local_devices())  # fmt: skip
 
     def _arrays(self) -> dict:
         """The stored arrays by name (those built so far, during construction)."""
