@@ -1,17 +1,18 @@
-"""Sharded link batches (wavjax.sharding) on 1, 2 and 4 CPU devices: transport kernel and whole solve.
+"""Sharded link batches (wavjax.sharding) on 1, 2 and 4 CPU devices: transport kernel and whole Galerkin solve.
 
 Each device count runs in its own subprocess (XLA_FLAGS=--xla_force_host_platform_device_count=N must
 be set before jax is imported). Per count: M3 ``kernels.transport_blocks`` (near variant, near-field
-batch of bench_kernels.py, q = 3, float32) through ``sharding.call``, inputs as numpy (placement
-included, as the solver calls it), median of the repeats after a warm-up; and a whole solve of
-Figure 2 with the area light (M2, float32, ray visibility), solved twice, the second (warm, nothing
-left to compile) timed. On one device it also times the overhead of the sharded path: the plain kernel
-call vs ``sharding.call`` (plain on one device: its ratio is the noise floor) vs the shard_map path
-forced onto a 1-device mesh, in shuffled order per round, median of the per-round ratios.
+batch of bench_kernels.py, q = 3, float32) through ``sharding.call``, inputs as numpy (placement and
+read-back included, as the solver calls it), median of the repeats after a warm-up; and a whole
+stored-link Galerkin solve of Figure 2 with the area light (M2, float32, ray visibility), solved twice,
+the second (warm, nothing left to compile) timed. On one device it also times the overhead of the
+sharded path: the plain kernel call on the whole batch vs ``sharding.call`` (the batch in blocks of
+``sharding.BLOCK`` links, mapped with lax.map), in shuffled order per round, median of the per-round ratios.
 Prints figures, asserts nothing. Forced host devices share the same CPU cores: on this 2-core machine
 the scaling shows the cost of splitting, not the gain of real devices.
 
-    .venv/bin/python benchmarks/bench_sharding.py [--links 4096] [--repeats 9] [--eps 5e-4] [--devices 1,2,4]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_sharding.py [--links 4096] [--repeats 9] [--eps 5e-4]
+        [--devices 1,2,4]
 """
 
 from __future__ import annotations
@@ -55,15 +56,14 @@ def child(args) -> dict:
     L, k, q = args.links, 3, 3
     _, tb = make_near_links(L, k, q, "float32")
     n = sharding.devices()
-    out = {"devices": n, "local_devices": jax.local_device_count()}
+    out = {"devices": n, "local_devices": jax.local_device_count(), "block": sharding.BLOCK}
     call = lambda: sharding.call(transport_blocks, *tb, k=k, q=q)  # noqa: E731
     if n > 1:
         out["kernel_s"] = _median_time(call, args.repeats)
-    else:  # the sharded path's overhead on one device, the three variants in shuffled order so load hits all alike
+    else:  # the sharded path's overhead on one device, both variants in shuffled order so load hits them alike
         import random
 
-        forced = sharding.sharded(transport_blocks, 1, k=k, q=q)
-        fns = {"plain_s": lambda: transport_blocks(*tb, k=k, q=q), "kernel_s": call, "forced_s": lambda: forced(*tb)}
+        fns = {"plain_s": lambda: transport_blocks(*tb, k=k, q=q), "kernel_s": call}
         times = {key: [] for key in fns}
         for fn in fns.values():
             jax.block_until_ready(fn())  # compile + warm up
@@ -77,9 +77,8 @@ def child(args) -> dict:
                 times[key].append(time.perf_counter() - t0)
         for key, ts in times.items():
             out[key] = float(np.median(ts))
-        for key in ("kernel_s", "forced_s"):  # per-round ratio to the plain call, median over rounds
-            out[key[:-2] + "_ratio"] = float(np.median(np.array(times[key]) / np.array(times["plain_s"])))
-    cfg = wj.SolverConfig(basis="M2", eps=args.eps, min_area=args.eps / 2)
+        out["kernel_ratio"] = float(np.median(np.array(times["kernel_s"]) / np.array(times["plain_s"])))
+    cfg = wj.SolverConfig(basis="M2", eps=args.eps, min_area=args.eps / 2, method="galerkin")
     scene = figure2_area()
     wj.solve(scene, cfg)  # compiles every kernel shape of this solve
     t0 = time.perf_counter()
@@ -109,7 +108,7 @@ def main():
         res = subprocess.run(cmd + [f"--eps={args.eps}"], env=env, check=True, capture_output=True, text=True)
         rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
     print(f"M3 transport_blocks, near batch, q = 3, float32, {args.links} links per call (numpy in, placed)")
-    print(f"whole solve: figure2_area, M2, float32, eps {args.eps:g}, warm second solve")
+    print(f"whole solve: figure2_area, galerkin, M2, float32, eps {args.eps:g}, warm second solve")
     print(f"{'devices':>7s} {'kernel ms':>10s} {'blocks/s':>10s} {'x 1 dev':>8s} {'solve s':>8s} {'x 1 dev':>8s}")
     k1, s1 = rows[0]["kernel_s"], rows[0]["solve_s"]
     for r in rows:
@@ -122,10 +121,9 @@ def main():
     one = next((r for r in rows if "plain_s" in r), None)
     if one is not None:
         print(
-            f"one device, shuffled rounds: plain call {1e3 * one['plain_s']:.2f} ms; sharding.call "
-            f"{1e3 * one['kernel_s']:.2f} ms (the plain call itself on one device: ratio {one['kernel_ratio']:.3f} "
-            f"is the noise floor); shard_map forced onto a 1-device mesh {1e3 * one['forced_s']:.2f} ms "
-            f"(paired median ratio {one['forced_ratio']:.3f}); goal < 5 %"
+            f"one device, shuffled rounds: plain call on the whole batch {1e3 * one['plain_s']:.2f} ms; "
+            f"sharding.call (blocks of {one['block']}) {1e3 * one['kernel_s']:.2f} ms; paired median ratio "
+            f"{one['kernel_ratio']:.3f} (goal < 1.05)"
         )
 
 

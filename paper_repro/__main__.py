@@ -18,6 +18,7 @@ def main(argv=None) -> int:
     p.add_argument("--config", help="config file (only with a single NAME; default configs/paper/NAME.toml)")
     p.add_argument("--out", help="output folder (default figures/paper)")
     p.add_argument("--fresh", action="store_true", help="ignore the solve cache (runs/paper_cache)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes for the methods of a scene (default 1)")
     args = p.parse_args(argv)
     names = list(SCRIPTS) if args.names == ["all"] else args.names
     unknown = [n for n in names if n not in SCRIPTS]
@@ -25,6 +26,11 @@ def main(argv=None) -> int:
         p.error(f"unknown figure(s) {', '.join(unknown)}; known: {', '.join(SCRIPTS)}")
     if args.config and len(names) != 1:
         p.error("--config needs exactly one NAME")
+    if args.workers < 1:
+        p.error(f"--workers: must be a positive int, got {args.workers}")
+    from paper_repro import search
+
+    search.WORKERS[0] = args.workers
     if args.fresh:
         os.environ["PAPER_REPRO_FRESH"] = "1"
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")

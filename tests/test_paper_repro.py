@@ -92,6 +92,36 @@ def test_tiny_figure_end_to_end(tmp_path, monkeypatch):
     assert "memory" in mem["md"].read_text() and mem["png"].exists()
 
 
+@pytest.mark.slow
+def test_fan_out_over_workers_equals_serial_and_resumes(tmp_path, monkeypatch):
+    """float32 solves: the methods' searches in two worker processes give the serial figure's rows; the solves
+    land in the cache under their keys, so a second fan-out solves nothing and one lost entry is solved again."""
+    from paper_repro import search
+
+    cfg = _config(tmp_path, 'title = "tiny"\nmethods = ["M1", "M2"]\npanels = ["shaded"]\nwidth = 32\nheight = 24')
+    monkeypatch.setattr(cache, "CACHE", tmp_path / "par")
+    monkeypatch.setattr(search, "WORKERS", [2])
+    par = common.compare_figure("tiny", cfg, tmp_path / "out_par")["rows"]
+    files = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "par").iterdir()}
+    assert len([f for f in files if f.endswith(".npz")]) == 2
+    monkeypatch.setattr(cache, "CACHE", tmp_path / "ser")
+    monkeypatch.setattr(search, "WORKERS", [1])
+    ser = common.compare_figure("tiny", cfg, tmp_path / "out_ser")["rows"]
+    keys = ("method", "eps", "patches", "leaves", "links")
+    assert [[r[k] for k in keys] for r in par] == [[r[k] for k in keys] for r in ser]
+    monkeypatch.setattr(cache, "CACHE", tmp_path / "par")
+    monkeypatch.setattr(search, "WORKERS", [2])
+    lost = sorted(f for f in files if f.endswith(".npz"))[0]
+    (tmp_path / "par" / lost).unlink()
+    again = common.compare_figure("tiny", cfg, tmp_path / "out_par")["rows"]
+    assert [[r[k] for k in keys] for r in again] == [[r[k] for k in keys] for r in par]
+    now = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "par").iterdir()}
+    assert set(now) == set(files)
+    assert [f for f in files if now[f] != files[f]] == [f for f in files if f.startswith(lost[: -len(".npz")])]
+    with pytest.raises(ValueError, match="workers"):
+        search.run_methods(common.load_experiment(cfg), None, workers=0)
+
+
 def test_error_points_config_and_direct_light_check(tmp_path):
     with pytest.raises(ValueError, match="error_points must be a positive integer"):
         common.load_experiment(_config(tmp_path, 'methods = ["M3"]\nerror_points = 0'))

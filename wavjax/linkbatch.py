@@ -3,7 +3,8 @@
 A batch of ``size`` links is padded with zero rows to ``rows = bucket(size)`` (powers of two, at least 16), so a
 handful of compiled shapes serve every batch of a solve; padded rows are masked out by ``valid`` (or zero
 weights) and contribute exactly zero. ``call`` runs a jitted kernel over the batch through
-``wavjax.sharding`` (split along the rows over every device) and returns its outputs for the real rows.
+``wavjax.sharding`` (blocks of rows dealt over every device, the same result on any device count) and
+returns its outputs for the real rows.
 
     b = LinkBatch(len(sel), np.float32)
     dR, err, P = b.call(point_link_kernel, b.pad(geom), ..., b.valid, ..., k=3, q=4)
