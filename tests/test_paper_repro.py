@@ -98,7 +98,7 @@ def test_fan_out_over_workers_equals_serial_and_resumes(tmp_path, monkeypatch):
     land in the cache under their keys, so a second fan-out solves nothing and one lost entry is solved again."""
     from paper_repro import search
 
-    cfg = _config(tmp_path, 'title = "tiny"\nmethods = ["M1", "M2"]\npanels = ["shaded"]\nwidth = 32\nheight = 24')
+    cfg = _config(tmp_path, 'title = "tiny"\nmethods = ["M1", "M2"]\npanels = ["shaded"]\nwidth = 64\nheight = 48')
     monkeypatch.setattr(cache, "CACHE", tmp_path / "par")
     monkeypatch.setattr(search, "WORKERS", [2])
     par = common.compare_figure("tiny", cfg, tmp_path / "out_par")["rows"]

@@ -2,7 +2,9 @@
 
 The host-side hierarchy is replicated, not partitioned: every process runs the same deterministic
 driver on the same scene and config, so all of them make the same refinement decisions and only the
-kernel batches (the arithmetic) cross processes, one all-gather per batch (see wavjax/sharding.py).
+kernel batches (the arithmetic) cross processes, one all-gather per batch (see wavjax/sharding.py). A stored-
+link (galerkin) solve's linear system runs inside one jitted loop on process-local arrays: each process
+solves it over its own devices, with the same result.
 Partitioning the hierarchy would need the shooting loop, shapely splits and push-pull distributed too,
 for scenes whose tree does not fit one host; this scene scale does not need it.
 
@@ -46,6 +48,8 @@ def main(argv=None) -> int:
     ap.add_argument("--eps", type=float, default=1e-2)
     ap.add_argument("--min-area", type=float, default=1e-3)
     ap.add_argument("--dtype", default="float32")
+    ap.add_argument("--method", default="shooting", help="shooting | galerkin")
+    ap.add_argument("--visibility", default="ray", help="ray | exact | gl | none")
     ap.add_argument("--block", type=int, default=None, help="links per kernel block (default sharding.BLOCK)")
     ap.add_argument("--out", required=True, help="path stem process 0 saves the solution to")
     args = ap.parse_args(argv)
@@ -60,7 +64,14 @@ def main(argv=None) -> int:
             raise ValueError(f"--block: must be a positive int, got {args.block}")
         sharding.BLOCK = args.block
     scene = wj.load_scene(args.scene)
-    cfg = wj.SolverConfig(basis=args.basis, eps=args.eps, min_area=args.min_area, dtype=args.dtype)
+    cfg = wj.SolverConfig(
+        basis=args.basis,
+        eps=args.eps,
+        min_area=args.min_area,
+        dtype=args.dtype,
+        method=args.method,
+        visibility=args.visibility,
+    )
     sol = wj.solve(scene, cfg)
     if jax.process_index() == 0:
         path = sol.save(args.out)
