@@ -7,7 +7,8 @@ read-back included, as the solver calls it), median of the repeats after a warm-
 stored-link Galerkin solve of Figure 2 with the area light (M2, float32, ray visibility), solved twice,
 the second (warm, nothing left to compile) timed. On one device it also times the overhead of the
 sharded path: the plain kernel call on the whole batch vs ``sharding.call`` (the batch in blocks of
-``sharding.BLOCK`` links, mapped with lax.map), in shuffled order per round, median of the per-round ratios.
+``sharding.BLOCK`` links, one call each), both read back to numpy, in shuffled order per round, median of
+the per-round ratios.
 Prints figures, asserts nothing. Forced host devices share the same CPU cores: on this 2-core machine
 the scaling shows the cost of splitting, not the gain of real devices.
 
@@ -63,7 +64,8 @@ def child(args) -> dict:
     else:  # the sharded path's overhead on one device, both variants in shuffled order so load hits them alike
         import random
 
-        fns = {"plain_s": lambda: transport_blocks(*tb, k=k, q=q), "kernel_s": call}
+        # both read back to numpy, as the solver does with every batch
+        fns = {"plain_s": lambda: np.asarray(transport_blocks(*tb, k=k, q=q)), "kernel_s": lambda: np.asarray(call())}
         times = {key: [] for key in fns}
         for fn in fns.values():
             jax.block_until_ready(fn())  # compile + warm up

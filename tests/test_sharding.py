@@ -81,29 +81,29 @@ def test_whole_solve_sharded_equals_one_device(worker, scene):
 
 def test_blocks_do_not_depend_on_the_device_count():
     """The block size is the batch's alone; the padded rows are a multiple of devices x block."""
-    for rows in (1, 16, 100, 256, 600, 4096):
+    for rows in (1, 16, 100, 256, 600, 4096, 10_000):
         B = sharding.block_rows(rows)
         assert B == min(rows, sharding.BLOCK)
         for n in (1, 2, 3, 4):
             b, per, padded = sharding.layout(rows, n)
             assert b == B and padded == n * per * B and padded >= rows and (per - 1) * n * B < rows
-    assert sharding.local_rows(600, 4) == 256 and sharding.local_rows(4096, 4) == 4 * 256
+    assert sharding.layout(600, 4, block=256) == (256, 1, 1024) and sharding.local_rows(4096, 4, 256) == 1024
 
 
-def test_one_device_is_the_plain_call(x64):
-    """float64: on one device a batch of one block is the kernel itself; several blocks equal per-block calls."""
-    f = jax.jit(lambda x, valid: jnp.where(valid[:, None], 2.0 * x + jnp.sin(x), 0.0))
-    x, valid = np.arange(12.0).reshape(6, 2), np.arange(6) < 5
+def test_one_device_blocks_equal_per_block_calls(x64, monkeypatch):
+    """float64, one device: a batch of several blocks equals the kernel called on each zero-padded block."""
+    monkeypatch.setattr(sharding, "BLOCK", 256)
+    f = jax.jit(lambda x, valid: jnp.where(valid[:, None], 2.0 * x + jnp.sin(x) * x, 0.0))
+    r = np.random.default_rng(0)
+    X, V = r.standard_normal((600, 3)), r.random(600) < 0.9
     with sharding.limit(1):
         assert sharding.devices() == 1
-        np.testing.assert_array_equal(np.asarray(sharding.call(f, x, valid)), np.asarray(f(x, valid)))
-        r = np.random.default_rng(0)
-        X, V = r.standard_normal((600, 3)), r.random(600) < 0.9
-        got = np.asarray(sharding.call(f, X, V))
-        B = sharding.block_rows(600)
-        Xp, Vp = np.concatenate([X, np.zeros((3 * B - 600, 3))]), np.concatenate([V, np.zeros(3 * B - 600, bool)])
-        ref = np.concatenate([np.asarray(f(Xp[i : i + B], Vp[i : i + B])) for i in range(0, 3 * B, B)])[:600]
-        np.testing.assert_array_equal(got, ref)
+        got = sharding.call(f, X, V)
+    assert isinstance(got, np.ndarray) and got.shape == (600, 3)
+    B = 256
+    Xp, Vp = np.concatenate([X, np.zeros((3 * B - 600, 3))]), np.concatenate([V, np.zeros(3 * B - 600, bool)])
+    ref = np.concatenate([np.asarray(f(Xp[i : i + B], Vp[i : i + B])) for i in range(0, 3 * B, B)])[:600]
+    np.testing.assert_array_equal(got, ref)
 
 
 def test_per_link_inside_jit_equals_plain(x64):

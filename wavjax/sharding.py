@@ -2,13 +2,13 @@
 
 Every kernel batch is a set of independent links along its leading axis. It is computed in **blocks** of
 ``block_rows(rows)`` links, a size that depends on the batch alone, never on the device count: the blocks
-are dealt out in contiguous runs, one run per device, and each device maps the unchanged kernel over its
-run (``lax.map``) in the same single-device program. Every real link is therefore computed by the same
+are dealt out in contiguous runs, one run per device, and every block is one call of the unchanged jitted
+kernel, the same single-device program on every device. Every real link is therefore computed by the same
 compiled block, at the same position in it, on 1, 2, 3 or 4 devices, and the results are identical bit
 for bit (one call on a whole batch of another size is not: XLA's CPU matmuls and fusions round
 differently for different shapes). The leading axis is padded with zeros to devices x blocks per device x
 block rows; a zero ``valid`` mask (or zero weights) makes padded lanes contribute nothing, and they are
-sliced off the outputs. On one device a batch of one block is the plain jitted call.
+sliced off the outputs.
 
 Two entry points: ``call`` for a host-side batch (numpy in, numpy out), and ``per_link`` inside a jitted
 computation (the frozen transport's matvec: each device multiplies its links' blocks, the products are
@@ -27,20 +27,22 @@ from __future__ import annotations
 
 import contextlib
 import functools
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import Mesh, PartitionSpec, SingleDeviceSharding
 
 __all__ = [
     "AXIS", "BLOCK", "block_rows", "call", "devices", "layout", "limit", "local_devices", "local_rows", "per_link"
 ]  # fmt: skip
 
 AXIS = "links"
-# Links per block: large enough that a block's matmuls run at full speed and the per-block loop costs
-# nothing, small enough that batches of a few thousand links fill four devices.
-BLOCK = 256
+# Links per block: large enough that a block keeps a device busy and the calls per batch are few (the
+# one-device overhead against one call on the whole batch), small enough that a batch of 4096 links fills
+# four devices.
+BLOCK = 1024
 MATVEC_BLOCK = 2048  # links per block of the frozen matvec's products (a few flops per link: larger blocks)
 _limit: list[int | None] = [None]  # devices cap set by ``limit`` (benchmarks, tests)
 
@@ -93,34 +95,21 @@ def local_rows(rows: int, n: int | None = None, block: int | None = None) -> int
 
 
 @functools.cache
-def _mesh(n: int, local: bool = False) -> Mesh:
-    return Mesh(np.asarray((jax.local_devices() if local else jax.devices())[:n]), (AXIS,))
-
-
-def _blocked(kernel, per: int, B: int, kw: dict, absent: tuple = (), n_args: int = 0):
-    """The kernel mapped over ``per`` blocks of B rows of its arguments (one block: the kernel itself)."""
-
-    def run(*a):
-        if absent:
-            it = iter(a)
-            a = [None if i in absent else next(it) for i in range(n_args)]
-        return kernel(*a, **kw)
-
-    if per == 1:
-        return run
-
-    def mapped(*a):
-        split = [x.reshape((per, B) + x.shape[1:]) for x in a]
-        out = jax.lax.map(lambda blk: run(*blk), split)
-        return jax.tree.map(lambda o: o.reshape((per * B,) + o.shape[2:]), out)
-
-    return mapped
+def _local_mesh(n: int) -> Mesh:
+    return Mesh(np.asarray(jax.local_devices()[:n]), (AXIS,))
 
 
 @functools.cache
-def _blocked_jit(kernel, per: int, B: int, static: tuple, absent: tuple, n_args: int):
-    """jit of the kernel mapped over ``per`` blocks of B rows: the one program every device runs."""
-    return jax.jit(_blocked(kernel, per, B, dict(static), absent, n_args))
+def _on_device(kernel, static: tuple, absent: tuple, n_args: int, device) -> Callable:
+    """The kernel on one block, compiled for one device (numpy arguments go straight to it). ``absent``:
+    positions of optional arguments left out (None)."""
+    place = SingleDeviceSharding(device)
+
+    def run(*a):
+        it = iter(a)
+        return kernel(*[None if i in absent else next(it) for i in range(n_args)], **dict(static))
+
+    return jax.jit(run, in_shardings=place, out_shardings=place)
 
 
 def _pad(a, rows: int):
@@ -144,11 +133,12 @@ def call(kernel, *args, n: int | None = None, **static):
     static: the kernel's static arguments. n: devices to use (default ``devices()``). Returns the kernel's
     outputs, each with leading length L, identical whatever n.
 
-    Each device runs the same single-device program (the kernel mapped over its run of blocks), dispatched
-    asynchronously so that the devices work at once. Not one SPMD program (``shard_map``): XLA compiles a
-    program partitioned over several devices with other fusions, and with them other rounding (fused
-    multiply-adds), than the same program on one device, measured as 1-2 ulp in the transport blocks.
-    The cost is one compilation of each kernel shape per device.
+    Every block is one call of the jitted kernel on B rows, the same single-device program on every device,
+    dispatched asynchronously so that the devices work at once. Not one SPMD program (``shard_map``): XLA
+    compiles a program partitioned over several devices with other fusions, and with them other rounding
+    (fused multiply-adds), than the same program on one device (1-2 ulp in the transport blocks, measured).
+    Not a ``lax.map`` over the blocks inside one call either: XLA CPU runs a loop body's fusions on one
+    thread (1.15-1.5x slower here). The cost is one compilation of each kernel shape per device.
     """
     n = devices() if n is None else n
     if not 1 <= n <= jax.device_count():
@@ -164,24 +154,26 @@ def call(kernel, *args, n: int | None = None, **static):
         raise ValueError(f"sharding.call({kernel.__name__}): arguments need one non-empty leading link axis: {shapes}")
     (L,) = L
     B, per, rows = layout(L, n)
-    if n == 1 and per == 1 and not multi:  # one block on one device: the plain jitted call
-        return kernel(*args, **static)
-    fn = _blocked_jit(kernel, per, B, tuple(sorted(static.items())), absent, len(args))
-    padded = [_pad(a, rows) for a in given]
-    run = per * B  # rows of each device's run of blocks
+    # blocks of padding only are computed under jax.distributed alone (every process gathers equal shares)
+    used = rows // B if multi else -(-L // B)
+    padded = [_pad(a, used * B) for a in given]
     devs = _ordered_devices(n)
     me = jax.process_index()
-    outs = [  # dispatched to every local device before any result is read back
-        fn(*[jax.device_put(a[i * run : (i + 1) * run], d) for a in padded])
-        for i, d in enumerate(devs)
-        if d.process_index == me
+    key = (kernel, tuple(sorted(static.items())), absent, len(args))
+    outs = [  # every block dispatched before any result is read back: the devices work at once
+        _on_device(*key, devs[b // per])(*[a[b * B : (b + 1) * B] for a in padded])  # runs of per blocks
+        for b in range(used)
+        if devs[b // per].process_index == me
     ]
-    local = jax.tree.map(lambda *o: np.concatenate([np.asarray(x) for x in o]), *outs)
+    if len(outs) == 1:
+        local = jax.tree.map(np.asarray, outs[0])
+    else:
+        local = jax.tree.map(lambda *o: np.concatenate([np.asarray(x) for x in o]), *outs)
     if multi:  # every process computed its devices' runs: gather them all (a copy, no arithmetic)
         from jax.experimental import multihost_utils
 
         local = jax.tree.map(np.asarray, multihost_utils.process_allgather(local, tiled=True))
-    return local if rows == L else jax.tree.map(lambda o: o[:L], local)
+    return jax.tree.map(lambda o: o[:L], local)
 
 
 def per_link(fn, links: tuple, shared: tuple = (), *, n: int | None = None, block: int | None = None):
@@ -202,9 +194,9 @@ def per_link(fn, links: tuple, shared: tuple = (), *, n: int | None = None, bloc
         blk, sh = a[:k], a[k:]
         if per == 1:
             return fn(*blk, *sh)
-        split = [x.reshape((per, B) + x.shape[1:]) for x in blk]
-        out = jax.lax.map(lambda b: fn(*b, *sh), split)
-        return jax.tree.map(lambda o: o.reshape((per * B,) + o.shape[2:]), out)
+        # unrolled, not lax.map: XLA CPU runs a loop body's fusions on one thread
+        outs = [fn(*[x[i * B : (i + 1) * B] for x in blk], *sh) for i in range(per)]
+        return jax.tree.map(lambda *o: jnp.concatenate(o), *outs)
 
     if n == 1:
         out = body(*padded, *shared)
@@ -214,7 +206,7 @@ def per_link(fn, links: tuple, shared: tuple = (), *, n: int | None = None, bloc
             return jax.tree.map(lambda o: jax.lax.all_gather(o, AXIS, tiled=True), body(*a))
 
         specs = (PartitionSpec(AXIS),) * k + (PartitionSpec(),) * len(shared)
-        mesh = _mesh(n, local=True)
+        mesh = _local_mesh(n)
         out = jax.shard_map(device, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(), check_vma=False)(
             *padded, *shared
         )
