@@ -82,7 +82,9 @@ def child(args) -> dict:
         out["kernel_ratio"] = float(np.median(np.array(times["kernel_s"]) / np.array(times["plain_s"])))
     cfg = wj.SolverConfig(basis="M2", eps=args.eps, min_area=args.eps / 2, method="galerkin")
     scene = figure2_area()
-    wj.solve(scene, cfg)  # compiles every kernel shape of this solve
+    t0 = time.perf_counter()
+    wj.solve(scene, cfg)  # compiles every kernel shape of this solve, once per device
+    out["cold_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     sol = wj.solve(scene, cfg)
     out["solve_s"] = time.perf_counter() - t0
@@ -118,8 +120,9 @@ def main():
             f"{r['devices']:7d} {1e3 * r['kernel_s']:10.2f} {args.links / r['kernel_s']:10.3e} "
             f"{k1 / r['kernel_s']:8.2f} {r['solve_s']:8.2f} {s1 / r['solve_s']:8.2f}"
         )
+    cold = [round(r["cold_s"], 1) for r in rows]
     print(f"solves: {rows[0]['patches']} patches, {rows[0]['links']} links; devices in stats: "
-          f"{[r['solve_devices'] for r in rows]}")  # fmt: skip
+          f"{[r['solve_devices'] for r in rows]}; first (cold) solve s: {cold}")  # fmt: skip
     one = next((r for r in rows if "plain_s" in r), None)
     if one is not None:
         print(
