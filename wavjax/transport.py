@@ -342,7 +342,7 @@ def _residual(static, arrays, X, E, I, rho):
 def _replay_area(static, arrays, U, B, K, emi, rec, keep, rho_node):
     """One area shot of the replay: U, B f[NL,n2,3] -> (U with the shooter's leaves zeroed, B) + delivered."""
     op = Operator(static, arrays)
-    Y = jnp.matmul(K, op._pull(U)[emi])
+    Y = op._link_products(K, emi, op._pull(U))
     dB = op._push(jnp.zeros((op.N, op.n2, 3), U.dtype).at[rec].add(Y) * rho_node)
     return (U + dB) * keep[:, None, None], B + dB
 
