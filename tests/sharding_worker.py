@@ -6,7 +6,8 @@ light by the stored-link Galerkin solve (its GMRES runs the frozen matvec) and i
 area light by shooting with the exact visibility backend. Blocks are made small here (kernel batches 32
 links, frozen matvec 64) so that these small scenes' batches span several blocks and every device, as a
 large scene's do with the default sizes. Every kernel's largest batch in the one-device runs is recorded
-and replayed over all devices and over 3 (so that the block count needs padding). Writes the arrays to the .npz named by argv[1].
+and replayed over all devices and over 3 (so that the block count needs padding).
+Writes the arrays to the .npz named by argv[1].
 """
 
 from __future__ import annotations
