@@ -32,6 +32,7 @@ import numpy as np
 from . import clustering, convergence, exact_power, refine
 from .config import ConfigError
 from .oracle import reach_area
+from .runtime import CompileClock
 from .solver import METHODS, Solver
 from .transport import LINEAR_SOLVERS, FrozenTransport, Operator
 
@@ -89,24 +90,6 @@ def _gauss_seidel(static, arrays, E, I, rho, tol: float, max_iter: int, groups: 
     Y0 = jnp.zeros((G, C, n2, 3), b.dtype)
     x, _, _, _, it = jax.lax.while_loop(cond, body, (b, R0, Y0, jnp.asarray(1), jnp.asarray(0)))
     return x, it
-
-
-class _CompileClock:
-    """Seconds JAX spends lowering and compiling (every jit in the process, from jax.monitoring); tracing is
-    left out because nested traces report overlapping durations."""
-
-    EVENTS = ("/jax/core/compile/jaxpr_to_mlir_module_duration", "/jax/core/compile/backend_compile_duration")
-
-    def __init__(self):
-        self.seconds = 0.0
-        jax.monitoring.register_event_duration_secs_listener(self._on_event)
-
-    def _on_event(self, event, duration, **_):
-        if event in self.EVENTS:
-            self.seconds += duration
-
-
-_CLOCK = _CompileClock()
 
 
 _expand = refine.expand
@@ -378,10 +361,14 @@ class GalerkinSolver(Solver):
         self.frozen = fr
 
     def run(self):
+        with CompileClock() as clock:  # every jit's trace and compile, as the shooting solver counts them
+            return self._run(clock)
+
+    def _run(self, clock: CompileClock):
         from .solution import Solution
 
         h, cfg = self.h, self.cfg
-        t0, c0 = time.perf_counter(), _CLOCK.seconds
+        t0 = time.perf_counter()
         h.U[: h.size] = h.B[: h.size]
         area, point = self._initial_links()
         links_converged = False
@@ -419,7 +406,7 @@ class GalerkinSolver(Solver):
         h.U[: h.size] = 0.0  # nothing is left unshot: the system was solved
         self.c.links = len(area) + len(point)
         seconds = time.perf_counter() - t0
-        compile_s = _CLOCK.seconds - c0
+        compile_s = clock.seconds
         stats = self._stats(seconds, compile_s)
         linear_ok = bool(self.residual <= LINEAR_OK[cfg.dtype])
         budget = getattr(self, "budget_hit", None)
