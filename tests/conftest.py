@@ -70,7 +70,7 @@ TOL["float32"].update(
         "gl_one_sample_of_256": 1.0 / 256,  # a GL area fraction of 256 samples vs a 16 x 16 grid: one sample
         "study_balance": 1e-4,  # a stability study's solve: balance relative to emitted
         "wedge_balance": 1e-8,  # masked weights of a 1e-4 rad wedge vs the coefficient power (measured 4e-9)
-        "stiff_furnace_m1": 1e-2,  # M1 furnace at rho 0.9 after 120 shots (measured 0.56 %: shared-edge excess)
+        "stiff_furnace_m1": 5e-3,  # M1 furnace at rho 0.9 shot to convergence: mean B vs exact (measured 0.13 %)
     }
 )
 
@@ -146,7 +146,7 @@ TOL["float64"].update(
         "exact_direct_point": 1e-12,  # the exact direct reference of a point light vs rho I h / r^3 (relative)
         "study_balance": 1e-9,  # a stability study's solve: balance relative to emitted
         "wedge_balance": 1e-8,  # masked weights of a 1e-4 rad wedge vs the coefficient power (measured 4e-9)
-        "stiff_furnace_m1": 1e-2,  # M1 furnace at rho 0.9 after 120 shots (measured 0.56 %: shared-edge excess)
+        "stiff_furnace_m1": 5e-3,  # M1 furnace at rho 0.9 shot to convergence: mean B vs exact (measured 0.13 %)
         "contact_closed_form": 0.05,  # mean floor radiosity by a perpendicular wall vs rho E F (Howell C-14)
         "exact_full_occlusion": 1e-14,  # exact visible form factor under a large occluder, of the unoccluded one
         "exact_unoccluded_fraction": 1e-12,  # exact visible fraction with occluders off the shaft (absolute)

@@ -50,13 +50,13 @@ def test_grazing_and_degenerate_are_finite_or_clear_errors(dtype):
     assert "|" in markdown(rows)
 
 
-def test_stiff_furnace_short_run_both_dtypes():
+def test_stiff_furnace_converges_both_dtypes():
     for dtype in ("float32", "float64"):
-        (r,) = run_case("stiff", dtype, rhos=(0.9,), max_shots=120)
+        (r,) = run_case("stiff", dtype, rhos=(0.9,), max_shots=600)
         assert r.finite and r.balance_rel < BALANCE[dtype], r
-        # measured +0.56 % in both dtypes (M1): the shots deliver ~0.3 % more power than they carry at the box's
-        # shared edges (negative escaped power), which rho = 0.9 amplifies; figures/stability.md reports it
-        assert r.error < tol(dtype, "stiff_furnace_m1"), r
+        # shot to convergence (stopped early, the unshot power would make B low by rho x its fraction); the
+        # 1.4e-3 of the emitted power the box still loses shows as B 0.13 % low (figures/stability.md)
+        assert r.status != "stopped (max_shots)" and r.error < tol(dtype, "stiff_furnace_m1"), r
 
 
 def test_perpendicular_contact_matches_closed_form():
