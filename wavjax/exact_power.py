@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import energy
+from . import energy, refine
 from .quadrature import fine_square, gauss_square
 
 __all__ = ["FINE", "LEAF", "LinkPower", "from_oracle", "apply", "power_rows", "recorded", "frozen", "current"]
@@ -64,7 +64,7 @@ def from_oracle(h, e_b, ok, exact, leaf_sel=None, leaf_rep=None, leaf_nodes=None
     pos = np.nonzero(ok)[0]
     P[pos] = exact
     leaf = h.n_children[e_b] == 0
-    whole = np.fromiter((h.support[int(i)] is None for i in e_b), bool, L)
+    whole = ~refine.has_support(h, e_b)
     m_leaf = ok & leaf & whole & np.isfinite(P).all(axis=1)
     m_inner = np.zeros(L, bool)
     src, link, rule = [e_b[m_leaf]], [np.nonzero(m_leaf)[0]], [np.full(int(m_leaf.sum()), FINE)]
