@@ -11,7 +11,8 @@ This module checks the transport itself, per shot:
   each receiver polygon, for a surface the integral over the shooter of its unshot radiosity times the
   exact point-to-polygon form factor (Lambert's contour formula) to each receiver polygon, clipped by the
   shooter's plane. Exact when nothing lies between the shooter and its receivers (or visibility is off);
-  other shots are counted as unchecked. In a closed scene the form factors from each point sum to one.
+  shots with occluders get a Monte Carlo reference by ray casting (``energy_occluded``; its standard error
+  is reported as ``energy_check["mc_stderr"]``). In a closed scene the form factors from each point sum to one.
 
 ``energy_error`` (per channel, relative to the emitted power) = (arrived - expected) / emitted over the
 checked shots; a warning is raised above ``ENERGY_TOL``, and a closed scene whose bookkeeping lets more
@@ -24,6 +25,7 @@ import warnings
 
 import numpy as np
 
+from . import energy_occluded
 from .basis import legendre_2d
 from .quadrature import gauss_square, mask_weights
 
@@ -229,13 +231,22 @@ class EnergyAudit:
         self.checked = 0
         self.unchecked = 0
         self.closed_shots = 0  # checked shots whose receivers cover the shooter's whole hemisphere (sphere)
+        self.mc_checked = 0  # occluded shots checked against the Monte Carlo reference (energy_occluded)
+        self.mc_var = np.zeros(3)  # the variance of their expected power
+        self.mc_rays = 0
+        self.last = None  # the last shot's reference (exact tuple or energy_occluded.MCReference)
 
     def reference(self, solver, shooter: int, is_light: bool, receivers) -> tuple[np.ndarray, float] | None:
         """Expected power of this shot f[3] and the fraction of its power the receivers cover, or None
-        where no exact reference exists (occluders between the shooter and a receiver, or too much work)."""
+        where none exists (too much work). Shots with occluders between the shooter and a receiver get the
+        Monte Carlo reference of ``energy_occluded`` (an ``MCReference``)."""
+        self.last = None
         scene = solver.scene
         if solver.cfg.visibility != "none" and _occluded(solver, shooter, is_light, receivers):
-            return None
+            self.last = energy_occluded.shot_reference(
+                solver, shooter, is_light, receivers, seed=self.checked + self.unchecked
+            )
+            return self.last
         polys = [scene.surfaces[r].vertices for r in receivers]
         if is_light:
             light = scene.point_lights[shooter]
@@ -246,7 +257,8 @@ class EnergyAudit:
                 if (light.position - scene.surfaces[r].vertices[0]) @ scene.surfaces[r].normal > 0
             )
             frac = om / (4 * np.pi)
-            return P * frac, frac
+            self.last = (P * frac, frac)
+            return self.last
         h = solver.h
         surf = scene.surfaces[shooter]
         nodes = np.concatenate(h.descendants_by_level(h.roots[[shooter]]))
@@ -277,7 +289,8 @@ class EnergyAudit:
         P_shot = h.power(leaves, h.U).sum(axis=0)
         ratio = np.where(np.abs(tot) > 0, (wu * Fsum[:, None]).sum(axis=0) / np.where(np.abs(tot) > 0, tot, 1.0), 0.0)
         frac = float(np.sum(wA * Fsum) / max(np.sum(wA), 1e-300))
-        return P_shot * ratio, frac
+        self.last = (P_shot * ratio, frac)
+        return self.last
 
     def add(self, P_shot, arrived, ref) -> None:
         self.shot += P_shot
@@ -285,7 +298,13 @@ class EnergyAudit:
             self.unchecked += 1
             self.arrived_unchecked += arrived
             return
-        expected, frac = ref
+        if isinstance(ref, energy_occluded.MCReference):
+            self.mc_checked += 1
+            self.mc_var += ref.var
+            self.mc_rays += ref.rays
+            expected, frac = ref.expected, ref.hit_fraction
+        else:
+            expected, frac = ref
         self.checked += 1
         self.shot_checked += P_shot
         self.arrived_checked += arrived
@@ -309,6 +328,9 @@ class EnergyAudit:
                 "unchecked_shots": self.unchecked,
                 "closed": bool(closed),
                 "stored_vs_links": ((arrived_stored - self.arrived_checked - self.arrived_unchecked) / em).tolist(),
+                "mc_checked_shots": self.mc_checked,
+                "mc_rays": self.mc_rays,
+                "mc_stderr": (np.sqrt(self.mc_var) / em).tolist(),
             },
         }
         worst = float(np.max(np.abs(err)))
@@ -316,7 +338,9 @@ class EnergyAudit:
             warnings.warn(
                 f"energy check: the receivers got {worst:.2%} of the emitted power more or less than the "
                 f"shooters sent them (arrived {np.round(arrived, 6).tolist()} W, expected "
-                f"{np.round(self.expected, 6).tolist()} W); refine (smaller eps or min_area)",
+                f"{np.round(self.expected, 6).tolist()} W, Monte Carlo standard error "
+                f"{float(np.max(np.sqrt(self.mc_var) / em)):.1e} of the emitted power); "
+                "refine (smaller eps or min_area)",
                 EnergyWarning,
                 stacklevel=5,
             )

@@ -80,7 +80,7 @@ def _ray_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -> 
 
 def _ray_width(solver, V, x, e_idx, r_idx, need, per_link, counts, C: int, light_pos) -> None:
     """V[need] = visible fractions by the ray backend, the links' candidates padded to C."""
-    from . import ray
+    from . import ray, unshot_weights
 
     h = solver.h
     P = x.shape[1]
@@ -97,7 +97,7 @@ def _ray_width(solver, V, x, e_idx, r_idx, need, per_link, counts, C: int, light
     xx[: len(need)] = x[need]
     if light_pos is None:
         y = solver._points(e_idx[need], solver.st_samples)
-        w = np.stack([solver._sample_mask(int(e)) for e in e_idx[need]])
+        w = unshot_weights.sample_weights(solver, e_idx[need], solver.st_samples, solver._sample_mask)
     else:
         y = np.broadcast_to(light_pos, (len(need), 1, 3))
         w = np.ones((len(need), 1))
