@@ -25,7 +25,7 @@ __all__ = ["MC_RAYS", "MIN_RAYS", "MAX_MC_WORK", "MCReference", "closest_hits", 
 
 MC_RAYS = 16_384  # rays per occluded shot
 MIN_RAYS = 1_024  # a shot that the work budget leaves fewer rays is left unchecked
-MAX_MC_WORK = 60_000_000  # rays x triangles per shot
+MAX_MC_WORK = 4_000_000  # rays x triangles per shot: about 0.1 s of numpy per million on a shared 2-core machine
 POINT_ORDER = 4  # Gauss points per axis on each shooter leaf
 _CHUNK = 2_000_000  # rays x triangles per numpy pass (bounded temporaries)
 
