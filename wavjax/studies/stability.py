@@ -489,6 +489,13 @@ def _room(rho, rho_floor=None, E=10.0) -> Scene:
     return Scene(faces, name="closed_room")
 
 
+def _room_box() -> Scene:
+    """``_room(0.5)`` with a 0.4 x 0.4 x 0.3 box (no bottom) standing on its floor: every shot is occluded."""
+    faces = list(_room(0.5).surfaces)
+    faces += box_faces((0.3, 0.3, 0), (0.7, 0.7, 0.3), False, "box_", (0.5,) * 3, skip=("bottom",))
+    return Scene(faces, name="closed_room_box")
+
+
 def _energy_row(setting, dtype, sol, err, how, tol, extra="") -> CaseResult:
     res = _result("energy", setting, dtype, sol, np.array(sol.stats["absorbed_power"]), err, tol, "")
     res.result = f"independent energy error {err:.2e} ({how}){extra}"
@@ -521,6 +528,11 @@ def energy_cases(dtype: str, rhos=(0.0, 0.5, 0.9, 0.99, 0.999), max_shots: int =
     err, how = independent_energy_error(sol.stats)
     esc = float(np.max(np.abs(sol.stats["escaped_power"]))) / float(np.max(sol.stats["emitted_power"]))
     out.append(_energy_row("point light in a closed box (M3)", dtype, sol, err, how, 1e-3, f"; escaped {esc:.1e}"))
+    sol = run(_room_box(), basis="M3", eps=2e-2, min_area=1e-2, max_shots=min(max_shots, 20))
+    err, how = independent_energy_error(sol.stats)
+    se = float(np.max(sol.stats["energy_check"]["mc_stderr"]))
+    setting = f"closed room with a box on the floor (M3, ray, {sol.stats['shots']} shots)"
+    out.append(_energy_row(setting, dtype, sol, err, how, 1e-2, f"; Monte Carlo standard error {se:.1e}"))
     if plates:
         for vis in ("ray", "gl"):
             for gap in (0.0, 1e-6, 1e-4, 1e-2):
