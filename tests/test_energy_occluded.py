@@ -132,3 +132,29 @@ def test_closed_room_with_box_wall_shots_deliver_float64(weights, monkeypatch):
         assert abs(sol.stats["energy_error"][0]) < 5e-3  # measured 3.2e-3 (the ceiling shot: +3.0e-3)
     else:
         assert np.min(err) < -1e-2, err  # the loss the unshot weights remove
+
+
+def test_leaf_values_and_sample_weights_float64():
+    """U at points of an inner node comes from the leaf containing each point; the weights are U x mask,
+    clipped at zero, and the area weights (mask) where the node's samples carry no light."""
+    corners = [[0, 0, 0], [2, 0, 0], [2, 1, 0], [0, 1, 0]]
+    quad = wj.Surface(vertices=corners, reflectance=(0.5,) * 3, emission=(1.0,) * 3)
+    scene = Scene([quad])
+    s = solver_mod.Solver(scene, wj.SolverConfig(basis="M1", dtype="float64"))
+    h = s.h
+    root = int(h.roots[0])
+    kids = h.split_regular(root)
+    U_kid = np.array([1.0, 2.0, 3.0, -4.0])
+    h.U[kids, 0, :] = (U_kid * np.sqrt(h.area[kids]))[:, None]  # constant radiosity U_kid on each child
+    centres = h.origin[kids] + 0.5 * h.u[kids] + 0.5 * h.v[kids]
+    got = unshot_weights.leaf_values(h, np.full(4, root), centres)
+    np.testing.assert_allclose(got[:, 0], U_kid, rtol=1e-12)
+    st = np.array([[0.25, 0.25], [0.75, 0.25], [0.25, 0.75], [0.75, 0.75]])
+    p = h.origin[root] + st[:, :1] * h.u[root] + st[:, 1:] * h.v[root]
+    expect = unshot_weights.leaf_values(h, np.full(4, root), p)[:, 0].clip(0) * 3  # channels summed
+    w = unshot_weights.sample_weights(s, np.array([root, root]), st, lambda e: np.ones(len(st)))
+    np.testing.assert_allclose(w, np.stack([expect, expect]), rtol=1e-12)
+    assert np.all(w >= 0) and np.any(w == 0)
+    h.U[kids] = 0.0
+    w0 = unshot_weights.sample_weights(s, np.array([root]), st, lambda e: np.full(len(st), 0.5))
+    np.testing.assert_array_equal(w0, np.full((1, 4), 0.5))
