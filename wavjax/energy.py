@@ -25,7 +25,7 @@ import warnings
 
 import numpy as np
 
-from . import energy_occluded
+from . import energy_occluded, power_kernel
 from .basis import legendre_2d
 from .quadrature import gauss_square, mask_weights
 
@@ -175,6 +175,11 @@ def area_link_power(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kids=None)
     regular children's coefficients) U is the finer distribution that the node's own U averages: hierarchical
     transport from a coarse emitter is not conservative, and the difference says where to split it.
     """
+    return power_kernel.link_power(r_geom, e_geom, U_e, m_fine, k, st_f, w_f, U_kids)
+
+
+def _area_link_power_numpy(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kids=None) -> np.ndarray:
+    """``area_link_power`` in numpy on the host: the kernels' reference (and their fallback without x64)."""
     L = len(r_geom)
     if L == 0:
         return np.zeros((0, 3))

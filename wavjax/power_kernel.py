@@ -1,0 +1,215 @@
+"""The exact power of unoccluded area links (``energy.area_link_power``) as jitted JAX kernels.
+
+The oracle's power checks evaluate Lambert's contour formula at every fine emitter node of every checked
+link, and at every receiver node of the links whose emitter is the larger patch. On the host (numpy
+einsums) that was most of a closed room's solve; here the same arithmetic runs in two pure kernels, called
+in blocks through ``wavjax.sharding.call``:
+
+- ``_emitter_side``: every link, the integral over the emitter U(y) F(y -> receiver) and both front tests;
+- ``_receiver_side``: only the links integrated over the receiver (the emitter is larger and unmasked),
+  compacted on the host: U(y*) F(x -> emitter) + int_e (U - U(y*)) G, y* the emitter point nearest to x.
+
+A batch is padded to ``rows(n)`` links (powers of two from ``MIN_ROWS`` up to ``sharding.BLOCK``, then
+whole blocks), so a solve compiles each kernel for a handful of shapes; padded lanes hold a unit square
+facing a unit square and their outputs are zeroed by ``valid`` before they are sliced off. The
+quadrature rule (st, w) and the order k are static arguments: one compilation per rule.
+
+dtype: float64. The power checks compare the power a link's coefficients hold with the exact power to a
+relative accuracy of eps (down to 1e-3) and feed ``exact_power``, which sets the power links' rows from
+these values; Lambert's formula at a node next to the receiver's edge loses digits in arctan2 of nearly
+parallel corner vectors, so the host's float64 is kept. Without JAX's 64-bit mode (a float32 solve whose
+process never called ``enable_x64``) JAX cannot compute in float64, and ``link_power`` runs the numpy
+reference instead (``energy._area_link_power_numpy``).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import sharding
+from .basis import legendre_2d
+from .padding import bucket
+from .runtime import x64_enabled
+
+__all__ = ["MIN_ROWS", "rows", "link_power"]
+
+MIN_ROWS = 128  # the smallest padded batch: fewer shapes to compile, little padding next to a block
+
+
+def rows(n: int) -> int:
+    """Padded rows of a batch of n links: a power of two up to one block, then whole blocks."""
+    if n <= sharding.BLOCK:
+        return min(bucket(n, MIN_ROWS), max(sharding.BLOCK, 1))
+    return -(-n // sharding.BLOCK) * sharding.BLOCK
+
+
+# A 3-vector is a tuple of three arrays (no length-3 minor axis: XLA CPU vectorises over the links then).
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _sub(a, b):
+    return tuple(x - y for x, y in zip(a, b, strict=True))
+
+
+def _col(a, *ax):
+    """A per-link vector f[L] components as f[L, 1, ...] (ax new axes) to broadcast over nodes."""
+    return tuple(c[(slice(None),) + (None,) * len(ax)] for c in a)
+
+
+def _corners(o, u, v):
+    return [o, tuple(a + b for a, b in zip(o, u)), tuple(a + b + c for a, b, c in zip(o, u, v)),
+            tuple(a + c for a, c in zip(o, v))]  # fmt: skip
+
+
+def _lambert_rows(x, corners, n):
+    """Form factor from points x (f[L,N] each) with normals n (f[L]) to polygons corners (f[L] each): f[L,N]."""
+    V = len(corners)
+    r = [_sub(_col(c, 1), x) for c in corners]
+    nn = _col(n, 1)
+    F = 0.0
+    for j in range(V):
+        a, b = r[j], r[(j + 1) % V]
+        k = _cross(a, b)
+        kn = jnp.sqrt(_dot(k, k))
+        theta = jnp.arctan2(kn, _dot(a, b))
+        pos = kn > 1e-300
+        F = F + theta * jnp.where(pos, _dot(k, nn) / jnp.where(pos, kn, 1.0), 0.0)
+    return jnp.abs(F) / (2 * np.pi)
+
+
+def _u_at(s, t, U, U_kids, k, size):
+    """Unshot radiosity at emitter points (s, t f[L,N]) from U f[L,n2,3] (or the children's U_kids
+    f[L,4,n2,3], the distribution U averages): f[L,N,3]."""
+    if U_kids is None:
+        return jnp.einsum("lna,lac->lnc", legendre_2d(k, s, t, jnp), U) / size[:, None, None]
+    qs, qt = s >= 0.5, t >= 0.5
+    Ls = legendre_2d(k, jnp.clip(2.0 * s - qs, 0.0, 1.0), jnp.clip(2.0 * t - qt, 0.0, 1.0), jnp)
+    quad = qs.astype(jnp.int32) + 2 * qt.astype(jnp.int32)
+    onehot = (quad[..., None] == jnp.arange(4)).astype(U.dtype)  # f[L, N, 4]: exact selection of one child
+    Uq = jnp.einsum("lnq,lna,lqac->lnc", onehot, Ls, U_kids)
+    return Uq / (0.5 * size[:, None, None])
+
+
+def _nearest(x, o, u, v):
+    """(s, t) of the point of each parallelogram (o, u, v) nearest to x (f[L,N] each), clamped: f[L,N] x 2."""
+    d = _sub(x, _col(o, 1))
+    uu, uv, vv = (_dot(a, b)[:, None] for a, b in ((u, u), (u, v), (v, v)))
+    du, dv = _dot(d, _col(u, 1)), _dot(d, _col(v, 1))
+    det = uu * vv - uv * uv
+    return jnp.clip((vv * du - uv * dv) / det, 0.0, 1.0), jnp.clip((uu * dv - uv * du) / det, 0.0, 1.0)
+
+
+_UNIT = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # a padded lane's emitter (z = 0, up)
+_UNIT_R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # ... and receiver (z = 1, down)
+
+
+def _frames(r_geom, e_geom, valid):
+    """Both patches' (o, u, v, unit normal, area); padded lanes hold two facing unit squares (finite values)."""
+    v3 = valid[:, None, None]
+    out = []
+    for g, pad in ((r_geom, _UNIT_R), (e_geom, _UNIT)):
+        g = jnp.where(v3, g, jnp.asarray(pad, g.dtype))
+        o, u, v = (tuple(g[:, i, c] for c in range(3)) for i in range(3))
+        n = _cross(u, v)
+        A = jnp.sqrt(_dot(n, n))
+        out.append((o, u, v, tuple(c / A for c in n), A))
+    return out
+
+
+def _pts(o, u, v, st):
+    """Points o + s u + t v at the nodes st f[N,2] of each patch: f[L,N] x 3."""
+    s, t = st[None, :, 0], st[None, :, 1]
+    return tuple(oc[:, None] + s * uc[:, None] + t * vc[:, None] for oc, uc, vc in zip(o, u, v, strict=True))
+
+
+def _rule(st, w, dtype):
+    return jnp.asarray(np.array(st), dtype), jnp.asarray(np.array(w), dtype)
+
+
+def _emitter_side(r_geom, e_geom, U_e, m_fine, valid, U_kids=None, *, k, st, w):
+    """(P f[B,3] by the emitter integral int_e U(y) F(y -> r), front b[B]: both patches in front of each
+    other's plane)."""
+    st, w = _rule(st, w, r_geom.dtype)
+    (ro, ru, rv, rn, _), (eo, eu, ev, en, A_e) = _frames(r_geom, e_geom, valid)
+    rc, ec = _corners(ro, ru, rv), _corners(eo, eu, ev)
+    size = jnp.sqrt(A_e)
+    r_front = jnp.all(jnp.stack([_dot(_sub(c, eo), en) for c in rc]) >= -1e-9 * size, axis=0)
+    e_front = jnp.all(jnp.stack([_dot(_sub(c, ro), rn) for c in ec]) >= -1e-9 * size, axis=0)
+    y = _pts(eo, eu, ev, st)
+    L = size.shape[0]
+    s, t = (jnp.broadcast_to(st[None, :, i], (L, st.shape[0])) for i in range(2))
+    u_y = _u_at(s, t, U_e, U_kids, k, size)
+    F = _lambert_rows(y, rc, en)
+    F = jnp.where(_dot(_sub(y, _col(ro, 1)), _col(rn, 1)) > 0, F, 0.0)  # a node in r's plane sends nothing
+    P = jnp.einsum("lf,lfc->lc", w[None] * m_fine * F, u_y) * A_e[:, None]
+    return jnp.where(valid[:, None], P, 0.0), r_front & e_front & valid
+
+
+def _receiver_side(r_geom, e_geom, U_e, valid, U_kids=None, *, k, st, w):
+    """P f[B,3] by the receiver integral int_r U(y*) F(x -> e) + int_e (U(y) - U(y*)) G(x, y), y* the emitter
+    point nearest to x (unmasked emitters)."""
+    st, w = _rule(st, w, r_geom.dtype)
+    (ro, ru, rv, rn, A_r), (eo, eu, ev, en, A_e) = _frames(r_geom, e_geom, valid)
+    size = jnp.sqrt(A_e)
+    L = size.shape[0]
+    y, x = _pts(eo, eu, ev, st), _pts(ro, ru, rv, st)
+    s, t = (jnp.broadcast_to(st[None, :, i], (L, st.shape[0])) for i in range(2))
+    u_y = _u_at(s, t, U_e, U_kids, k, size)  # f[L, Y, 3]
+    Fx = _lambert_rows(x, _corners(eo, eu, ev), rn)
+    Fx = jnp.where(_dot(_sub(x, _col(eo, 1)), _col(en, 1)) > 0, Fx, 0.0)
+    u_s = _u_at(*_nearest(x, eo, eu, ev), U_e, U_kids, k, size)  # U(y*) f[L, X, 3]
+    dxy = tuple(yc[:, None, :] - xc[:, :, None] for yc, xc in zip(y, x, strict=True))  # f[L, X, Y] x 3
+    r2 = _dot(dxy, dxy)
+    cx = jnp.maximum(_dot(dxy, _col(rn, 1, 2)), 0.0)
+    cy = jnp.maximum(-_dot(dxy, _col(en, 1, 2)), 0.0)
+    G = jnp.where(r2 > 0, cx * cy / (np.pi * jnp.where(r2 > 0, r2, 1.0) ** 2), 0.0) * w[None, None, :]
+    # int_e (U(y) - U(y*)) G per channel, as G.U(y) - U(y*) sum G: two contractions instead of f[L,X,Y,3]
+    rem = (jnp.einsum("lxy,lyc->lxc", G, u_y) - u_s * jnp.sum(G, axis=2)[..., None]) * A_e[:, None, None]
+    P = jnp.einsum("x,lxc->lc", w, Fx[..., None] * u_s + rem) * A_r[:, None]
+    return jnp.where(valid[:, None], P, 0.0)
+
+
+def _padded(n: int, *arrays):
+    """The arrays (None passed through) as float64 with zero rows to ``rows(n)``, and the valid mask."""
+    R = rows(n)
+    out = []
+    for a in arrays:
+        if a is None:
+            out.append(None)
+            continue
+        p = np.zeros((R,) + np.shape(a)[1:])
+        p[:n] = a
+        out.append(p)
+    return out, np.arange(R) < n
+
+
+def link_power(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kids=None) -> np.ndarray:
+    """``energy.area_link_power`` by the kernels (same arguments, same result): f[L, 3], NaN where not front."""
+    from .energy import _area_link_power_numpy
+
+    if not x64_enabled():  # JAX computes float32 only: the float64 reference on the host
+        return _area_link_power_numpy(r_geom, e_geom, U_e, m_fine, k, st_f, w_f, U_kids)
+    L = len(r_geom)
+    if L == 0:
+        return np.zeros((0, 3))
+    r_geom, e_geom = np.asarray(r_geom, np.float64), np.asarray(e_geom, np.float64)
+    m_fine = np.asarray(m_fine, np.float64)
+    static = dict(k=int(k), st=tuple(map(tuple, np.asarray(st_f, np.float64).tolist())),
+                  w=tuple(np.asarray(w_f, np.float64).tolist()))  # fmt: skip
+    (rg, eg, U, m, Uk), valid = _padded(L, r_geom, e_geom, U_e, m_fine, U_kids)
+    P, front = sharding.call(_emitter_side, rg, eg, U, m, valid, Uk, **static)
+    P, front = np.array(P[:L], np.float64), np.asarray(front[:L])
+    # the links integrated over the receiver: the emitter is the larger patch and its support whole
+    A = lambda g: np.linalg.norm(np.cross(g[:, 1], g[:, 2]), axis=1)  # noqa: E731
+    big = np.nonzero((A(e_geom) > A(r_geom)) & np.all(m_fine >= 1.0, axis=1))[0]
+    if len(big):
+        Uk_b = None if U_kids is None else np.asarray(U_kids)[big]
+        (rg, eg, U, Uk), valid = _padded(len(big), r_geom[big], e_geom[big], np.asarray(U_e)[big], Uk_b)
+        P[big] = np.asarray(sharding.call(_receiver_side, rg, eg, U, valid, Uk, **static))[: len(big)]
+    return np.where(front[:, None], P, np.nan)
