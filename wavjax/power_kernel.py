@@ -17,20 +17,19 @@ quadrature rule (st, w) and the order k are static arguments: one compilation pe
 dtype: float64. The power checks compare the power a link's coefficients hold with the exact power to a
 relative accuracy of eps (down to 1e-3) and feed ``exact_power``, which sets the power links' rows from
 these values; Lambert's formula at a node next to the receiver's edge loses digits in arctan2 of nearly
-parallel corner vectors, so the host's float64 is kept. Without JAX's 64-bit mode (a float32 solve whose
-process never called ``enable_x64``) JAX cannot compute in float64, and ``link_power`` runs the numpy
-reference instead (``energy._area_link_power_numpy``).
+parallel corner vectors, so the host's float64 is kept, in float32 solves too: ``link_power`` switches
+JAX's 64-bit mode on for its own calls only (``jax.enable_x64``, thread-local), whatever the process set.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import sharding
 from .basis import legendre_2d
 from .padding import bucket
-from .runtime import x64_enabled
 
 __all__ = ["MIN_ROWS", "rows", "link_power"]
 
@@ -88,10 +87,14 @@ def _u_at(s, t, U, U_kids, k, size):
     f[L,4,n2,3], the distribution U averages): f[L,N,3]."""
     if U_kids is None:
         return jnp.einsum("lna,lac->lnc", legendre_2d(k, s, t, jnp), U) / size[:, None, None]
-    qs, qt = s >= 0.5, t >= 0.5
-    Ls = legendre_2d(k, jnp.clip(2.0 * s - qs, 0.0, 1.0), jnp.clip(2.0 * t - qt, 0.0, 1.0), jnp)
-    quad = qs.astype(jnp.int32) + 2 * qt.astype(jnp.int32)
-    onehot = (quad[..., None] == jnp.arange(4)).astype(U.dtype)  # f[L, N, 4]: exact selection of one child
+    qs, qt = (s >= 0.5).astype(jnp.int32), (t >= 0.5).astype(jnp.int32)
+    Ls = legendre_2d(
+        k, jnp.clip(2.0 * s - qs.astype(s.dtype), 0.0, 1.0), jnp.clip(2.0 * t - qt.astype(t.dtype), 0.0, 1.0), jnp
+    )
+    quad = qs + 2 * qt
+    onehot = (quad[..., None] == jnp.arange(4, dtype=jnp.int32)).astype(
+        U.dtype
+    )  # f[L, N, 4]: exact selection of one child
     Uq = jnp.einsum("lnq,lna,lqac->lnc", onehot, Ls, U_kids)
     return Uq / (0.5 * size[:, None, None])
 
@@ -191,10 +194,6 @@ def _padded(n: int, *arrays):
 
 def link_power(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kids=None) -> np.ndarray:
     """``energy.area_link_power`` by the kernels (same arguments, same result): f[L, 3], NaN where not front."""
-    from .energy import _area_link_power_numpy
-
-    if not x64_enabled():  # JAX computes float32 only: the float64 reference on the host
-        return _area_link_power_numpy(r_geom, e_geom, U_e, m_fine, k, st_f, w_f, U_kids)
     L = len(r_geom)
     if L == 0:
         return np.zeros((0, 3))
@@ -202,6 +201,12 @@ def link_power(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kids=None) -> n
     m_fine = np.asarray(m_fine, np.float64)
     static = dict(k=int(k), st=tuple(map(tuple, np.asarray(st_f, np.float64).tolist())),
                   w=tuple(np.asarray(w_f, np.float64).tolist()))  # fmt: skip
+    with jax.enable_x64(True):  # float64 whatever the process's setting (see the module docstring)
+        return _link_power(r_geom, e_geom, U_e, m_fine, U_kids, static)
+
+
+def _link_power(r_geom, e_geom, U_e, m_fine, U_kids, static):
+    L = len(r_geom)
     (rg, eg, U, m, Uk), valid = _padded(L, r_geom, e_geom, U_e, m_fine, U_kids)
     P, front = sharding.call(_emitter_side, rg, eg, U, m, valid, Uk, **static)
     P, front = np.array(P[:L], np.float64), np.asarray(front[:L])

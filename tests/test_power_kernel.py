@@ -1,0 +1,109 @@
+"""The power kernels (wavjax.power_kernel) against energy's numpy reference, float64 throughout."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from wavjax import energy, power_kernel, sharding
+from wavjax.quadrature import fine_square, gauss_square
+
+REL = 1e-12  # kernel vs the numpy reference, relative to each link's largest channel (float64)
+
+
+def _links(rng, L: int):
+    """L random facing parallelogram pairs (emitter near z = 0 facing up, receiver near z = 1 facing down),
+    a quarter of them touching (receiver a wall standing on the emitter's edge), an eighth of the receivers
+    tilted partly behind the emitter's plane, sizes either way round (both integration sides)."""
+    e_o = np.c_[rng.uniform(-1, 1, (L, 2)), rng.uniform(-0.1, 0.1, L)]
+    e_u = np.c_[rng.uniform(0.3, 1.5, L), rng.uniform(-0.2, 0.2, L), np.zeros(L)]  # u x v points up
+    e_v = np.c_[rng.uniform(-0.2, 0.2, L), rng.uniform(0.3, 1.5, L), np.zeros(L)]
+    r_o = e_o + np.c_[rng.uniform(-0.5, 0.5, (L, 2)), rng.uniform(0.3, 1.2, L)]
+    r_v = np.c_[rng.uniform(0.05, 2.0, L), rng.uniform(-0.02, 0.02, L), rng.uniform(-0.05, 0.05, L)]
+    r_u = np.c_[rng.uniform(-0.02, 0.02, L), rng.uniform(0.05, 2.0, L), np.zeros(L)]
+    touch = np.arange(L) % 4 == 1  # a wall on the emitter's v edge, leaning over it: shares that edge
+    r_o[touch] = e_o[touch]
+    r_u[touch] = e_v[touch]
+    r_v[touch] = np.c_[rng.uniform(0.05, 0.3, touch.sum()), np.zeros(touch.sum()), rng.uniform(0.3, 1.0, touch.sum())]
+    behind = np.arange(L) % 8 == 3  # dips below the emitter's plane
+    r_o[behind, 2] = e_o[behind, 2] + 0.2
+    r_v[behind] = np.c_[rng.uniform(0.5, 1.0, behind.sum()), np.zeros(behind.sum()), -np.ones(behind.sum())]
+    r = np.stack([r_o, r_u, r_v], axis=1)
+    # facing each other: receiver normal u x v points down for the non-touching ones
+    flip = np.einsum("lc,lc->l", np.cross(r[:, 1], r[:, 2]), e_o - r_o + np.c_[e_u + e_v] / 2) < 0
+    r[flip, 1], r[flip, 2] = r[flip, 2].copy(), r[flip, 1].copy()
+    return r, np.stack([e_o, e_u, e_v], axis=1), touch, behind
+
+
+def _close(a, b):
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    a, b = np.nan_to_num(a), np.nan_to_num(b)
+    scale = np.maximum(np.abs(a).max(axis=1, keepdims=True), 1e-300)
+    return float(np.max(np.abs(a - b) / scale))
+
+
+@pytest.mark.parametrize("rule", ["fine", "gauss"])
+@pytest.mark.parametrize("kids", [False, True])
+def test_kernel_matches_numpy_float64(rule, kids):
+    """Random links, touching ones, masked emitters, children's U, receivers behind the plane (NaN): float64."""
+    rng = np.random.default_rng(1)
+    L, k = 300, 3
+    r, e, touch, behind = _links(rng, L)
+    st, w = fine_square(3) if rule == "fine" else gauss_square(3)
+    U = rng.uniform(0.0, 1.0, (L, k * k, 3))
+    U_kids = rng.uniform(0.0, 1.0, (L, 4, k * k, 3)) if kids else None
+    m = np.ones((L, len(st)))
+    m[::3] = rng.uniform(0.0, 1.0, (len(m[::3]), len(st)))  # a third of the emitters masked
+    ref = energy._area_link_power_numpy(r, e, U, m, k, st, w, U_kids)
+    got = energy.area_link_power(r, e, U, m, k, st, w, U_kids)
+    assert np.isnan(ref[behind]).all() and np.isfinite(ref[touch]).all()  # the cases are there
+    big = np.linalg.norm(np.cross(e[:, 1], e[:, 2]), axis=1) > np.linalg.norm(np.cross(r[:, 1], r[:, 2]), axis=1)
+    assert 0 < (big & np.all(m >= 1, axis=1)).sum() < L  # both integration sides are exercised
+    assert _close(ref, got) <= REL
+
+
+def test_padding_and_blocks_float64(monkeypatch):
+    """A batch over several blocks equals the reference; a link's power does not depend on the batch it is in,
+    and padded lanes, whatever they hold, come out exactly zero (float64)."""
+    rng = np.random.default_rng(2)
+    L, k = 300, 2
+    r, e, _, _ = _links(rng, L)
+    st, w = fine_square(2)
+    U = rng.uniform(0.0, 1.0, (L, k * k, 3))
+    m = np.ones((L, len(st)))
+    ref = energy._area_link_power_numpy(r, e, U, m, k, st, w)
+    monkeypatch.setattr(sharding, "BLOCK", 128)
+    assert power_kernel.rows(L) == 384  # three blocks
+    many = energy.area_link_power(r, e, U, m, k, st, w)
+    assert _close(ref, many) <= REL
+    few = energy.area_link_power(r[:5], e[:5], U[:5], m[:5], k, st, w)  # one block of MIN_ROWS, 5 real
+    assert _close(many[:5], few) <= REL
+    # the kernel itself: rows past the valid ones hold other links' data and still contribute nothing
+    static = dict(k=k, st=tuple(map(tuple, st.tolist())), w=tuple(w.tolist()))
+    valid = np.arange(128) < 100
+    with jax.enable_x64(True):
+        P, front = power_kernel._emitter_side(r[:128], e[:128], U[:128], m[:128], valid, **static)
+        Pr = power_kernel._receiver_side(r[:128], e[:128], U[:128], valid, **static)
+    P, front, Pr = np.asarray(P), np.asarray(front), np.asarray(Pr)
+    assert P.dtype == np.float64 and np.all(P[100:] == 0.0) and not front[100:].any() and np.all(Pr[100:] == 0.0)
+
+
+def test_float64_without_process_x64():
+    """With JAX's 64-bit mode off (a float32 process) the powers are still computed in float64."""
+    rng = np.random.default_rng(3)
+    L, k = 40, 3
+    r, e, _, _ = _links(rng, L)
+    st, w = fine_square(3)
+    U = rng.uniform(0.0, 1.0, (L, k * k, 3))
+    m = np.ones((L, len(st)))
+    ref = energy._area_link_power_numpy(r, e, U, m, k, st, w)
+    with jax.enable_x64(False):
+        got = energy.area_link_power(r, e, U, m, k, st, w)
+    assert got.dtype == np.float64 and _close(ref, got) <= REL
+
+
+def test_empty_batch():
+    st, w = fine_square(2)
+    assert energy.area_link_power(np.zeros((0, 3, 3)), np.zeros((0, 3, 3)), np.zeros((0, 1, 3)), np.zeros((0, 16)),
+                                  1, st, w).shape == (0, 3)  # fmt: skip
