@@ -98,8 +98,9 @@ def run(scene, cfg, names, impl):
         sol = wj.solve(scene, cfg)
         wall = time.perf_counter() - t0
         clock = dict(_clock)
-    return dict(wall=wall, compile=sol.stats["compile_seconds"], power=clock["s"], calls=clock["calls"],
-                links=clock["links"], B=values(sol, names), counts=(sol.stats["patches"], sol.stats["links"]))  # fmt: skip
+    counts = (sol.stats["patches"], sol.stats["links"])
+    out = dict(wall=wall, compile=sol.stats["compile_seconds"], B=values(sol, names), counts=counts)
+    return out | dict(power=clock["s"], calls=clock["calls"], links=clock["links"])
 
 
 def main():

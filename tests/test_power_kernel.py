@@ -74,10 +74,10 @@ def test_padding_and_blocks_float64(monkeypatch):
     m = np.ones((L, len(st)))
     ref = energy._area_link_power_numpy(r, e, U, m, k, st, w)
     monkeypatch.setattr(sharding, "BLOCK", 128)
-    assert power_kernel.rows(L) == 384  # three blocks
+    assert power_kernel.rows(L) == 384 and power_kernel.rows(5, power_kernel.MIN_ROWS) == 128  # 3 blocks, 1 small
     many = energy.area_link_power(r, e, U, m, k, st, w)
     assert _close(ref, many) <= REL
-    few = energy.area_link_power(r[:5], e[:5], U[:5], m[:5], k, st, w)  # one block of MIN_ROWS, 5 real
+    few = energy.area_link_power(r[:5], e[:5], U[:5], m[:5], k, st, w)  # a block with 5 real rows
     assert _close(many[:5], few) <= REL
     # the kernel itself: rows past the valid ones hold other links' data and still contribute nothing
     static = dict(k=k, st=tuple(map(tuple, st.tolist())), w=tuple(w.tolist()))
@@ -107,3 +107,17 @@ def test_empty_batch():
     st, w = fine_square(2)
     assert energy.area_link_power(np.zeros((0, 3, 3)), np.zeros((0, 3, 3)), np.zeros((0, 1, 3)), np.zeros((0, 16)),
                                   1, st, w).shape == (0, 3)  # fmt: skip
+
+
+def test_any_channel_count_float64():
+    """U with n2 channels (the identity: each basis function's power, as exact_power.power_rows asks) equals
+    the reference channel by channel (float64)."""
+    rng = np.random.default_rng(4)
+    L, k = 50, 3
+    r, e, _, _ = _links(rng, L)
+    st, w = fine_square(3)
+    U = np.broadcast_to(np.eye(k * k), (L, k * k, k * k))
+    m = np.ones((L, len(st)))
+    ref = energy._area_link_power_numpy(r, e, U, m, k, st, w)
+    got = energy.area_link_power(r, e, U, m, k, st, w)
+    assert got.shape == (L, k * k) and _close(ref, got) <= REL

@@ -113,13 +113,8 @@ def power_rows(h, src, rec, rule, k: int, q: int) -> np.ndarray:
             continue
         e, rc = src[sel], rec[sel]
         masks = np.ones((len(sel), len(st))) if r == FINE else h.m_q[e]
-        for b0 in range(0, n2, 3):  # three emitter basis functions per call, one per colour channel
-            U = np.zeros((len(sel), n2, 3))
-            for c in range(min(3, n2 - b0)):
-                U[:, b0 + c, c] = 1.0
-            P = energy.area_link_power(h.geom(rc), h.geom(e), U, masks, k, st, w)
-            for c in range(min(3, n2 - b0)):
-                rows[sel, b0 + c] = P[:, c]
+        U = np.broadcast_to(np.eye(n2), (len(sel), n2, n2))  # every emitter basis function, one per channel
+        rows[sel] = energy.area_link_power(h.geom(rc), h.geom(e), U, masks, k, st, w)
     return rows / _scale(h, rec)[:, None]
 
 

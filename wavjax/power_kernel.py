@@ -9,8 +9,9 @@ in blocks through ``wavjax.sharding.call``:
 - ``_receiver_side``: only the links integrated over the receiver (the emitter is larger and unmasked),
   compacted on the host: U(y*) F(x -> emitter) + int_e (U - U(y*)) G, y* the emitter point nearest to x.
 
-A batch is padded to ``rows(n)`` links (powers of two from ``MIN_ROWS`` up to ``sharding.BLOCK``, then
-whole blocks), so a solve compiles each kernel for a handful of shapes; padded lanes hold a unit square
+A batch is padded to whole blocks of ``sharding.BLOCK`` links (the receiver side's small batches to
+``MIN_ROWS``), so a solve compiles the emitter side once and the receiver side twice per quadrature rule
+and channel count; padded lanes hold a unit square
 facing a unit square and their outputs are zeroed by ``valid`` before they are sliced off. The
 quadrature rule (st, w) and the order k are static arguments: one compilation per rule.
 
@@ -29,17 +30,17 @@ import numpy as np
 
 from . import sharding
 from .basis import legendre_2d
-from .padding import bucket
 
 __all__ = ["MIN_ROWS", "rows", "link_power"]
 
-MIN_ROWS = 128  # the smallest padded batch: fewer shapes to compile, little padding next to a block
+MIN_ROWS = 128  # rows of a small receiver-side batch (that side costs X * Y node pairs per lane)
 
 
-def rows(n: int) -> int:
-    """Padded rows of a batch of n links: a power of two up to one block, then whole blocks."""
-    if n <= sharding.BLOCK:
-        return min(bucket(n, MIN_ROWS), max(sharding.BLOCK, 1))
+def rows(n: int, small: int | None = None) -> int:
+    """Padded rows of a batch of n links: whole blocks of ``sharding.BLOCK``, or ``small`` (<= a block) rows
+    where n fits. One or two shapes per kernel and rule: compiling one costs seconds, a padded lane far less."""
+    if small is not None and n <= min(small, sharding.BLOCK):
+        return min(small, sharding.BLOCK)
     return -(-n // sharding.BLOCK) * sharding.BLOCK
 
 
@@ -62,8 +63,8 @@ def _col(a, *ax):
 
 
 def _corners(o, u, v):
-    return [o, tuple(a + b for a, b in zip(o, u)), tuple(a + b + c for a, b, c in zip(o, u, v)),
-            tuple(a + c for a, c in zip(o, v))]  # fmt: skip
+    ou = tuple(a + b for a, b in zip(o, u, strict=True))
+    return [o, ou, tuple(a + b for a, b in zip(ou, v, strict=True)), tuple(a + b for a, b in zip(o, v, strict=True))]
 
 
 def _lambert_rows(x, corners, n):
@@ -178,9 +179,9 @@ def _receiver_side(r_geom, e_geom, U_e, valid, U_kids=None, *, k, st, w):
     return jnp.where(valid[:, None], P, 0.0)
 
 
-def _padded(n: int, *arrays):
-    """The arrays (None passed through) as float64 with zero rows to ``rows(n)``, and the valid mask."""
-    R = rows(n)
+def _padded(n: int, small, *arrays):
+    """The arrays (None passed through) as float64 with zero rows to ``rows(n, small)``, and the valid mask."""
+    R = rows(n, small)
     out = []
     for a in arrays:
         if a is None:
@@ -193,7 +194,10 @@ def _padded(n: int, *arrays):
 
 
 def link_power(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kids=None) -> np.ndarray:
-    """``energy.area_link_power`` by the kernels (same arguments, same result): f[L, 3], NaN where not front."""
+    """``energy.area_link_power`` by the kernels (same arguments, same result): f[L, C], NaN where not front.
+
+    U_e f[L, n2, C] (and U_kids f[L, 4, n2, C]): any number C of channels, each computed alike (C = n2 with
+    U the identity gives the power of each basis function, ``exact_power.power_rows``)."""
     L = len(r_geom)
     if L == 0:
         return np.zeros((0, 3))
@@ -207,7 +211,7 @@ def link_power(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kids=None) -> n
 
 def _link_power(r_geom, e_geom, U_e, m_fine, U_kids, static):
     L = len(r_geom)
-    (rg, eg, U, m, Uk), valid = _padded(L, r_geom, e_geom, U_e, m_fine, U_kids)
+    (rg, eg, U, m, Uk), valid = _padded(L, None, r_geom, e_geom, U_e, m_fine, U_kids)
     P, front = sharding.call(_emitter_side, rg, eg, U, m, valid, Uk, **static)
     P, front = np.array(P[:L], np.float64), np.asarray(front[:L])
     # the links integrated over the receiver: the emitter is the larger patch and its support whole
@@ -215,6 +219,6 @@ def _link_power(r_geom, e_geom, U_e, m_fine, U_kids, static):
     big = np.nonzero((A(e_geom) > A(r_geom)) & np.all(m_fine >= 1.0, axis=1))[0]
     if len(big):
         Uk_b = None if U_kids is None else np.asarray(U_kids)[big]
-        (rg, eg, U, Uk), valid = _padded(len(big), r_geom[big], e_geom[big], np.asarray(U_e)[big], Uk_b)
+        (rg, eg, U, Uk), valid = _padded(len(big), MIN_ROWS, r_geom[big], e_geom[big], np.asarray(U_e)[big], Uk_b)
         P[big] = np.asarray(sharding.call(_receiver_side, rg, eg, U, valid, Uk, **static))[: len(big)]
     return np.where(front[:, None], P, np.nan)

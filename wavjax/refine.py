@@ -14,7 +14,7 @@ import numpy as np
 from .basis import CHILD_OFFSETS
 from .hierarchy import SplitKind
 
-__all__ = ["split_full", "split_nodes", "expand", "child_links", "has_support"]
+__all__ = ["split_full", "split_nodes", "expand", "child_links", "has_support", "leaves_under"]
 
 
 def has_support(h, idx: np.ndarray) -> np.ndarray:
@@ -146,3 +146,25 @@ def child_links_per_link(h, e_b, r_b, split_e, split_r, disc_kids: dict) -> tupl
         new_e.append(kids)
         new_r.append(np.full(len(kids), r_b[li]))
     return np.concatenate(new_e).astype(np.int64), np.concatenate(new_r).astype(np.int64)
+
+
+def leaves_under(h, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The non-empty leaves under each of ``nodes`` (a leaf node: itself, unless empty), all trees walked
+    level by level at once: (count i[N], leaves i[count.sum()]), node after node, each node's leaves in
+    ``Hierarchy.descendants_by_level`` order (level by level, children in order)."""
+    nodes = np.asarray(nodes, np.int64)
+    cur, lab = nodes, np.arange(len(nodes))
+    found, owner = [], []
+    while len(cur):
+        leaf = h.n_children[cur] == 0
+        keep = leaf & ~h.empty[cur]
+        found.append(cur[keep])
+        owner.append(lab[keep])
+        cur, lab = cur[~leaf], lab[~leaf]
+        nc = h.n_children[cur]  # children of every inner node of the level at once, in node then child order
+        cur = np.repeat(h.first_child[cur] - np.cumsum(nc) + nc, nc) + np.arange(int(nc.sum()))
+        lab = np.repeat(lab, nc)
+    found = np.concatenate(found) if found else np.zeros(0, np.int64)
+    owner = np.concatenate(owner) if owner else np.zeros(0, np.int64)
+    order = np.argsort(owner, kind="stable")  # per node, its levels in depth order as they were found
+    return np.bincount(owner, minlength=len(nodes)), found[order]
