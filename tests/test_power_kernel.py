@@ -74,7 +74,7 @@ def test_padding_and_blocks_float64(monkeypatch):
     m = np.ones((L, len(st)))
     ref = energy._area_link_power_numpy(r, e, U, m, k, st, w)
     monkeypatch.setattr(sharding, "BLOCK", 128)
-    assert power_kernel.rows(L) == 384 and power_kernel.rows(5, power_kernel.MIN_ROWS) == 128  # 3 blocks, 1 small
+    assert power_kernel.rows(L) == 384 and power_kernel.rows(5) == 128  # three blocks; one small batch
     many = energy.area_link_power(r, e, U, m, k, st, w)
     assert _close(ref, many) <= REL
     few = energy.area_link_power(r[:5], e[:5], U[:5], m[:5], k, st, w)  # a block with 5 real rows
@@ -121,3 +121,27 @@ def test_any_channel_count_float64():
     ref = energy._area_link_power_numpy(r, e, U, m, k, st, w)
     got = energy.area_link_power(r, e, U, m, k, st, w)
     assert got.shape == (L, k * k) and _close(ref, got) <= REL
+
+
+def test_leaves_under_matches_the_tree_walk():
+    """refine.leaves_under: per node, the non-empty leaves of descendants_by_level in the same order (int64)."""
+    from wavjax import refine
+    from wavjax.hierarchy import Hierarchy
+    from wavjax.scene import Scene, Surface
+
+    quad = Surface([[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]], emission=(1.0, 2.0, 3.0), name="quad")
+    tri = Surface([[0, 0, 1], [0, 2, 1], [2, 0, 1]], reflectance=(0.5,) * 3, name="tri")  # masked: empty kids
+    h = Hierarchy(Scene([quad, tri]), 2, q=3)
+    for root in h.roots:  # uneven depths: two levels under the first child, three under a grandchild
+        kids = h.split_regular(int(root))
+        grand = h.split_regular(int(kids[0]))
+        h.split_regular(int(grand[-1]))
+    assert h.empty[: h.size].any()
+    nodes = np.array([h.roots[0], h.roots[1], h.roots[0], h.first_child[h.roots[1]], h.size - 1], np.int64)
+    count, leaves = refine.leaves_under(h, nodes)
+    walk = []
+    for n in nodes:
+        under = np.concatenate(h.descendants_by_level(np.array([n])))
+        walk.append(under[(h.n_children[under] == 0) & ~h.empty[under]])
+    np.testing.assert_array_equal(count, [len(w) for w in walk])
+    np.testing.assert_array_equal(leaves, np.concatenate(walk))

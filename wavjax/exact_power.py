@@ -155,13 +155,8 @@ def current(h, e, r) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     src, rec, rule = [e[leaf]], [r[leaf]], [np.full(int(leaf.sum()), FINE, np.uint8)]
     inner = np.nonzero(~leaf)[0]
     if len(inner):
-        ue, inv = np.unique(e[inner], return_inverse=True)
-        under = []
-        for n in ue:  # one tree walk per emitter node (not per link)
-            nodes = np.concatenate(h.descendants_by_level(np.array([n])))
-            under.append(nodes[(h.n_children[nodes] == 0) & ~h.empty[nodes]])
-        counts = np.array([len(u) for u in under])[inv]
-        src.append(np.concatenate([under[i] for i in inv]))
+        counts, under = refine.leaves_under(h, e[inner])
+        src.append(under)
         rec.append(np.repeat(r[inner], counts))
         rule.append(np.full(int(counts.sum()), LEAF, np.uint8))
     return np.concatenate(src), np.concatenate(rec), np.concatenate(rule)

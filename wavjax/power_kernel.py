@@ -9,11 +9,10 @@ in blocks through ``wavjax.sharding.call``:
 - ``_receiver_side``: only the links integrated over the receiver (the emitter is larger and unmasked),
   compacted on the host: U(y*) F(x -> emitter) + int_e (U - U(y*)) G, y* the emitter point nearest to x.
 
-A batch is padded to whole blocks of ``sharding.BLOCK`` links (the receiver side's small batches to
-``MIN_ROWS``), so a solve compiles the emitter side once and the receiver side twice per quadrature rule
-and channel count; padded lanes hold a unit square
-facing a unit square and their outputs are zeroed by ``valid`` before they are sliced off. The
-quadrature rule (st, w) and the order k are static arguments: one compilation per rule.
+A batch is padded to ``rows(n)`` links (powers of two from ``MIN_ROWS`` up to ``sharding.BLOCK``, then
+whole blocks), so a solve compiles each kernel for at most four shapes per quadrature rule (static, with
+the order k) and channel count; padded lanes hold a unit square facing a unit square and their outputs
+are zeroed by ``valid`` before they are sliced off.
 
 dtype: float64. The power checks compare the power a link's coefficients hold with the exact power to a
 relative accuracy of eps (down to 1e-3) and feed ``exact_power``, which sets the power links' rows from
@@ -30,17 +29,18 @@ import numpy as np
 
 from . import sharding
 from .basis import legendre_2d
+from .padding import bucket
 
 __all__ = ["MIN_ROWS", "rows", "link_power"]
 
-MIN_ROWS = 128  # rows of a small receiver-side batch (that side costs X * Y node pairs per lane)
+MIN_ROWS = 128  # the smallest padded batch: few shapes to compile (seconds each), little padding next to a block
 
 
-def rows(n: int, small: int | None = None) -> int:
-    """Padded rows of a batch of n links: whole blocks of ``sharding.BLOCK``, or ``small`` (<= a block) rows
-    where n fits. One or two shapes per kernel and rule: compiling one costs seconds, a padded lane far less."""
-    if small is not None and n <= min(small, sharding.BLOCK):
-        return min(small, sharding.BLOCK)
+def rows(n: int) -> int:
+    """Padded rows of a batch of n links: a power of two from ``MIN_ROWS`` up to one block, then whole blocks
+    (four shapes per kernel, rule and channel count; a shooting solve's batches are mostly small)."""
+    if n <= sharding.BLOCK:
+        return min(bucket(n, MIN_ROWS), sharding.BLOCK)
     return -(-n // sharding.BLOCK) * sharding.BLOCK
 
 
@@ -179,9 +179,9 @@ def _receiver_side(r_geom, e_geom, U_e, valid, U_kids=None, *, k, st, w):
     return jnp.where(valid[:, None], P, 0.0)
 
 
-def _padded(n: int, small, *arrays):
-    """The arrays (None passed through) as float64 with zero rows to ``rows(n, small)``, and the valid mask."""
-    R = rows(n, small)
+def _padded(n: int, *arrays):
+    """The arrays (None passed through) as float64 with zero rows to ``rows(n)``, and the valid mask."""
+    R = rows(n)
     out = []
     for a in arrays:
         if a is None:
@@ -211,7 +211,7 @@ def link_power(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kids=None) -> n
 
 def _link_power(r_geom, e_geom, U_e, m_fine, U_kids, static):
     L = len(r_geom)
-    (rg, eg, U, m, Uk), valid = _padded(L, None, r_geom, e_geom, U_e, m_fine, U_kids)
+    (rg, eg, U, m, Uk), valid = _padded(L, r_geom, e_geom, U_e, m_fine, U_kids)
     P, front = sharding.call(_emitter_side, rg, eg, U, m, valid, Uk, **static)
     P, front = np.array(P[:L], np.float64), np.asarray(front[:L])
     # the links integrated over the receiver: the emitter is the larger patch and its support whole
@@ -219,6 +219,6 @@ def _link_power(r_geom, e_geom, U_e, m_fine, U_kids, static):
     big = np.nonzero((A(e_geom) > A(r_geom)) & np.all(m_fine >= 1.0, axis=1))[0]
     if len(big):
         Uk_b = None if U_kids is None else np.asarray(U_kids)[big]
-        (rg, eg, U, Uk), valid = _padded(len(big), MIN_ROWS, r_geom[big], e_geom[big], np.asarray(U_e)[big], Uk_b)
+        (rg, eg, U, Uk), valid = _padded(len(big), r_geom[big], e_geom[big], np.asarray(U_e)[big], Uk_b)
         P[big] = np.asarray(sharding.call(_receiver_side, rg, eg, U, valid, Uk, **static))[: len(big)]
     return np.where(front[:, None], P, np.nan)

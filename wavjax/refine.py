@@ -149,12 +149,13 @@ def child_links_per_link(h, e_b, r_b, split_e, split_r, disc_kids: dict) -> tupl
 
 
 def leaves_under(h, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The non-empty leaves under each of ``nodes`` (a leaf node: itself, unless empty), all trees walked
-    level by level at once: (count i[N], leaves i[count.sum()]), node after node, each node's leaves in
-    ``Hierarchy.descendants_by_level`` order (level by level, children in order)."""
+    """The non-empty leaves under each of ``nodes`` (repeats allowed; a leaf node: itself unless empty), every
+    tree walked level by level at once: (count i[N], leaves i[count.sum()]), node after node, each node's
+    leaves in ``Hierarchy.descendants_by_level`` order (level by level, children in order)."""
     nodes = np.asarray(nodes, np.int64)
-    cur, lab = nodes, np.arange(len(nodes))
-    found, owner = [], []
+    uniq, inv = np.unique(nodes, return_inverse=True)
+    cur, lab = uniq, np.arange(len(uniq))
+    found, owner = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
     while len(cur):
         leaf = h.n_children[cur] == 0
         keep = leaf & ~h.empty[cur]
@@ -164,7 +165,9 @@ def leaves_under(h, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         nc = h.n_children[cur]  # children of every inner node of the level at once, in node then child order
         cur = np.repeat(h.first_child[cur] - np.cumsum(nc) + nc, nc) + np.arange(int(nc.sum()))
         lab = np.repeat(lab, nc)
-    found = np.concatenate(found) if found else np.zeros(0, np.int64)
-    owner = np.concatenate(owner) if owner else np.zeros(0, np.int64)
-    order = np.argsort(owner, kind="stable")  # per node, its levels in depth order as they were found
-    return np.bincount(owner, minlength=len(nodes)), found[order]
+    found, owner = np.concatenate(found), np.concatenate(owner)
+    by_node = found[np.argsort(owner, kind="stable")]  # per node, its levels in depth order as they were found
+    n_u = np.bincount(owner, minlength=len(uniq))
+    count = n_u[inv]
+    start = (np.cumsum(n_u) - n_u)[inv]  # each requested node's run in by_node
+    return count, by_node[np.repeat(start - np.cumsum(count) + count, count) + np.arange(int(count.sum()))]
