@@ -45,18 +45,19 @@ class Oracle:
         self.rho_ref = rho_max if rho_max > 0 else 1.0
         self.L_test = legendre_2d(solver.k, solver.st_t[:, 0], solver.st_t[:, 1])
         self.P_shot_max = 1.0
+        self._leaf_cache: dict[int, np.ndarray] = {}
         self.link_power = None  # exact_power.LinkPower of the last area batch whose power was checked
 
     def start_shot(self, P_shot: np.ndarray, area_ref: float | None = None) -> None:
-        """A new shot of power P_shot: the emitter power check's scale.
+        """A new shot of power P_shot: the emitter power check's scale; leaves are looked up anew.
         ``area_ref``: the area scale of the shot's links (``reach_area``; default: the whole scene's)."""
         self.P_shot_max = float(np.max(P_shot))
         self.area_ref = self.area_total if area_ref is None else area_ref
         self.new_pass()
 
     def new_pass(self) -> None:
-        """A new shot or pass. The oracle keeps nothing of the tree between batches (the leaves under each
-        emitter are looked up per batch, ``refine.leaves_under``), so nothing is to be forgotten."""
+        """The hierarchy may have changed since the last shot or pass: forget the leaves under each emitter."""
+        self._leaf_cache = {}
 
     def weight(self, r_idx: np.ndarray, area_ref=None) -> np.ndarray:
         """Oracle norm: the L2 norm of the irradiance error over the receiver, sqrt(A_r) * RMS (irradiance,
@@ -140,8 +141,17 @@ class Oracle:
         sel = np.nonzero(ok & (h.n_children[e_b] > 0))[0]
         if len(sel) == 0:
             return out, ()
-        counts, lf = refine.leaves_under(h, e_b[sel])
+        cache = self._leaf_cache
+        leaves = []
+        for e in e_b[sel]:
+            lv = cache.get(int(e))
+            if lv is None:
+                nodes = np.concatenate(h.descendants_by_level(np.array([e])))
+                lv = cache[int(e)] = nodes[(h.n_children[nodes] == 0) & ~h.empty[nodes]]
+            leaves.append(lv)
+        counts = np.array([len(lv) for lv in leaves])
         rep = np.repeat(sel, counts)
+        lf = np.concatenate(leaves)
         # leaves are small next to the link: their own q x q rule (and quadrature masks) is enough
         st_q, w_q = self.solver.st_q, self.solver.w_q
         P_leaf = np.zeros((len(lf), 3))
