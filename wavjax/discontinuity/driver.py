@@ -27,6 +27,7 @@ EEE_TOL = 1e-2
 # Work bound of the exact EEE umbra refinement per split (points tested x occluder pieces): an office floor
 # under its lit ceiling took 15 s in one call for an umbra no simple split could follow.
 MAX_UMBRA_WORK = 50_000
+_CLIP_MARGIN = 1e-3  # of the patch's side: the surface's regions clipped a little wider than the patch
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
@@ -269,40 +270,17 @@ class DiscontinuityDriver:
         """Shadow regions of emitter node e on patch r, in r's (s, t), and their shadow; None when nothing
         occludes.
 
-        mapped: the surface's regions mapped to the patch (an affine map of exact polygons) where they hold
-        no EEE band (else False), cheap, to tell whether a boundary crosses the patch at all. Otherwise, and for the
-        split itself, computed for the patch: with the patch's occluders and EEE_TOL of the patch, whose
-        polygons have the fewest vertices for the simplicity rule."""
+        mapped: the surface's regions (computed once per shot, emitter and surface) clipped to the patch
+        and mapped to its (s, t) where they hold no EEE band (else False): an affine map of exact polygons,
+        the same regions the patch's own computation finds, up to rounding. Otherwise computed for the
+        patch: with the patch's occluders and EEE_TOL of the patch."""
         h = self.h
         rs = int(h.surface[r])
         regions = self._surface_regions(shooter, is_light, e, rs, light)
         if regions is None:
             return None
-        root = int(h.roots[rs])
-        if mapped and r == root and regions.n_eee == 0:
-            return regions, self._surface_shadow(regions)
-        if mapped and regions.n_eee == 0:
-            # node (s, t) -> root (s, t): st_root = M st + c, both parallelograms in the surface's plane
-            A = np.stack([h.u[root], h.v[root]], axis=1)
-            G = np.linalg.solve(A.T @ A, A.T)
-            M = G @ np.stack([h.u[r], h.v[r]], axis=1)
-            c = G @ (h.origin[r] - h.origin[root])
-            Mi = np.linalg.inv(M)
-            ci = -Mi @ c
-            aff = [Mi[0, 0], Mi[0, 1], Mi[1, 0], Mi[1, 1], ci[0], ci[1]]
-            tr = lambda g: shapely.affinity.affine_transform(g, aff)  # noqa: E731
-            area = 1.0 / abs(np.linalg.det(M))  # the root's domain in r's (s, t) units
-            out = replace(
-                regions,
-                umbra=clean_polygonal(tr(regions.umbra), area),
-                penumbra=clean_polygonal(tr(regions.penumbra), area),
-                boundaries=[tr(b) for b in regions.boundaries],
-                domain=tr(regions.domain),
-                eee_region=clean_polygonal(tr(regions.eee_region), area),
-            )
-            return out, clean_polygonal(tr(self._surface_shadow(regions)), area)
         if mapped:
-            return False  # an EEE band: no cheap answer
+            return self._mapped(regions, r) if regions.n_eee == 0 else False
         pts = np.concatenate([np.atleast_2d(light), h.par(r).corners])
         owners = self._occluders_for(shooter, is_light, rs, pts)
         if len(owners) == 0:
@@ -317,6 +295,37 @@ class DiscontinuityDriver:
             max_umbra_work=MAX_UMBRA_WORK,
         )
         return regions, regions.shadow
+
+    def _mapped(self, regions, r: int):
+        """The surface's EEE-free regions on patch r, in r's (s, t): clipped to r's square (with a margin,
+        so that a region holding the whole patch still contains it after rounding), then mapped."""
+        h = self.h
+        root = int(h.roots[int(h.surface[r])])
+        umbra, shadow = regions.umbra, self._surface_shadow(regions)
+        if r != root:
+            # node (s, t) -> root (s, t): st_root = M st + c, both parallelograms in the surface's plane
+            A = np.stack([h.u[root], h.v[root]], axis=1)
+            G = np.linalg.solve(A.T @ A, A.T)
+            M = G @ np.stack([h.u[r], h.v[r]], axis=1)
+            c = G @ (h.origin[r] - h.origin[root])
+            m = _CLIP_MARGIN
+            sq = np.array([[-m, -m], [1 + m, -m], [1 + m, 1 + m], [-m, 1 + m]])
+            clip = shapely.polygons(sq @ M.T + c)
+            Mi = np.linalg.inv(M)
+            ci = -Mi @ c
+            aff = [Mi[0, 0], Mi[0, 1], Mi[1, 0], Mi[1, 1], ci[0], ci[1]]
+            umbra, shadow = (
+                clean_polygonal(shapely.affinity.affine_transform(g, aff))
+                for g in shapely.intersection([umbra, shadow], clip)
+            )
+        out = replace(
+            regions,
+            umbra=umbra,
+            penumbra=clean_polygonal(shapely.difference(shadow, umbra)),
+            boundaries=[],  # not mapped: the split needs the regions only
+            domain=shapely.box(-_CLIP_MARGIN, -_CLIP_MARGIN, 1 + _CLIP_MARGIN, 1 + _CLIP_MARGIN),
+        )
+        return out, shadow
 
     def _surface_shadow(self, regions):
         """regions.shadow (an overlay), computed once per memo entry."""
@@ -344,7 +353,8 @@ class DiscontinuityDriver:
             if found and not self._crosses(patch, *found):
                 self.c.disc_discarded += 1  # the patch lies wholly in the penumbra (or lit): nothing to split
                 return None
-            found = self._regions_on(shooter, is_light, e, r, light, mapped=False)
+            if found is False:  # an EEE band on the surface: the patch's own regions
+                found = self._regions_on(shooter, is_light, e, r, light, mapped=False)
         except (ValueError, shapely.errors.GEOSException):  # light behind, or a GEOS topology failure
             self.c.disc_discarded += 1
             return None
