@@ -42,6 +42,7 @@ class DiscontinuityDriver:
         self._regions_memo: dict = {}  # shadow regions per (shooter, emitter node, receiver surface): _regions_on
         self._prepared_memo: dict = {}  # their shadows and umbrae prepared for point-in-polygon tests
         self._regions_shot: tuple | None = None
+        self._unknown_last: tuple | None = None  # (shooter key, e_idx, r_idx) of the links last found unknown
 
     @staticmethod
     def _shooter_key(shooter: int, is_light: bool) -> tuple:
@@ -58,6 +59,9 @@ class DiscontinuityDriver:
         larger emitter."""
         h = self.h
         key = self._shooter_key(shooter, is_light)
+        if self._unknown_last is not None and self._same_links(self._unknown_last, key, e_idx, r_idx):
+            return None  # the links just found unknown, asked again for their query: still unknown
+        self._unknown_last = None
         if self.cfg.discontinuities:
             self.shadows_of_shot(shooter, is_light, np.unique(h.surface[r_idx]))
         mine = {k: v for k, v in self._regions_memo.items() if k[0] == key and isinstance(v, ShadowRegions)}
@@ -81,7 +85,18 @@ class DiscontinuityDriver:
                         break
         if mine and len(anc):
             self._classify_on_surfaces(out, e_idx, r_idx, key, mine, anc, is_light, facing)
-        return None if np.all(out < 0) else out
+        if np.all(out < 0):
+            return None
+        unknown = out < 0
+        self._unknown_last = (key, None if e_idx is None else np.asarray(e_idx)[unknown], np.asarray(r_idx)[unknown])
+        return out
+
+    @staticmethod
+    def _same_links(last, key, e_idx, r_idx) -> bool:
+        k, e0, r0 = last
+        if k != key or (e0 is None) != (e_idx is None) or not np.array_equal(r0, r_idx):
+            return False
+        return e0 is None or np.array_equal(e0, e_idx)
 
     def _facing(self, e_idx, r_idx, is_light: bool) -> np.ndarray:
         """Links whose receiver lies wholly in front of the emitter's plane and whose emitter lies wholly in
