@@ -368,7 +368,9 @@ class DiscontinuityDriver:
             if found and not self._crosses(patch, *found):
                 self.c.disc_discarded += 1  # the patch lies wholly in the penumbra (or lit): nothing to split
                 return None
-            if found is False:  # an EEE band on the surface: the patch's own regions
+            # an EEE band on the surface: the patch's own regions; a point light's too (cheap, and its
+            # pieces' parallelograms touch the hard shadow, where rounding decides the known sides)
+            if found is False or (found and is_light):
                 found = self._regions_on(shooter, is_light, e, r, light, mapped=False)
         except (ValueError, shapely.errors.GEOSException):  # light behind, or a GEOS topology failure
             self.c.disc_discarded += 1
