@@ -18,8 +18,17 @@ one, and the link's own block loses its constant row. The shooting solver record
 rows with the same quadrature, so the frozen transport, its replay and the Galerkin solve deliver what the
 oracle booked.
 
+Masked supports (triangles, non-parallelogram quads, their sub-patches, discontinuity pieces), as emitter or
+receiver: the power into the receiver's real support polygon from the emitter's real support
+(``polygon_power``); the receiver's constant coefficient is set so that its support moments hold that power
+(its higher coefficients keep the kernel's values, and the frozen link's constant row becomes
+-sum_a>0 (moment_a / moment_0) K_a: ``drop_constant_rows``).
+
 Rules (``ShotLinks.power_rule``): FINE, the fine 2x2 rule over a whole emitter leaf (the oracle's exact
-power); LEAF, the q x q rule with the leaf's quadrature masks (the oracle's emitter check).
+power); LEAF, the q x q rule with the leaf's quadrature masks (the oracle's emitter check), both onto whole
+receivers; POLY, ``polygon_power`` with the source's ``node_rule`` (a masked leaf emitter, a masked leaf
+under an inner emitter, or a leaf emitter onto a masked receiver); POLY_LEAF, ``polygon_power`` with a whole
+leaf's q x q rule (a whole leaf under an inner emitter onto a masked receiver).
 """
 
 from __future__ import annotations
@@ -28,12 +37,50 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import energy, refine
+from . import energy, polygon_power, refine
 from .quadrature import fine_square, gauss_square
 
-__all__ = ["FINE", "LEAF", "LinkPower", "from_oracle", "apply", "power_rows", "recorded", "frozen", "current"]
+__all__ = [
+    "FINE",
+    "LEAF",
+    "POLY",
+    "POLY_LEAF",
+    "LinkPower",
+    "rule_for",
+    "pair_power",
+    "from_oracle",
+    "apply",
+    "power_rows",
+    "drop_constant_rows",
+    "recorded",
+    "frozen",
+    "current",
+]
 
-FINE, LEAF = 0, 1
+FINE, LEAF, POLY, POLY_LEAF = 0, 1, 2, 3
+
+
+def rule_for(h, src, rec, under_inner: bool) -> np.ndarray:
+    """The rule of power links (source node src i[M], receiver rec i[M]): u8[M]; ``under_inner``: the
+    sources are leaves under an inner emitter (LEAF / POLY_LEAF / POLY), else the emitters themselves
+    (FINE / POLY)."""
+    m_src, m_rec = refine.has_support(h, src), refine.has_support(h, rec)
+    if not under_inner:
+        return np.where(m_src | m_rec, POLY, FINE).astype(np.uint8)
+    return np.where(m_src, POLY, np.where(m_rec, POLY_LEAF, LEAF)).astype(np.uint8)
+
+
+def pair_power(h, supports, src, rec, U, rule, q: int) -> np.ndarray:
+    """Power of sources src i[M] with coefficients U f[M, n2, 3] into receivers rec i[M] by the polygon
+    rules (POLY, POLY_LEAF; ``supports``: the hierarchy's ``SupportEdges``): f[M, 3], NaN where Lambert's
+    formula does not apply."""
+    out = np.full((len(src), 3), np.nan)
+    for r, kind in ((POLY, "node"), (POLY_LEAF, "leaf")):
+        sel = np.nonzero(rule == r)[0]
+        if len(sel):
+            e_rule = polygon_power.rules(h, src[sel], kind, q)
+            out[sel] = polygon_power.node_link_power(h, supports, rec[sel], src[sel], U[sel], e_rule, q)
+    return out
 
 
 class LinkPower(NamedTuple):
@@ -52,22 +99,31 @@ def none(L: int) -> LinkPower:
     return LinkPower(np.zeros(L, bool), np.full((L, 3), np.nan), z, z, np.zeros(0, np.uint8))
 
 
-def from_oracle(h, e_b, ok, exact, leaf_sel=None, leaf_rep=None, leaf_nodes=None, P_leaf=None) -> LinkPower:
+def from_oracle(
+    h, e_b, ok, exact, leaf_sel=None, leaf_rep=None, leaf_nodes=None, P_leaf=None, r_b=None, leaf_rule=None
+) -> LinkPower:
     """The LinkPower of a batch from the oracle's power checks: ``ok`` b[L] the links checked, ``exact``
     f[ok.sum(), 3] their power from the emitter node (FINE rule, m_fine masks); ``leaf_sel`` the links whose
     inner emitter's leaves were checked, ``leaf_rep`` / ``leaf_nodes`` i[M] link and leaf of each pair and
     ``P_leaf`` f[M, 3] their powers (LEAF rule). A leaf emitter qualifies if its support is whole (its fine
-    masks are ones, as ``power_rows`` assumes), an inner one if its leaves were checked; every power finite."""
+    masks are ones, as ``power_rows`` assumes) or its power came from the polygon rule (``r_b`` given: POLY
+    where ``rule_for`` says so), an inner one if its leaves were checked (their rules ``leaf_rule`` u8[M],
+    default LEAF); every power finite."""
     L = len(e_b)
     out = none(L)
     P = out.P
     pos = np.nonzero(ok)[0]
     P[pos] = exact
     leaf = h.n_children[e_b] == 0
-    whole = ~refine.has_support(h, e_b)
+    if r_b is None:
+        rule_l = np.full(L, FINE, np.uint8)
+        whole = ~refine.has_support(h, e_b)
+    else:
+        rule_l = rule_for(h, e_b, r_b, False)
+        whole = np.ones(L, bool)
     m_leaf = ok & leaf & whole & np.isfinite(P).all(axis=1)
     m_inner = np.zeros(L, bool)
-    src, link, rule = [e_b[m_leaf]], [np.nonzero(m_leaf)[0]], [np.full(int(m_leaf.sum()), FINE)]
+    src, link, rule = [e_b[m_leaf]], [np.nonzero(m_leaf)[0]], [rule_l[m_leaf]]
     if leaf_sel is not None and len(leaf_sel):
         bad = np.zeros(L, np.int64)
         np.add.at(bad, leaf_rep, ~np.isfinite(P_leaf).all(axis=1))
@@ -78,7 +134,7 @@ def from_oracle(h, e_b, ok, exact, leaf_sel=None, leaf_rep=None, leaf_nodes=None
         keep = m_inner[leaf_rep]
         src.append(leaf_nodes[keep])
         link.append(leaf_rep[keep])
-        rule.append(np.full(int(keep.sum()), LEAF))
+        rule.append(np.full(int(keep.sum()), LEAF) if leaf_rule is None else leaf_rule[keep])
     mask = m_leaf | m_inner
     P[~mask] = np.nan
     cat = lambda xs, dt: np.concatenate(xs).astype(dt)  # noqa: E731
@@ -86,8 +142,15 @@ def from_oracle(h, e_b, ok, exact, leaf_sel=None, leaf_rep=None, leaf_nodes=None
 
 
 def _scale(h, r_idx) -> np.ndarray:
-    """Power per unit constant coefficient of each (whole) receiver: sqrt(A_r) * moment_0."""
+    """Power per unit constant coefficient of each receiver: sqrt(A_r) * moment_0 (its support's)."""
     return np.sqrt(h.area[r_idx]) * h.moment[r_idx, 0]
+
+
+def _rest(h, r_idx) -> np.ndarray:
+    """moment_a / moment_0 for a > 0 of each receiver f[L, n2 - 1] (zeros for whole ones): the power the
+    higher coefficients hold per unit of the constant one's."""
+    m = h.moment[r_idx]
+    return np.where(m[:, :1] != 0, m[:, 1:] / np.where(m[:, :1] != 0, m[:, :1], 1.0), 0.0)
 
 
 def apply(h, r_b, dH, rho_r, lp: LinkPower, accept) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple]:
@@ -97,16 +160,33 @@ def apply(h, r_b, dH, rho_r, lp: LinkPower, accept) -> tuple[np.ndarray, np.ndar
     s = _scale(h, r_b)
     fix = lp.mask & accept & (s > 0)
     dH[fix, 0, :] = lp.P[fix] / s[fix, None]
+    masked = np.nonzero(fix & refine.has_support(h, r_b))[0]  # the higher coefficients hold power too
+    if len(masked):
+        dH[masked, 0, :] -= np.einsum("la,lac->lc", _rest(h, r_b[masked]), dH[masked, 1:, :])
     keep = fix[lp.link]
     links = (lp.src[keep], r_b[lp.link[keep]], lp.rule[keep])
     return rho_r[:, None, :] * dH, dH, fix, links
 
 
-def power_rows(h, src, rec, rule, k: int, q: int) -> np.ndarray:
-    """Constant rows of the power links (source node src i[M] to whole receiver rec i[M] by ``rule``):
-    f[M, n2], so that row . U_src is the constant irradiance coefficient the shot delivered."""
+def power_rows(h, src, rec, rule, k: int, q: int, supports=None) -> np.ndarray:
+    """Constant rows of the power links (source node src i[M] to receiver rec i[M] by ``rule``): f[M, n2],
+    so that row . U_src is the power the shot delivered per unit constant coefficient of the receiver
+    (``supports``: the hierarchy's ``SupportEdges`` for the polygon rules; made here if None)."""
     M, n2 = len(src), k * k
     rows = np.zeros((M, n2))
+    poly = np.nonzero((rule == POLY) | (rule == POLY_LEAF))[0]
+    if len(poly):
+        if supports is None:
+            from .supports import SupportEdges
+
+            supports = SupportEdges(h)
+        for b0 in range(0, n2, 3):  # three emitter basis functions per call, one per colour channel
+            U = np.zeros((len(poly), n2, 3))
+            for c in range(min(3, n2 - b0)):
+                U[:, b0 + c, c] = 1.0
+            P = pair_power(h, supports, src[poly], rec[poly], U, rule[poly], q)
+            for c in range(min(3, n2 - b0)):
+                rows[poly, b0 + c] = P[:, c]
     for r, (st, w) in ((FINE, fine_square(q)), (LEAF, gauss_square(q))):
         sel = np.nonzero(rule == r)[0]
         if len(sel) == 0:
@@ -121,6 +201,17 @@ def power_rows(h, src, rec, rule, k: int, q: int) -> np.ndarray:
             for c in range(min(3, n2 - b0)):
                 rows[sel, b0 + c] = P[:, c]
     return rows / _scale(h, rec)[:, None]
+
+
+def drop_constant_rows(h, rec, K, exact) -> None:
+    """The constant row of each exact link's block K f[L, n2, n2] (receiver rec i[L]), in place: its power
+    links carry the power, so the row is what makes the receiver's support hold exactly that (0 for a
+    whole receiver, -sum_a>0 (moment_a / moment_0) K_a for a masked one, as ``apply``)."""
+    idx = np.nonzero(exact)[0]
+    K[idx, 0, :] = 0.0
+    masked = idx[refine.has_support(h, rec[idx])]
+    if len(masked):
+        K[masked, 0, :] = -np.einsum("la,lab->lb", _rest(h, rec[masked]), K[masked, 1:, :])
 
 
 def recorded(exacts: list, powers: list) -> dict:
@@ -153,11 +244,11 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
 
 def current(h, e, r) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Power links (source, receiver, rule) of exact links (e, r) i[L] on the hierarchy as it is now: a leaf
-    emitter by the FINE rule, an inner one by its present non-empty leaves (LEAF), as the oracle's power check
+    emitter by FINE or POLY, an inner one by its present non-empty leaves (``rule_for``), as the oracle's power check
     finds them on this tree (the Galerkin mode's frozen system then delivers what its last pass booked)."""
     e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
     leaf = h.n_children[e] == 0
-    src, rec, rule = [e[leaf]], [r[leaf]], [np.full(int(leaf.sum()), FINE, np.uint8)]
+    src, rec, rule = [e[leaf]], [r[leaf]], [rule_for(h, e[leaf], r[leaf], False)]
     inner = np.nonzero(~leaf)[0]
     if len(inner):
         ue, inv = np.unique(e[inner], return_inverse=True)
@@ -168,5 +259,5 @@ def current(h, e, r) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         counts = np.array([len(u) for u in under])[inv]
         src.append(np.concatenate([under[i] for i in inv]))
         rec.append(np.repeat(r[inner], counts))
-        rule.append(np.full(int(counts.sum()), LEAF, np.uint8))
+        rule.append(rule_for(h, src[-1], rec[-1], True))
     return np.concatenate(src), np.concatenate(rec), np.concatenate(rule)

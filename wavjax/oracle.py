@@ -107,10 +107,11 @@ class Oracle:
         """The oracle's power checks, in W per link: (receiver side, emitter side), f[L] each.
 
         Point lights: the power the link's quadrature sees against the power held by its coefficients (the
-        kernel's constant term is exact, Lambert). Area links that nothing occludes, onto a whole
-        parallelogram: the power held against the exact power the emitter sends into the receiver
-        (``energy.area_link_power``). A link whose power is wrong is refined even where its testing points
-        agree (a spike between them, a grazing light)."""
+        kernel's constant term is exact, Lambert). Area links that nothing occludes: the power held against
+        the exact power the emitter sends into the receiver (``energy.area_link_power`` between whole
+        parallelograms, ``polygon_power`` where the receiver or a leaf emitter is a masked support).
+        A link whose power is wrong is refined even where its testing points agree (a spike between them,
+        a grazing light)."""
         h = self.h
         dH = batch.dH
         err_e = np.zeros(len(r_b))
@@ -118,16 +119,30 @@ class Oracle:
         P_held = np.sqrt(h.area[r_b])[:, None] * np.einsum("na,nac->nc", h.moment[r_b], dH)
         if is_light:
             return np.max(np.abs(np.asarray(batch.P_inc) - P_held), axis=1), err_e
-        ok = np.all(batch.V >= 1.0, axis=1) & ~refine.has_support(h, r_b)
+        ok = np.all(batch.V >= 1.0, axis=1)
         err = np.zeros(len(r_b))
         if ok.any():
-            st_f, w_f = fine_square(self.solver.q)
-            exact = energy.area_link_power(
-                h.geom(r_b[ok]), h.geom(e_b[ok]), h.U[e_b[ok]], batch.m_fine[ok], self.solver.k, st_f, w_f
-            )
+            # masked receivers, and masked leaf emitters: over the real supports (polygon_power)
+            poly = refine.has_support(h, r_b) | (refine.has_support(h, e_b) & (h.n_children[e_b] == 0))
+            pos = np.nonzero(ok)[0]
+            exact = np.full((len(pos), 3), np.nan)
+            whole, pp = ~poly[pos], poly[pos]
+            if whole.any():
+                st_f, w_f = fine_square(self.solver.q)
+                w = pos[whole]
+                exact[whole] = energy.area_link_power(
+                    h.geom(r_b[w]), h.geom(e_b[w]), h.U[e_b[w]], batch.m_fine[w], self.solver.k, st_f, w_f
+                )
+            if pp.any():
+                p = pos[pp]
+                exact[pp] = exact_power.pair_power(
+                    h, self.solver.support_edges, e_b[p], r_b[p], h.U[e_b[p]], np.full(len(p), exact_power.POLY),
+                    self.solver.q,
+                )  # fmt: skip
             err[ok] = np.nan_to_num(np.max(np.abs(P_held[ok] - exact), axis=1), nan=0.0)
             err_e, leaves = self._emitter_power_error(e_b, r_b, ok, exact, scale)
-            self.link_power = exact_power.from_oracle(h, e_b, ok, exact, *leaves)
+            leaf_rule = leaves[4] if leaves else None
+            self.link_power = exact_power.from_oracle(h, e_b, ok, exact, *leaves[:4], r_b=r_b, leaf_rule=leaf_rule)
         return err, err_e
 
     def _emitter_power_error(self, e_b, r_b, ok, exact, scale) -> np.ndarray:
@@ -155,10 +170,21 @@ class Oracle:
         # leaves are small next to the link: their own q x q rule (and quadrature masks) is enough
         st_q, w_q = self.solver.st_q, self.solver.w_q
         P_leaf = np.zeros((len(lf), 3))
+        rule = exact_power.rule_for(h, lf, r_b[rep], True)  # masked leaves or receivers: over the real supports
         for a in range(0, len(lf), MAX_LEAF_PAIRS):  # bounded temporaries; the result does not depend on batching
             c = slice(a, a + MAX_LEAF_PAIRS)
-            r_c, l_c = r_b[rep[c]], lf[c]
-            P_leaf[c] = energy.area_link_power(h.geom(r_c), h.geom(l_c), h.U[l_c], h.m_q[l_c], self.solver.k, st_q, w_q)
+            r_c, l_c, rl = r_b[rep[c]], lf[c], rule[c]
+            poly = rl != exact_power.LEAF
+            P_c = np.zeros((len(l_c), 3))
+            g = ~poly
+            P_c[g] = energy.area_link_power(
+                h.geom(r_c[g]), h.geom(l_c[g]), h.U[l_c[g]], h.m_q[l_c[g]], self.solver.k, st_q, w_q
+            )
+            if poly.any():
+                P_c[poly] = exact_power.pair_power(
+                    h, self.solver.support_edges, l_c[poly], r_c[poly], h.U[l_c[poly]], rl[poly], self.solver.q
+                )
+            P_leaf[c] = P_c
         fine = np.zeros((len(e_b), 3))
         np.add.at(fine, rep, np.nan_to_num(P_leaf, nan=0.0))
         pos = np.nonzero(ok)[0]
@@ -166,4 +192,4 @@ class Oracle:
         ex[pos] = exact
         rel = np.abs(fine[sel] - ex[sel]) / np.maximum(np.abs(ex[sel]), 1e-300)
         out[sel] = np.nan_to_num(np.max(rel, axis=1), nan=0.0) * np.broadcast_to(scale, (len(e_b),))[sel]
-        return out, (sel, rep, lf, P_leaf)
+        return out, (sel, rep, lf, P_leaf, rule)

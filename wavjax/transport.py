@@ -505,7 +505,7 @@ class FrozenTransport:
         # as the solver: links with exact power get their constant row from their power links
         exact, p_emi, p_rec, p_shot, K_p = exact_power.frozen(h, shots, self.k, self.q, self._np_dtype)
         if len(p_emi) or exact.any():
-            K[np.nonzero(exact)[0], 0, :] = 0.0
+            exact_power.drop_constant_rows(h, rec, K, exact)
             pad = np.zeros((bucket(L + len(p_emi)) - L - len(p_emi),) + K.shape[1:], K.dtype)
             K = np.concatenate([K[:L], K_p, pad])
             emi, rec, shot = np.concatenate([emi, p_emi]), np.concatenate([rec, p_rec]), np.concatenate([shot, p_shot])

@@ -1,0 +1,205 @@
+"""Exact power of unoccluded area links whose receiver or emitter is a masked support (a polygon inside its
+parallelogram): triangles, non-parallelogram quads, their sub-patches and discontinuity pieces.
+
+``energy.area_link_power`` integrates over whole parallelograms. Here both patches are their real support
+polygons: the power an emitter with unshot radiosity U sends into the receiver's real support is
+
+    P = int_E U(y) F(y -> R) dy        (over the emitter, when it is the smaller patch)
+      = int_R [U(y*) F(x -> E) + int_E (U(y) - U(y*)) G(x, y) dy] dx   (over the receiver, y* nearest to x)
+
+with F Lambert's contour formula summed over the support's boundary edges (any polygon, holes and several
+parts included: padded edges have zero length and add nothing) and the integrals over a support by a
+collapsed Gauss rule on an exact triangulation of it (every node inside, positive weights), so a closed
+scene's form factors from each emitter node sum to one and the shot's power is delivered. A whole node
+gets the same cells, all whole.
+
+The rule of a node is a function of its support alone (``node_rule``, cached on the hierarchy), so the
+oracle, ``exact_power.power_rows`` (the frozen transport's power links) and the Galerkin mode's rebuilt
+power links compute the same numbers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from .basis import legendre_2d
+from .energy import _nearest
+from .quadrature import _triangle_rule, _triangles, gauss_square
+
+__all__ = ["POLY_DEPTH", "MAX_WORK", "node_rule", "leaf_rule", "gather_rule", "rules", "link_power", "node_link_power"]
+
+POLY_DEPTH = 2  # levels of cells of a masked support's rule (``_support_rule``): 16 cells
+MAX_WORK = 4_000_000  # links x nodes x nodes (or edges) per chunk: bounds the temporaries
+
+
+def _support_rule(support, q: int, depth: int = POLY_DEPTH) -> tuple[np.ndarray, np.ndarray]:
+    """A rule over the support (node's (s, t)): st f[N, 2], w f[N] (weights sum to the support's area).
+
+    The square split in 4 ** depth cells: a cell inside the support gets the q x q Gauss rule (a tensor rule
+    along the parallelogram's sides, where supports meet other walls: the form factor's logarithmic edge), a
+    cut cell the collapsed rule of order q + 1 on an exact triangulation of its piece; cells outside none."""
+    if support is None or support.is_empty:
+        return np.zeros((0, 2)), np.zeros(0)
+    g_st, g_w = gauss_square(q)
+    pts, ws = [], []
+    cells = [(s0, s0 + 0.5, t0, t0 + 0.5) for t0 in (0.0, 0.5) for s0 in (0.0, 0.5)]
+    for level in range(1, depth + 1):  # a few levels of cells per node, once per node
+        nxt = []
+        for s0, s1, t0, t1 in cells:
+            box = shapely.box(s0, t0, s1, t1)
+            if shapely.contains(support, box) and level == depth:
+                pts.append(np.stack([s0 + (s1 - s0) * g_st[:, 0], t0 + (t1 - t0) * g_st[:, 1]], 1))
+                ws.append(g_w * (s1 - s0) * (t1 - t0))
+                continue
+            piece = shapely.intersection(support, box)
+            if piece.is_empty or piece.area <= 0:
+                continue
+            if level == depth:
+                p, w = _triangle_rule(_triangles(piece), q + 1)
+                pts.append(p)
+                ws.append(w)
+            else:
+                sm, tm = 0.5 * (s0 + s1), 0.5 * (t0 + t1)
+                nxt += [(s0, sm, t0, tm), (sm, s1, t0, tm), (s0, sm, tm, t1), (sm, s1, tm, t1)]
+        cells = nxt
+    if not pts:
+        return np.zeros((0, 2)), np.zeros(0)
+    return np.concatenate(pts), np.concatenate(ws)
+
+
+def node_rule(h, i: int, q: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rule of node i over its real support: (st f[N, 2], w f[N]), weights summing to the support's area
+    in the node's (s, t) (1 for a whole node), ``_support_rule``. Cached on the hierarchy."""
+    cache = getattr(h, "_poly_rules", None)
+    if cache is None or cache[0] != q:
+        cache = h._poly_rules = (q, {})
+    r = cache[1].get(int(i))
+    if r is None:
+        sup = h.support[int(i)]
+        r = _support_rule(shapely.box(0.0, 0.0, 1.0, 1.0) if sup is None else sup, q)
+        cache[1][int(i)] = r
+    return r
+
+
+def leaf_rule(h, i: int, q: int) -> tuple[np.ndarray, np.ndarray]:
+    """The q x q rule of a leaf under an inner emitter (``exact_power.LEAF``) with its quadrature masks."""
+    st, w = gauss_square(q)
+    return st, w * h.m_q[int(i)]
+
+
+def gather_rule(rules: list) -> tuple[np.ndarray, np.ndarray]:
+    """Rules (st, w) of several nodes padded to one size: st f[L, N, 2], w f[L, N] (padded weights 0)."""
+    N = max([len(w) for _, w in rules] + [1])
+    st, w = np.full((len(rules), N, 2), 0.5), np.zeros((len(rules), N))
+    for i, (s, ww) in enumerate(rules):  # a loop over the distinct nodes of a batch at most
+        st[i, : len(ww)], w[i, : len(ww)] = s, ww
+    return st, w
+
+
+def _to3(geom, st):
+    """Points of parallelograms geom f[L, 3, 3] at st f[L, N, 2]: f[L, N, 3]."""
+    return geom[:, None, 0] + st[..., 0, None] * geom[:, None, 1] + st[..., 1, None] * geom[:, None, 2]
+
+
+def _lambert_edges(x, a, b, n):
+    """Form factor from points x f[L, N, 3] (normals n f[L, 3]) to the polygons bounded by the directed edges
+    a -> b f[L, E, 3] (zero-length edges add nothing): f[L, N]. Per component, as ``energy._lambert_rows``."""
+    F = 0.0
+    for j in range(a.shape[1]):
+        ra = [a[:, j, None, c] - x[..., c] for c in range(3)]
+        rb = [b[:, j, None, c] - x[..., c] for c in range(3)]
+        k = (ra[1] * rb[2] - ra[2] * rb[1], ra[2] * rb[0] - ra[0] * rb[2], ra[0] * rb[1] - ra[1] * rb[0])
+        kn = np.sqrt(k[0] * k[0] + k[1] * k[1] + k[2] * k[2])
+        theta = np.arctan2(kn, ra[0] * rb[0] + ra[1] * rb[1] + ra[2] * rb[2])
+        kdn = k[0] * n[:, 0, None] + k[1] * n[:, 1, None] + k[2] * n[:, 2, None]
+        F = F + theta * np.where(kn > 1e-300, kdn / np.where(kn > 1e-300, kn, 1.0), 0.0)
+    return np.abs(F) / (2 * np.pi)
+
+
+def _u_at(st, U, k, A):
+    """Radiosity of coefficients U f[L, n2, 3] at st f[L, N, 2] of nodes of area A f[L]: f[L, N, 3]."""
+    L, N = st.shape[:2]
+    Ls = legendre_2d(k, st[..., 0].ravel(), st[..., 1].ravel()).reshape(L, N, k * k)
+    return np.einsum("lna,lac->lnc", Ls, U) / np.sqrt(A)[:, None, None]
+
+
+def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, U_e, k: int) -> np.ndarray:
+    """Power emitters (parallelograms e_geom f[L, 3, 3], coefficients U_e f[L, n2, 3]) send into receivers
+    (r_geom), both restricted to their real supports, unoccluded: f[L, 3]; NaN where Lambert's formula does
+    not apply directly (a support not entirely in front of the other's plane).
+
+    Supports: directed boundary edges (s0, t0, s1, t1) f[L, E, 4] in the node's (s, t) with validity f[L, E]
+    (``supports.SupportEdges.gather``); rules: nodes st f[L, N, 2] and weights w f[L, N] over the support in
+    (s, t) (``node_rule``; padded weights 0). Over the emitter where its support is the smaller, else over
+    the receiver with the emitter's radiosity at the nearest point subtracted (the rest is smooth)."""
+    L = len(r_geom)
+    if L == 0:
+        return np.zeros((0, 3))
+    r_geom, e_geom = np.asarray(r_geom, np.float64), np.asarray(e_geom, np.float64)
+    rn, en = np.cross(r_geom[:, 1], r_geom[:, 2]), np.cross(e_geom[:, 1], e_geom[:, 2])
+    A_r, A_e = np.linalg.norm(rn, axis=1), np.linalg.norm(en, axis=1)
+    rn, en = rn / A_r[:, None], en / A_e[:, None]
+    ra, rb = _to3(r_geom, r_edges[..., :2]), _to3(r_geom, r_edges[..., 2:])
+    ea, eb = _to3(e_geom, e_edges[..., :2]), _to3(e_geom, e_edges[..., 2:])
+    size = np.sqrt(A_e)[:, None]
+    dist = lambda p, o, n: np.einsum("lvc,lc->lv", p - o[:, None], n)  # noqa: E731
+    r_front = np.all((dist(ra, e_geom[:, 0], en) >= -1e-9 * size) | (r_eok <= 0), axis=1)
+    e_front = np.all((dist(ea, r_geom[:, 0], rn) >= -1e-9 * size) | (e_eok <= 0), axis=1)
+    y = _to3(e_geom, e_st)  # f[L, Y, 3]
+    u_y = _u_at(e_st, U_e, k, A_e)
+    # over the emitter: U(y) F(y -> R)
+    F = _lambert_edges(y, ra, rb, en)
+    F = np.where(dist(y, r_geom[:, 0], rn) > 0, F, 0.0)  # a node in the receiver's plane sends nothing
+    P = np.einsum("lf,lf,lfc->lc", e_w, F, u_y) * A_e[:, None]
+    # ... or over the receiver where the emitter's support is the larger
+    big = A_e * e_w.sum(axis=1) > A_r * r_w.sum(axis=1)
+    if big.any():
+        b = np.nonzero(big)[0]
+        x = _to3(r_geom[b], r_st[b])
+        Fx = _lambert_edges(x, ea[b], eb[b], rn[b])
+        Fx = np.where(dist(x, e_geom[b, 0], en[b]) > 0, Fx, 0.0)
+        sn = _nearest(x, e_geom[b, 0], e_geom[b, 1], e_geom[b, 2])
+        u_s = _u_at(sn, U_e[b], k, A_e[b])  # U(y*) f[B, X, 3]
+        dxy = y[b][:, None, :, :] - x[:, :, None, :]  # f[B, X, Y, 3]
+        r2 = np.einsum("lxyc,lxyc->lxy", dxy, dxy)
+        cx = np.maximum(np.einsum("lxyc,lc->lxy", dxy, rn[b]), 0.0)
+        cy = np.maximum(-np.einsum("lxyc,lc->lxy", dxy, en[b]), 0.0)
+        G = np.where(r2 > 0, cx * cy / (np.pi * np.where(r2 > 0, r2, 1.0) ** 2), 0.0)
+        du = u_y[b][:, :, None, :] - u_s[:, None, :, :]  # U(y) - U(y*) f[B, Y, X, 3]
+        rem = np.einsum("ly,lxy,lyxc->lxc", e_w[b], G, du) * A_e[b, None, None]
+        P[b] = np.einsum("lx,lxc->lc", r_w[b], Fx[..., None] * u_s + rem) * A_r[b, None]
+    return np.where((r_front & e_front)[:, None], P, np.nan)
+
+
+def rules(h, idx, kind, q: int) -> tuple[np.ndarray, np.ndarray]:
+    """Padded rules of nodes idx i[L]: ``node_rule`` (kind "node") or ``leaf_rule`` (kind "leaf"), looked up
+    once per distinct node: st f[L, N, 2], w f[L, N]."""
+    idx = np.asarray(idx, np.int64)
+    u, inv = np.unique(idx, return_inverse=True)
+    get = node_rule if kind == "node" else leaf_rule
+    st, w = gather_rule([get(h, i, q) for i in u])  # a loop over distinct nodes
+    return st[inv], w[inv]
+
+
+def node_link_power(h, supports, r_idx, e_idx, U_e, e_rule, q: int) -> np.ndarray:
+    """``link_power`` of hierarchy nodes: receivers r_idx i[L] on their ``node_rule``, emitters e_idx i[L]
+    with coefficients U_e f[L, n2, 3] on e_rule = (st f[L, N, 2], w f[L, N]) (``rules``); supports: the
+    hierarchy's ``SupportEdges``. Chunked so that temporaries stay bounded (the result does not depend on
+    it): f[L, 3]."""
+    r_idx, e_idx = np.asarray(r_idx, np.int64), np.asarray(e_idx, np.int64)
+    L = len(r_idx)
+    out = np.zeros((L, 3))
+    if L == 0:
+        return out
+    rs, rw = rules(h, r_idx, "node", q)
+    es, ew = e_rule
+    re, rok = supports.gather(r_idx)
+    ee, eok = supports.gather(e_idx)
+    step = max(1, MAX_WORK // (max(rs.shape[1], re.shape[1]) * max(es.shape[1], 8)))
+    for a in range(0, L, step):  # bounded temporaries
+        c = slice(a, a + step)
+        out[c] = link_power(
+            h.geom(r_idx[c]), re[c], rok[c], rs[c], rw[c], h.geom(e_idx[c]), ee[c], eok[c], es[c], ew[c], U_e[c], h.k
+        )
+    return out
