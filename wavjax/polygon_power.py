@@ -4,7 +4,7 @@ parallelogram): triangles, non-parallelogram quads, their sub-patches and discon
 ``energy.area_link_power`` integrates over whole parallelograms. Here both patches are their real support
 polygons: the power an emitter with unshot radiosity U sends into the receiver's real support is
 
-    P = int_E U(y) F(y -> R) dy        (over the emitter, when it is the smaller patch)
+    P = int_E U(y) F(y -> R) dy        (over the emitter, unless it is BIG times the larger)
       = int_R [U(y*) F(x -> E) + int_E (U(y) - U(y*)) G(x, y) dy] dx   (over the receiver, y* nearest to x)
 
 with F Lambert's contour formula summed over the support's boundary edges (any polygon, holes and several
@@ -30,6 +30,7 @@ from .quadrature import _triangle_rule, _triangles, gauss_square
 __all__ = ["POLY_DEPTH", "MAX_WORK", "node_rule", "leaf_rule", "gather_rule", "rules", "link_power", "node_link_power"]
 
 POLY_DEPTH = 2  # levels of cells of a masked support's rule (``_support_rule``): 16 cells
+BIG = 4.0  # over the receiver where the emitter's support is this many times larger
 MAX_WORK = 4_000_000  # links x nodes x nodes (or edges) per chunk: bounds the temporaries
 
 
@@ -131,7 +132,7 @@ def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, 
 
     Supports: directed boundary edges (s0, t0, s1, t1) f[L, E, 4] in the node's (s, t) with validity f[L, E]
     (``supports.SupportEdges.gather``); rules: nodes st f[L, N, 2] and weights w f[L, N] over the support in
-    (s, t) (``node_rule``; padded weights 0). Over the emitter where its support is the smaller, else over
+    (s, t) (``node_rule``; padded weights 0). Over the emitter unless its support is BIG times the larger, then over
     the receiver with the emitter's radiosity at the nearest point subtracted (the rest is smooth)."""
     L = len(r_geom)
     if L == 0:
@@ -153,7 +154,7 @@ def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, 
     F = np.where(dist(y, r_geom[:, 0], rn) > 0, F, 0.0)  # a node in the receiver's plane sends nothing
     P = np.einsum("lf,lf,lfc->lc", e_w, F, u_y) * A_e[:, None]
     # ... or over the receiver where the emitter's support is the larger
-    big = A_e * e_w.sum(axis=1) > A_r * r_w.sum(axis=1)
+    big = A_e * e_w.sum(axis=1) > BIG * A_r * r_w.sum(axis=1)
     if big.any():
         b = np.nonzero(big)[0]
         x = _to3(r_geom[b], r_st[b])

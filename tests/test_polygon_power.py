@@ -1,0 +1,165 @@
+"""Exact power into and from masked supports (wavjax.polygon_power) and its power links. All float64.
+
+References: a brute-force emitter integral of the point-to-polygon Lambert term (collapsed Gauss rule of
+order 240 on an exact triangulation of the emitter's support: within 1e-8 of order 120 on these pairs),
+``energy.area_link_power`` on the same rule for whole parallelograms, and energy conservation in closed boxes
+whose walls are triangles (every form factor sum is one: a shot's power must all be delivered).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from conftest import tol
+from test_masked_emitters import _triangle_box
+
+import wavjax as wj
+from wavjax import exact_power
+from wavjax.basis import legendre_2d
+from wavjax.energy import _lambert_rows, area_link_power
+from wavjax.polygon_power import _support_rule, link_power
+from wavjax.quadrature import _triangle_rule, _triangles
+from wavjax.supports import support_edges
+from wavjax.transport import freeze
+
+ARITH = tol("float64", "arith")
+SHOT_DELIVERY = tol("float64", "shot_delivery")
+REPLAY = tol("float64", "frozen_replay")
+
+TRI = shapely.Polygon([(0, 0), (1, 0), (0, 1)])
+TRI2 = shapely.Polygon([(0, 0), (1, 0), (1, 1)])
+PENT = shapely.Polygon([(0, 0), (1, 0), (1, 0.6), (0.5, 1), (0, 0.7)])
+SQUARE = shapely.box(0, 0, 1, 1)
+FLOOR = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])  # z = 0, facing +z
+WALL = np.array([[0.0, 0, 0], [0, 1, 0], [0, 0, 1]])  # x = 0, facing +x: meets FLOOR along the y axis
+SMALL_WALL = np.array([[0.0, 0.3, 0], [0, 0.2, 0], [0, 0, 0.2]])  # a small patch of WALL touching FLOOR
+SMALL_FLOOR = np.array([[0.0, 0.3, 0], [0.2, 0, 0], [0, 0.2, 0]])
+CEILING = np.array([[0.2, 0.1, 0.8], [0, 1, 0], [1, 0, 0]])  # z = 0.8, facing -z, apart from FLOOR
+
+
+def _rule(sup, q):
+    return _support_rule(SQUARE if sup is None else sup, q)
+
+
+def _ours(rg, rsup, eg, esup, U, k, q, E=8):
+    def edges(sup):
+        e = support_edges(sup)
+        out, ok = np.zeros((E, 4)), np.zeros(E)
+        out[: len(e)], ok[: len(e)] = e, 1.0
+        return out[None], ok[None]
+
+    (re, rok), (ee, eok) = edges(rsup), edges(esup)
+    (rs, rw), (es, ew) = _rule(rsup, q), _rule(esup, q)
+    return link_power(rg[None], re, rok, rs[None], rw[None], eg[None], ee, eok, es[None], ew[None], U[None], k)[0]
+
+
+def _brute(rg, rsup, eg, esup, U, k, n=240):
+    """int_E U(y) F(y -> R) dy, F Lambert's formula to R's real polygon, on a collapsed rule of order n."""
+    st, w = _triangle_rule(_triangles(SQUARE if esup is None else esup), n)
+    o, u, v = eg
+    y = o + st[:, :1] * u + st[:, 1:] * v
+    n_e = np.cross(u, v)
+    A = np.linalg.norm(n_e)
+    poly = np.asarray((SQUARE if rsup is None else rsup).exterior.coords)[:-1]
+    ro, ru, rv = rg
+    F = _lambert_rows(y[None], (ro + poly[:, :1] * ru + poly[:, 1:] * rv)[None], (n_e / A)[None])[0]
+    F = np.where((y - ro) @ np.cross(ru, rv) > 0, F, 0.0)
+    u_y = legendre_2d(k, st[:, 0], st[:, 1]) @ U / np.sqrt(A)
+    return np.einsum("y,y,yc->c", w, F, u_y) * A
+
+
+# (receiver, its support, emitter, its support, relative tolerance): patches that share an edge carry the
+# form factor's logarithmic edge (largest errors measured over M1-M3: 3.8e-3 where the receiver's slanted
+# edge ends on the shared one, 2.6e-3 from a whole square, <= 3.7e-4 otherwise); apart ones are smooth (4e-5)
+PAIRS = {
+    "tri_to_tri_sharing_an_edge": (WALL, TRI, FLOOR, TRI, 1e-3),
+    "pentagon_to_tri_sharing_an_edge": (WALL, TRI, FLOOR, PENT, 1e-3),
+    "tri_to_pentagon_sharing_an_edge": (WALL, PENT, FLOOR, TRI, 1e-3),
+    "tri_to_slanted_tri_sharing_an_edge": (WALL, TRI2, FLOOR, TRI, 5e-3),
+    "whole_to_tri_sharing_an_edge": (WALL, TRI, FLOOR, None, 5e-3),
+    "tri_to_whole_sharing_an_edge": (WALL, None, FLOOR, TRI, 1e-3),
+    "pentagon_to_small_adjacent_tri": (SMALL_WALL, TRI, FLOOR, PENT, 1e-3),
+    "small_tri_to_adjacent_pentagon": (WALL, PENT, SMALL_FLOOR, TRI, 1e-3),
+    "pentagon_to_facing_tri_apart": (CEILING, TRI, FLOOR, PENT, 1e-4),
+    "tri_to_facing_pentagon_apart": (FLOOR, PENT, CEILING, TRI, 1e-4),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PAIRS))
+@pytest.mark.parametrize("k,q", [(1, 2), (2, 3), (3, 3)])
+def test_polygon_power_matches_brute_force_float64(name, k, q, rng):
+    """float64: the power from a masked emitter (random M1/M2/M3 coefficients, positive mean) into a masked
+    receiver's real polygon matches the brute-force emitter integral to the pair's tolerance."""
+    rg, rsup, eg, esup, rel = PAIRS[name]
+    U = rng.uniform(-0.3, 0.3, (k * k, 3))
+    U[0] = 2.0
+    got, ref = _ours(rg, rsup, eg, esup, U, k, q), _brute(rg, rsup, eg, esup, U, k)
+    assert np.all(np.abs(got - ref) <= rel * np.abs(ref).max()), (got - ref) / np.abs(ref).max()
+
+
+def test_whole_parallelograms_equal_area_link_power_on_the_same_rule_float64(rng):
+    """float64: whole supports (the unit square as a polygon) give energy.area_link_power's number on the same
+    emitter and receiver rule, to rounding, over the emitter (apart) and over the receiver (a larger emitter)."""
+    k, q = 3, 3
+    st, w = _rule(None, q)
+    U = rng.uniform(-0.3, 0.3, (k * k, 3))
+    U[0] = 2.0
+    big_floor = FLOOR * np.array([[1], [2], [2]])
+    for rg, eg in ((CEILING, FLOOR), (WALL, FLOOR), (WALL, big_floor)):
+        ref = area_link_power(rg[None], eg[None], U[None], np.ones((1, len(w))), k, st, w)[0]
+        got = _ours(rg, None, eg, None, U, k, q)
+        np.testing.assert_allclose(got, ref, rtol=1e-12)
+
+
+def test_padded_polygon_and_front_test_float64(rng):
+    """float64: a triangle given with its last vertex repeated (a zero-length edge) sends the same power; a
+    receiver partly behind the emitter's plane gets NaN (Lambert's formula does not apply), as area_link_power."""
+    k, q = 2, 3
+    U = rng.uniform(0.1, 1.0, (k * k, 3))
+    padded = shapely.Polygon([(0, 0), (1, 0), (0, 1), (0, 1)])
+    np.testing.assert_allclose(
+        _ours(WALL, padded, FLOOR, TRI, U, k, q), _ours(WALL, TRI, FLOOR, TRI, U, k, q), rtol=ARITH
+    )
+    through = np.array([[0.5, 0, -0.5], [0, 1, 0], [0, 0, 1]])  # crosses the floor's plane
+    assert np.isnan(_ours(through, TRI, FLOOR, TRI, U, k, q)).all()
+
+
+@pytest.mark.slow  # three solves of 3 shots, 20-60 s each on a shared 2-core machine
+@pytest.mark.parametrize("basis", ["M1", "M2", "M3"])
+def test_closed_triangle_box_delivers_every_shot_float64(basis):
+    """float64, visibility none, default eps: in a closed 1 m box whose faces are all triangles, each of the
+    first three shots (the emitting triangle, then two reflecting triangles, non-constant unshot light) is
+    delivered within 0.1 % of its power, the links onto masked receivers by their power links."""
+    cfg = wj.SolverConfig(basis=basis, dtype="float64", visibility="none", min_area=4e-3, max_shots=3)
+    with pytest.warns(wj.ConvergenceWarning):
+        sol = wj.solve(_triangle_box("top_a"), cfg.replace(record_links=True))
+    assert len(sol.history) == 3
+    for shot in sol.history:
+        P, D = np.array(shot["shot_power"]), np.array(shot["delivered"])
+        assert np.all(np.abs(D - P) <= SHOT_DELIVERY * P), (shot["shooter"], (D - P) / P)
+    rules = set(np.concatenate([sl.power_rule for sl in sol.links]).tolist())
+    assert exact_power.POLY in rules
+
+
+@pytest.mark.slow  # one 4-shot solve, a freeze and a save/load, ~60 s on a shared 2-core machine
+def test_masked_power_links_replay_and_survive_save_float64(tmp_path):
+    """float64, M2, closed triangle box, 4 shots: power links onto and from masked supports (POLY, POLY_LEAF)
+    are recorded; the frozen transport's replay reproduces the solve, and a saved and loaded solution freezes
+    to the same blocks."""
+    from wavjax.solution import Solution
+
+    cfg = wj.SolverConfig(basis="M2", eps=3e-2, min_area=1e-2, max_shots=4, record_links=True, dtype="float64")
+    with pytest.warns(wj.ConvergenceWarning):
+        sol = wj.solve(_triangle_box("top_a"), cfg.replace(visibility="none"))
+    rules = np.concatenate([sl.power_rule for sl in sol.links])
+    assert {exact_power.POLY, exact_power.POLY_LEAF} <= set(rules.tolist())
+    fr = freeze(sol)
+    _, B = fr.replay()
+    ref = sol.hierarchy.B[fr.leaves]
+    assert np.abs(np.asarray(B) - ref).max() <= REPLAY * np.abs(ref).max()
+    sol.save(tmp_path / "box")
+    loaded = Solution.load(tmp_path / "box")
+    for a, b in zip(sol.links, loaded.links, strict=True):
+        np.testing.assert_array_equal(a.power_rule, b.power_rule)
+    np.testing.assert_array_equal(np.asarray(freeze(loaded).K), np.asarray(fr.K))
