@@ -17,6 +17,7 @@ from test_masked_emitters import _triangle_box
 import wavjax as wj
 from wavjax import exact_power
 from wavjax.basis import legendre_2d
+from wavjax.convergence import ConvergenceWarning
 from wavjax.energy import _lambert_rows, area_link_power
 from wavjax.polygon_power import _support_rule, link_power
 from wavjax.quadrature import _triangle_rule, _triangles
@@ -105,7 +106,7 @@ def test_whole_parallelograms_equal_area_link_power_on_the_same_rule_float64(rng
     st, w = _rule(None, q)
     U = rng.uniform(-0.3, 0.3, (k * k, 3))
     U[0] = 2.0
-    big_floor = FLOOR * np.array([[1], [2], [2]])
+    big_floor = FLOOR * np.array([[1], [3], [3]])  # 9 times the wall: over the receiver in both
     for rg, eg in ((CEILING, FLOOR), (WALL, FLOOR), (WALL, big_floor)):
         ref = area_link_power(rg[None], eg[None], U[None], np.ones((1, len(w))), k, st, w)[0]
         got = _ours(rg, None, eg, None, U, k, q)
@@ -125,14 +126,14 @@ def test_padded_polygon_and_front_test_float64(rng):
     assert np.isnan(_ours(through, TRI, FLOOR, TRI, U, k, q)).all()
 
 
-@pytest.mark.slow  # three solves of 3 shots, 20-60 s each on a shared 2-core machine
+@pytest.mark.slow  # three solves of 3 shots, 60-250 s each on a busy shared 2-core machine
 @pytest.mark.parametrize("basis", ["M1", "M2", "M3"])
 def test_closed_triangle_box_delivers_every_shot_float64(basis):
     """float64, visibility none, default eps: in a closed 1 m box whose faces are all triangles, each of the
     first three shots (the emitting triangle, then two reflecting triangles, non-constant unshot light) is
     delivered within 0.1 % of its power, the links onto masked receivers by their power links."""
     cfg = wj.SolverConfig(basis=basis, dtype="float64", visibility="none", min_area=4e-3, max_shots=3)
-    with pytest.warns(wj.ConvergenceWarning):
+    with pytest.warns(ConvergenceWarning):
         sol = wj.solve(_triangle_box("top_a"), cfg.replace(record_links=True))
     assert len(sol.history) == 3
     for shot in sol.history:
@@ -142,7 +143,7 @@ def test_closed_triangle_box_delivers_every_shot_float64(basis):
     assert exact_power.POLY in rules
 
 
-@pytest.mark.slow  # one 4-shot solve, a freeze and a save/load, ~60 s on a shared 2-core machine
+@pytest.mark.slow  # one 4-shot solve, a freeze and a save/load, 60-190 s on a shared 2-core machine
 def test_masked_power_links_replay_and_survive_save_float64(tmp_path):
     """float64, M2, closed triangle box, 4 shots: power links onto and from masked supports (POLY, POLY_LEAF)
     are recorded; the frozen transport's replay reproduces the solve, and a saved and loaded solution freezes
@@ -150,7 +151,7 @@ def test_masked_power_links_replay_and_survive_save_float64(tmp_path):
     from wavjax.solution import Solution
 
     cfg = wj.SolverConfig(basis="M2", eps=3e-2, min_area=1e-2, max_shots=4, record_links=True, dtype="float64")
-    with pytest.warns(wj.ConvergenceWarning):
+    with pytest.warns(ConvergenceWarning):
         sol = wj.solve(_triangle_box("top_a"), cfg.replace(visibility="none"))
     rules = np.concatenate([sl.power_rule for sl in sol.links])
     assert {exact_power.POLY, exact_power.POLY_LEAF} <= set(rules.tolist())
