@@ -164,3 +164,16 @@ def test_masked_power_links_replay_and_survive_save_float64(tmp_path):
     for a, b in zip(sol.links, loaded.links, strict=True):
         np.testing.assert_array_equal(a.power_rule, b.power_rule)
     np.testing.assert_array_equal(np.asarray(freeze(loaded).K), np.asarray(fr.K))
+
+
+@pytest.mark.slow  # a whole solve to shoot_tol (~40 shots), minutes on a shared 2-core machine
+def test_closed_triangle_box_whole_solve_escapes_under_1e3_float64():
+    """float64, M1, visibility none, default eps, min_area 1e-2: the closed box of triangles solved to its
+    shoot_tol lets less than 1e-3 of the emitted power escape (measured at min_area 4e-3: 3.3e-5 over 60 shots),
+    and the independent energy check agrees."""
+    cfg = wj.SolverConfig(basis="M1", dtype="float64", visibility="none", min_area=1e-2)
+    st = wj.solve(_triangle_box("top_a"), cfg).stats
+    assert st["converged"]
+    lost = np.array(st["escaped_power"]) / np.array(st["emitted_power"])
+    assert np.all(np.abs(lost) <= 1e-3), lost
+    assert np.all(np.abs(st["energy_error"]) <= 1e-3), st["energy_error"]
