@@ -126,7 +126,7 @@ def test_padded_polygon_and_front_test_float64(rng):
     assert np.isnan(_ours(through, TRI, FLOOR, TRI, U, k, q)).all()
 
 
-@pytest.mark.slow  # three solves of 3 shots, 60-250 s each on a busy shared 2-core machine
+@pytest.mark.slow  # three solves of 3 shots, 280-300 s each on a shared 2-core machine at load 15
 @pytest.mark.parametrize("basis", ["M1", "M2", "M3"])
 def test_closed_triangle_box_delivers_every_shot_float64(basis):
     """float64, visibility none, default eps: in a closed 1 m box whose faces are all triangles, each of the
@@ -166,7 +166,7 @@ def test_masked_power_links_replay_and_survive_save_float64(tmp_path):
     np.testing.assert_array_equal(np.asarray(freeze(loaded).K), np.asarray(fr.K))
 
 
-@pytest.mark.slow  # a whole solve to shoot_tol (~40 shots), minutes on a shared 2-core machine
+@pytest.mark.slow  # a whole solve to shoot_tol, 360 s on a shared 2-core machine at load 15
 def test_closed_triangle_box_whole_solve_escapes_under_1e3_float64():
     """float64, M1, visibility none, default eps, min_area 1e-2: the closed box of triangles solved to its
     shoot_tol lets less than 1e-3 of the emitted power escape (measured at min_area 4e-3: 3.3e-5 over 60 shots),
