@@ -20,7 +20,7 @@ from wavjax.basis import legendre_2d
 from wavjax.convergence import ConvergenceWarning
 from wavjax.energy import _lambert_rows, area_link_power
 from wavjax.polygon_power import _support_rule, link_power
-from wavjax.quadrature import _triangle_rule, _triangles
+from wavjax.quadrature import triangle_rule, triangulate
 from wavjax.supports import support_edges
 from wavjax.transport import freeze
 
@@ -57,7 +57,7 @@ def _ours(rg, rsup, eg, esup, U, k, q, E=8):
 
 def _brute(rg, rsup, eg, esup, U, k, n=240):
     """int_E U(y) F(y -> R) dy, F Lambert's formula to R's real polygon, on a collapsed rule of order n."""
-    st, w = _triangle_rule(_triangles(SQUARE if esup is None else esup), n)
+    st, w = triangle_rule(triangulate(SQUARE if esup is None else esup), n)
     o, u, v = eg
     y = o + st[:, :1] * u + st[:, 1:] * v
     n_e = np.cross(u, v)

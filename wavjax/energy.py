@@ -40,6 +40,7 @@ __all__ = [
     "received_power",
     "point_link_power",
     "area_link_power",
+    "nearest_st",
 ]
 
 ENERGY_TOL = 1e-2  # |arrived - expected| / emitted above which a solve warns
@@ -142,7 +143,7 @@ def _lambert_rows(x, corners, n):
     return np.abs(F) / (2 * np.pi)
 
 
-def _nearest(x, o, u, v):
+def nearest_st(x, o, u, v):
     """(s, t) of the point of each parallelogram (o, u, v f[L,3]) nearest to x f[L,N,3], clamped: f[L,N,2]."""
     d = x - o[:, None]
     uu, uv, vv = (np.einsum("lc,lc->l", a, b)[:, None] for a, b in ((u, u), (u, v), (v, v)))
@@ -209,7 +210,7 @@ def _area_link_power_numpy(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kid
         x = pts(ro[b], ru[b], rv[b])
         Fx = _lambert_rows(x, ec[b], rn[b])
         Fx = np.where(np.einsum("lfc,lc->lf", x - eo[b][:, None], en[b]) > 0, Fx, 0.0)
-        sn = _nearest(x, eo[b], eu[b], ev[b])
+        sn = nearest_st(x, eo[b], eu[b], ev[b])
         u_s = _u_at(sn, U_e[b], None if U_kids is None else U_kids[b], k, size[b, 0])  # U(y*) f[L, X, 3]
         dxy = y[b][:, None, :, :] - x[:, :, None, :]  # f[L, X, Y, 3]
         r2 = np.einsum("lxyc,lxyc->lxy", dxy, dxy)

@@ -24,8 +24,8 @@ import numpy as np
 import shapely
 
 from .basis import legendre_2d
-from .energy import _nearest
-from .quadrature import _triangle_rule, _triangles, gauss_square
+from .energy import nearest_st
+from .quadrature import gauss_square, triangle_rule, triangulate
 
 __all__ = ["POLY_DEPTH", "MAX_WORK", "node_rule", "leaf_rule", "gather_rule", "rules", "link_power", "node_link_power"]
 
@@ -57,7 +57,7 @@ def _support_rule(support, q: int, depth: int = POLY_DEPTH) -> tuple[np.ndarray,
             if piece.is_empty or piece.area <= 0:
                 continue
             if level == depth:
-                p, w = _triangle_rule(_triangles(piece), q + 1)
+                p, w = triangle_rule(triangulate(piece), q + 1)
                 pts.append(p)
                 ws.append(w)
             else:
@@ -160,7 +160,7 @@ def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, 
         x = _to3(r_geom[b], r_st[b])
         Fx = _lambert_edges(x, ea[b], eb[b], rn[b])
         Fx = np.where(dist(x, e_geom[b, 0], en[b]) > 0, Fx, 0.0)
-        sn = _nearest(x, e_geom[b, 0], e_geom[b, 1], e_geom[b, 2])
+        sn = nearest_st(x, e_geom[b, 0], e_geom[b, 1], e_geom[b, 2])
         u_s = _u_at(sn, U_e[b], k, A_e[b])  # U(y*) f[B, X, 3]
         dxy = y[b][:, None, :, :] - x[:, :, None, :]  # f[B, X, Y, 3]
         r2 = np.einsum("lxyc,lxyc->lxy", dxy, dxy)

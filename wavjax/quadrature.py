@@ -31,6 +31,8 @@ __all__ = [
     "point_mask",
     "integrate_over",
     "support_masks",
+    "triangle_rule",
+    "triangulate",
     "N_TEST",
 ]
 
@@ -126,7 +128,7 @@ def point_mask(support, st: np.ndarray) -> np.ndarray:
     return shapely.intersects_xy(support, st[:, 0], st[:, 1]).astype(np.float64)
 
 
-def _triangle_rule(tris: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+def triangle_rule(tris: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Collapsed Gauss rule on triangles f[T, 3, 2]: points f[T*n*n, 2], weights f[T*n*n].
 
     x = A + xi (B - A) + xi eta (C - B) has Jacobian xi |det(B - A, C - B)|; with n
@@ -142,7 +144,7 @@ def _triangle_rule(tris: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     return pts.reshape(-1, 2), (det[:, None] * ww[None]).ravel()
 
 
-def _triangles(geom) -> np.ndarray:
+def triangulate(geom) -> np.ndarray:
     """Triangles f[T, 3, 2] tiling a polygonal geometry exactly (constrained Delaunay, holes respected)."""
     tris = []
     for poly in shapely.get_parts(geom):
@@ -158,7 +160,7 @@ def integrate_over(geom, f, n: int) -> np.ndarray:
 
     Exact for polynomial integrands of total degree <= 2n - 2.
     """
-    pts, w = _triangle_rule(_triangles(geom), n)
+    pts, w = triangle_rule(triangulate(geom), n)
     if len(w) == 0:
         return np.zeros(np.shape(f(np.zeros((1, 2))))[1:])
     return np.einsum("q,q...->...", w, f(pts))
