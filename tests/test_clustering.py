@@ -153,12 +153,6 @@ def _two_rooms():
     return scene, out
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="exact power links: in the last pass 6 of about 25,000 links are found unoccluded (and get their exact "
-    "power) in one mode and not in the other, so B differs by 9.7e-8 (2e-9 of its max, bound 1e-9); which "
-    "visibility difference flips them is not found",
-)
 def test_clustered_galerkin_radiosity_equals_unclustered_float64():
     scene, sol = _two_rooms()
     B = {
