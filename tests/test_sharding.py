@@ -27,7 +27,16 @@ import wavjax as wj
 from wavjax import sharding
 
 ROOT = Path(__file__).resolve().parents[1]
-KERNELS = {"area_link_kernel", "point_link_kernel", "transport_blocks", "point_vectors", "_link_fractions", "_vff_flat"}
+KERNELS = {
+    "area_link_kernel",
+    "point_link_kernel",
+    "transport_blocks",
+    "point_vectors",
+    "_link_fractions",
+    "_vff_flat",
+    "_emitter_side",  # power_kernel: the oracle's exact power checks
+    "_receiver_side",
+}
 SOLVES = ("figure2_point", "figure2_area_galerkin", "figure2_area_exact")
 
 
