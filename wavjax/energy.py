@@ -41,6 +41,7 @@ __all__ = [
     "point_link_power",
     "area_link_power",
     "nearest_st",
+    "lambert_edges",
 ]
 
 ENERGY_TOL = 1e-2  # |arrived - expected| / emitted above which a solve warns
@@ -126,21 +127,26 @@ def point_link_power(light: np.ndarray, I: np.ndarray, geom: np.ndarray) -> np.n
     return np.where(front, om, 0.0)[:, None] * np.asarray(I)[None]
 
 
-def _lambert_rows(x, corners, n):
-    """Form factor from points x f[L,N,3] with normals n f[L,3] to polygons corners f[L,V,3]: f[L,N].
+def lambert_edges(x, a, b, n):
+    """Form factor from points x f[L,N,3] with normals n f[L,3] to the polygons bounded by the directed edges
+    a -> b f[L,E,3] (zero-length edges add nothing; holes and several rings are edges too): f[L,N].
 
     Written per component on f[L, N] arrays (a stacked length-3 axis is several times slower in numpy)."""
-    V = corners.shape[1]
-    r = [[corners[:, j, None, c] - x[..., c] for c in range(3)] for j in range(V)]  # corner - x, f[L, N] each
     F = 0.0
-    for j in range(V):
-        a, b = r[j], r[(j + 1) % V]
-        k = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    for j in range(a.shape[1]):
+        ra = [a[:, j, None, c] - x[..., c] for c in range(3)]
+        rb = [b[:, j, None, c] - x[..., c] for c in range(3)]
+        k = (ra[1] * rb[2] - ra[2] * rb[1], ra[2] * rb[0] - ra[0] * rb[2], ra[0] * rb[1] - ra[1] * rb[0])
         kn = np.sqrt(k[0] * k[0] + k[1] * k[1] + k[2] * k[2])
-        theta = np.arctan2(kn, a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+        theta = np.arctan2(kn, ra[0] * rb[0] + ra[1] * rb[1] + ra[2] * rb[2])
         kdn = k[0] * n[:, 0, None] + k[1] * n[:, 1, None] + k[2] * n[:, 2, None]
         F = F + theta * np.where(kn > 1e-300, kdn / np.where(kn > 1e-300, kn, 1.0), 0.0)
     return np.abs(F) / (2 * np.pi)
+
+
+def _lambert_rows(x, corners, n):
+    """Form factor from points x f[L,N,3] with normals n f[L,3] to polygons corners f[L,V,3]: f[L,N]."""
+    return lambert_edges(x, corners, np.roll(corners, -1, axis=1), n)
 
 
 def nearest_st(x, o, u, v):

@@ -24,7 +24,7 @@ import numpy as np
 import shapely
 
 from .basis import legendre_2d
-from .energy import nearest_st
+from .energy import lambert_edges, nearest_st
 from .quadrature import gauss_square, triangle_rule, triangulate
 
 __all__ = ["POLY_DEPTH", "MAX_WORK", "node_rule", "leaf_rule", "gather_rule", "rules", "link_power", "node_link_power"]
@@ -103,21 +103,6 @@ def _to3(geom, st):
     return geom[:, None, 0] + st[..., 0, None] * geom[:, None, 1] + st[..., 1, None] * geom[:, None, 2]
 
 
-def _lambert_edges(x, a, b, n):
-    """Form factor from points x f[L, N, 3] (normals n f[L, 3]) to the polygons bounded by the directed edges
-    a -> b f[L, E, 3] (zero-length edges add nothing): f[L, N]. Per component, as ``energy._lambert_rows``."""
-    F = 0.0
-    for j in range(a.shape[1]):
-        ra = [a[:, j, None, c] - x[..., c] for c in range(3)]
-        rb = [b[:, j, None, c] - x[..., c] for c in range(3)]
-        k = (ra[1] * rb[2] - ra[2] * rb[1], ra[2] * rb[0] - ra[0] * rb[2], ra[0] * rb[1] - ra[1] * rb[0])
-        kn = np.sqrt(k[0] * k[0] + k[1] * k[1] + k[2] * k[2])
-        theta = np.arctan2(kn, ra[0] * rb[0] + ra[1] * rb[1] + ra[2] * rb[2])
-        kdn = k[0] * n[:, 0, None] + k[1] * n[:, 1, None] + k[2] * n[:, 2, None]
-        F = F + theta * np.where(kn > 1e-300, kdn / np.where(kn > 1e-300, kn, 1.0), 0.0)
-    return np.abs(F) / (2 * np.pi)
-
-
 def _u_at(st, U, k, A):
     """Radiosity of coefficients U f[L, n2, 3] at st f[L, N, 2] of nodes of area A f[L]: f[L, N, 3]."""
     L, N = st.shape[:2]
@@ -150,7 +135,7 @@ def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, 
     y = _to3(e_geom, e_st)  # f[L, Y, 3]
     u_y = _u_at(e_st, U_e, k, A_e)
     # over the emitter: U(y) F(y -> R)
-    F = _lambert_edges(y, ra, rb, en)
+    F = lambert_edges(y, ra, rb, en)
     F = np.where(dist(y, r_geom[:, 0], rn) > 0, F, 0.0)  # a node in the receiver's plane sends nothing
     P = np.einsum("lf,lf,lfc->lc", e_w, F, u_y) * A_e[:, None]
     # ... or over the receiver where the emitter's support is the larger
@@ -158,7 +143,7 @@ def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, 
     if big.any():
         b = np.nonzero(big)[0]
         x = _to3(r_geom[b], r_st[b])
-        Fx = _lambert_edges(x, ea[b], eb[b], rn[b])
+        Fx = lambert_edges(x, ea[b], eb[b], rn[b])
         Fx = np.where(dist(x, e_geom[b, 0], en[b]) > 0, Fx, 0.0)
         sn = nearest_st(x, e_geom[b, 0], e_geom[b, 1], e_geom[b, 2])
         u_s = _u_at(sn, U_e[b], k, A_e[b])  # U(y*) f[B, X, 3]

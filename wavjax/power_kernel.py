@@ -1,8 +1,8 @@
 """The exact power of unoccluded area links (``energy.area_link_power``) as jitted JAX kernels.
 
 The oracle's power checks evaluate Lambert's contour formula at every fine emitter node of every checked
-link, and at every receiver node of the links whose emitter is the larger patch. On the host (numpy
-einsums) that was most of a closed room's solve; here the same arithmetic runs in two pure kernels, called
+link, and at every receiver node of the links whose emitter is the larger patch. As numpy einsums on the
+host that dominates a closed room's solve; here the same arithmetic runs in two pure kernels, called
 in blocks through ``wavjax.sharding.call``:
 
 - ``_emitter_side``: every link, the integral over the emitter U(y) F(y -> receiver) and both front tests;
