@@ -201,6 +201,28 @@ def _float64_tests_promote_strictly(request):
         yield
 
 
+def break_transport(monkeypatch, factor: float = 1.05) -> None:
+    """Perturb the area transport by ``factor``: the kernel's delivery and the exact power links alike (links
+    with exact power would otherwise repair the kernel's constant term). For tests of the energy check."""
+    from wavjax import exact_power
+    from wavjax import solver as solver_mod
+
+    real = solver_mod.area_link_kernel
+    real_apply = exact_power.apply
+
+    def broken(*args, **kw):
+        dR, er, ee, P = real(*args, **kw)
+        return dR * factor, er, ee, P * factor
+
+    def broken_apply(*args, **kw):
+        dR, dH, exact, links = real_apply(*args, **kw)
+        f = np.where(exact, factor, 1.0)[:, None, None]
+        return dR * f, dH * f, exact, links
+
+    monkeypatch.setattr(solver_mod, "area_link_kernel", broken)
+    monkeypatch.setattr(exact_power, "apply", broken_apply)
+
+
 def tol(dtype: str, what: str) -> float:
     """The tolerance for comparing ``what`` in ``dtype`` (KeyError if none is defined)."""
     return TOL[dtype][what]

@@ -11,11 +11,10 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")  # before OpenGL is importe
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from conftest import tol  # noqa: E402
+from conftest import break_transport, tol  # noqa: E402
 
 import wavjax as wj  # noqa: E402
-from wavjax import energy, exact_power  # noqa: E402
-from wavjax import solver as solver_mod  # noqa: E402
+from wavjax import energy  # noqa: E402
 from wavjax.reference.exact import ff_perpendicular_rectangles  # noqa: E402
 from wavjax.scene import PointLight, Scene  # noqa: E402
 from wavjax.scenes import box_faces, rectangle  # noqa: E402
@@ -172,21 +171,7 @@ def test_closed_room_dark_floor_float64(basis):
 
 def test_check_catches_a_broken_kernel_float64(monkeypatch):
     """Transport perturbed by 5 %: the bookkeeping still balances, the independent check sees it and warns."""
-    real = solver_mod.area_link_kernel
-
-    def broken(*args, **kw):
-        dR, er, ee, P = real(*args, **kw)
-        return dR * 1.05, er, ee, P * 1.05
-
-    real_apply = exact_power.apply
-
-    def broken_apply(*args, **kw):  # links with exact power would otherwise repair the kernel's constant term
-        dR, dH, exact, links = real_apply(*args, **kw)
-        f = np.where(exact, 1.05, 1.0)[:, None, None]
-        return dR * f, dH * f, exact, links
-
-    monkeypatch.setattr(solver_mod, "area_link_kernel", broken)
-    monkeypatch.setattr(exact_power, "apply", broken_apply)
+    break_transport(monkeypatch)
     scene = _room(0.5)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

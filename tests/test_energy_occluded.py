@@ -9,9 +9,10 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import break_transport
 
 import wavjax as wj
-from wavjax import energy, energy_occluded, exact_power
+from wavjax import energy, energy_occluded
 from wavjax import solver as solver_mod
 from wavjax.quadrature import gauss_square
 from wavjax.scene import Scene
@@ -81,27 +82,13 @@ def test_mc_reference_matches_lambert_in_an_empty_box_float64():
 
 
 def test_check_catches_a_perturbed_occluded_transport_float64(monkeypatch):
-    """A shot with occluders (the box) was left unchecked; now its transport perturbed by 5 % is seen: the
+    """A shot with occluders (the box) is checked by Monte Carlo: its transport perturbed by 5 % is seen, the
     bookkeeping still balances, the energy error is ~5 % and the check warns."""
-    real = solver_mod.area_link_kernel
-
-    def broken(*args, **kw):
-        dR, er, ee, P = real(*args, **kw)
-        return dR * 1.05, er, ee, P * 1.05
-
-    real_apply = exact_power.apply
-
-    def broken_apply(*args, **kw):  # links with exact power would otherwise repair the kernel's constant term
-        dR, dH, exact, links = real_apply(*args, **kw)
-        f = np.where(exact, 1.05, 1.0)[:, None, None]
-        return dR * f, dH * f, exact, links
-
     cfg = wj.SolverConfig(basis="M3", eps=2e-2, min_area=1e-2, dtype="float64", max_shots=1)
     sol, shots, _ = _solve_recording(_room_with_box(), cfg)
     assert isinstance(shots[0][2], energy_occluded.MCReference)  # occluded: the Monte Carlo reference
     base = abs(sol.stats["energy_error"][0])
-    monkeypatch.setattr(solver_mod, "area_link_kernel", broken)
-    monkeypatch.setattr(exact_power, "apply", broken_apply)
+    break_transport(monkeypatch)
     sol, _, caught = _solve_recording(_room_with_box(), cfg)
     st = sol.stats
     em = np.max(st["emitted_power"])
