@@ -24,7 +24,7 @@ demo: setup
 	@echo "outputs: runs/demo/render.png (shaded; render.exr the linear float image), runs/demo/radiosity_*.png (false colour + mesh), runs/demo/summary.json"
 
 test: setup
-	$(PY) -m pytest -q -ra
+	$(PY) -m pytest -q -ra --durations=25
 
 test-fast: setup
 	$(PY) -m pytest -q -ra -m "not slow and not solve" $(FAST_TESTS)
