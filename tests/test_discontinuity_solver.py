@@ -200,3 +200,17 @@ def test_floor_radiosity_is_smooth_in_the_reflectance(dm):
     per_rho = np.c_[S[:, 0] / rhos, S[:, 1]]
     steps = np.abs(np.diff(per_rho, axis=0)) / per_rho[:-1]
     assert np.all(steps <= 0.01), (steps.max(axis=0), np.argmax(steps, axis=0))
+
+
+def test_point_light_pieces_are_known_lit_or_umbra(figure2_runs):
+    """[HA04 4.3], float64: a point light's umbra is its whole shadow, so every discontinuity piece of the
+    floor (and every leaf under one) is known lit or dark, and the DM solve queries fewer points than the
+    regular one."""
+    plain, disc = figure2_runs["point"][False][0], figure2_runs["point"][True][0]
+    h = disc.hierarchy
+    leaves = [int(n) for n in h.leaves() if h.surface[n] == 0 and h.support_kind(int(n)) == "piece"]
+    assert leaves
+    sides = [h.known.get(n, ()) for n in leaves]
+    assert all(any(k == ("light", 0) and s in (0.0, 1.0) for k, _, s in side) for side in sides), sides
+    assert {s for side in sides for _, _, s in side} == {0.0, 1.0}
+    assert disc.stats["visibility"]["queried_points"] < plain.stats["visibility"]["queried_points"]

@@ -426,5 +426,6 @@ class DiscontinuityDriver:
         entry_e = -1 if is_light else int(e)
         key = self._shooter_key(shooter, is_light)
         for kid, inside in zip(kids, split.inside, strict=True):
-            if inside == umbra:  # inside the umbra: V = 0; outside the shadow: V = 1
-                h.known[int(kid)] = h.known.get(int(kid), ()) + ((key, entry_e, 0.0 if umbra else 1.0),)
+            # inside the umbra: V = 0; outside the shadow: V = 1 (a point light's umbra is its whole shadow)
+            if inside == umbra or (is_light and not inside):
+                h.known[int(kid)] = h.known.get(int(kid), ()) + ((key, entry_e, 0.0 if inside and umbra else 1.0),)
