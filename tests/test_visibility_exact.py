@@ -244,3 +244,21 @@ def test_solve_with_exact_visibility_matches_the_exact_direct_light():
     assert v["backend"] == "exact" and v["exact_fallbacks"] == 0 and v["exact_kernel_points"] > 0
     emitted = np.asarray(sol.stats["emitted_power"])
     assert np.max(np.abs(sol.stats["balance_residual"]) / emitted) <= tol("float64", "balance")
+
+
+@pytest.mark.parametrize(
+    "ring",
+    [
+        [(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (1, 1), (0, 1)],  # a zero-width spike
+        [(0, 0), (2, 0), (1, 0), (1, 1), (0, 1)],  # an edge doubling back along the previous one
+    ],
+)
+def test_convex_pieces_of_rings_geos_cannot_triangulate(ring):
+    """float64: an emitter support ring with a zero-width spike (GEOS: 'Unable to find a convex corner')
+    becomes counter-clockwise convex pieces covering the same area, to 1e-12."""
+    import shapely
+
+    pieces = ex.convex_pieces(np.array(ring, float))
+    area = lambda q: 0.5 * np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1])  # noqa: E731
+    assert pieces and all(area(q) > 0 for q in pieces)
+    assert abs(sum(area(q) for q in pieces) - shapely.make_valid(shapely.Polygon(ring)).area) <= 1e-12

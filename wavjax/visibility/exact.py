@@ -375,6 +375,20 @@ def visible_form_factors(x, n, frame, E, nE, tris, tri_valid):
 # --------------------------------------------------------------------------- numpy entry points
 
 
+def _triangles(poly) -> list:
+    """Constrained Delaunay triangles of a polygon (holes allowed), as shapely polygons.
+
+    A ring GEOS cannot triangulate (a zero-width spike, an edge doubling back, a self-touching ring) is
+    triangulated as the polygonal parts of its valid form, which cover the same area.
+    """
+    try:
+        return list(shapely.get_parts(shapely.constrained_delaunay_triangles(poly)))
+    except shapely.errors.GEOSException:
+        parts = [q for g in shapely.get_parts(shapely.make_valid(poly)) for q in shapely.get_parts(g)]
+        polys = [q for q in parts if q.geom_type == "Polygon" and q.area > 0]
+        return [t for q in polys for t in shapely.get_parts(shapely.constrained_delaunay_triangles(q))]
+
+
 def convex_pieces(poly2d: np.ndarray) -> list[np.ndarray]:
     """A simple polygon f[k, 2] as counter-clockwise convex pieces: itself if convex, else triangles."""
     p = np.asarray(poly2d, np.float64)
@@ -385,9 +399,8 @@ def convex_pieces(poly2d: np.ndarray) -> list[np.ndarray]:
     turns = d[:, 0] * np.roll(d[:, 1], -1) - d[:, 1] * np.roll(d[:, 0], -1)
     if np.all(turns >= -1e-12 * np.max(np.abs(d)) ** 2):
         return [p]
-    tri = shapely.constrained_delaunay_triangles(shapely.Polygon(p))
     out = []
-    for t in tri.geoms:
+    for t in _triangles(shapely.Polygon(p)):
         q = np.asarray(t.exterior.coords)[:-1]
         if np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1]) < 0:
             q = q[::-1]
@@ -664,7 +677,7 @@ def _node_frame(solver, e: int):
                 if len(g.interiors):  # a support with holes: triangulated
                     y3 = [
                         o + np.asarray(t.exterior.coords)[:-1, :1] * u + np.asarray(t.exterior.coords)[:-1, 1:] * v - c
-                        for t in shapely.constrained_delaunay_triangles(g).geoms
+                        for t in _triangles(g)
                     ]
                     pieces += [convex_pieces(np.stack([q @ e1, q @ e2], axis=1))[0] for q in y3]
                 else:
