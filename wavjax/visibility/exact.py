@@ -810,7 +810,14 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
         for q, pi in zip(*np.nonzero(~ok), strict=True):  # degenerate clips: the reference at those points
             li = links[rows[q]]
             fq = frames[q]
-            poly3 = fq[0] + polys[q][:, :1] * fq[1] + polys[q][:, 1:] * fq[2]
+            pq = polys[q]
+            span2 = float(np.max(np.sum((pq[:, None] - pq[None]) ** 2, axis=-1)))
+            area2 = abs(float(np.sum(pq[:, 0] * np.roll(pq[:, 1], -1) - np.roll(pq[:, 0], -1) * pq[:, 1])))
+            if area2 <= 1e-14 * span2 or span2 == 0.0:  # a piece of zero area sends nothing
+                F_vis[q, pi], F_free[q, pi] = 0.0, 0.0
+                state.fallback_points += 1
+                continue
+            poly3 = fq[0] + pq[:, :1] * fq[1] + pq[:, 1:] * fq[2]
             cand = solver.tris[per_link[li]]
             a, b = reference_form_factors(x[li, pi : pi + 1], nrm[li : li + 1], poly3, cand)
             F_vis[q, pi], F_free[q, pi] = a[0], b[0]
