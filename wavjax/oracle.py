@@ -173,7 +173,12 @@ class Oracle:
         conservative (a light's spot on the floor sends its walls 4 % less from the floor's root than from its
         leaves). The link's power from the leaves under the emitter against that from its own U, relative
         to the link's power and scaled by ``scale`` (float, or f[L]: the oracle's units): f[L]; and the leaf
-        powers (links checked, link and leaf of each pair, their power f[M, 3]) for ``exact_power``."""
+        powers (links checked, link and leaf of each pair, their power f[M, 3]) for ``exact_power``.
+
+        The leaves under a node are looked up once per shot or pass: a leaf split later in the same pass
+        still stands for its children, which hold the function it had (a regular split pushes the parent's
+        polynomial exactly; a rotated discontinuity piece projects it, exact in M1), so the check compares
+        the same unshot light on a coarser rule, and the power links keep the sources the check measured."""
         h = self.h
         out = np.zeros(len(e_b))
         sel = np.nonzero(ok & (h.n_children[e_b] > 0))[0]
