@@ -29,14 +29,6 @@ power); LEAF, the q x q rule with the leaf's quadrature masks (the oracle's emit
 receivers; POLY, ``polygon_power`` with the source's ``node_rule`` (a masked leaf emitter, a masked leaf
 under an inner emitter, or a leaf emitter onto a masked receiver); POLY_LEAF, ``polygon_power`` with a whole
 leaf's q x q rule (a whole leaf under an inner emitter onto a masked receiver).
-
-Partly occluded links from a leaf emitter (some receiver quadrature node sees only part of it, or none): the
-same exact unoccluded power times the link's visible fraction s (``visible_fraction``: the receiver's
-quadrature of V(x) F(x -> E) over that of F(x -> E), F Lambert's point-to-support form factor, V the
-kernel's own visibility samples), kept as power links with that scale (``ShotLinks.power_scale``), so the
-kernel's quadrature error of the unoccluded irradiance (the logarithmic edge where walls meet) is not
-multiplied into every shadowed link. Shooting only: the Galerkin mode rebuilds its power links from the
-tree (``current``) and keeps these links' kernel power.
 """
 
 from __future__ import annotations
@@ -55,7 +47,6 @@ __all__ = [
     "POLY_LEAF",
     "LinkPower",
     "rule_for",
-    "visible_fraction",
     "pair_power",
     "from_oracle",
     "apply",
@@ -92,70 +83,32 @@ def pair_power(h, supports, src, rec, U, rule, q: int) -> np.ndarray:
     return out
 
 
-def visible_fraction(h, supports, r_idx, e_idx, V_q, st_q, w_q) -> np.ndarray:
-    """Visible fraction of links (receivers r_idx, emitters e_idx i[L]) from the kernel's visibility V_q f[L, Q]
-    at the receiver's quadrature nodes st_q f[Q, 2] (weights w_q f[Q], times its fitted masks): the quadrature
-    of V(x) F(x -> E) over that of F(x -> E), F the form factor from x to the emitter's real support: f[L];
-    NaN where Lambert's formula does not apply (part of the emitter behind the receiver's plane) or F is 0."""
-    r_idx, e_idx = np.asarray(r_idx, np.int64), np.asarray(e_idx, np.int64)
-    L = len(r_idx)
-    if L == 0:
-        return np.zeros(0)
-    rg, eg = h.geom(r_idx), h.geom(e_idx)
-    rn, en = np.cross(rg[:, 1], rg[:, 2]), np.cross(eg[:, 1], eg[:, 2])
-    size = np.sqrt(np.linalg.norm(en, axis=1))[:, None]
-    rn, en = rn / np.linalg.norm(rn, axis=1)[:, None], en / np.linalg.norm(en, axis=1)[:, None]
-    x = polygon_power._to3(rg, np.broadcast_to(st_q, (L,) + st_q.shape))
-    ee, eok = supports.gather(e_idx)
-    ea, eb = polygon_power._to3(eg, ee[..., :2]), polygon_power._to3(eg, ee[..., 2:])
-    F = energy.lambert_edges(x, ea, eb, rn)
-    F = np.where(np.einsum("lxc,lc->lx", x - eg[:, None, 0], en) > 0, F, 0.0)  # behind the emitter: no light
-    e_front = np.all((np.einsum("lvc,lc->lv", ea - rg[:, None, 0], rn) >= -1e-9 * size) | (eok <= 0), axis=1)
-    w = w_q[None] * supports.weights(r_idx) * F
-    den = w.sum(axis=1)
-    ok = e_front & (den > 0)
-    return np.where(ok, (w * V_q).sum(axis=1) / np.where(ok, den, 1.0), np.nan)
-
-
 class LinkPower(NamedTuple):
     """The exact powers of one batch of L links: ``mask`` b[L] links that get them, ``P`` f[L, 3] (NaN where
-    not masked), and their sources: node ``src`` i[M], link ``link`` i[M] (index in the batch), ``rule`` u8[M],
-    ``scale`` f[M] (the link's visible fraction: 1 unoccluded, ``visible_fraction`` for partly occluded)."""
+    not masked), and their sources: node ``src`` i[M], link ``link`` i[M] (index in the batch), ``rule`` u8[M]."""
 
     mask: np.ndarray
     P: np.ndarray
     src: np.ndarray
     link: np.ndarray
     rule: np.ndarray
-    scale: np.ndarray
 
 
 def none(L: int) -> LinkPower:
     z = np.zeros(0, np.int64)
-    return LinkPower(np.zeros(L, bool), np.full((L, 3), np.nan), z, z, np.zeros(0, np.uint8), np.zeros(0))
+    return LinkPower(np.zeros(L, bool), np.full((L, 3), np.nan), z, z, np.zeros(0, np.uint8))
 
 
 def from_oracle(
-    h,
-    e_b,
-    ok,
-    exact,
-    leaf_sel=None,
-    leaf_rep=None,
-    leaf_nodes=None,
-    P_leaf=None,
-    r_b=None,
-    leaf_rule=None,
-    scale=None,
+    h, e_b, ok, exact, leaf_sel=None, leaf_rep=None, leaf_nodes=None, P_leaf=None, r_b=None, leaf_rule=None
 ) -> LinkPower:
     """The LinkPower of a batch from the oracle's power checks: ``ok`` b[L] the links checked, ``exact``
-        f[ok.sum(), 3] their power from the emitter node (FINE rule, m_fine masks); ``leaf_sel`` the links whose
-        inner emitter's leaves were checked, ``leaf_rep`` / ``leaf_nodes`` i[M] link and leaf of each pair and
-        ``P_leaf`` f[M, 3] their powers (LEAF rule). A leaf emitter qualifies if its support is whole (its fine
-        masks are ones, as ``power_rows`` assumes) or its power came from the polygon rule (``r_b`` given: POLY
-        where ``rule_for`` says so), an inner one if its leaves were checked (their rules ``leaf_rule`` u8[M],
-        default LEAF); every power finite. ``scale`` f[L]: each link's visible fraction, already in ``exact``
-    (default 1; only leaf emitters may have another)."""
+    f[ok.sum(), 3] their power from the emitter node (FINE rule, m_fine masks); ``leaf_sel`` the links whose
+    inner emitter's leaves were checked, ``leaf_rep`` / ``leaf_nodes`` i[M] link and leaf of each pair and
+    ``P_leaf`` f[M, 3] their powers (LEAF rule). A leaf emitter qualifies if its support is whole (its fine
+    masks are ones, as ``power_rows`` assumes) or its power came from the polygon rule (``r_b`` given: POLY
+    where ``rule_for`` says so), an inner one if its leaves were checked (their rules ``leaf_rule`` u8[M],
+    default LEAF); every power finite."""
     L = len(e_b)
     out = none(L)
     P = out.P
@@ -171,7 +124,6 @@ def from_oracle(
     m_leaf = ok & leaf & whole & np.isfinite(P).all(axis=1)
     m_inner = np.zeros(L, bool)
     src, link, rule = [e_b[m_leaf]], [np.nonzero(m_leaf)[0]], [rule_l[m_leaf]]
-    sc = [np.ones(int(m_leaf.sum())) if scale is None else np.asarray(scale, np.float64)[m_leaf]]
     if leaf_sel is not None and len(leaf_sel):
         bad = np.zeros(L, np.int64)
         np.add.at(bad, leaf_rep, ~np.isfinite(P_leaf).all(axis=1))
@@ -183,11 +135,10 @@ def from_oracle(
         src.append(leaf_nodes[keep])
         link.append(leaf_rep[keep])
         rule.append(np.full(int(keep.sum()), LEAF) if leaf_rule is None else leaf_rule[keep])
-        sc.append(np.ones(int(keep.sum())))
     mask = m_leaf | m_inner
     P[~mask] = np.nan
     cat = lambda xs, dt: np.concatenate(xs).astype(dt)  # noqa: E731
-    return LinkPower(mask, P, cat(src, np.int64), cat(link, np.int64), cat(rule, np.uint8), cat(sc, np.float64))
+    return LinkPower(mask, P, cat(src, np.int64), cat(link, np.int64), cat(rule, np.uint8))
 
 
 def _scale(h, r_idx) -> np.ndarray:
@@ -203,7 +154,7 @@ def _rest(h, r_idx) -> np.ndarray:
 
 
 def apply(h, r_b, dH, rho_r, lp: LinkPower, accept) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple]:
-    """(dR, dH, exact b[L], power links (src, receiver, rule, scale) of the accepted exact links) of a batch: the
+    """(dR, dH, exact b[L], power links (src, receiver, rule) of the accepted exact links) of a batch: the
     constant coefficient of the accepted exact links set to deliver their power. rho_r f[L, 3]."""
     dH = np.array(dH, np.float64)
     s = _scale(h, r_b)
@@ -213,7 +164,7 @@ def apply(h, r_b, dH, rho_r, lp: LinkPower, accept) -> tuple[np.ndarray, np.ndar
     if len(masked):
         dH[masked, 0, :] -= np.einsum("la,lac->lc", _rest(h, r_b[masked]), dH[masked, 1:, :])
     keep = fix[lp.link]
-    links = (lp.src[keep], r_b[lp.link[keep]], lp.rule[keep], lp.scale[keep])
+    links = (lp.src[keep], r_b[lp.link[keep]], lp.rule[keep])
     return rho_r[:, None, :] * dH, dH, fix, links
 
 
@@ -266,14 +217,12 @@ def recorded(exacts: list, powers: list) -> dict:
         power_emitter=cat([p[0] for p in powers], np.int64),
         power_receiver=cat([p[1] for p in powers], np.int64),
         power_rule=cat([p[2] for p in powers], np.uint8),
-        power_scale=cat([p[3] for p in powers], np.float64),
     )
 
 
 def frozen(h, shots, k: int, q: int, dtype) -> tuple:
     """The power links of recorded shots for the frozen transport: (exact b[L] over the shots' links, source
-    node i[M], receiver i[M], shot i[M] (position in ``shots``), blocks f[M, n2, n2] nonzero in row 0 only,
-    scaled by each power link's visible fraction)."""
+    node i[M], receiver i[M], shot i[M] (position in ``shots``), blocks f[M, n2, n2] nonzero in row 0 only)."""
     n2 = k * k
     get = lambda sl, f, n, dt: np.zeros(n, dt) if getattr(sl, f, None) is None else np.asarray(getattr(sl, f), dt)  # noqa: E731
     cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
@@ -281,12 +230,10 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
     src = cat([get(sl, "power_emitter", 0, np.int64) for sl in shots], np.int64)
     rec = cat([get(sl, "power_receiver", 0, np.int64) for sl in shots], np.int64)
     rule = cat([get(sl, "power_rule", 0, np.uint8) for sl in shots], np.uint8)
-    ones = lambda sl: np.ones(len(get(sl, "power_emitter", 0, np.int64)))  # noqa: E731
-    scale = cat([ones(sl) if getattr(sl, "power_scale", None) is None else sl.power_scale for sl in shots], np.float64)
     shot = cat([np.full(len(get(sl, "power_emitter", 0, np.int64)), j) for j, sl in enumerate(shots)], np.int64)
     K = np.zeros((len(src), n2, n2), dtype)
     if len(src):
-        K[:, 0, :] = power_rows(h, src, rec, rule, k, q) * scale[:, None]
+        K[:, 0, :] = power_rows(h, src, rec, rule, k, q)
     return exact, src, rec, shot, K
 
 

@@ -47,9 +47,6 @@ class Oracle:
         self.P_shot_max = 1.0
         self._leaf_cache: dict[int, np.ndarray] = {}
         self.link_power = None  # exact_power.LinkPower of the last area batch whose power was checked
-        # partly occluded links get power links scaled by their visible fraction; the Galerkin mode rebuilds
-        # its power links from the tree without scales (exact_power.current), so there they keep the kernel's
-        self.partial_power = self.cfg.method == "shooting"
 
     def start_shot(self, P_shot: np.ndarray, area_ref: float | None = None) -> None:
         """A new shot of power P_shot: the emitter power check's scale; leaves are looked up anew.
@@ -114,8 +111,7 @@ class Oracle:
         the exact power the emitter sends into the receiver (``energy.area_link_power`` between whole
         parallelograms, ``polygon_power`` where the receiver or a leaf emitter is a masked support).
         A link whose power is wrong is refined even where its testing points agree (a spike between them,
-        a grazing light). Partly occluded links from leaf emitters (shooting): the same exact power times the
-        link's visible fraction (``exact_power.visible_fraction``) for ``exact_power``; not a check."""
+        a grazing light)."""
         h = self.h
         dH = batch.dH
         err_e = np.zeros(len(r_b))
@@ -125,24 +121,10 @@ class Oracle:
             return np.max(np.abs(np.asarray(batch.P_inc) - P_held), axis=1), err_e
         ok = np.all(batch.V >= 1.0, axis=1)
         err = np.zeros(len(r_b))
-        vis = np.ones(len(r_b))  # visible fraction of each link
-        part = np.zeros(len(r_b), bool)
-        if self.partial_power:
-            Q = len(self.solver.st_q)
-            V_q = np.asarray(batch.V[:, :Q], np.float64)
-            part = ~ok & (h.n_children[e_b] == 0) & (V_q.max(axis=1) > 0)
-            if part.any():
-                p = np.nonzero(part)[0]
-                s = exact_power.visible_fraction(
-                    h, self.solver.support_edges, r_b[p], e_b[p], V_q[p], self.solver.st_q, self.solver.w_q
-                )
-                vis[p] = s
-                part[p] = np.isfinite(s) & (s > 0)
-        chk = ok | part
-        if chk.any():
+        if ok.any():
             # masked receivers, and masked leaf emitters: over the real supports (polygon_power)
             poly = refine.has_support(h, r_b) | (refine.has_support(h, e_b) & (h.n_children[e_b] == 0))
-            pos = np.nonzero(chk)[0]
+            pos = np.nonzero(ok)[0]
             exact = np.full((len(pos), 3), np.nan)
             whole, pp = ~poly[pos], poly[pos]
             if whole.any():
@@ -157,15 +139,10 @@ class Oracle:
                     h, self.solver.support_edges, e_b[p], r_b[p], h.U[e_b[p]], np.full(len(p), exact_power.POLY),
                     self.solver.q,
                 )  # fmt: skip
-            ex = np.full((len(r_b), 3), np.nan)
-            ex[pos] = exact
-            err[ok] = np.nan_to_num(np.max(np.abs(P_held[ok] - ex[ok]), axis=1), nan=0.0)
-            err_e, leaves = self._emitter_power_error(e_b, r_b, ok, ex[ok], scale)
+            err[ok] = np.nan_to_num(np.max(np.abs(P_held[ok] - exact), axis=1), nan=0.0)
+            err_e, leaves = self._emitter_power_error(e_b, r_b, ok, exact, scale)
             leaf_rule = leaves[4] if leaves else None
-            ex[part] *= vis[part, None]
-            self.link_power = exact_power.from_oracle(
-                h, e_b, chk, ex[chk], *leaves[:4], r_b=r_b, leaf_rule=leaf_rule, scale=vis
-            )
+            self.link_power = exact_power.from_oracle(h, e_b, ok, exact, *leaves[:4], r_b=r_b, leaf_rule=leaf_rule)
         return err, err_e
 
     def _emitter_power_error(self, e_b, r_b, ok, exact, scale) -> np.ndarray:

@@ -50,7 +50,6 @@ class ShotLinks:
     power_emitter: np.ndarray | None = None  # i[M]
     power_receiver: np.ndarray | None = None  # i[M]
     power_rule: np.ndarray | None = None  # u8[M]
-    power_scale: np.ndarray | None = None  # f[M] visible fraction of each power link's link (None: all 1)
 
     def __post_init__(self):
         if self.shooter_kind not in SHOOTER_KINDS:
@@ -444,16 +443,6 @@ def _power_links_to_arrays(links) -> dict:
         "link_power_emitter": cat([get(sl, "power_emitter", 0, np.int64) for sl in links] or [z], np.int64),
         "link_power_receiver": cat([get(sl, "power_receiver", 0, np.int64) for sl in links] or [z], np.int64),
         "link_power_rule": cat([get(sl, "power_rule", 0, np.uint8) for sl in links] or [z], np.uint8),
-        "link_power_scale": cat(
-            [
-                np.ones(len(get(sl, "power_emitter", 0, np.int64)))
-                if getattr(sl, "power_scale", None) is None
-                else np.asarray(sl.power_scale, np.float64)
-                for sl in links
-            ]
-            or [np.zeros(0)],
-            np.float64,
-        ),
     }
 
 
@@ -477,8 +466,6 @@ def _links_from_arrays(arrays: dict) -> list:
             sl.power_emitter = arrays["link_power_emitter"][pa:pb]
             sl.power_receiver = arrays["link_power_receiver"][pa:pb]
             sl.power_rule = arrays["link_power_rule"][pa:pb]
-            if "link_power_scale" in arrays:  # saved before partly occluded power links: all 1
-                sl.power_scale = arrays["link_power_scale"][pa:pb]
     return links
 
 
