@@ -73,13 +73,27 @@ def rule_for(h, src, rec, under_inner: bool) -> np.ndarray:
 def pair_power(h, supports, src, rec, U, rule, q: int) -> np.ndarray:
     """Power of sources src i[M] with coefficients U f[M, n2, 3] into receivers rec i[M] by the polygon
     rules (POLY, POLY_LEAF; ``supports``: the hierarchy's ``SupportEdges``): f[M, 3], NaN where Lambert's
-    formula does not apply."""
+    formula does not apply. A source crossing its receiver's plane takes, with either rule, the rule over its
+    part in front (``polygon_power.clipped_rule``)."""
     out = np.full((len(src), 3), np.nan)
+    poly = (rule == POLY) | (rule == POLY_LEAF)
+    cut = np.zeros(len(src), bool)
+    cut[poly] = polygon_power.crosses_plane(h, supports, src[poly], rec[poly])
     for r, kind in ((POLY, "node"), (POLY_LEAF, "leaf")):
-        sel = np.nonzero(rule == r)[0]
+        sel = np.nonzero((rule == r) & ~cut)[0]
         if len(sel):
             e_rule = polygon_power.rules(h, src[sel], kind, q)
             out[sel] = polygon_power.node_link_power(h, supports, rec[sel], src[sel], U[sel], e_rule, q)
+    sel = np.nonzero(cut)[0]  # emitters crossing the receiver's plane: the part in front of it, either kind
+    if len(sel):
+        pairs = {(int(a), int(h.surface[b])): int(b) for a, b in zip(src[sel], rec[sel], strict=True)}
+        got = {key: polygon_power.clipped_rule(h, key[0], b, q) for key, b in pairs.items()}  # distinct pairs
+        e_rule = polygon_power.gather_rule(
+            [got[(int(a), int(h.surface[b]))] for a, b in zip(src[sel], rec[sel], strict=True)]
+        )
+        out[sel] = polygon_power.node_link_power(
+            h, supports, rec[sel], src[sel], U[sel], e_rule, q, e_cut=np.ones(len(sel), bool)
+        )
     return out
 
 

@@ -13,9 +13,14 @@ collapsed Gauss rule on an exact triangulation of it (every node inside, positiv
 scene's form factors from each emitter node sum to one and the shot's power is delivered. A whole node
 gets the same cells, all whole.
 
-The rule of a node is a function of its support alone (``node_rule``, cached on the hierarchy), so the
-oracle, ``exact_power.power_rows`` (the frozen transport's power links) and the Galerkin mode's rebuilt
-power links compute the same numbers.
+An emitter that crosses the receiver's plane (a floor patch running under a block whose side face
+receives): its part behind that plane sees nothing of the receiver's front, so the rule is over the part in
+front only (``clipped_rule``, cached per node and receiver surface), and the jump of the form factor where
+the two meet (about 1/2 to 0 at a contact edge) lies on the rule's boundary instead of inside a cell.
+
+The rule of a node is a function of its support (and, clipped, of the receiver's plane) alone (``node_rule``,
+cached on the hierarchy), so the oracle, ``exact_power.power_rows`` (the frozen transport's power links)
+and the Galerkin mode's rebuilt power links compute the same numbers.
 """
 
 from __future__ import annotations
@@ -27,7 +32,18 @@ from .basis import legendre_2d
 from .energy import lambert_edges, nearest_st
 from .quadrature import gauss_square, triangle_rule, triangulate
 
-__all__ = ["POLY_DEPTH", "MAX_WORK", "node_rule", "leaf_rule", "gather_rule", "rules", "link_power", "node_link_power"]
+__all__ = [
+    "POLY_DEPTH",
+    "MAX_WORK",
+    "node_rule",
+    "leaf_rule",
+    "clipped_rule",
+    "crosses_plane",
+    "gather_rule",
+    "rules",
+    "link_power",
+    "node_link_power",
+]
 
 POLY_DEPTH = 2  # levels of cells of a masked support's rule (``_support_rule``): 16 cells
 BIG = 4.0  # over the receiver where the emitter's support is this many times larger
@@ -83,6 +99,55 @@ def node_rule(h, i: int, q: int) -> tuple[np.ndarray, np.ndarray]:
     return r
 
 
+def _front_part(h, i: int, r: int):
+    """The part of node i's square (s, t) in [0, 1]^2 in front of node r's plane, a shapely polygon."""
+    o, u, v = h.origin[i], h.u[i], h.v[i]
+    n = np.cross(h.u[r], h.v[r])
+    n = n / np.linalg.norm(n)
+    c0, cu, cv = float((o - h.origin[r]) @ n), float(u @ n), float(v @ n)
+    pts = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
+    d = [c0 + cu * a + cv * b for a, b in pts]
+    out = []
+    for j in range(4):  # Sutherland-Hodgman against one line: the square's four corners
+        (a, da), (b, db) = (pts[j], d[j]), (pts[(j + 1) % 4], d[(j + 1) % 4])
+        if da >= 0:
+            out.append(a)
+        if (da >= 0) != (db >= 0):
+            f = da / (da - db)
+            out.append((a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])))
+    return shapely.Polygon(out) if len(out) >= 3 else shapely.Polygon()
+
+
+def clipped_rule(h, i: int, r: int, q: int) -> tuple[np.ndarray, np.ndarray]:
+    """``node_rule`` of node i over the part of its support in front of receiver node r's plane (the plane of
+    r's surface: cached per node and receiver surface)."""
+    cache = getattr(h, "_poly_clip_rules", None)
+    if cache is None or cache[0] != q:
+        cache = h._poly_clip_rules = (q, {})
+    key = (int(i), int(h.surface[int(r)]))
+    out = cache[1].get(key)
+    if out is None:
+        sup = h.support[int(i)]
+        sup = shapely.box(0.0, 0.0, 1.0, 1.0) if sup is None else sup
+        out = cache[1][key] = _support_rule(shapely.intersection(sup, _front_part(h, int(i), int(r))), q)
+    return out
+
+
+def crosses_plane(h, supports, e_idx, r_idx) -> np.ndarray:
+    """b[L]: emitter node e_idx's support has points on both sides of receiver node r_idx's plane."""
+    e_idx, r_idx = np.asarray(e_idx, np.int64), np.asarray(r_idx, np.int64)
+    if len(e_idx) == 0:
+        return np.zeros(0, bool)
+    eg, rg = h.geom(e_idx), h.geom(r_idx)
+    ee, eok = supports.gather(e_idx)
+    ea = _to3(eg, ee[..., :2])
+    rn = np.cross(rg[:, 1], rg[:, 2])
+    rn = rn / np.linalg.norm(rn, axis=1)[:, None]
+    d = np.einsum("lvc,lc->lv", ea - rg[:, None, 0], rn)
+    tol = 1e-9 * np.sqrt(np.linalg.norm(np.cross(eg[:, 1], eg[:, 2]), axis=1))[:, None]
+    return np.any((d < -tol) & (eok > 0), axis=1) & np.any((d > tol) & (eok > 0), axis=1)
+
+
 def leaf_rule(h, i: int, q: int) -> tuple[np.ndarray, np.ndarray]:
     """The q x q rule of a leaf under an inner emitter (``exact_power.LEAF``) with its quadrature masks."""
     st, w = gauss_square(q)
@@ -110,7 +175,9 @@ def _u_at(st, U, k, A):
     return np.einsum("lna,lac->lnc", Ls, U) / np.sqrt(A)[:, None, None]
 
 
-def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, U_e, k: int) -> np.ndarray:
+def link_power(
+    r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, U_e, k: int, e_cut=None
+) -> np.ndarray:
     """Power emitters (parallelograms e_geom f[L, 3, 3], coefficients U_e f[L, n2, 3]) send into receivers
     (r_geom), both restricted to their real supports, unoccluded: f[L, 3]; NaN where Lambert's formula does
     not apply directly (a support not entirely in front of the other's plane).
@@ -118,7 +185,9 @@ def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, 
     Supports: directed boundary edges (s0, t0, s1, t1) f[L, E, 4] in the node's (s, t) with validity f[L, E]
     (``supports.SupportEdges.gather``); rules: nodes st f[L, N, 2] and weights w f[L, N] over the support in
     (s, t) (``node_rule``; padded weights 0). Over the emitter unless its support is BIG times the larger, then over
-    the receiver with the emitter's radiosity at the nearest point subtracted (the rest is smooth)."""
+    the receiver with the emitter's radiosity at the nearest point subtracted (the rest is smooth). ``e_cut``
+    b[L]: the emitter rule covers only the part in front of the receiver's plane (``clipped_rule``): over
+    the emitter, whose other part sends the receiver's front nothing."""
     L = len(r_geom)
     if L == 0:
         return np.zeros((0, 3))
@@ -132,6 +201,7 @@ def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, 
     dist = lambda p, o, n: np.einsum("lvc,lc->lv", p - o[:, None], n)  # noqa: E731
     r_front = np.all((dist(ra, e_geom[:, 0], en) >= -1e-9 * size) | (r_eok <= 0), axis=1)
     e_front = np.all((dist(ea, r_geom[:, 0], rn) >= -1e-9 * size) | (e_eok <= 0), axis=1)
+    cut = np.zeros(L, bool) if e_cut is None else np.asarray(e_cut, bool)
     y = _to3(e_geom, e_st)  # f[L, Y, 3]
     u_y = _u_at(e_st, U_e, k, A_e)
     # over the emitter: U(y) F(y -> R)
@@ -139,7 +209,7 @@ def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, 
     F = np.where(dist(y, r_geom[:, 0], rn) > 0, F, 0.0)  # a node in the receiver's plane sends nothing
     P = np.einsum("lf,lf,lfc->lc", e_w, F, u_y) * A_e[:, None]
     # ... or over the receiver where the emitter's support is the larger
-    big = A_e * e_w.sum(axis=1) > BIG * A_r * r_w.sum(axis=1)
+    big = (A_e * e_w.sum(axis=1) > BIG * A_r * r_w.sum(axis=1)) & ~cut
     if big.any():
         b = np.nonzero(big)[0]
         x = _to3(r_geom[b], r_st[b])
@@ -155,7 +225,7 @@ def link_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, 
         du = u_y[b][:, :, None, :] - u_s[:, None, :, :]  # U(y) - U(y*) f[B, Y, X, 3]
         rem = np.einsum("ly,lxy,lyxc->lxc", e_w[b], G, du) * A_e[b, None, None]
         P[b] = np.einsum("lx,lxc->lc", r_w[b], Fx[..., None] * u_s + rem) * A_r[b, None]
-    return np.where((r_front & e_front)[:, None], P, np.nan)
+    return np.where((r_front & (e_front | cut))[:, None], P, np.nan)
 
 
 def rules(h, idx, kind, q: int) -> tuple[np.ndarray, np.ndarray]:
@@ -168,12 +238,13 @@ def rules(h, idx, kind, q: int) -> tuple[np.ndarray, np.ndarray]:
     return st[inv], w[inv]
 
 
-def node_link_power(h, supports, r_idx, e_idx, U_e, e_rule, q: int) -> np.ndarray:
+def node_link_power(h, supports, r_idx, e_idx, U_e, e_rule, q: int, e_cut=None) -> np.ndarray:
     """``link_power`` of hierarchy nodes: receivers r_idx i[L] on their ``node_rule``, emitters e_idx i[L]
     with coefficients U_e f[L, n2, 3] on e_rule = (st f[L, N, 2], w f[L, N]) (``rules``); supports: the
     hierarchy's ``SupportEdges``. Chunked so that temporaries stay bounded (the result does not depend on
-    it): f[L, 3]."""
+    it); ``e_cut`` b[L]: e_rule is ``clipped_rule`` (``link_power``): f[L, 3]."""
     r_idx, e_idx = np.asarray(r_idx, np.int64), np.asarray(e_idx, np.int64)
+    cut = np.zeros(len(r_idx), bool) if e_cut is None else np.asarray(e_cut, bool)
     L = len(r_idx)
     out = np.zeros((L, 3))
     if L == 0:
@@ -186,6 +257,7 @@ def node_link_power(h, supports, r_idx, e_idx, U_e, e_rule, q: int) -> np.ndarra
     for a in range(0, L, step):  # bounded temporaries
         c = slice(a, a + step)
         out[c] = link_power(
-            h.geom(r_idx[c]), re[c], rok[c], rs[c], rw[c], h.geom(e_idx[c]), ee[c], eok[c], es[c], ew[c], U_e[c], h.k
-        )
+            h.geom(r_idx[c]), re[c], rok[c], rs[c], rw[c], h.geom(e_idx[c]), ee[c], eok[c], es[c], ew[c], U_e[c], h.k,
+            cut[c],
+        )  # fmt: skip
     return out
