@@ -177,3 +177,34 @@ def test_closed_triangle_box_whole_solve_escapes_under_1e3_float64():
     lost = np.array(st["escaped_power"]) / np.array(st["emitted_power"])
     assert np.all(np.abs(lost) <= 1e-3), lost
     assert np.all(np.abs(st["energy_error"]) <= 1e-3), st["energy_error"]
+
+
+@pytest.mark.parametrize("k,q", [(1, 2), (3, 3)])
+def test_emitter_crossing_the_receivers_plane_float64(k, q, rng, x64):
+    """float64: a triangle floor running under a block whose side face (standing on it, facing away from the
+    block) receives: the power is that of the floor's part in front of the face (the part behind sees none
+    of its front), matching the brute-force integral over that part within 5e-3, the tolerance of PAIRS where
+    a receiver's edge ends on the shared line (measured 1.8e-3 M1, 1.9e-3 M3: the face's corners on the
+    floor); before the clipped rule these links had no exact power, and the kernel delivered 44-86 % of it."""
+    from wavjax.hierarchy import Hierarchy
+    from wavjax.scene import Scene, Surface
+    from wavjax.supports import SupportEdges
+
+    floor = Surface(vertices=np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), reflectance=(0.5,) * 3, emission=(1.0,) * 3)
+    face = np.array([[0.3, 0.1, 0.0], [0.3, 0.1, 0.4], [0.3, 0.6, 0.4], [0.3, 0.6, 0.0]])  # x = 0.3, facing -x
+    wall = Surface(vertices=face, reflectance=(0.5,) * 3)
+    assert wall.normal[0] < 0
+    h = Hierarchy(Scene([floor, wall]), k, q)
+    e, r = h.roots[[0]], h.roots[[1]]
+    U = rng.uniform(-0.3, 0.3, (1, k * k, 3))
+    U[0, 0] = 2.0
+    got = exact_power.pair_power(h, SupportEdges(h), e, r, U, np.array([exact_power.POLY]), q)[0]
+    eg, rg = h.geom(e)[0], h.geom(r)[0]
+    g = np.array([eg[1, 0], eg[2, 0]])  # x = o_x + g . (s, t) on the floor's node
+    p0 = g * (0.3 - eg[0, 0]) / (g @ g)
+    d, inward = np.array([-g[1], g[0]]) / np.linalg.norm(g), -g / np.linalg.norm(g)
+    front = shapely.Polygon([p0 - 9 * d, p0 + 9 * d, p0 + 9 * d + 9 * inward, p0 - 9 * d + 9 * inward])  # x <= 0.3
+    esup = h.support[int(e[0])].intersection(front)
+    rsup = h.support[int(r[0])]
+    ref = _brute(rg, rsup, eg, esup, U[0], k)
+    assert np.all(np.abs(got - ref) <= 5e-3 * np.abs(ref).max()), (got - ref) / np.abs(ref).max()
