@@ -366,6 +366,18 @@ class Hierarchy:
             j = self.parent[j]
         return "masked"
 
+    def in_piece(self, idx) -> np.ndarray:
+        """b[len(idx)]: the node is a discontinuity piece or a descendant of one (``support_kind`` 'piece' where
+        it has a support), walking all the nodes' ancestors together, one level per step."""
+        j = np.asarray(idx, np.int64).copy()
+        out = np.zeros(len(j), bool)
+        while True:
+            live = j >= 0
+            if not live.any():
+                return out
+            out[live] |= self.kind[j[live]] == SplitKind.PIECE
+            j[live] = self.parent[j[live]]
+
     def add_matrices(self, push: np.ndarray, pull: np.ndarray) -> tuple[int, int]:
         """Register a special push/pull pair (discontinuity split); returns their table indices."""
         self.mats += [np.asarray(push, float), np.asarray(pull, float)]

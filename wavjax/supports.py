@@ -12,13 +12,26 @@ from __future__ import annotations
 
 import numpy as np
 import shapely
-from shapely.geometry.polygon import orient
 
-__all__ = ["UNIT_SQUARE_EDGES", "support_edges", "support_projection", "fitted_weights", "SupportEdges", "edge_bucket"]
+__all__ = [
+    "UNIT_SQUARE_EDGES",
+    "support_edges",
+    "support_edges_many",
+    "support_projection",
+    "support_projections",
+    "fitted_weights",
+    "fitted_weights_many",
+    "integrate_many",
+    "SupportEdges",
+    "edge_bucket",
+]
 
 # Eigenvalues of a support's Gram matrix below this fraction of the largest are dropped (a sliver's
 # polynomials across it are undetermined; inverting them would amplify the quadrature's noise).
 PROJECTION_RCOND = 1e-4
+
+# padded values per einsum call of integrate_many (a bound on its memory: 8 bytes each)
+INTEGRATE_CHUNK = 1 << 22
 
 # the full parallelogram, counter-clockwise in (s, t) as the kernels' corner order
 UNIT_SQUARE_EDGES = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 1.0, 1.0], [1.0, 1.0, 0.0, 1.0], [0.0, 1.0, 0.0, 0.0]])
@@ -27,6 +40,47 @@ UNIT_SQUARE_EDGES = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 1.0, 1.0], [1.0, 
 def edge_bucket(n: int) -> int:
     """Padded edge count: the next power of two, at least 4 (one compile per bucket)."""
     return max(4, 1 << max(0, int(n - 1).bit_length()))
+
+
+def _polygons(geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The polygons of each geometry as ``support_edges`` reads them (the polygonal parts of a collection, each
+    multipolygon's parts), in order: (polygons, index of their geometry)."""
+    parts, own = shapely.get_parts(geoms, return_index=True)
+    tid = shapely.get_type_id(parts)
+    keep = (tid == 3) | (tid == 6)
+    polys, j = shapely.get_parts(parts[keep], return_index=True)
+    return polys, own[keep][j]
+
+
+def support_edges_many(supports) -> tuple[np.ndarray, np.ndarray]:
+    """``support_edges`` of many supports (None: the unit square) in a few array calls: the edges of all, f[E, 4],
+    and the index of each edge's support, i[E] (each support's edges in ``support_edges``' order)."""
+    sup = np.asarray(supports, dtype=object)
+    full = np.array([s is None for s in sup], bool)
+    real = np.nonzero(~full)[0]
+    polys, own = _polygons(sup[real])
+    bad = real[~np.isin(np.arange(len(real)), own) & ~shapely.is_empty(sup[real])]
+    if len(bad):
+        g = sup[bad[0]]
+        raise ValueError(f"support_edges: support must be a polygon or multipolygon, got {g.geom_type}")
+    polys = shapely.orient_polygons(polys)  # exterior counter-clockwise, holes clockwise
+    rings, r_poly = shapely.get_rings(polys, return_index=True)
+    xy, r_of = shapely.get_coordinates(rings, return_index=True)
+    n = np.bincount(r_of, minlength=len(rings)) - 1  # shapely closes rings with a copy of the first vertex
+    start = np.cumsum(n + 1) - (n + 1)
+    ok = n >= 3
+    n_ok, start_ok = n[ok], start[ok]
+    first = np.repeat(np.cumsum(n_ok) - n_ok, n_ok)
+    pos = np.arange(int(n_ok.sum())) - first  # vertex within its ring
+    a = np.repeat(start_ok, n_ok) + pos
+    b = np.repeat(start_ok, n_ok) + (pos + 1) % np.repeat(n_ok, n_ok)
+    e = np.concatenate([xy[a], xy[b]], axis=1)
+    e_own = real[own[r_poly[ok]]].repeat(n_ok)
+    # the full squares' edges, merged in support order
+    e = np.concatenate([e, np.tile(UNIT_SQUARE_EDGES, (len(np.nonzero(full)[0]), 1))])
+    e_own = np.concatenate([e_own, np.repeat(np.nonzero(full)[0], 4)])
+    o = np.argsort(e_own, kind="stable")
+    return e[o], e_own[o]
 
 
 def support_edges(support) -> np.ndarray:
@@ -38,19 +92,72 @@ def support_edges(support) -> np.ndarray:
         return UNIT_SQUARE_EDGES.copy()
     if support.is_empty:
         return np.zeros((0, 4))
-    parts = [p for p in shapely.get_parts(support) if p.geom_type in ("Polygon", "MultiPolygon")]
-    polys = [q for p in parts for q in shapely.get_parts(p)]
-    if not polys:
-        raise ValueError(f"support_edges: support must be a polygon or multipolygon, got {support.geom_type}")
-    out = []
-    for p in polys:
-        p = orient(p, 1.0)  # exterior counter-clockwise, holes clockwise
-        for ring in (p.exterior, *p.interiors):
-            xy = np.asarray(ring.coords)[:-1]  # shapely closes rings with a copy of the first vertex
-            if len(xy) < 3:
-                continue
-            out.append(np.concatenate([xy, np.roll(xy, -1, axis=0)], axis=1))
-    return np.concatenate(out) if out else np.zeros((0, 4))
+    return support_edges_many([support])[0]
+
+
+def integrate_many(geoms, f, n: int) -> np.ndarray:
+    """``quadrature.integrate_over`` of many geometries in one triangulation call: f[len(geoms), ...].
+
+    f(st f[N, 2], index of each point's geometry i[N]) -> f[N, ...]; the same rule (constrained Delaunay
+    triangles, n x n collapsed Gauss rule), summed per geometry.
+    """
+    from .quadrature import triangle_rule
+
+    geoms = np.asarray(geoms, dtype=object)
+    parts, own = shapely.get_parts(geoms, return_index=True)
+    keep = (shapely.get_type_id(parts) == 3) & (shapely.area(parts) > 0)
+    parts, own = parts[keep], own[keep]
+    tris, j = shapely.get_parts(shapely.constrained_delaunay_triangles(parts), return_index=True)
+    xy = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
+    pts, w = triangle_rule(xy, n)
+    owner = np.repeat(own[j], n * n)
+    out = np.zeros((len(geoms),) + np.shape(f(np.zeros((1, 2)), np.zeros(1, np.int64)))[1:])
+    if not len(w):
+        return out
+    vals = f(pts, owner)
+    cnt = np.bincount(owner, minlength=len(geoms))
+    pos = np.arange(len(w)) - np.repeat(np.cumsum(cnt) - cnt, cnt)  # points come grouped by geometry
+    # zero-padded rows summed by one einsum: each geometry's sum in integrate_over's order, to the bit
+    per = max(1, INTEGRATE_CHUNK // max(1, int(cnt.max()) * int(np.prod(vals.shape[1:]))))
+    for g0 in range(0, len(geoms), per):  # chunks bound the padded block's memory
+        sel = (owner >= g0) & (owner < g0 + per)
+        W = np.zeros((min(per, len(geoms) - g0), int(cnt.max())))
+        F = np.zeros(W.shape + vals.shape[1:])
+        W[owner[sel] - g0, pos[sel]] = w[sel]
+        F[owner[sel] - g0, pos[sel]] = vals[sel]
+        out[g0 : g0 + len(W)] = np.einsum("gq,gq...->g...", W, F)
+    return out
+
+
+def fitted_weights_many(supports, q: int, boxes) -> np.ndarray:
+    """``fitted_weights`` of many (support, box) pairs in a few array calls: f[len(supports), q*q]."""
+    from .basis import legendre_2d
+    from .quadrature import gauss_square
+
+    sup = np.asarray(supports, dtype=object)
+    bx = np.asarray(boxes, np.float64).reshape(-1, 4)  # (s0, s1, t0, t1)
+    st, w = gauss_square(q)
+    out = np.ones((len(sup), len(w)))
+    if not len(sup):
+        return out
+    s0, s1, t0, t1 = bx.T
+    rect = shapely.box(s0, t0, s1, t1)
+    todo = np.nonzero(~shapely.contains(sup, rect))[0]  # a box inside: the moments of the whole box, the Gauss weights
+    cell = shapely.intersection(sup[todo], rect[todo])
+    out[todo] = 0.0
+    live = ~shapely.is_empty(cell) & (shapely.area(cell) > 0)
+    todo, cell = todo[live], cell[live]
+    if not len(todo):
+        return out
+
+    def Lq(p, g):  # the box's own Legendre polynomials at points of the cell of pair todo[g]
+        i = todo[g]
+        return legendre_2d(q, (p[:, 0] - s0[i]) / (s1[i] - s0[i]), (p[:, 1] - t0[i]) / (t1[i] - t0[i]))
+
+    b = integrate_many(cell, Lq, q + 1) / ((s1 - s0) * (t1 - t0))[todo, None]  # moments in the box's (s, t)
+    A = (w[:, None] * legendre_2d(q, st[:, 0], st[:, 1])).T  # A[a, i] = w_i L_a(x_i)
+    out[todo] = np.linalg.solve(np.broadcast_to(A, (len(todo),) + A.shape), b[..., None])[..., 0]
+    return out
 
 
 def fitted_weights(support, q: int, box=(0.0, 1.0, 0.0, 1.0)) -> np.ndarray:
@@ -61,21 +168,35 @@ def fitted_weights(support, q: int, box=(0.0, 1.0, 0.0, 1.0)) -> np.ndarray:
     cell inside the support (``quadrature.mask_weights``) does not even integrate a constant exactly; 1 for a
     box inside the support. Weights can be negative or above 1 near the support's boundary.
     """
-    from .basis import legendre_2d
-    from .quadrature import gauss_square, integrate_over
+    return fitted_weights_many([support], q, [box])[0]
 
-    s0, s1, t0, t1 = box
-    st, w = gauss_square(q)
-    if shapely.contains(support, shapely.box(s0, t0, s1, t1)):
-        return np.ones(len(w))  # the moments of the whole box: the Gauss weights themselves
-    cell = shapely.intersection(support, shapely.box(s0, t0, s1, t1))
-    local = lambda p: np.stack([(p[:, 0] - s0) / (s1 - s0), (p[:, 1] - t0) / (t1 - t0)], 1)  # noqa: E731
-    Lq = lambda p: legendre_2d(q, *local(p).T)  # noqa: E731
-    if cell.is_empty or cell.area <= 0:
-        return np.zeros(len(w))
-    b = integrate_over(cell, Lq, q + 1) / ((s1 - s0) * (t1 - t0))  # moments in the box's own (s, t)
-    A = (w[:, None] * legendre_2d(q, st[:, 0], st[:, 1])).T  # A[a, i] = w_i L_a(x_i)
-    return np.linalg.solve(A, b)
+
+def support_projections(supports, k: int) -> np.ndarray:
+    """``support_projection`` of many supports in a few array calls: f[len(supports), n2, n2]."""
+    from .basis import legendre_2d
+
+    n2 = k * k
+    sup = np.asarray(supports, dtype=object)
+    out = np.broadcast_to(np.eye(n2), (len(sup), n2, n2)).copy()
+    real = np.nonzero([s is not None for s in sup])[0]
+    todo = real[~shapely.contains(sup[real], shapely.box(0.0, 0.0, 1.0, 1.0))]  # else the orthonormal basis
+    if not len(todo):
+        return out
+
+    def LL(st, g):
+        L = legendre_2d(k, st[:, 0], st[:, 1])
+        return L[:, :, None] * L[:, None, :]
+
+    G = integrate_many(sup[todo], LL, 2 * k)
+    m = G[:, :, 0]
+    w, V = np.linalg.eigh(G)
+    keep = w > PROJECTION_RCOND * w.max(axis=1, keepdims=True)
+    P = np.where(keep[:, None, :], V / np.where(keep, w, 1.0)[:, None, :], 0.0) @ np.swapaxes(V, 1, 2)
+    m0 = np.where(m[:, 0] > 0, m[:, 0], 1.0)
+    P[:, 0] += (np.eye(n2)[0] - (m[:, None, :] @ P)[:, 0]) / m0[:, None]
+    P[m[:, 0] <= 0] = 0.0
+    out[todo] = P
+    return out
 
 
 def support_projection(support, k: int) -> np.ndarray:
@@ -85,22 +206,7 @@ def support_projection(support, k: int) -> np.ndarray:
     A near-singular G (a sliver) is inverted on its well-determined part and the constant corrected, so
     that the projection's integral over S is y_0 exactly (the received power matches the incident power).
     """
-    n2 = k * k
-    if support is None or shapely.contains(support, shapely.box(0.0, 0.0, 1.0, 1.0)):
-        return np.eye(n2)  # the orthonormal basis over the whole square
-    from .basis import legendre_2d
-    from .quadrature import integrate_over
-
-    L = lambda st: legendre_2d(k, st[:, 0], st[:, 1])  # noqa: E731
-    G = integrate_over(support, lambda st: L(st)[:, :, None] * L(st)[:, None, :], 2 * k)
-    m = G[:, 0]
-    if m[0] <= 0:
-        return np.zeros((n2, n2))
-    w, V = np.linalg.eigh(G)
-    keep = w > PROJECTION_RCOND * float(w.max())
-    P = (V[:, keep] / w[keep]) @ V[:, keep].T
-    P[0] += (np.eye(n2)[0] - m @ P) / m[0]
-    return P
+    return support_projections([support], k)[0]
 
 
 class SupportEdges:
@@ -115,6 +221,8 @@ class SupportEdges:
         self.proj = np.zeros((0, hierarchy.n2, hierarchy.n2))  # support_projection per node
         self.m_q = np.ones((0, hierarchy.Q))  # fitted_weights per node (1 for full nodes)
         self.fit = np.zeros(0, bool)  # node uses fitted weights and the support projection
+        self.fine = np.ones((0, 4 * hierarchy.Q))  # fine_masks per node
+        self.fine_done = np.zeros(0, bool)
 
     def _ensure(self, idx: np.ndarray):
         n = self.h.size
@@ -127,22 +235,69 @@ class SupportEdges:
             self.proj = np.concatenate([self.proj, np.zeros((grow,) + self.proj.shape[1:])])
             self.m_q = np.concatenate([self.m_q, np.ones((grow,) + self.m_q.shape[1:])])
             self.fit = np.concatenate([self.fit, np.zeros(grow, bool)])
-        for i in np.unique(idx[~self.done[idx]]):  # once per node, never per link
-            sup = self.h.support[int(i)]
-            e = support_edges(sup)
-            if len(e) > self.edges.shape[1]:
-                cap = edge_bucket(len(e))
-                self.edges = np.concatenate([self.edges, np.zeros((len(self.edges), cap - self.edges.shape[1], 4))], 1)
-            self.edges[i, : len(e)] = e
-            self.edges[i, len(e) :] = 0.0
-            self.count[i] = len(e)
-            self.full[i] = sup is None
-            # masked input polygons (and their regular children); discontinuity pieces keep cell fractions
-            fit = sup is not None and self.h.support_kind(int(i)) == "masked"
-            self.fit[i] = fit
-            self.proj[i] = support_projection(sup, self.h.k) if fit else np.eye(self.h.n2)
-            self.m_q[i] = fitted_weights(sup, self.h.q) if fit else self.h.m_q[i]
-            self.done[i] = True
+        new = np.unique(idx[~self.done[idx]])  # once per node, never per link: all new nodes in one pass
+        if not len(new):
+            return
+        sup = np.empty(len(new), dtype=object)
+        sup[:] = [self.h.support[int(i)] for i in new]
+        e, own = support_edges_many(sup)
+        cnt = np.bincount(own, minlength=len(new))
+        if len(cnt) and cnt.max() > self.edges.shape[1]:
+            cap = edge_bucket(int(cnt.max()))
+            self.edges = np.concatenate([self.edges, np.zeros((len(self.edges), cap - self.edges.shape[1], 4))], 1)
+        self.edges[new] = 0.0
+        self.edges[new[own], np.arange(len(own)) - np.repeat(np.cumsum(cnt) - cnt, cnt)] = e
+        self.count[new] = cnt
+        self.full[new] = [s is None for s in sup]
+        # masked input polygons (and their regular children); discontinuity pieces keep cell fractions
+        fit = ~self.full[new] & ~self.h.in_piece(new)
+        self.fit[new] = fit
+        self.proj[new] = np.eye(self.h.n2)
+        self.proj[new[fit]] = support_projections(sup[fit], self.h.k)
+        self.m_q[new] = self.h.m_q[new]
+        self.m_q[new[fit]] = fitted_weights_many(sup[fit], self.h.q, np.tile([0.0, 1.0, 0.0, 1.0], (int(fit.sum()), 1)))
+        self.done[new] = True
+
+    def fine_masks(self, idx) -> np.ndarray:
+        """f[len(idx), 4 * Q]: the weights of ``quadrature.fine_square``'s nodes (the q x q rule on each quarter)
+        for each node's real support: ones for a full node, fitted weights for a masked input polygon, cell
+        fractions (``quadrature.mask_weights_boxes``) for a discontinuity piece. Computed once per node."""
+        from .quadrature import influence_cells
+
+        idx = np.asarray(idx, np.int64)
+        self._ensure(idx)
+        Q = self.h.Q
+        if len(self.fine) < len(self.done):
+            grow = len(self.done) - len(self.fine)
+            self.fine = np.concatenate([self.fine, np.ones((grow, 4 * Q))])
+            self.fine_done = np.concatenate([self.fine_done, np.zeros(grow, bool)])
+        new = np.unique(idx[~self.fine_done[idx] & ~self.full[idx]])  # full nodes keep their ones
+        if len(new):
+            sup = np.empty(len(new), dtype=object)
+            sup[:] = [self.h.support[int(i)] for i in new]
+            fit = self.fit[new]
+            boxes = np.array([(0, 0.5, 0, 0.5), (0.5, 1, 0, 0.5), (0, 0.5, 0.5, 1), (0.5, 1, 0.5, 1)], float)
+            nf = int(fit.sum())
+            if nf:
+                m = fitted_weights_many(np.repeat(sup[fit], 4), self.h.q, np.tile(boxes, (nf, 1)))
+                self.fine[new[fit]] = m.reshape(nf, 4 * Q)
+            if nf < len(new):  # the cells of influence of every quarter's nodes, as mask_weights_boxes
+                cells = influence_cells(self.h.q)
+                b = boxes[:, None]
+                cs0, cs1 = (
+                    b[..., 0] + (b[..., 1] - b[..., 0]) * cells[None, :, 0],
+                    b[..., 0] + (b[..., 1] - b[..., 0]) * cells[None, :, 1],
+                )
+                ct0, ct1 = (
+                    b[..., 2] + (b[..., 3] - b[..., 2]) * cells[None, :, 2],
+                    b[..., 2] + (b[..., 3] - b[..., 2]) * cells[None, :, 3],
+                )
+                c = np.stack([cs0, cs1, ct0, ct1], axis=-1).reshape(-1, 4)
+                rect = shapely.box(c[:, 0], c[:, 2], c[:, 1], c[:, 3])[None]
+                inside = shapely.area(shapely.intersection(rect, sup[~fit][:, None]))
+                self.fine[new[~fit]] = np.clip(inside / ((c[:, 1] - c[:, 0]) * (c[:, 3] - c[:, 2])), 0.0, 1.0)
+            self.fine_done[new] = True
+        return self.fine[idx]
 
     def is_full(self, idx) -> np.ndarray:
         """b[len(idx)]: the node's whole parallelogram is its support."""
