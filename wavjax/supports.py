@@ -191,7 +191,12 @@ def support_projections(supports, k: int) -> np.ndarray:
     m = G[:, :, 0]
     w, V = np.linalg.eigh(G)
     keep = w > PROJECTION_RCOND * w.max(axis=1, keepdims=True)
-    P = np.where(keep[:, None, :], V / np.where(keep, w, 1.0)[:, None, :], 0.0) @ np.swapaxes(V, 1, 2)
+    nk = keep.sum(axis=1)  # eigh sorts ascending: the kept eigenvalues are the last nk
+    P = np.zeros_like(G)
+    for c in np.unique(nk):  # one product per count kept (at most n2), each as one support's
+        g = nk == c
+        Vk, wk = V[g][:, :, n2 - c :], w[g][:, n2 - c :]
+        P[g] = (Vk / wk[:, None, :]) @ np.swapaxes(Vk, 1, 2)
     m0 = np.where(m[:, 0] > 0, m[:, 0], 1.0)
     P[:, 0] += (np.eye(n2)[0] - (m[:, None, :] @ P)[:, 0]) / m0[:, None]
     P[m[:, 0] <= 0] = 0.0
