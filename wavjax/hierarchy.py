@@ -130,6 +130,30 @@ def _masked_pulls(k: int, support, pieces) -> list[np.ndarray]:
     return out
 
 
+def _masked_pulls_many(k: int, supports, pieces) -> np.ndarray:
+    """``_masked_pulls`` of many nodes in a few array calls: supports f[n], pieces [n, 4] -> f[n, 4, n2, n2]."""
+    from .supports import integrate_many, support_projections
+
+    n2 = k * k
+    out = np.zeros((len(supports), 4, n2, n2))
+    if not len(supports):
+        return out
+    P = support_projections(supports, k)
+    flat = np.asarray(pieces, dtype=object).reshape(-1)
+    live = np.nonzero(~shapely.is_empty(flat) & (shapely.area(flat) > 1e-12))[0]
+    c_of = live % 4
+
+    def LLc(st, g):  # L_a in the parent's (s, t) times the child's L^c_d
+        L = legendre_2d(k, st[:, 0], st[:, 1])
+        off = CHILD_OFFSETS[c_of[g]]
+        Lc = legendre_2d(k, 2 * st[:, 0] - 2 * off[:, 0], 2 * st[:, 1] - 2 * off[:, 1])
+        return L[:, :, None] * Lc[:, None, :]
+
+    M = 2.0 * integrate_many(flat[live], LLc, 2 * k)
+    out.reshape(-1, n2, n2)[live] = P[live // 4] @ M
+    return out
+
+
 _FLOAT_FIELDS = ("origin", "u", "v")
 
 
@@ -311,6 +335,88 @@ class Hierarchy:
         self.first_child[i] = first
         self.n_children[i] = 4
         return np.arange(first, first + 4)
+
+    def split_regular_many(self, nodes) -> None:
+        """``split_regular`` of many unsplit nodes, in order, with their supports' geometry in a few array calls:
+        the same children, numbering (first + 4 n + c), supports, masks, moments and pull matrices as
+        splitting them one after the other."""
+        nodes = np.asarray(nodes, np.int64)
+        n = len(nodes)
+        if n == 0:
+            return
+        if len(np.unique(nodes)) < n or np.any(self.n_children[nodes] > 0):
+            raise ValueError("split_regular_many: nodes must be distinct and not split yet")
+        k, first = self.k, self.size
+        sup = np.empty(n, dtype=object)
+        sup[:] = [self.support[int(i)] for i in nodes]
+        has = ~shapely.is_missing(sup)
+        hm = np.nonzero(has)[0]
+        boxes = shapely.box(
+            CHILD_OFFSETS[:, 0], CHILD_OFFSETS[:, 1], CHILD_OFFSETS[:, 0] + 0.5, CHILD_OFFSETS[:, 1] + 0.5
+        )
+        pieces = shapely.intersection(sup[hm][:, None], boxes[None])  # [masked nodes, 4]
+        bad = ~np.isin(shapely.get_type_id(pieces), (3, 6))
+        for a, c in zip(*np.nonzero(bad), strict=True):  # lines or points left by the overlay (rare)
+            pieces[a, c] = clean_polygonal(pieces[a, c], 0.25)
+        # pulls that project over the support for masked input polygons; discontinuity pieces keep the regular one
+        mk = ~self.in_piece(nodes[hm])
+        pulls = _masked_pulls_many(k, sup[hm][mk], pieces[mk])  # [masked-kind nodes, 4, n2, n2]
+        # children's supports in their own (s, t): scale by 2 around the child's corner, as split_regular
+        cut = shapely.area(pieces) < 0.25 * (1 - 1e-12)
+        ca, cc = np.nonzero(cut)
+        child_sup = np.full((n, 4), None, dtype=object)
+        if len(ca):
+            g = pieces[ca, cc]
+            _, own = shapely.get_coordinates(g, return_index=True)
+            xoff, yoff = -2 * CHILD_OFFSETS[cc[own], 0], -2 * CHILD_OFFSETS[cc[own], 1]
+
+            def scale(xy):  # affinity.affine_transform([2, 0, 0, 2, xoff, yoff])'s arithmetic, per piece
+                x, y = xy.T
+                return np.stack([2 * x + 0 * y + xoff, 0 * x + 2 * y + yoff]).T
+
+            child_sup[hm[ca], cc] = shapely.transform(g, scale)
+        flat = child_sup.ravel()
+        sm = np.nonzero(~shapely.is_missing(flat))[0]
+        data = _support_data(list(flat[sm]), k, self.q)
+        # the children's arrays, as split_full (which numbers and computes them as split_regular does)
+        self._grow(first + 4 * n)
+        kids = first + np.arange(4 * n).reshape(n, 4)
+        o, u, v = self.origin[nodes], self.u[nodes], self.v[nodes]
+        hu, hv = 0.5 * u, 0.5 * v
+        area = np.linalg.norm(np.cross(hu, hv), axis=1)
+        pull = np.tile(4 + np.arange(4), (n, 1))
+        kind = np.full((n, 4), SplitKind.REGULAR, np.uint8)
+        if len(pulls):
+            rows = hm[mk]
+            pull[rows] = len(self.mats) + np.arange(4 * len(rows)).reshape(-1, 4)
+            kind[rows] = SplitKind.MASKED
+            self.mats.extend(pulls.reshape(-1, k * k, k * k))
+            self.special_bytes += pulls.nbytes
+        for c, (s0, t0) in enumerate(CHILD_OFFSETS):  # four quarters, each for all nodes at once
+            kc = kids[:, c]
+            self.origin[kc] = o + s0 * u + t0 * v
+            self.u[kc], self.v[kc], self.area[kc] = hu, hv, area
+            for X in (self.B, self.U):  # the products of split_full (whole parallelograms) and _add_child (masked)
+                X[kc[~has]] = np.einsum("ab,nbc->nac", self.mats[c], X[nodes[~has]])
+                X[kc[has]] = self.mats[c] @ X[nodes[has]]
+            self.push_idx[kc], self.pull_idx[kc], self.kind[kc] = c, pull[:, c], kind[:, c]
+        kf, par = kids.ravel(), np.repeat(nodes, 4)
+        self.surface[kf], self.parent[kf], self.level[kf] = self.surface[par], par, self.level[par] + 1
+        self.first_child[kf], self.n_children[kf], self.empty[kf] = -1, 0, False
+        self.m_q[kf], self.m_t[kf] = 1.0, 1.0
+        self.moment[kf] = 0.0
+        self.moment[kf, 0] = 1.0
+        if len(sm):
+            moments, m_q, m_t, empty = (np.array(x) for x in zip(*data, strict=True))
+            self.moment[kf[sm]], self.m_q[kf[sm]], self.m_t[kf[sm]], self.empty[kf[sm]] = moments, m_q, m_t, empty
+        self.support.extend(flat)
+        self.size = first + 4 * n
+        self.first_child[nodes], self.n_children[nodes] = kids[:, 0], 4
+        if self.known:  # sides known for a discontinuity piece hold for its quarters (a loop over such pieces only)
+            keys = np.fromiter(self.known.keys(), np.int64, len(self.known))
+            for a in np.nonzero(np.isin(nodes, keys))[0]:
+                for j in kids[a]:
+                    self.known[int(j)] = self.known[int(nodes[a])]
 
     def _add_child(self, i: int, sub, push: int, pull: int, support, kind, data, C: np.ndarray) -> int:
         """Append a child of node i with push matrix C: its B and U pushed from i's, i's known sides inherited."""

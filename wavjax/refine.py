@@ -2,8 +2,8 @@
 
 Both solver modes refuse links in padded batches; the refused links are replaced by links to the
 non-empty children of their receiver (or emitter). Here that is done on whole arrays: nodes whose
-support is their whole parallelogram are split in one pass of array writes (``split_full``), masked
-supports (shapely) node by node through ``Hierarchy.split_regular``; the children of every split
+support is their whole parallelogram and masked supports (shapely on arrays) are split together
+(``Hierarchy.split_regular_many``); the children of every split
 link come from the hierarchy's children table (first child, child count, empty mask) with np.repeat.
 """
 
@@ -72,8 +72,7 @@ def split_full(h, nodes: np.ndarray) -> None:
 
 def split_nodes(h, nodes: np.ndarray) -> None:
     """Regular 2x2 split of every node in ``nodes`` that has no children yet, in order of first occurrence
-    (the numbering of splitting them one by one): runs of full parallelograms as arrays (``split_full``),
-    masked supports through ``Hierarchy.split_regular`` (shapely)."""
+    (the numbering of splitting them one by one), all at once (``Hierarchy.split_regular_many``)."""
     nodes = np.asarray(nodes, np.int64)
     if len(nodes) == 0:
         return
@@ -82,14 +81,7 @@ def split_nodes(h, nodes: np.ndarray) -> None:
     todo = todo[h.n_children[todo] == 0]
     if len(todo) == 0:
         return
-    masked = has_support(h, todo)
-    cuts = np.flatnonzero(np.diff(masked.astype(np.int8))) + 1
-    for run in np.split(np.arange(len(todo)), cuts):  # alternating runs: full nodes at once, masked one by one
-        if masked[run[0]]:
-            for i in todo[run]:
-                h.split_regular(int(i))
-        else:
-            split_full(h, todo[run])
+    h.split_regular_many(todo)
 
 
 def expand(h, parents: np.ndarray, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

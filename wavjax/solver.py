@@ -25,12 +25,12 @@ from .hierarchy import Hierarchy
 from .kernels import N_TEST, area_link_kernel, far_field, point_link_kernel
 from .linkbatch import LinkBatch, LinkResult
 from .oracle import Oracle, reach_area
-from .quadrature import fine_square, gauss_square, mask_weights_boxes, point_mask, test_points
+from .quadrature import fine_square, gauss_square, point_mask, test_points
 from .runtime import CompileClock, require_x64
 from .scene import Scene
 from .solution import ShotLinks
 from .stats import Counters, SolveStats
-from .supports import SupportEdges, fitted_weights
+from .supports import SupportEdges
 from .visibility import culling
 from .visibility.backends import get_backend as visibility_backend
 from .visibility.ray import emitter_samples
@@ -95,7 +95,6 @@ class Solver:
         self.st_q, self.w_q = gauss_square(self.q)
         self.st_t = test_points(N_TEST)
         self.st_f, _ = fine_square(self.q)
-        self._fine_mask_cache: dict[int, np.ndarray] = {}
         self._sample_mask_cache: dict[int, np.ndarray] = {}
         self._inside_cache: dict[int, np.ndarray] = {}
         self.support_edges = SupportEdges(self.h)  # emitters' real supports for the exact (Lambert) term
@@ -136,19 +135,7 @@ class Solver:
 
     # -- masks of emitter nodes -------------------------------------------------------------------------------
     def _fine_mask(self, i: int) -> np.ndarray:
-        sup = self.h.support[i]
-        if sup is None:
-            return np.ones(len(self.st_f))
-        m = self._fine_mask_cache.get(i)
-        if m is None:
-            fit = self.support_edges.fitted([i])[0]
-            boxes = ((0, 0.5, 0, 0.5), (0.5, 1, 0, 0.5), (0, 0.5, 0.5, 1), (0.5, 1, 0.5, 1))
-            if fit:
-                m = np.concatenate([fitted_weights(sup, self.q, box) for box in boxes])
-            else:
-                m = mask_weights_boxes(sup, boxes, self.q)
-            self._fine_mask_cache[i] = m
-        return m
+        return self.support_edges.fine_masks([i])[0]
 
     def _sample_mask(self, i: int) -> np.ndarray:
         sup = self.h.support[i]
@@ -276,9 +263,7 @@ class Solver:
             V = self._visibility(e_idx, r_idx, shooter)
         Q = self.q * self.q
         full = self.support_edges.is_full(e_idx).astype(float)
-        m_fine = np.ones((L, len(self.st_f)))
-        for li in np.nonzero(full == 0)[0]:
-            m_fine[li] = self._fine_mask(int(e_idx[li]))
+        m_fine = self.support_edges.fine_masks(e_idx)  # every new emitter node's quarter masks at once
         rg, eg = h.geom(r_idx), h.geom(e_idx)
         far = far_field(rg, eg)
         self.c.far_links += int(far.sum())
