@@ -245,6 +245,16 @@ class SupportEdges:
             return
         sup = np.empty(len(new), dtype=object)
         sup[:] = [self.h.support[int(i)] for i in new]
+        full = shapely.is_missing(sup)
+        self.done[new] = True
+        self.full[new], self.fit[new], self.count[new] = full, False, 4
+        self.edges[new] = 0.0
+        self.edges[new, :4] = UNIT_SQUARE_EDGES
+        self.proj[new] = np.eye(self.h.n2)
+        self.m_q[new] = self.h.m_q[new]
+        new, sup = new[~full], sup[~full]  # the rest: nodes with a real support
+        if not len(new):
+            return
         e, own = support_edges_many(sup)
         cnt = np.bincount(own, minlength=len(new))
         if len(cnt) and cnt.max() > self.edges.shape[1]:
@@ -253,15 +263,14 @@ class SupportEdges:
         self.edges[new] = 0.0
         self.edges[new[own], np.arange(len(own)) - np.repeat(np.cumsum(cnt) - cnt, cnt)] = e
         self.count[new] = cnt
-        self.full[new] = [s is None for s in sup]
         # masked input polygons (and their regular children); discontinuity pieces keep cell fractions
-        fit = ~self.full[new] & ~self.h.in_piece(new)
+        fit = ~self.h.in_piece(new)
         self.fit[new] = fit
-        self.proj[new] = np.eye(self.h.n2)
-        self.proj[new[fit]] = support_projections(sup[fit], self.h.k)
-        self.m_q[new] = self.h.m_q[new]
-        self.m_q[new[fit]] = fitted_weights_many(sup[fit], self.h.q, np.tile([0.0, 1.0, 0.0, 1.0], (int(fit.sum()), 1)))
-        self.done[new] = True
+        if fit.any():
+            self.proj[new[fit]] = support_projections(sup[fit], self.h.k)
+            self.m_q[new[fit]] = fitted_weights_many(
+                sup[fit], self.h.q, np.tile([0.0, 1.0, 0.0, 1.0], (int(fit.sum()), 1))
+            )
 
     def fine_masks(self, idx) -> np.ndarray:
         """f[len(idx), 4 * Q]: the weights of ``quadrature.fine_square``'s nodes (the q x q rule on each quarter)
