@@ -56,13 +56,15 @@ def support_edges_many(supports) -> tuple[np.ndarray, np.ndarray]:
     """``support_edges`` of many supports (None: the unit square) in a few array calls: the edges of all, f[E, 4],
     and the index of each edge's support, i[E] (each support's edges in ``support_edges``' order)."""
     sup = np.asarray(supports, dtype=object)
-    full = np.array([s is None for s in sup], bool)
+    full = shapely.is_missing(sup)
     real = np.nonzero(~full)[0]
     polys, own = _polygons(sup[real])
-    bad = real[~np.isin(np.arange(len(real)), own) & ~shapely.is_empty(sup[real])]
-    if len(bad):
-        g = sup[bad[0]]
-        raise ValueError(f"support_edges: support must be a polygon or multipolygon, got {g.geom_type}")
+    seen = np.bincount(own, minlength=len(real)) > 0
+    if not seen.all():
+        bad = real[~seen & ~shapely.is_empty(sup[real])]
+        if len(bad):
+            g = sup[bad[0]]
+            raise ValueError(f"support_edges: support must be a polygon or multipolygon, got {g.geom_type}")
     polys = shapely.orient_polygons(polys)  # exterior counter-clockwise, holes clockwise
     rings, r_poly = shapely.get_rings(polys, return_index=True)
     xy, r_of = shapely.get_coordinates(rings, return_index=True)
@@ -76,8 +78,10 @@ def support_edges_many(supports) -> tuple[np.ndarray, np.ndarray]:
     b = np.repeat(start_ok, n_ok) + (pos + 1) % np.repeat(n_ok, n_ok)
     e = np.concatenate([xy[a], xy[b]], axis=1)
     e_own = real[own[r_poly[ok]]].repeat(n_ok)
+    if not full.any():
+        return e, e_own
     # the full squares' edges, merged in support order
-    e = np.concatenate([e, np.tile(UNIT_SQUARE_EDGES, (len(np.nonzero(full)[0]), 1))])
+    e = np.concatenate([e, np.tile(UNIT_SQUARE_EDGES, (int(full.sum()), 1))])
     e_own = np.concatenate([e_own, np.repeat(np.nonzero(full)[0], 4)])
     o = np.argsort(e_own, kind="stable")
     return e[o], e_own[o]
@@ -111,10 +115,10 @@ def integrate_many(geoms, f, n: int) -> np.ndarray:
     xy = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
     pts, w = triangle_rule(xy, n)
     owner = np.repeat(own[j], n * n)
-    out = np.zeros((len(geoms),) + np.shape(f(np.zeros((1, 2)), np.zeros(1, np.int64)))[1:])
     if not len(w):
-        return out
+        return np.zeros((len(geoms),) + np.shape(f(np.zeros((1, 2)), np.zeros(1, np.int64)))[1:])
     vals = f(pts, owner)
+    out = np.zeros((len(geoms),) + vals.shape[1:])
     cnt = np.bincount(owner, minlength=len(geoms))
     pos = np.arange(len(w)) - np.repeat(np.cumsum(cnt) - cnt, cnt)  # points come grouped by geometry
     # zero-padded rows summed by one einsum: each geometry's sum in integrate_over's order, to the bit
