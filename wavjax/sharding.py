@@ -109,6 +109,7 @@ def _on_device(kernel, static: tuple, absent: tuple, n_args: int, device) -> Cal
         it = iter(a)
         return kernel(*[None if i in absent else next(it) for i in range(n_args)], **dict(static))
 
+    run.__name__ = run.__qualname__ = getattr(kernel, "__name__", "run")  # compile logs name the kernel
     return jax.jit(run, in_shardings=place, out_shardings=place)
 
 
