@@ -352,10 +352,10 @@ class GalerkinSolver(Solver):
         if self.linear == "gauss_seidel":
             X, sweeps = _gauss_seidel(fr._static, fr._arrays(), *fr._args(None, None, None), float(fr.tol), fr.max_iter)
             self.sweeps = int(sweeps)
+            self.residual, B = fr.residual(X)
         else:
             fr.linear = self.linear
-            X = fr.coefficients()
-        self.residual, B = fr.residual(X)
+            X, self.residual, B = fr.solve_residual()  # one compilation per pass, not two
         h.B[: h.size] = B[fr._new[: h.size]]
         h.U[: h.size] = h.B[: h.size]  # the oracle's emitter function is the emitter's radiosity
         self.frozen = fr

@@ -1,7 +1,7 @@
 """One kernel call's rows of links: padding to a few compiled shapes, the valid mask, sharded dispatch.
 
-A batch of ``size`` links is padded with zero rows to ``rows = bucket(size)`` (powers of two, at least 16), so a
-handful of compiled shapes serve every batch of a solve; padded rows are masked out by ``valid`` (or zero
+A batch of ``size`` links is padded with zero rows to ``rows = padding.link_rows(size)`` (256 rows, one block
+or whole blocks), so two compiled shapes serve every batch of a solve; padded rows are masked out by ``valid`` (or zero
 weights) and contribute exactly zero. ``call`` runs a jitted kernel over the batch through
 ``wavjax.sharding`` (blocks of rows dealt over every device, the same result on any device count) and
 returns its outputs for the real rows.
@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import sharding
-from .padding import bucket
+from .padding import link_rows
 
 __all__ = ["LinkBatch", "LinkResult"]
 
@@ -45,7 +45,7 @@ class LinkBatch:
 
     def __init__(self, size: int, dtype, minimum: int = 16):
         self.size = int(size)
-        self.rows = bucket(self.size, minimum)
+        self.rows = max(link_rows(self.size, sharding.BLOCK), minimum)
         self.dtype = dtype
 
     @property

@@ -9,8 +9,8 @@ in blocks through ``wavjax.sharding.call``:
 - ``_receiver_side``: only the links integrated over the receiver (the emitter is larger and unmasked),
   compacted on the host: U(y*) F(x -> emitter) + int_e (U - U(y*)) G, y* the emitter point nearest to x.
 
-A batch is padded to ``rows(n)`` links (powers of two from ``MIN_ROWS`` up to ``sharding.BLOCK``, then
-whole blocks), so a solve compiles each kernel for at most four shapes per quadrature rule (static, with
+A batch is padded to ``rows(n)`` links (``MIN_ROWS``, one ``sharding.BLOCK``, or whole blocks), so a
+solve compiles each kernel for at most two shapes per quadrature rule (static, with
 the order k) and channel count; padded lanes hold a unit square facing a unit square and their outputs
 are zeroed by ``valid`` before they are sliced off.
 
@@ -27,21 +27,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import sharding
+from . import padding, sharding
 from .basis import legendre_2d
-from .padding import bucket
 
 __all__ = ["MIN_ROWS", "rows", "link_power"]
 
-MIN_ROWS = 128  # the smallest padded batch: few shapes to compile (seconds each), little padding next to a block
+MIN_ROWS = padding.SMALL_ROWS  # the smallest padded batch (see ``padding.link_rows``)
 
 
 def rows(n: int) -> int:
-    """Padded rows of a batch of n links: a power of two from ``MIN_ROWS`` up to one block, then whole blocks
-    (four shapes per kernel, rule and channel count; a shooting solve's batches are mostly small)."""
-    if n <= sharding.BLOCK:
-        return min(bucket(n, MIN_ROWS), sharding.BLOCK)
-    return -(-n // sharding.BLOCK) * sharding.BLOCK
+    """Padded rows of a batch of n links: ``MIN_ROWS`` (at most a block), one block, or whole blocks (two
+    shapes per kernel, rule and channel count; each compilation costs more than many padded calls)."""
+    return padding.link_rows(n, sharding.BLOCK)
 
 
 # A 3-vector is a tuple of three arrays (no length-3 minor axis: XLA CPU vectorises over the links then).

@@ -340,6 +340,14 @@ def _residual(static, arrays, X, E, I, rho):
     return jnp.max(jnp.abs(r)) / jnp.maximum(jnp.max(jnp.abs(b)), jnp.finfo(X.dtype).tiny), op._pull(X)
 
 
+@partial(jax.jit, static_argnums=(0, 5, 6, 7))
+def _solve_residual(static, arrays, E, I, rho, tol, max_iter, linear):
+    """``_solve`` and ``_residual`` of its solution in one compiled program (a galerkin pass compiles one)."""
+    X = _solve(static, arrays, E, I, rho, tol, max_iter, linear)  # traced inline: one program
+    res, Bn = _residual(static, arrays, X, E, I, rho)
+    return X, res, Bn
+
+
 @partial(jax.jit, static_argnums=0)
 def _replay_area(static, arrays, U, B, K, emi, rec, keep, rho_node):
     """One area shot of the replay: U, B f[NL,n2,3] -> (U with the shooter's leaves zeroed, B) + delivered."""
@@ -776,6 +784,16 @@ class FrozenTransport:
             raise ValueError(f"linear: must be one of {LINEAR_SOLVERS}, got {self.linear!r}")
         tol = self.tol if self.linear == "jacobi" else self.krylov_tol
         return _solve(self._static, self._arrays(), E, I, rho, float(tol), int(self.max_iter), self.linear)
+
+    def solve_residual(self) -> tuple[jax.Array, float, np.ndarray]:
+        """``coefficients()`` and ``residual`` of them, at the scene's values, in one compiled call."""
+        E, I, rho = self._args(None, None, None)
+        if self.linear not in LINEAR_SOLVERS:
+            raise ValueError(f"linear: must be one of {LINEAR_SOLVERS}, got {self.linear!r}")
+        tol = self.tol if self.linear == "jacobi" else self.krylov_tol
+        st, arrs = self._static, self._arrays()
+        X, res, Bn = _solve_residual(st, arrs, E, I, rho, float(tol), int(self.max_iter), self.linear)
+        return X, float(res), np.asarray(Bn, np.float64)
 
     def residual(self, X, emission=None, intensity=None, reflectance=None) -> tuple[float, np.ndarray]:
         """Relative residual max|b - (X - rho T X)| / max|b| of leaf coefficients X (host float), and X
