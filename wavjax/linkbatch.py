@@ -1,10 +1,10 @@
 """One kernel call's rows of links: padding to a few compiled shapes, the valid mask, sharded dispatch.
 
-A batch of ``size`` links is padded with zero rows to ``rows = padding.link_rows(size)`` (256 rows, one block
-or whole blocks), so two compiled shapes serve every batch of a solve; padded rows are masked out by ``valid`` (or zero
-weights) and contribute exactly zero. ``call`` runs a jitted kernel over the batch through
-``wavjax.sharding`` (blocks of rows dealt over every device, the same result on any device count) and
-returns its outputs for the real rows.
+A batch of ``size`` links is padded with zero rows to ``rows = padding.link_rows(size)`` (powers of four
+from 16 to a block, then whole blocks), so a few compiled shapes serve every batch of a solve; padded rows
+are masked out by ``valid`` (or zero weights) and contribute exactly zero. ``call`` runs a jitted kernel
+over the batch through ``wavjax.sharding`` (blocks of rows dealt over every device, the same result on
+any device count) and returns its outputs for the real rows.
 
     b = LinkBatch(len(sel), np.float32)
     dR, err, P = b.call(point_link_kernel, b.pad(geom), ..., b.valid, ..., k=3, q=4)
@@ -45,7 +45,7 @@ class LinkBatch:
 
     def __init__(self, size: int, dtype, minimum: int = 16):
         self.size = int(size)
-        self.rows = max(link_rows(self.size, sharding.BLOCK), minimum)
+        self.rows = link_rows(self.size, sharding.BLOCK, minimum)
         self.dtype = dtype
 
     @property

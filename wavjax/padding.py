@@ -4,8 +4,7 @@ from __future__ import annotations
 
 __all__ = ["SMALL_ROWS", "bucket", "link_rows"]
 
-# The small padded link batch: a kernel's compilation costs seconds (more than a thousand calls of it on
-# SMALL_ROWS links), so link batches get two shapes below a block, not one per power of two.
+# The power kernels' smallest padded batch: with powers of four, 256 rows or one block (two shapes).
 SMALL_ROWS = 256
 
 
@@ -14,10 +13,13 @@ def bucket(n: int, minimum: int = 16) -> int:
     return max(minimum, 1 << max(0, int(n - 1).bit_length()))
 
 
-def link_rows(n: int, block: int) -> int:
-    """Padded rows of a kernel batch of n links split into blocks of ``block`` rows (``wavjax.sharding``):
-    min(SMALL_ROWS, block), one block, or whole blocks, so every call compiles one of two block shapes."""
-    small = min(SMALL_ROWS, block)
-    if n <= small:
-        return small
-    return -(-int(n) // block) * block
+def link_rows(n: int, block: int, minimum: int = 16) -> int:
+    """Padded rows of a kernel batch of n links split into blocks of ``block`` rows (``wavjax.sharding``): the
+    next power of four from ``minimum``, at most one block, then whole blocks. Powers of four, not two: half
+    the compiled shapes (a compilation costs more than many padded calls) for at most 4x padding."""
+    if n > block:
+        return -(-int(n) // block) * block
+    rows = max(1, int(minimum))
+    while rows < n:
+        rows *= 4
+    return min(rows, block)

@@ -38,7 +38,7 @@ MIN_ROWS = padding.SMALL_ROWS  # the smallest padded batch (see ``padding.link_r
 def rows(n: int) -> int:
     """Padded rows of a batch of n links: ``MIN_ROWS`` (at most a block), one block, or whole blocks (two
     shapes per kernel, rule and channel count; each compilation costs more than many padded calls)."""
-    return padding.link_rows(n, sharding.BLOCK)
+    return padding.link_rows(n, sharding.BLOCK, MIN_ROWS)
 
 
 # A 3-vector is a tuple of three arrays (no length-3 minor axis: XLA CPU vectorises over the links then).
