@@ -224,13 +224,12 @@ class GalerkinSolver(Solver):
 
     def _split(self, nodes: np.ndarray) -> None:
         """Regular 2x2 split of every node that has no children yet (discontinuity pieces stay): whole
-        arrays for full parallelograms, ``Hierarchy.split_regular`` (shapely) for masked supports."""
+        arrays for full parallelograms, ``Hierarchy.split_regular_many`` for masked supports."""
         h = self.h
         todo = np.unique(nodes[h.n_children[nodes] == 0])
         full = ~refine.has_support(h, todo)
         _split_full(h, todo[full])
-        for i in todo[~full]:
-            h.split_regular(int(i))
+        h.split_regular_many(todo[~full])
 
     def _area_step(self, L: _Links, eps_surf: np.ndarray):
         """Oracle on one batch of area links: (accepted links, new links to evaluate)."""
