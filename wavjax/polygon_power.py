@@ -217,15 +217,41 @@ def link_power(
         Fx = np.where(dist(x, e_geom[b, 0], en[b]) > 0, Fx, 0.0)
         sn = nearest_st(x, e_geom[b, 0], e_geom[b, 1], e_geom[b, 2])
         u_s = _u_at(sn, U_e[b], k, A_e[b])  # U(y*) f[B, X, 3]
-        dxy = y[b][:, None, :, :] - x[:, :, None, :]  # f[B, X, Y, 3]
-        r2 = np.einsum("lxyc,lxyc->lxy", dxy, dxy)
-        cx = np.maximum(np.einsum("lxyc,lc->lxy", dxy, rn[b]), 0.0)
-        cy = np.maximum(-np.einsum("lxyc,lc->lxy", dxy, en[b]), 0.0)
-        G = np.where(r2 > 0, cx * cy / (np.pi * np.where(r2 > 0, r2, 1.0) ** 2), 0.0)
-        du = u_y[b][:, :, None, :] - u_s[:, None, :, :]  # U(y) - U(y*) f[B, Y, X, 3]
-        rem = np.einsum("ly,lxy,lyxc->lxc", e_w[b], G, du) * A_e[b, None, None]
-        P[b] = np.einsum("lx,lxc->lc", r_w[b], Fx[..., None] * u_s + rem) * A_r[b, None]
+        P_rem = _remainder(x, y[b], rn[b], en[b], e_w[b], u_y[b], u_s) * A_e[b, None, None]
+        P[b] = np.einsum("lx,lxc->lc", r_w[b], Fx[..., None] * u_s + P_rem) * A_r[b, None]
     return np.where((r_front & (e_front | cut))[:, None], P, np.nan)
+
+
+def _remainder(x, y, rn, en, e_w, u_y, u_s):
+    """int_E (U(y) - U(y*)) G(x, y) dy at receiver points x f[B, X, 3] from emitter nodes y f[B, Y, 3] of
+    weights e_w f[B, Y] (per unit area), normals rn, en f[B, 3], U at the nodes u_y f[B, Y, 3] and at the
+    nearest points u_s f[B, X, 3]: f[B, X, 3].
+
+    Per component on f[B, X, Y] arrays (a stacked length-3 axis, and einsum over it, is several times slower);
+    the cosines' (y - x).n as differences of heights over a common origin (one subtraction per pair)."""
+    o = x[:, :1]
+    h = lambda p, n: np.einsum("lpc,lc->lp", p - o, n)  # noqa: E731
+    cx = h(y, rn)[:, None, :] - h(x, rn)[:, :, None]
+    cy = h(x, en)[:, :, None] - h(y, en)[:, None, :]
+    d = y[:, None, :, 0] - x[:, :, None, 0]
+    r2 = d * d
+    for c in (1, 2):
+        np.subtract(y[:, None, :, c], x[:, :, None, c], out=d)
+        d *= d
+        r2 += d
+    del d
+    np.maximum(cx, 0.0, out=cx)
+    np.maximum(cy, 0.0, out=cy)
+    cx *= cy
+    del cy
+    pos = r2 > 0
+    r2[~pos] = 1.0
+    r2 *= r2
+    cx /= r2
+    cx *= pos
+    cx *= (e_w / np.pi)[:, None, :]
+    # G.U(y) - U(y*) sum G, as power_kernel's receiver side: one batched product instead of f[B, X, Y, 3]
+    return np.matmul(cx, u_y) - u_s * cx.sum(axis=2)[..., None]
 
 
 def rules(h, idx, kind, q: int) -> tuple[np.ndarray, np.ndarray]:
