@@ -48,6 +48,7 @@ __all__ = [
     "LinkPower",
     "rule_for",
     "pair_power",
+    "pair_rows",
     "from_oracle",
     "apply",
     "power_rows",
@@ -73,9 +74,72 @@ def rule_for(h, src, rec, under_inner: bool) -> np.ndarray:
 def pair_power(h, supports, src, rec, U, rule, q: int) -> np.ndarray:
     """Power of sources src i[M] with coefficients U f[M, n2, 3] into receivers rec i[M] by the polygon
     rules (POLY, POLY_LEAF; ``supports``: the hierarchy's ``SupportEdges``): f[M, 3], NaN where Lambert's
-    formula does not apply. A source crossing its receiver's plane takes, with either rule, the rule over its
-    part in front (``polygon_power.clipped_rule``)."""
-    out = np.full((len(src), 3), np.nan)
+    formula does not apply (or the rule is another). The power is linear in U: ``pair_rows`` . U."""
+    return np.einsum("ma,mac->mc", pair_rows(h, supports, src, rec, rule, q), np.asarray(U, np.float64))
+
+
+def pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
+    """Power of each basis function of sources src i[M] (unit coefficient) into receivers rec i[M] by the
+    polygon rules: f[M, n2], NaN where Lambert's formula does not apply or the rule is not a polygon rule.
+
+    A node's geometry and support never change once made, so the rows of a (source, receiver, rule) are
+    cached on the hierarchy (``PairRows``): a pair that shooting asks again, the Galerkin mode's passes and
+    the frozen transport's ``power_rows`` find them made."""
+    src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
+    rule = np.asarray(rule, np.uint8)
+    cache = getattr(h, "_pair_rows", None)
+    if cache is None or cache.q != q or cache.k != h.k:
+        cache = h._pair_rows = PairRows(h.k, q)
+    keys = _pair_keys(src, rec, rule)
+    out, hit = cache.get(keys)
+    miss = np.nonzero(~hit)[0]
+    if len(miss):
+        uk, first, inv = np.unique(keys[miss], return_index=True, return_inverse=True)
+        m = miss[first]  # each distinct missing pair once
+        rows = _pair_rows(h, supports, src[m], rec[m], rule[m], q)
+        cache.put(uk, rows)
+        out[miss] = rows[inv.ravel()]
+    return out
+
+
+def _pair_keys(src, rec, rule) -> np.ndarray:
+    """One int64 per (source, receiver, rule): node indices below 2**30."""
+    if len(src) and max(int(src.max()), int(rec.max())) >= 1 << 30:
+        raise ValueError(f"pair_rows: node index {max(int(src.max()), int(rec.max()))} is 2**30 or more")
+    return (src << 32) | (rec << 2) | rule.astype(np.int64)
+
+
+class PairRows:
+    """Rows f[n, n2] of (source, receiver, rule) keys, kept sorted for vectorised look-ups."""
+
+    def __init__(self, k: int, q: int):
+        self.k, self.q = int(k), int(q)
+        self.keys = np.zeros(0, np.int64)
+        self.rows = np.zeros((0, k * k))
+
+    def get(self, keys) -> tuple[np.ndarray, np.ndarray]:
+        """(rows f[M, n2], NaN where missing; found b[M])."""
+        out = np.full((len(keys), self.k * self.k), np.nan)
+        if len(self.keys) == 0:
+            return out, np.zeros(len(keys), bool)
+        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        hit = self.keys[pos] == keys
+        out[hit] = self.rows[pos[hit]]
+        return out, hit
+
+    def put(self, keys, rows) -> None:
+        keys = np.concatenate([self.keys, keys])
+        order = np.argsort(keys, kind="stable")
+        self.keys, self.rows = keys[order], np.concatenate([self.rows, rows])[order]
+
+
+def _pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
+    """``pair_rows`` computed: the emitter basis functions as channels of ``polygon_power.node_link_power``.
+    A source crossing its receiver's plane takes, with either rule, the rule over its part in front
+    (``polygon_power.clipped_rule``)."""
+    n2 = h.k * h.k
+    out = np.full((len(src), n2), np.nan)
+    eye = lambda n: np.broadcast_to(np.eye(n2), (n, n2, n2))  # noqa: E731
     poly = (rule == POLY) | (rule == POLY_LEAF)
     cut = np.zeros(len(src), bool)
     cut[poly] = polygon_power.crosses_plane(h, supports, src[poly], rec[poly])
@@ -83,7 +147,7 @@ def pair_power(h, supports, src, rec, U, rule, q: int) -> np.ndarray:
         sel = np.nonzero((rule == r) & ~cut)[0]
         if len(sel):
             e_rule = polygon_power.rules(h, src[sel], kind, q)
-            out[sel] = polygon_power.node_link_power(h, supports, rec[sel], src[sel], U[sel], e_rule, q)
+            out[sel] = polygon_power.node_link_power(h, supports, rec[sel], src[sel], eye(len(sel)), e_rule, q)
     sel = np.nonzero(cut)[0]  # emitters crossing the receiver's plane: the part in front of it, either kind
     if len(sel):
         pairs = {(int(a), int(h.surface[b])): int(b) for a, b in zip(src[sel], rec[sel], strict=True)}
@@ -92,7 +156,7 @@ def pair_power(h, supports, src, rec, U, rule, q: int) -> np.ndarray:
             [got[(int(a), int(h.surface[b]))] for a, b in zip(src[sel], rec[sel], strict=True)]
         )
         out[sel] = polygon_power.node_link_power(
-            h, supports, rec[sel], src[sel], U[sel], e_rule, q, e_cut=np.ones(len(sel), bool)
+            h, supports, rec[sel], src[sel], eye(len(sel)), e_rule, q, e_cut=np.ones(len(sel), bool)
         )
     return out
 
@@ -194,13 +258,7 @@ def power_rows(h, src, rec, rule, k: int, q: int, supports=None) -> np.ndarray:
             from .supports import SupportEdges
 
             supports = SupportEdges(h)
-        for b0 in range(0, n2, 3):  # three emitter basis functions per call, one per colour channel
-            U = np.zeros((len(poly), n2, 3))
-            for c in range(min(3, n2 - b0)):
-                U[:, b0 + c, c] = 1.0
-            P = pair_power(h, supports, src[poly], rec[poly], U, rule[poly], q)
-            for c in range(min(3, n2 - b0)):
-                rows[poly, b0 + c] = P[:, c]
+        rows[poly] = pair_rows(h, supports, src[poly], rec[poly], rule[poly], q)
     for r, (st, w) in ((FINE, fine_square(q)), (LEAF, gauss_square(q))):
         sel = np.nonzero(rule == r)[0]
         if len(sel) == 0:

@@ -178,8 +178,8 @@ def _u_at(st, U, k, A):
 def link_power(
     r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, U_e, k: int, e_cut=None
 ) -> np.ndarray:
-    """Power emitters (parallelograms e_geom f[L, 3, 3], coefficients U_e f[L, n2, 3]) send into receivers
-    (r_geom), both restricted to their real supports, unoccluded: f[L, 3]; NaN where Lambert's formula does
+    """Power emitters (parallelograms e_geom f[L, 3, 3], coefficients U_e f[L, n2, C]) send into receivers
+    (r_geom), both restricted to their real supports, unoccluded: f[L, C]; NaN where Lambert's formula does
     not apply directly (a support not entirely in front of the other's plane).
 
     Supports: directed boundary edges (s0, t0, s1, t1) f[L, E, 4] in the node's (s, t) with validity f[L, E]
@@ -190,7 +190,7 @@ def link_power(
     the emitter, whose other part sends the receiver's front nothing."""
     L = len(r_geom)
     if L == 0:
-        return np.zeros((0, 3))
+        return np.zeros((0, np.shape(U_e)[2]))
     r_geom, e_geom = np.asarray(r_geom, np.float64), np.asarray(e_geom, np.float64)
     rn, en = np.cross(r_geom[:, 1], r_geom[:, 2]), np.cross(e_geom[:, 1], e_geom[:, 2])
     A_r, A_e = np.linalg.norm(rn, axis=1), np.linalg.norm(en, axis=1)
@@ -266,13 +266,13 @@ def rules(h, idx, kind, q: int) -> tuple[np.ndarray, np.ndarray]:
 
 def node_link_power(h, supports, r_idx, e_idx, U_e, e_rule, q: int, e_cut=None) -> np.ndarray:
     """``link_power`` of hierarchy nodes: receivers r_idx i[L] on their ``node_rule``, emitters e_idx i[L]
-    with coefficients U_e f[L, n2, 3] on e_rule = (st f[L, N, 2], w f[L, N]) (``rules``); supports: the
+    with coefficients U_e f[L, n2, C] on e_rule = (st f[L, N, 2], w f[L, N]) (``rules``); supports: the
     hierarchy's ``SupportEdges``. Chunked so that temporaries stay bounded (the result does not depend on
-    it); ``e_cut`` b[L]: e_rule is ``clipped_rule`` (``link_power``): f[L, 3]."""
+    it); ``e_cut`` b[L]: e_rule is ``clipped_rule`` (``link_power``): f[L, C]."""
     r_idx, e_idx = np.asarray(r_idx, np.int64), np.asarray(e_idx, np.int64)
     cut = np.zeros(len(r_idx), bool) if e_cut is None else np.asarray(e_cut, bool)
     L = len(r_idx)
-    out = np.zeros((L, 3))
+    out = np.zeros((L, np.shape(U_e)[2]))
     if L == 0:
         return out
     rs, rw = rules(h, r_idx, "node", q)
