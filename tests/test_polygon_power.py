@@ -208,3 +208,56 @@ def test_emitter_crossing_the_receivers_plane_float64(k, q, rng, x64):
     rsup = h.support[int(r[0])]
     ref = _brute(rg, rsup, eg, esup, U[0], k)
     assert np.all(np.abs(got - ref) <= 5e-3 * np.abs(ref).max()), (got - ref) / np.abs(ref).max()
+
+
+def test_pair_rows_cached_equal_the_direct_power_float64(rng, x64):
+    """float64: pair_power through the cached rows of each basis function, asked twice and with a repeated
+    pair, equals node_link_power on the coefficients themselves to 1e-12 relative, for POLY (apart, and
+    crossing the receiver's plane: the clipped rule) and POLY_LEAF; a non-polygon rule gives NaN; the cache
+    holds each distinct (source, receiver, rule) once."""
+    from wavjax import polygon_power
+    from wavjax.hierarchy import Hierarchy
+    from wavjax.scene import Scene, Surface
+    from wavjax.supports import SupportEdges
+
+    k, q = 3, 3
+    floor = Surface(vertices=np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), reflectance=(0.5,) * 3, emission=(1.0,) * 3)
+    face = np.array([[0.3, 0.1, 0.0], [0.3, 0.1, 0.4], [0.3, 0.6, 0.4], [0.3, 0.6, 0.0]])  # crosses under the floor
+    ceiling = np.array([[0.0, 0, 0.8], [0, 1, 0.8], [1, 0, 0.8]])  # a triangle facing -z, apart
+    top = np.array([[0.0, 0, 0.9], [0, 1, 0.9], [1, 1, 0.9], [1, 0, 0.9]])  # a whole square facing -z
+    h = Hierarchy(
+        Scene(
+            [floor, Surface(vertices=face, reflectance=(0.5,) * 3), Surface(vertices=ceiling), Surface(vertices=top)]
+        ),
+        k,
+        q,
+    )
+    se = SupportEdges(h)
+    f, w, c, t = (int(i) for i in h.roots)
+    P, PL = exact_power.POLY, exact_power.POLY_LEAF
+    src = np.array([f, c, t, c, f])
+    rec = np.array([w, f, f, f, c])
+    rule = np.array([P, P, PL, P, exact_power.FINE], np.uint8)
+    U = rng.uniform(-0.3, 0.3, (len(src), k * k, 3))
+    U[:, 0] = 2.0
+
+    def direct(i):
+        s, r = src[[i]], rec[[i]]
+        if polygon_power.crosses_plane(h, se, s, r)[0]:
+            e_rule = polygon_power.gather_rule([polygon_power.clipped_rule(h, int(s[0]), int(r[0]), q)])
+            return polygon_power.node_link_power(h, se, r, s, U[[i]], e_rule, q, e_cut=np.ones(1, bool))[0]
+        e_rule = polygon_power.rules(h, s, "node" if rule[i] == P else "leaf", q)
+        return polygon_power.node_link_power(h, se, r, s, U[[i]], e_rule, q)[0]
+
+    assert polygon_power.crosses_plane(h, se, src[:1], rec[:1])[0]
+    for _ in range(2):  # computed, then from the cache
+        got = exact_power.pair_power(h, se, src, rec, U, rule, q)
+        for i in range(4):
+            ref = direct(i)
+            assert np.all(np.isfinite(ref)) and np.abs(ref).max() > 0
+            np.testing.assert_allclose(got[i], ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+        assert np.isnan(got[4]).all()
+        assert len(h._pair_rows.keys) == 4  # (c, f, POLY) asked twice
+    np.testing.assert_allclose(
+        got[3], exact_power.pair_power(h, se, src[1:2], rec[1:2], U[3:4], rule[1:2], q)[0], rtol=1e-12
+    )
