@@ -48,6 +48,7 @@ __all__ = [
 POLY_DEPTH = 2  # levels of cells of a masked support's rule (``_support_rule``): 16 cells
 BIG = 4.0  # over the receiver where the emitter's support is this many times larger
 MAX_WORK = 4_000_000  # links x nodes x nodes (or edges) per chunk: bounds the temporaries
+REM_BLOCK = 1 << 17  # receiver x emitter node pairs per block of the remainder: its temporaries fit in cache
 
 
 def _support_rule(support, q: int, depth: int = POLY_DEPTH) -> tuple[np.ndarray, np.ndarray]:
@@ -224,33 +225,40 @@ def link_power(
 
 def _remainder(x, y, rn, en, e_w, u_y, u_s):
     """int_E (U(y) - U(y*)) G(x, y) dy at receiver points x f[B, X, 3] from emitter nodes y f[B, Y, 3] of
-    weights e_w f[B, Y] (per unit area), normals rn, en f[B, 3], U at the nodes u_y f[B, Y, 3] and at the
-    nearest points u_s f[B, X, 3]: f[B, X, 3].
+    weights e_w f[B, Y] (per unit area), normals rn, en f[B, 3], U at the nodes u_y f[B, Y, C] and at the
+    nearest points u_s f[B, X, C]: f[B, X, C]. In blocks of links whose f[b, X, Y] temporaries stay in cache."""
+    B, X, Y = x.shape[0], x.shape[1], y.shape[1]
+    step = max(1, REM_BLOCK // max(X * Y, 1))
+    out = np.empty(u_s.shape)
+    for a in range(0, B, step):  # a few blocks per chunk of links
+        c = slice(a, a + step)
+        out[c] = _remainder_block(x[c], y[c], rn[c], en[c], e_w[c], u_y[c], u_s[c])
+    return out
 
-    Per component on f[B, X, Y] arrays (a stacked length-3 axis, and einsum over it, is several times slower);
-    the cosines' (y - x).n as differences of heights over a common origin (one subtraction per pair)."""
+
+def _remainder_block(x, y, rn, en, e_w, u_y, u_s):
+    """``_remainder`` of one block, per component on f[b, X, Y] arrays, in place (a stacked length-3 axis, and
+    einsum over it, is several times slower); the cosines' (y - x).n as differences of heights over a common
+    origin (one subtraction per pair)."""
     o = x[:, :1]
     h = lambda p, n: np.einsum("lpc,lc->lp", p - o, n)  # noqa: E731
     cx = h(y, rn)[:, None, :] - h(x, rn)[:, :, None]
     cy = h(x, en)[:, :, None] - h(y, en)[:, None, :]
-    d = y[:, None, :, 0] - x[:, :, None, 0]
+    d = np.subtract(y[:, None, :, 0], x[:, :, None, 0])
     r2 = d * d
     for c in (1, 2):
         np.subtract(y[:, None, :, c], x[:, :, None, c], out=d)
         d *= d
         r2 += d
-    del d
     np.maximum(cx, 0.0, out=cx)
     np.maximum(cy, 0.0, out=cy)
     cx *= cy
-    del cy
-    pos = r2 > 0
-    r2[~pos] = 1.0
+    # r2 = 0 only where y = x, whose cosines are then exactly 0: G = 0 there (no distance is near 1e-150)
+    np.maximum(r2, 1e-150, out=r2)
     r2 *= r2
     cx /= r2
-    cx *= pos
     cx *= (e_w / np.pi)[:, None, :]
-    # G.U(y) - U(y*) sum G, as power_kernel's receiver side: one batched product instead of f[B, X, Y, 3]
+    # G.U(y) - U(y*) sum G, as power_kernel's receiver side: one batched product instead of f[B, X, Y, C]
     return np.matmul(cx, u_y) - u_s * cx.sum(axis=2)[..., None]
 
 
