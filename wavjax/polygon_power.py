@@ -48,7 +48,9 @@ __all__ = [
 POLY_DEPTH = 2  # levels of cells of a masked support's rule (``_support_rule``): 16 cells
 BIG = 4.0  # over the receiver where the emitter's support is this many times larger
 MAX_WORK = 4_000_000  # links x nodes x nodes (or edges) per chunk: bounds the temporaries
-REM_BLOCK = 1 << 17  # receiver x emitter node pairs per block of the remainder: its temporaries fit in cache
+# multiply-adds per link in a block of the remainder: one BLAS thread (OpenBLAS threads from 2**18), whose
+# second thread on a loaded machine stalls the product for a time slice; and temporaries that stay in cache
+REM_PRODUCT = 1 << 17
 
 
 def _support_rule(support, q: int, depth: int = POLY_DEPTH) -> tuple[np.ndarray, np.ndarray]:
@@ -226,13 +228,25 @@ def link_power(
 def _remainder(x, y, rn, en, e_w, u_y, u_s):
     """int_E (U(y) - U(y*)) G(x, y) dy at receiver points x f[B, X, 3] from emitter nodes y f[B, Y, 3] of
     weights e_w f[B, Y] (per unit area), normals rn, en f[B, 3], U at the nodes u_y f[B, Y, C] and at the
-    nearest points u_s f[B, X, C]: f[B, X, C]. In blocks of links whose f[b, X, Y] temporaries stay in cache."""
-    B, X, Y = x.shape[0], x.shape[1], y.shape[1]
-    step = max(1, REM_BLOCK // max(X * Y, 1))
+    nearest points u_s f[B, X, C]: f[B, X, C].
+
+    In blocks of whole links, or of one link's receiver points, whose f[b, X, Y] temporaries stay in cache and
+    whose products (X Y C multiply-adds per link) stay under ``REM_PRODUCT``."""
+    B, X, Y, C = x.shape[0], x.shape[1], y.shape[1], u_y.shape[2]
+    pairs = max(1, REM_PRODUCT // max(C, 1))
     out = np.empty(u_s.shape)
-    for a in range(0, B, step):  # a few blocks per chunk of links
-        c = slice(a, a + step)
-        out[c] = _remainder_block(x[c], y[c], rn[c], en[c], e_w[c], u_y[c], u_s[c])
+    if X * Y <= pairs:
+        step = pairs // max(X * Y, 1)
+        for a in range(0, B, step):  # blocks of links
+            c = slice(a, a + step)
+            out[c] = _remainder_block(x[c], y[c], rn[c], en[c], e_w[c], u_y[c], u_s[c])
+        return out
+    step = max(1, pairs // Y)
+    for i in range(B):  # blocks of one link's receiver points: a link has X Y > pairs here
+        for a in range(0, X, step):
+            c = slice(a, a + step)
+            l = slice(i, i + 1)
+            out[l, c] = _remainder_block(x[l, c], y[l], rn[l], en[l], e_w[l], u_y[l], u_s[l, c])
     return out
 
 
