@@ -83,8 +83,9 @@ def pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
     polygon rules: f[M, n2], NaN where Lambert's formula does not apply or the rule is not a polygon rule.
 
     A node's geometry and support never change once made, so the rows of a (source, receiver, rule) are
-    cached on the hierarchy (``PairRows``): a pair that shooting asks again, the Galerkin mode's passes and
-    the frozen transport's ``power_rows`` find them made."""
+    cached on the hierarchy (``PairRows``): a pair that shooting asks again, or the Galerkin mode's next pass,
+    finds them made. Rounding depends on the batch a row was made in (1 ulp), so ``power_rows`` computes its
+    own."""
     src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
     rule = np.asarray(rule, np.uint8)
     cache = getattr(h, "_pair_rows", None)
@@ -258,7 +259,9 @@ def power_rows(h, src, rec, rule, k: int, q: int, supports=None) -> np.ndarray:
             from .supports import SupportEdges
 
             supports = SupportEdges(h)
-        rows[poly] = pair_rows(h, supports, src[poly], rec[poly], rule[poly], q)
+        # computed, not cached: the rows are then a function of these links alone, so that a saved and loaded
+        # solution freezes to the same bits
+        rows[poly] = _pair_rows(h, supports, src[poly], rec[poly], rule[poly], q)
     for r, (st, w) in ((FINE, fine_square(q)), (LEAF, gauss_square(q))):
         sel = np.nonzero(rule == r)[0]
         if len(sel) == 0:
