@@ -224,12 +224,9 @@ class GalerkinSolver(Solver):
 
     def _split(self, nodes: np.ndarray) -> None:
         """Regular 2x2 split of every node that has no children yet (discontinuity pieces stay): whole
-        arrays for full parallelograms, ``Hierarchy.split_regular_many`` for masked supports."""
+        arrays (``Hierarchy.split_regular_many``), masked supports included."""
         h = self.h
-        todo = np.unique(nodes[h.n_children[nodes] == 0])
-        full = ~refine.has_support(h, todo)
-        _split_full(h, todo[full])
-        h.split_regular_many(todo[~full])
+        h.split_regular_many(np.unique(nodes[h.n_children[nodes] == 0]))
 
     def _area_step(self, L: _Links, eps_surf: np.ndarray):
         """Oracle on one batch of area links: (accepted links, new links to evaluate)."""

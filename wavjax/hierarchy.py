@@ -378,7 +378,7 @@ class Hierarchy:
         flat = child_sup.ravel()
         sm = np.nonzero(~shapely.is_missing(flat))[0]
         data = _support_data(list(flat[sm]), k, self.q)
-        # the children's arrays, as split_full (which numbers and computes them as split_regular does)
+        # the children's arrays, numbered and computed as split_regular does
         self._grow(first + 4 * n)
         kids = first + np.arange(4 * n).reshape(n, 4)
         o, u, v = self.origin[nodes], self.u[nodes], self.v[nodes]
@@ -396,7 +396,7 @@ class Hierarchy:
             kc = kids[:, c]
             self.origin[kc] = o + s0 * u + t0 * v
             self.u[kc], self.v[kc], self.area[kc] = hu, hv, area
-            for X in (self.B, self.U):  # the products of split_full (whole parallelograms) and _add_child (masked)
+            for X in (self.B, self.U):  # einsum for whole parallelograms, matmul for masked: one-by-one bits
                 X[kc[~has]] = np.einsum("ab,nbc->nac", self.mats[c], X[nodes[~has]])
                 X[kc[has]] = self.mats[c] @ X[nodes[has]]
             self.push_idx[kc], self.pull_idx[kc], self.kind[kc] = c, pull[:, c], kind[:, c]

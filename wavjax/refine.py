@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .basis import CHILD_OFFSETS
-from .hierarchy import SplitKind
-
 __all__ = ["split_full", "split_nodes", "expand", "child_links", "has_support", "leaves_under"]
 
 
@@ -36,38 +33,7 @@ def split_full(h, nodes: np.ndarray) -> None:
     """``Hierarchy.split_regular`` of many unsplit nodes whose support is their whole parallelogram, as
     array operations: children of nodes[i] at first + 4 i + c (c in CHILD_OFFSETS order, the numbering of
     splitting them one after the other), B and U pushed down, known sides inherited."""
-    nodes = np.asarray(nodes, np.int64)
-    n = len(nodes)
-    if n == 0:
-        return
-    first = h.size
-    h._grow(first + 4 * n)
-    kids = first + np.arange(4 * n).reshape(n, 4)
-    o, u, v = h.origin[nodes], h.u[nodes], h.v[nodes]
-    hu, hv = 0.5 * u, 0.5 * v
-    area = np.linalg.norm(np.cross(hu, hv), axis=1)
-    for c, (s0, t0) in enumerate(CHILD_OFFSETS):  # four quarters, each for all nodes at once
-        k = kids[:, c]
-        h.origin[k] = o + s0 * u + t0 * v
-        h.u[k], h.v[k], h.area[k] = hu, hv, area
-        h.B[k] = np.einsum("ab,nbc->nac", h.mats[c], h.B[nodes])
-        h.U[k] = np.einsum("ab,nbc->nac", h.mats[c], h.U[nodes])
-        h.push_idx[k], h.pull_idx[k], h.kind[k] = c, 4 + c, SplitKind.REGULAR
-    k = kids.ravel()
-    par = np.repeat(nodes, 4)
-    h.surface[k], h.parent[k], h.level[k] = h.surface[par], par, h.level[par] + 1
-    h.first_child[k], h.n_children[k], h.empty[k] = -1, 0, False
-    h.m_q[k], h.m_t[k] = 1.0, 1.0
-    h.moment[k] = 0.0
-    h.moment[k, 0] = 1.0
-    h.support.extend([None] * (4 * n))
-    h.size = first + 4 * n
-    h.first_child[nodes], h.n_children[nodes] = kids[:, 0], 4
-    if h.known:  # sides known for a discontinuity piece hold for its quarters (a loop over such pieces only)
-        keys = np.fromiter(h.known.keys(), np.int64, len(h.known))
-        for i in np.nonzero(np.isin(nodes, keys))[0]:
-            for j in kids[i]:
-                h.known[int(j)] = h.known[int(nodes[i])]
+    h.split_regular_many(np.asarray(nodes, np.int64))
 
 
 def split_nodes(h, nodes: np.ndarray) -> None:
