@@ -185,7 +185,7 @@ def test_emitter_crossing_the_receivers_plane_float64(k, q, rng, x64):
     block) receives: the power is that of the floor's part in front of the face (the part behind sees none
     of its front), matching the brute-force integral over that part within 5e-3, the tolerance of PAIRS where
     a receiver's edge ends on the shared line (measured 1.8e-3 M1, 1.9e-3 M3: the face's corners on the
-    floor); before the clipped rule these links had no exact power, and the kernel delivered 44-86 % of it."""
+    floor); without the clipped rule Lambert's formula has no value here (the emitter crosses the face's plane)."""
     from wavjax.hierarchy import Hierarchy
     from wavjax.scene import Scene, Surface
     from wavjax.supports import SupportEdges
