@@ -228,13 +228,39 @@ def tol(dtype: str, what: str) -> float:
     return TOL[dtype][what]
 
 
+def _proc_count(path: str, default: int) -> int:
+    """Lines of a /proc file (or its one integer, for a /proc/sys value); ``default`` where Linux has none."""
+    try:
+        with open(path) as f:
+            text = f.read()
+    except OSError:
+        return default
+    return int(text) if path.startswith("/proc/sys/") else text.count("\n")
+
+
+def _rss_bytes() -> int:
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+# Compiled kernels are kept across modules (most modules solve the same padded shapes, and recompiling them per
+# module cost minutes) until the process nears these limits; then they are dropped after the module.
+MAP_SHARE = 0.4  # of vm.max_map_count: the suite's peak module compiles well under the rest
+RSS_LIMIT = 6 << 30  # bytes of resident memory (the CI machine has 24 GiB)
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_kernels():
-    """Drop JAX's compiled executables after each test module. Each one holds about six memory mappings; the
-    whole suite compiles thousands, and past the kernel's limit (vm.max_map_count, 65530) XLA's compiler
-    segfaulted late in the run (tests/test_visibility_exact.py, the last module)."""
+    """Drop JAX's compiled executables after a module once the process holds many. Each one holds about six memory
+    mappings; the whole suite compiles thousands, and past the kernel's limit (vm.max_map_count, 65530) XLA's
+    compiler segfaulted late in the run (tests/test_visibility_exact.py, the last module)."""
     yield
-    jax.clear_caches()
+    limit = _proc_count("/proc/sys/vm/max_map_count", 65530)
+    if _proc_count("/proc/self/maps", 0) > MAP_SHARE * limit or _rss_bytes() > RSS_LIMIT:
+        jax.clear_caches()
 
 
 @pytest.fixture

@@ -50,6 +50,22 @@ def test_special_matrices_are_counted_in_memory(figure2_runs):
     assert disc.stats["memory_bytes"] == h.memory_bytes()
 
 
+CUBE_DM = dict(basis="M3", eps=1e-2, discontinuities=True, dtype="float64")
+
+
+@pytest.fixture(scope="module")
+def cube_dm():
+    """``cube_dm(lights)``: cube_rgb's DM solve (CUBE_DM), once per module for the tests that read it."""
+    done = {}
+
+    def get(lights):
+        if lights not in done:
+            done[lights] = wj.solve(cube_rgb(lights), wj.SolverConfig(**CUBE_DM))
+        return done[lights]
+
+    return get
+
+
 def test_discontinuity_work_skipped_where_nothing_occludes():
     sol = wj.solve(wj.scenes.furnace_box(rho=0.5), wj.SolverConfig(basis="M2", discontinuities=True, dtype="float64"))
     d = sol.stats["discontinuities"]
@@ -57,9 +73,9 @@ def test_discontinuity_work_skipped_where_nothing_occludes():
 
 
 @pytest.mark.parametrize("lights", ["point", "area"])
-def test_three_coloured_lights_intersecting_discontinuities(lights):
+def test_three_coloured_lights_intersecting_discontinuities(lights, cube_dm):
     scene = cube_rgb(lights)
-    sol = wj.solve(scene, wj.SolverConfig(basis="M3", eps=1e-2, discontinuities=True, dtype="float64"))
+    sol = cube_dm(lights)
     h = sol.hierarchy
     d = sol.stats["discontinuities"]
     assert d["introduced"] >= 3
@@ -150,14 +166,14 @@ def test_area_light_pieces_known_lit_or_umbra_make_no_visibility_query(figure2_r
     assert v_disc["queried_points"] <= v_plain["queried_points"]
 
 
-def test_known_sides_give_the_solution_the_queries_give(monkeypatch):
+def test_known_sides_give_the_solution_the_queries_give(monkeypatch, cube_dm):
     """float64, three area lights over a cube: answering known pieces without a query changes nothing
     (the shadow regions are exact: V = 1 outside the shadow, V = 0 in an EEE-free umbra)."""
     from wavjax.discontinuity.driver import DiscontinuityDriver
 
     scene = cube_rgb("area")
-    cfg = wj.SolverConfig(basis="M3", eps=1e-2, discontinuities=True, dtype="float64")
-    known = wj.solve(scene, cfg)
+    cfg = wj.SolverConfig(**CUBE_DM)
+    known = cube_dm("area")  # solved before the patch below
     monkeypatch.setattr(DiscontinuityDriver, "known_sides", lambda self, *a: None)
     queried = wj.solve(scene, cfg)
     pts = known.surface_points("floor", 40)

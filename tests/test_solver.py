@@ -40,6 +40,21 @@ def all_points(sol, n=12):
     return [(s.name, sol.surface_points(s.name, n=n)) for s in sol.scene.surfaces]
 
 
+@pytest.fixture(scope="module")
+def furnace_solve():
+    """``furnace_solve(rho, eps, dtype)``: the M3 furnace box (E = 1) solved once per module and setting (the
+    furnace and the shot-energy tests read the same solves)."""
+    done = {}
+
+    def get(rho, eps, dtype):
+        key = (rho, eps, dtype)
+        if key not in done:
+            done[key] = wj.solve(furnace_box(rho=rho, emission=1.0), wj.SolverConfig(basis="M3", eps=eps, dtype=dtype))
+        return done[key]
+
+    return get
+
+
 # --------------------------------------------------------------------------- form factors
 
 
@@ -97,8 +112,8 @@ def test_point_light_over_open_plane_M3_float64():
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 @pytest.mark.parametrize("rho", [0.5, pytest.param(0.9, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("eps, what", [(1e-2, "furnace_default"), (1e-4, "furnace_tight")])
-def test_furnace_M3(rho, dtype, eps, what):
-    sol = wj.solve(furnace_box(rho=rho, emission=1.0), wj.SolverConfig(basis="M3", eps=eps, dtype=dtype))
+def test_furnace_M3(rho, dtype, eps, what, furnace_solve):
+    sol = furnace_solve(rho, eps, dtype)
     B_ref = furnace_radiosity(1.0, rho)
     for name, pts in all_points(sol):
         B = sol.radiosity(pts, name)
@@ -136,11 +151,10 @@ def shot_errors(sol):
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
-def test_closed_scene_shots_deliver_what_they_shoot(dtype):
-    """Furnace (closed): each shot delivers its shot power within 1 % at the default eps, tighter at 1e-4."""
-    sc = furnace_box(rho=0.5)
-    coarse = wj.solve(sc, wj.SolverConfig(dtype=dtype))
-    fine = wj.solve(sc, wj.SolverConfig(eps=1e-4, dtype=dtype))
+def test_closed_scene_shots_deliver_what_they_shoot(dtype, furnace_solve):
+    """Furnace (closed, M3): each shot delivers its shot power within 1 % at the default eps, tighter at 1e-4."""
+    coarse, fine = furnace_solve(0.5, 1e-2, dtype), furnace_solve(0.5, 1e-4, dtype)
+    assert coarse.config == wj.SolverConfig(dtype=dtype) and fine.config == wj.SolverConfig(eps=1e-4, dtype=dtype)
     e_coarse, e_fine = shot_errors(coarse), shot_errors(fine)
     assert len(e_coarse) == coarse.stats["shots"] > 6
     assert e_coarse.max() <= tol("float64", "shot_energy"), e_coarse.max()

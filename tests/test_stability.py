@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 import wavjax as wj
 from wavjax import scenes
 from wavjax.scenes import rectangle
+from wavjax.studies import stability
 from wavjax.studies.stability import balance_rel, markdown, run_case
 
 BALANCE = {d: tol(d, "study_balance") for d in ("float32", "float64")}
@@ -59,9 +60,13 @@ def test_stiff_furnace_converges_both_dtypes():
         assert r.status != "stopped (max_shots)" and r.error < tol(dtype, "stiff_furnace_m1"), r
 
 
-def test_perpendicular_contact_matches_closed_form():
-    # float64: mean floor radiosity against rho E F (Howell C-14), pointwise against Lambert's formula
-    rows = run_case("contact", "float64")
+def test_perpendicular_contact_matches_closed_form(monkeypatch):
+    # float64: mean floor radiosity against rho E F (Howell C-14), pointwise against Lambert's formula. Only
+    # this row is asserted: the case's two box settings (most of its time) are not solved here.
+    skipped = []
+    monkeypatch.setattr(stability, "_exact_case", lambda case, setting, *a, **kw: skipped.append(setting))
+    rows = [r for r in run_case("contact", "float64") if r is not None]
+    assert len(skipped) == 2 and all(s.startswith("box") for s in skipped), skipped
     perp = next(r for r in rows if r.setting.startswith("perpendicular"))
     assert (
         perp.status == "ok"
