@@ -278,6 +278,23 @@ def rng():
     return np.random.default_rng(20040621)
 
 
+@pytest.fixture(scope="session")
+def furnace_solve():
+    """``furnace_solve(rho, eps, dtype)``: the furnace box (E = 1) solved with ``SolverConfig(eps=eps,
+    dtype=dtype)`` (M3, the other settings default) once per run: several tests in several modules read it."""
+    from wavjax.scenes import furnace_box
+
+    done = {}
+
+    def get(rho: float, eps: float, dtype: str):
+        key = (rho, eps, dtype)
+        if key not in done:
+            done[key] = wj.solve(furnace_box(rho=rho, emission=1.0), wj.SolverConfig(basis="M3", eps=eps, dtype=dtype))
+        return done[key]
+
+    return get
+
+
 def pytest_terminal_summary(terminalreporter):
     """The process's memory mappings at the end (see _release_compiled_kernels), where Linux reports them."""
     try:

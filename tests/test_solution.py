@@ -23,8 +23,10 @@ DATA = Path(__file__).parent / "data"
 
 
 @pytest.fixture(scope="module")
-def furnace_solution():
-    return wj.solve(furnace_box(rho=0.5), wj.SolverConfig(dtype="float64"))
+def furnace_solution(furnace_solve):
+    sol = furnace_solve(0.5, 1e-2, "float64")  # shared with test_solver's furnace tests
+    assert sol.config == wj.SolverConfig(dtype="float64")
+    return sol
 
 
 @pytest.fixture(scope="module")

@@ -40,21 +40,6 @@ def all_points(sol, n=12):
     return [(s.name, sol.surface_points(s.name, n=n)) for s in sol.scene.surfaces]
 
 
-@pytest.fixture(scope="module")
-def furnace_solve():
-    """``furnace_solve(rho, eps, dtype)``: the M3 furnace box (E = 1) solved once per module and setting (the
-    furnace and the shot-energy tests read the same solves)."""
-    done = {}
-
-    def get(rho, eps, dtype):
-        key = (rho, eps, dtype)
-        if key not in done:
-            done[key] = wj.solve(furnace_box(rho=rho, emission=1.0), wj.SolverConfig(basis="M3", eps=eps, dtype=dtype))
-        return done[key]
-
-    return get
-
-
 # --------------------------------------------------------------------------- form factors
 
 
