@@ -40,6 +40,7 @@ class SolverConfig:
     clustering: bool = True  # galerkin: first links between clusters of surfaces (wavjax.clustering)
     positivity: bool = False  # the oracle also refines links whose received light dips below zero (M2/M3 lobes)
     oracle_area: str = "scene"  # the oracle's area scale: "scene" | "reach" (what the emitter's light reaches)
+    footprints: bool = True  # surfaces lose the parts closed off by objects standing on them (wavjax.footprints)
 
     def __post_init__(self):
         if self.basis not in BASES:
@@ -67,7 +68,7 @@ class SolverConfig:
                 raise ConfigError(f"{key}: must be an integer >= 1, got {val!r}")
         if self.quad_order > 8:
             raise ConfigError(f"quad_order: at most 8 Gauss points per axis, got {self.quad_order}")
-        for key in ("discontinuities", "record_links", "progress", "clustering", "positivity"):
+        for key in ("discontinuities", "record_links", "progress", "clustering", "positivity", "footprints"):
             if not isinstance(getattr(self, key), bool):
                 raise ConfigError(f"{key}: must be true or false, got {getattr(self, key)!r}")
 

@@ -4,9 +4,9 @@ Where something lies between a shooter and its receivers, Lambert's formula per 
 occluded parts twice (an occluder and the surface it hides both get the solid angle they share), so
 ``EnergyAudit`` needs another reference. This one casts rays from the shooter (float64 numpy, none of the
 solver's kernels or visibility backends): from a point light uniform directions, from a surface points drawn
-in proportion to its unshot radiosity |U| (Gauss points of its leaves, exact masks) and cosine-distributed
-directions, so the fraction of rays whose first hit is the front of receiver r estimates the shot's power
-into r, occlusion included. Its standard error is estimated from the same rays and reported.
+in proportion to its unshot radiosity |U| (Gauss points of its leaves, exact rules on masked supports) and
+cosine-distributed directions, so the fraction of rays whose first hit is the front of receiver r estimates the
+shot's power into r, occlusion included. Its standard error is estimated from the same rays and reported.
 
 In a closed scene every ray hits some front face: with a uniform unshot radiosity every ray then carries the
 same weight and the total is exact whatever the occluders; the per-surface split has the binomial error.
@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .basis import legendre_2d
-from .quadrature import gauss_square, mask_weights
+from .quadrature import gauss_square, triangle_rule, triangulate
 
 __all__ = ["MC_RAYS", "MIN_RAYS", "MAX_MC_WORK", "MCReference", "closest_hits", "shot_reference"]
 
@@ -88,19 +88,26 @@ def _cosine_directions(n: np.ndarray, rng) -> np.ndarray:
 
 
 def _shooter_points(solver, shooter: int) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss points y f[N,3] of the shooter's leaves and their unshot power weights w U(y) A f[N,3]."""
+    """Points y f[N,3] on the real supports of the shooter's leaves and their unshot power weights w U(y) A
+    f[N,3]: Gauss points of whole leaves, a collapsed rule on the exactly triangulated support of masked ones
+    (every point inside the support: a node outside it would start its rays off the surface)."""
     h = solver.h
     nodes = np.concatenate(h.descendants_by_level(h.roots[[shooter]]))
     leaves = nodes[h.n_children[nodes] == 0]
     st, w = gauss_square(POINT_ORDER)
-    m = np.ones((len(leaves), len(st)))
-    for i in np.nonzero([h.support[int(n)] is not None for n in leaves])[0]:
-        m[i] = mask_weights(h.support[int(leaves[i])], (0.0, 1.0, 0.0, 1.0), POINT_ORDER)
-    y = h.origin[leaves, None] + st[None, :, 0, None] * h.u[leaves, None] + st[None, :, 1, None] * h.v[leaves, None]
-    Lq = legendre_2d(h.k, st[:, 0], st[:, 1])
-    u_y = np.einsum("qa,nac->nqc", Lq, h.U[leaves]) / np.sqrt(h.area[leaves])[:, None, None]
-    wA = (w[None] * m * h.area[leaves][:, None])[..., None]
-    return y.reshape(-1, 3), (wA * u_y).reshape(-1, 3)
+    masked = np.array([h.support[int(n)] is not None for n in leaves], bool)
+    own = [np.repeat(leaves[~masked], len(w))]
+    st_all, w_all = [np.tile(st, (int((~masked).sum()), 1))], [np.tile(w, int((~masked).sum()))]
+    for n in leaves[masked]:
+        p, pw = triangle_rule(triangulate(h.support[int(n)]), POINT_ORDER)
+        own.append(np.full(len(pw), n))
+        st_all.append(p)
+        w_all.append(pw)
+    own, st, w = np.concatenate(own), np.concatenate(st_all), np.concatenate(w_all)
+    y = h.origin[own] + st[:, :1] * h.u[own] + st[:, 1:] * h.v[own]
+    Lq = legendre_2d(h.k, st[:, 0], st[:, 1])  # f[N, n2]
+    u_y = np.einsum("qa,qac->qc", Lq, h.U[own]) / np.sqrt(h.area[own])[:, None]
+    return y, (w * h.area[own])[:, None] * u_y
 
 
 def shot_reference(solver, shooter: int, is_light: bool, receivers, seed: int) -> MCReference | None:

@@ -22,6 +22,7 @@ import numpy as np
 import shapely
 
 from .basis import CHILD_OFFSETS, legendre, legendre_2d, push_matrices
+from .footprints import Footprints, find_footprints, support_less_cut
 from .geometry import Parallelogram, clean_polygonal, surface_parallelogram, to_local
 from .quadrature import (
     N_TEST,
@@ -158,7 +159,7 @@ _FLOAT_FIELDS = ("origin", "u", "v")
 
 
 class Hierarchy:
-    def __init__(self, scene, k: int, q: int, capacity: int = 1024):
+    def __init__(self, scene, k: int, q: int, capacity: int = 1024, footprints: bool = True):
         self.k, self.q = k, q
         self.n2 = k * k
         self.Q = q * q
@@ -176,7 +177,9 @@ class Hierarchy:
         self.known: dict[int, tuple] = {}
         self.roots = np.zeros(len(scene.surfaces), np.int64)
         self.exact = np.zeros(len(scene.surfaces), bool)
-        self.real_area = np.array([s.area for s in scene.surfaces])
+        # parts of surfaces closed off by objects standing on them neither receive nor emit (wavjax.footprints)
+        self.footprints = find_footprints(scene) if footprints else Footprints((), len(scene.surfaces))
+        self.real_area = self.footprints.visible_area(scene)
         st_q, self.w_q = gauss_square(q)
         self.L_q = legendre_2d(k, st_q[:, 0], st_q[:, 1])
         for i, surf in enumerate(scene.surfaces):
@@ -188,6 +191,9 @@ class Hierarchy:
                 m = np.stack([par.u, par.v], axis=1)
                 st = np.linalg.lstsq(m, (surf.vertices - par.origin).T, rcond=None)[0].T
                 support = shapely.Polygon(st)
+            cut = self.footprints.cut(i)
+            if cut is not None:
+                support = support_less_cut(surf, par, support, cut)
             node = self.add(par, surface=i, parent=-1, push_idx=-1, pull_idx=-1, support=support, kind=SplitKind.ROOT)
             self.roots[i] = node
             self.B[node, 0] = surf.emission * np.sqrt(par.area)  # constant E over the patch

@@ -257,7 +257,7 @@ class Solution:
             raise SolutionFileError(f"{js}: the saved scene or config is invalid: {exc}") from exc
         if scene_digest(scene) != meta["scene_digest"]:
             raise SolutionMismatchError(f"{js}: the saved scene does not match its recorded digest")
-        h = Hierarchy(scene, config.k, config.q)
+        h = Hierarchy(scene, config.k, config.q, footprints=config.footprints)
         _check_arrays(npz, arrays, meta, h, len(scene.surfaces), len(scene.point_lights))
         n = len(arrays["area"])
         h._grow(n)

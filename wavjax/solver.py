@@ -61,7 +61,7 @@ class Solver:
         self.scene, self.cfg = scene, config
         self.k, self.q = config.k, config.q
         self.dtype = np.float64 if config.dtype == "float64" else np.float32
-        self.h = Hierarchy(scene, self.k, self.q)
+        self.h = Hierarchy(scene, self.k, self.q, footprints=config.footprints)
         self.c = Counters()
         self.links: list[ShotLinks] = []
         surfs = scene.surfaces
@@ -80,7 +80,7 @@ class Solver:
         )
         self._pair_cache: dict = {}
         self._tri_sorted = None  # triangles sorted along the scene's longest axis (see _pair_candidates)
-        emitted_surf = np.array([s.emission * s.area for s in surfs])
+        emitted_surf = np.array([s.emission for s in surfs]) * self.h.real_area[:, None]  # footprints emit nothing
         emitted_light = np.array([4 * np.pi * p.intensity for p in scene.point_lights]).reshape(-1, 3)
         self.emitted = emitted_surf.sum(axis=0) + emitted_light.sum(axis=0)
         self.P_ref = float(np.max(self.emitted))
@@ -528,7 +528,8 @@ class Solver:
         return Solution(self.scene, cfg, self.h, stats, self.links, self.history)
 
     def _stats(self, seconds: float, compile_seconds: float) -> dict:
-        return self.solve_stats(seconds, compile_seconds).to_dict()
+        footprints = self.h.footprints.stats(self.scene)  # what the supports leave out (wavjax.footprints)
+        return self.solve_stats(seconds, compile_seconds).to_dict() | {"footprints": footprints}
 
     def solve_stats(self, seconds: float, compile_seconds: float) -> SolveStats:
         arrived = energy.received_power(self.h, self.H_in, len(self.scene.surfaces)).sum(axis=0)
