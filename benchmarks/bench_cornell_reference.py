@@ -2,7 +2,9 @@
 a Mitsuba 3 path-traced reference at the same points.
 
 Points: an n x n grid of cell centres on the floor, back wall, right wall and tall block's top (the quad
-variant's faces; in the triangle variant each point goes to the triangle of the face that holds it). The
+variant's faces; in the triangle variant each point goes to the triangle of the face that holds it), less
+the points under the blocks (``wavjax.footprints``: no light reaches them; Mitsuba's probe starts inside the
+block there). The
 reference is Mitsuba's unbounded path tracer (``wavjax.compare.mitsuba_radiosity``, llvm variant) on the
 quad variant, whose geometry is the same room; its own noise (standard error over the points, relative
 L2) is printed beside it. Prints, per variant, the relative L2 error of wavjax's radiosity (float64, ray
@@ -19,9 +21,11 @@ import argparse
 import time
 
 import numpy as np
+import shapely
 
 import wavjax as wj
 from wavjax.compare import mitsuba_radiosity
+from wavjax.footprints import find_footprints
 from wavjax.scenes import cornell_box
 
 FACES = ("floor", "back", "right", "tall_top")
@@ -42,6 +46,18 @@ def _in_triangle(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
         a, b = tri[i], tri[(i + 1) % 3]
         inside &= np.cross(b - a, p - a) @ n >= -1e-12 * (n @ n)
     return inside
+
+
+def visible(scene, face: str, p: np.ndarray) -> np.ndarray:
+    """The points of p on a face that lie outside its footprints (``wavjax.footprints``)."""
+    i = scene.surface_index(face)
+    cut = find_footprints(scene).cut(i)
+    if cut is None:
+        return p
+    c, e1, e2 = scene.surfaces[i].frame
+    inside = shapely.contains_xy(cut, (p - c) @ e1, (p - c) @ e2)
+    print(f"{face}: {int(inside.sum())} of {len(p)} points under a block left out")
+    return p[~inside]
 
 
 def radiosity(sol, scene, points: dict) -> np.ndarray:
@@ -74,7 +90,7 @@ def main() -> None:
     wj.enable_x64()
     quad = cornell_box(False)
     faces = {s.name: s for s in quad.surfaces}
-    points = {f: grid_points(faces[f], args.n) for f in FACES}
+    points = {f: visible(quad, f, grid_points(faces[f], args.n)) for f in FACES}
     t0 = time.perf_counter()
     ref = mitsuba_radiosity(quad, points, args.spp, seed=1)
     R = np.concatenate([ref.values[f] for f in FACES])
