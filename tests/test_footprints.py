@@ -6,6 +6,7 @@ import shapely
 
 import wavjax as wj
 from wavjax.config import ConfigError
+from wavjax.convergence import ConvergenceWarning
 from wavjax.footprints import find_footprints
 from wavjax.hierarchy import Hierarchy
 from wavjax.scene import Scene, SceneError
@@ -116,3 +117,20 @@ def test_supports_and_emitted_power_leave_the_footprint_out():
     h0 = Hierarchy(sc, 2, 3, footprints=False)
     assert h0.support[int(h0.roots[i])] is None
     assert h0.power(h0.roots[[i]], h0.B)[0] == pytest.approx(np.ones(3), rel=1e-12)
+
+
+@pytest.mark.slow
+def test_floor_shot_around_a_block_is_delivered():
+    """float64, M1, ray visibility, one shot from the floor of a closed room with a bottomless block on it:
+    the shot is the visible floor's power, and it is delivered within 1.5 % (measured -0.72 %: over-delivery;
+    without footprints 22 % escapes into the block). The Monte Carlo reference (rays from the visible floor)
+    agrees within the same bound. The bound is not 0.1 %: the same room with its floor tiled around the
+    block (no masked support) delivers within 0.13 %, so the rest is the transport from a support with a hole."""
+    cfg = wj.SolverConfig(basis="M1", dtype="float64", eps=0.03, min_area=4e-3, max_shots=1)
+    with pytest.warns(ConvergenceWarning, match="max_shots"):
+        st = wj.solve(_room(emit="room_bottom"), cfg).stats
+    assert st["emitted_power"] == pytest.approx([1 - 0.35**2] * 3, rel=1e-12)
+    assert st["footprints"]["count"] == 1 and st["footprints"]["area"] == pytest.approx(0.1225, rel=1e-12)
+    lost = np.array(st["escaped_power"]) / np.array(st["emitted_power"])
+    assert np.all(np.abs(lost) < 0.015), lost
+    assert np.all(np.abs(st["energy_error"]) < 0.015), st["energy_error"]
