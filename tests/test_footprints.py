@@ -93,8 +93,8 @@ def test_degenerate_input_raises_naming_the_culprit():
     with pytest.raises(SceneError, match="'tile'"):
         find_footprints(_room(extra=[tile]))
     with pytest.raises(SceneError, match="'tile'"):
-        Hierarchy(_room(extra=[tile]), 1, 2)
-    Hierarchy(_room(extra=[tile]), 1, 2, footprints=False)  # the opt-out keeps it
+        Hierarchy(_room(extra=[tile]), 1, 2, footprints=True)
+    Hierarchy(_room(extra=[tile]), 1, 2)  # without footprints it stays whole
     for bad in (0.0, -1e-6, float("nan"), 0.5, True, "1e-6"):
         with pytest.raises(ValueError, match="rtol"):
             find_footprints(_room(), rtol=bad)
@@ -106,15 +106,15 @@ def test_degenerate_input_raises_naming_the_culprit():
 
 def test_supports_and_emitted_power_leave_the_footprint_out():
     """float64: the floor's root support is the unit square less the footprint (a hole); an emitting floor's
-    power is E x its visible area, its leaves' power sums to it; footprints=False keeps the whole floor."""
+    power is E x its visible area; without footprints (the default) the floor stays whole."""
     sc = _room(emit="room_bottom")
     i = [s.name for s in sc.surfaces].index("room_bottom")
-    h = Hierarchy(sc, 2, 3)
+    h = Hierarchy(sc, 2, 3, footprints=True)
     sup = h.support[int(h.roots[i])]
     assert isinstance(sup, shapely.Polygon) and len(sup.interiors) == 1
     assert sup.area == pytest.approx(1 - 0.35**2, rel=1e-12)
     assert h.power(h.roots[[i]], h.B)[0] == pytest.approx(np.full(3, 1 - 0.35**2), rel=1e-12)
-    h0 = Hierarchy(sc, 2, 3, footprints=False)
+    h0 = Hierarchy(sc, 2, 3)
     assert h0.support[int(h0.roots[i])] is None
     assert h0.power(h0.roots[[i]], h0.B)[0] == pytest.approx(np.ones(3), rel=1e-12)
 
@@ -126,7 +126,7 @@ def test_floor_shot_around_a_block_is_delivered():
     without footprints 22 % escapes into the block). The Monte Carlo reference (rays from the visible floor)
     agrees within the same bound. The bound is not 0.1 %: the same room with its floor tiled around the
     block (no masked support) delivers within 0.13 %, so the rest is the transport from a support with a hole."""
-    cfg = wj.SolverConfig(basis="M1", dtype="float64", eps=0.03, min_area=4e-3, max_shots=1)
+    cfg = wj.SolverConfig(basis="M1", dtype="float64", eps=0.03, min_area=4e-3, max_shots=1, footprints=True)
     with pytest.warns(ConvergenceWarning, match="max_shots"):
         st = wj.solve(_room(emit="room_bottom"), cfg).stats
     assert st["emitted_power"] == pytest.approx([1 - 0.35**2] * 3, rel=1e-12)

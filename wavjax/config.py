@@ -40,7 +40,7 @@ class SolverConfig:
     clustering: bool = True  # galerkin: first links between clusters of surfaces (wavjax.clustering)
     positivity: bool = False  # the oracle also refines links whose received light dips below zero (M2/M3 lobes)
     oracle_area: str = "scene"  # the oracle's area scale: "scene" | "reach" (what the emitter's light reaches)
-    footprints: bool = True  # surfaces lose the parts closed off by objects standing on them (wavjax.footprints)
+    footprints: bool = False  # surfaces lose the parts closed off by objects standing on them (wavjax.footprints)
 
     def __post_init__(self):
         if self.basis not in BASES:

@@ -159,7 +159,7 @@ _FLOAT_FIELDS = ("origin", "u", "v")
 
 
 class Hierarchy:
-    def __init__(self, scene, k: int, q: int, capacity: int = 1024, footprints: bool = True):
+    def __init__(self, scene, k: int, q: int, capacity: int = 1024, footprints: bool = False):
         self.k, self.q = k, q
         self.n2 = k * k
         self.Q = q * q
