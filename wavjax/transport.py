@@ -174,19 +174,52 @@ def _bfs_order(h) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
     return order, depth, bounds
 
 
+# A tree pass runs as a loop over fixed-size chunks of nodes (no level is a static shape): the tree's shape is
+# data, so every pass of a galerkin solve and every solve of a similar size shares one compiled operator.
+_TREE_CHUNKS = 64  # about this many chunks per padded tree: the loop's trip count stays bounded
+_MIN_CHUNK = 16
+
+
+def _chunk_rows(n: int) -> int:
+    """Nodes per chunk of a padded tree of n rows (a power of two that divides n)."""
+    return max(_MIN_CHUNK, n // _TREE_CHUNKS)
+
+
 def _padded_slots(levels, n_rows: int):
-    """Level slots padded to bucket sizes, with at least bucket(n_rows) - n_rows dummy nodes in all (one per
-    padded leaf row): (slot sizes, slot starts, padded position of each breadth-first node)."""
+    """Level slots padded to whole chunks in a tree of a bucket size with at least bucket(n_rows) - n_rows
+    dummy nodes (one per padded leaf row): (slot sizes, slot starts, padded position of each breadth-first
+    node, padded size, chunk size). A chunk never holds two levels, so a chunk's parents are all done."""
     counts = np.array([e - s for s, e in levels], np.int64)
-    slots = [bucket(int(c)) for c in counts]
-    short = bucket(n_rows) - n_rows - (sum(slots) - int(counts.sum()))
-    if short > 0:
-        slots.append(bucket(short))  # a slot of dummy nodes only
+    spare = bucket(n_rows) - n_rows
+    n = bucket(max(1, int(counts.sum()) + spare), _MIN_CHUNK)
+    while True:
+        C = _chunk_rows(n)
+        slots = -(-counts // C) * C
+        if int(slots.sum()) + spare <= n:
+            break
+        n *= 2
+    slots = [int(x) for x in slots]
+    if int(sum(slots)) < n:
+        slots.append(n - int(sum(slots)))  # dummy nodes only
     starts = np.concatenate([[0], np.cumsum(slots)]).astype(np.int64)
     lvl = np.repeat(np.arange(len(counts)), counts)
     first = np.array([s for s, _ in levels], np.int64)
     pos = starts[lvl] + np.arange(int(counts.sum())) - (first[lvl] if len(first) else 0)
-    return slots, starts, pos
+    return slots, starts, pos, n, C
+
+
+def _dummy_parents(parent: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """Parents with each dummy node's set to the last real one before it: scatters over a chunk stay sorted."""
+    is_real = np.zeros(len(parent), bool)
+    is_real[real] = True
+    return np.where(is_real, parent, np.maximum.accumulate(np.where(is_real, parent, 0)))
+
+
+def _up_order(starts, C: int) -> np.ndarray:
+    """First node of each chunk in pull-up order: deepest level first, a level's chunks in ascending order
+    (each parent then sums its children in the order one scatter over the level would)."""
+    out = [np.arange(a, b, C) for a, b in zip(starts[:-1], starts[1:], strict=True)]
+    return np.concatenate(out[::-1]).astype(np.int32)
 
 
 def _align_shots(solution) -> list[tuple[tuple[str, int], int | None]]:
@@ -229,7 +262,7 @@ class Operator:
     """
 
     def __init__(self, static: tuple, arrays: dict):
-        self.levels, self.xlevels, self.N, self.NX, self.NL, self.n2, self.has_area, self.has_point = static[:8]
+        self.chunk, self.xchunk, self.N, self.NX, self.NL, self.n2, self.has_area, self.has_point = static[:8]
         self.devices = static[8] if len(static) > 8 else 1  # the link products split over this many devices
         for name, a in arrays.items():
             setattr(self, name, a)
@@ -238,17 +271,30 @@ class Operator:
     def _mm(M, x, transpose=False):
         return jnp.matmul(jnp.swapaxes(M, 1, 2) if transpose else M, x)
 
-    def _up(self, Bn, levels, parent, idx, transpose=False):
-        """Pull up the levels (deepest first): Bn[parent] += M[idx] Bn, i.e. the adjoint of ``_down``."""
-        for s, e in reversed(levels[1:]):
-            Bn = Bn.at[parent[s:e]].add(self._mm(self.mats[idx[s:e]], Bn[s:e], transpose), indices_are_sorted=True)
-        return Bn
+    def _up(self, Bn, C, order, parent, idx, transpose=False):
+        """Pull up chunk by chunk (deepest level first, ``order``): Bn[parent] += M[idx] Bn, the adjoint of
+        ``_down``. Roots and dummy nodes carry the zero matrix."""
 
-    def _down(self, R, levels, parent, idx, transpose=False):
-        """Push down the levels (root first): R += M[idx] R[parent]."""
-        for s, e in levels[1:]:
-            R = R.at[s:e].add(self._mm(self.mats[idx[s:e]], R[parent[s:e]], transpose))
-        return R
+        def chunk(i, Bn):
+            s = order[i]
+            x = jax.lax.dynamic_slice_in_dim(Bn, s, C)
+            m = self.mats[jax.lax.dynamic_slice_in_dim(idx, s, C)]
+            p = jax.lax.dynamic_slice_in_dim(parent, s, C)
+            return Bn.at[p].add(self._mm(m, x, transpose), indices_are_sorted=True)
+
+        return jax.lax.fori_loop(0, Bn.shape[0] // C, chunk, Bn)  # static trip count: a scan (reverse-mode ok)
+
+    def _down(self, R, C, parent, idx, transpose=False):
+        """Push down chunk by chunk (roots first): R += M[idx] R[parent]."""
+
+        def chunk(i, R):
+            s = i * C
+            m = self.mats[jax.lax.dynamic_slice_in_dim(idx, s, C)]
+            p = jax.lax.dynamic_slice_in_dim(parent, s, C)
+            y = jax.lax.dynamic_slice_in_dim(R, s, C) + self._mm(m, R[p], transpose)
+            return jax.lax.dynamic_update_slice_in_dim(R, y, s, 0)
+
+        return jax.lax.fori_loop(0, R.shape[0] // C, chunk, R)
 
     def _leaves_to_nodes(self, X):
         """f[NL,n2,3] -> f[N,n2,3], zero at inner nodes."""
@@ -257,11 +303,11 @@ class Operator:
 
     def _pull(self, X):
         """Leaf coefficients f[NL,n2,3] -> every node's projection f[N,n2,3]."""
-        return self._up(self._leaves_to_nodes(X), self.levels, self.parent, self.pull_idx)
+        return self._up(self._leaves_to_nodes(X), self.chunk, self.up_order, self.parent, self.pull_idx)
 
     def _push(self, R):
         """Received coefficients at any node f[N,n2,3] -> the leaves' sum over their ancestors f[NL,n2,3]."""
-        return self._down(R, self.levels, self.parent, self.push_idx)[self.leaf_pos]
+        return self._down(R, self.chunk, self.parent, self.push_idx)[self.leaf_pos]
 
     def _pull_shots(self, X):
         """Each area shot's share W_k x of its emitter, pulled up its copy of the tree: f[NX,n2,3]."""
@@ -270,7 +316,7 @@ class Operator:
         share = self.xleaf_wbar[:, None, :] * Xs + self.xleaf_d * proj[:, None, :]  # W_k x, per leaf and channel
         Bx = jnp.zeros((self.NX, self.n2, 3), X.dtype)
         Bx = Bx.at[self.xleaf_pos].add(share, indices_are_sorted=True, unique_indices=True)
-        return self._up(Bx, self.xlevels, self.xparent, self.xpull_idx)
+        return self._up(Bx, self.xchunk, self.xup_order, self.xparent, self.xpull_idx)
 
     def _link_products(self, K, idx, X, transpose=False):
         """K[l] X[idx[l]] (or K[l]^T X[idx[l]]) per link f[L,n2,3], in link blocks over the devices (sharding)."""
@@ -290,13 +336,13 @@ class Operator:
         if not self.has_area:
             return jnp.zeros_like(Y)
         G = (
-            self._up(self._leaves_to_nodes(Y), self.levels, self.parent, self.push_idx, transpose=True)
+            self._up(self._leaves_to_nodes(Y), self.chunk, self.up_order, self.parent, self.push_idx, transpose=True)
             * rho[self.node_surface][:, None, :]
         )
         Z = self._link_products(self.K, self.rec, G, transpose=True)  # K^T (matmul: 3x faster than einsum)
         o = self.emi_sort
         Hx = jnp.zeros((self.NX, self.n2, 3), Y.dtype).at[self.emi[o]].add(Z[o], indices_are_sorted=True)
-        Hx = self._down(Hx, self.xlevels, self.xparent, self.xpull_idx, transpose=True)[self.xleaf_pos]
+        Hx = self._down(Hx, self.xchunk, self.xparent, self.xpull_idx, transpose=True)[self.xleaf_pos]
         # W_k^T h = wbar h + bhat (d . h)
         dh = jnp.einsum("lac,lac->lc", self.xleaf_d, Hx)
         share = self.xleaf_wbar[:, None, :] * Hx + self.leaf_bhat[self.xleaf_src] * dh[:, None, :]
@@ -411,15 +457,15 @@ class FrozenTransport:
         f = lambda a: jnp.asarray(a, self.dtype)  # noqa: E731
         i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
 
-        # the tree, breadth-first, each level a contiguous slot padded to a bucket size with dummy nodes
-        # (zero two-scale matrix, never a link's end, never read): trees of similar shape share one
-        # compiled operator, so the passes of a galerkin solve and later solves do not recompile it
+        # the tree, breadth-first, each level a contiguous slot of whole chunks padded with dummy nodes (zero
+        # two-scale matrix, never a link's end, never read), in a tree of a bucket size: the level structure
+        # is data, so trees of similar size share one compiled operator (the passes of a galerkin solve too)
         order, depth, bfs_levels = _bfs_order(h)
         n_leaves = int(np.sum(h.n_children[order] == 0))
         self._zero_mat = len(h.mats)
-        slots, starts, pos = _padded_slots(bfs_levels, n_leaves)
-        Np = int(starts[-1])
+        slots, starts, pos, Np, self.chunk = _padded_slots(bfs_levels, n_leaves)
         self.levels = [(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:], strict=True)]
+        self.up_order = i32(_up_order(starts, self.chunk))
         new = np.full(h.size, -1, np.int64)
         new[order] = pos
         self.N = Np
@@ -427,14 +473,16 @@ class FrozenTransport:
         self._depth = np.repeat(np.arange(len(slots)), slots)
         self._parent_np = np.zeros(Np, np.int64)
         self._parent_np[pos] = np.where(h.parent[order] >= 0, new[np.maximum(h.parent[order], 0)], 0)
-        self.parent = i32(self._parent_np)
+        self.parent = i32(_dummy_parents(self._parent_np, pos))
+        root = h.parent[order] < 0  # roots too get the zero matrix: every chunk runs the same code
         push = np.full(Np, self._zero_mat, np.int64)
-        push[pos] = np.maximum(h.push_idx[order], 0)
+        push[pos] = np.where(root, self._zero_mat, np.maximum(h.push_idx[order], 0))
         self.push_idx = i32(push)
         self._pull_np = np.full(Np, self._zero_mat, np.int64)
-        self._pull_np[pos] = np.maximum(h.pull_idx[order], 0)
+        self._pull_np[pos] = np.where(root, self._zero_mat, np.maximum(h.pull_idx[order], 0))
         self.pull_idx = i32(self._pull_np)
-        self.mats = f(np.concatenate([np.stack(h.mats), np.zeros((1, self.n2, self.n2))]))
+        n_mats = bucket(len(h.mats) + 1)  # zero matrices from ``_zero_mat`` on: new split matrices, same shape
+        self.mats = f(np.concatenate([np.stack(h.mats), np.zeros((n_mats - len(h.mats), self.n2, self.n2))]))
         self._surf_np = np.full(Np, -1, np.int64)  # -1: a dummy node
         self._surf_np[pos] = h.surface[order]
         self.node_surface = i32(np.maximum(self._surf_np, 0))
@@ -676,17 +724,17 @@ class FrozenTransport:
     def _store_expanded(self, shot_x, g_x, xparent, bounds, xl, src, wbar, corr):
         """The expanded trees in level slots padded like the tree's (dummies: zero matrix, zero weight)."""
         nxl = len(xl)
-        slots, starts, xnew = _padded_slots(bounds, nxl)
-        NXp = int(starts[-1])
+        slots, starts, xnew, NXp, self.xchunk = _padded_slots(bounds, nxl)
+        self.xup_order = jnp.asarray(_up_order(starts, self.xchunk), jnp.int32)
         dummies = np.setdiff1d(np.arange(NXp), xnew)[: bucket(nxl) - nxl]
         pad = lambda a: np.concatenate([a, np.zeros((len(dummies),) + a.shape[1:], a.dtype)])  # noqa: E731
         xparent_p = np.zeros(NXp, np.int64)
         xparent_p[xnew] = xnew[xparent] if len(xnew) else xparent
+        xparent_p = _dummy_parents(xparent_p, xnew)
         xpull = np.full(NXp, self._zero_mat, np.int64)
         xpull[xnew] = self._pull_np[g_x]
         self._xnew = xnew
         self.NX = NXp
-        self.xlevels = [(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:], strict=True)]
         self.xparent = jnp.asarray(xparent_p, jnp.int32)
         self.xpull_idx = jnp.asarray(xpull, jnp.int32)
         self.xleaf_pos = jnp.asarray(np.concatenate([xnew[xl], dummies]), jnp.int32)
@@ -712,7 +760,8 @@ class FrozenTransport:
 
     # -- memory --------------------------------------------------------------------------------------------
     _STORED = ("K", "rec", "emi", "emi_sort", "valid_area", "v", "prec", "plight", "valid_point", "xparent",
-               "xpull_idx", "xleaf_pos", "xleaf_src", "xsrc_sort", "xleaf_wbar", "xleaf_d", "leaf_bhat", "parent",
+               "xup_order", "xpull_idx", "xleaf_pos", "xleaf_src", "xsrc_sort", "xleaf_wbar", "xleaf_d", "leaf_bhat",
+               "parent", "up_order",
                "push_idx", "pull_idx", "node_surface", "leaf_pos", "leaf_surface", "root_pos", "root_sqrt_area",
                "leaf_power", "leaf_real_area", "mats")  # fmt: skip
 
@@ -723,8 +772,7 @@ class FrozenTransport:
     @property
     def _static(self) -> tuple:
         has_area, has_point = self.n_area_links > 0, getattr(self, "n_point_links", 0) > 0
-        lv = lambda b: tuple((int(s), int(e)) for s, e in b)  # noqa: E731
-        return (lv(self.levels), lv(getattr(self, "xlevels", ())), self.N, getattr(self, "NX", 0), self.NL, self.n2,
+        return (self.chunk, getattr(self, "xchunk", 1), self.N, getattr(self, "NX", 0), self.NL, self.n2,
                 has_area, has_point, sharding.local_devices())  # fmt: skip
 
     def _arrays(self) -> dict:
