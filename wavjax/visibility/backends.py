@@ -14,8 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import sharding
-from ..padding import bucket, link_rows
+from ..padding import bucket
 
 __all__ = ["VisibilityBackend", "register", "get_backend", "names"]
 
@@ -86,7 +85,7 @@ def _ray_width(solver, V, x, e_idx, r_idx, need, per_link, counts, C: int, light
     h = solver.h
     P = x.shape[1]
     rsurf = h.surface[r_idx]
-    Ln = link_rows(len(need), sharding.BLOCK)  # powers of four: half the compiled shapes of the ray kernel
+    Ln = bucket(len(need), 8)
     idx = np.zeros((Ln, C), np.int64)
     tv = np.arange(C)[None, :] < np.concatenate([counts[need], np.zeros(Ln - len(need), np.int64)])[:, None]
     flat = np.concatenate([per_link[li] for li in need])

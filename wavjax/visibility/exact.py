@@ -34,7 +34,7 @@ import numpy as np
 import shapely
 
 from .. import sharding
-from ..padding import bucket, link_rows
+from ..padding import bucket
 from ..scene import plane_frame
 
 __all__ = [
@@ -787,7 +787,7 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
             for i in range(0, len(links), 256):
                 sl = slice(i, i + 256)
                 n = len(links[sl])
-                Lp = link_rows(n, 256)  # powers of four: half the compiled shapes
+                Lp = bucket(n, 8)
                 xx = np.zeros((Lp, P, 3))
                 xx[:n] = x[links[sl]]
                 tt = np.zeros((Lp, int(C), 3, 3))
