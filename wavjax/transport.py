@@ -175,7 +175,7 @@ def _bfs_order(h) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
 
 
 # A tree pass runs as a loop over fixed-size chunks of nodes (no level is a static shape): the tree's shape is
-# data, so every pass of a galerkin solve and every solve of a similar size shares one compiled operator.
+# data, so trees of the same padded size (galerkin passes, later solves) share one compiled operator.
 _TREE_CHUNKS = 64  # about this many chunks per padded tree: the loop's trip count stays bounded
 _MIN_CHUNK = 16
 
