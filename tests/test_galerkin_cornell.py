@@ -117,3 +117,29 @@ def test_galerkin_raises_on_a_non_finite_linear_solve_float64(monkeypatch, x64):
     cfg = wj.SolverConfig(method="galerkin", basis="M1", eps=0.5, min_area=0.2, dtype="float64")
     with pytest.raises(FloatingPointError, match="pass 1's linear solve gave residual nan"):
         wj.solve(Scene([lamp, floor], name="two_squares"), cfg)
+
+
+def test_frozen_power_link_with_no_defined_power_raises_float64(x64):
+    """float64: a power link whose rule has no value (Lambert's formula on a whole leaf lying behind the
+    receiver's plane) makes ``exact_power.frozen`` raise FloatingPointError naming the pair, instead of
+    handing the frozen transport a NaN row."""
+    from types import SimpleNamespace
+
+    scene = Scene([Surface(vertices=SQUARE_FLOOR, emission=(1.0,) * 3), Surface(vertices=FACE)])
+    h = Hierarchy(scene, 1, 2)
+    root_e, root_r = int(h.roots[0]), int(h.roots[1])
+    h.split_regular_many(np.array([root_e]))
+    kids = np.array([c for c in range(h.size) if h.surface[c] == 0 and c != root_e])
+    far = int(kids[np.argmax(h.geom(kids)[:, 0, 0] + 0.5 * (h.geom(kids)[:, 1, 0] + h.geom(kids)[:, 2, 0]))])
+    shot = SimpleNamespace(
+        receiver=np.array([root_r]),
+        exact=np.array([True]),
+        power_emitter=np.array([far]),
+        power_receiver=np.array([root_r]),
+        power_rule=np.array([exact_power.LEAF], np.uint8),
+    )
+    with pytest.raises(FloatingPointError, match=f"source node {far} -> receiver node {root_r}, rule 1"):
+        exact_power.frozen(h, [shot], 1, 2, np.float64)
+    shot.power_rule = exact_power.rule_for(h, shot.power_emitter, shot.power_receiver, True)  # POLY_LEAF: zero
+    _, _, _, _, K = exact_power.frozen(h, [shot], 1, 2, np.float64)
+    assert shot.power_rule[0] == exact_power.POLY_LEAF and np.all(K == 0.0)

@@ -346,7 +346,15 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
     shot = cat([np.full(len(get(sl, "power_emitter", 0, np.int64)), j) for j, sl in enumerate(shots)], np.int64)
     K = np.zeros((len(src), n2, n2), dtype)
     if len(src):
-        K[:, 0, :] = power_rows(h, src, rec, rule, k, q)
+        rows = power_rows(h, src, rec, rule, k, q)
+        bad = np.nonzero(~np.isfinite(rows).all(axis=1))[0]
+        if len(bad):  # a power link's rule must be defined where the oracle booked it
+            i = int(bad[0])
+            raise FloatingPointError(
+                f"exact_power.frozen: {len(bad)} of {len(src)} power links have non-finite rows, first: source node "
+                f"{int(src[i])} -> receiver node {int(rec[i])}, rule {int(rule[i])}"
+            )
+        K[:, 0, :] = rows
     return exact, src, rec, shot, K
 
 
