@@ -69,18 +69,38 @@ class Oracle:
         A_ref = self.area_ref if area_ref is None else area_ref
         return self.rho_ref * np.sqrt(self.h.area[r_idx] * A_ref)
 
-    def errors(self, is_light, e_b, r_b, batch, scale=None, area_ref=None) -> tuple[np.ndarray, np.ndarray]:
+    def errors(
+        self, is_light, e_b, r_b, batch, scale=None, area_ref=None, eps_abs=None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(receiver error, emitter error) of each link of a ``LinkResult``, in the shot's units: f[L] each.
         ``scale``: the power each link's relative errors are measured against (default: the shot's);
-        ``area_ref``: the links' area scale (``weight``)."""
+        ``area_ref``: the links' area scale (``weight``). ``eps_abs`` (``decide``'s threshold; None: check
+        every link): links that ``decide`` refines, on a side fixed whatever the power checks say, skip
+        those checks (their errors are then the kernel's alone: the decision is the same)."""
         w = self.weight(r_b, area_ref)
         err_r, err_e = batch.err_r * w, batch.err_e * w
-        scale = self.P_shot_max if scale is None else scale
-        p_r, p_e = self.power_error(is_light, e_b, r_b, batch, scale)
-        err_r, err_e = np.maximum(err_r, p_r), np.maximum(err_e, p_e)
         if self.cfg.positivity:
             err_r = np.maximum(err_r, self.negative_lobes(r_b, batch.dH) * w)
-        return err_r, err_e
+        scale = self.P_shot_max if scale is None else scale
+        decided, kernel = None, None
+        if eps_abs is not None:
+            decided, kernel = self.decided(is_light, e_b, r_b, err_r, err_e, eps_abs), (err_r, err_e, eps_abs)
+        p_r, p_e = self.power_error(is_light, e_b, r_b, batch, scale, decided, kernel)
+        return np.maximum(err_r, p_r), np.maximum(err_e, p_e)
+
+    def decided(self, is_light, e_b, r_b, err_r, err_e, eps_abs) -> np.ndarray | None:
+        """Area links whose ``decide`` outcome the power checks cannot change: b[L], or None. Errors only
+        grow with the checks, so a link already past eps_abs is refined; where just one side may split, that
+        side. Only while the work budget has room for every link's split (``within_budget`` then cuts none)."""
+        if is_light:
+            return None
+        h, cfg, s = self.h, self.cfg, self.solver
+        can_r = h.area[r_b] / 4 >= cfg.min_area
+        can_e = h.area[e_b] / 4 >= cfg.min_area
+        room = min((cfg.max_patches - h.size) // 4, cfg.max_links - s.c.links)
+        if int((can_r | can_e).sum()) > max(room, 0) or getattr(s, "budget_hit", None):
+            return None
+        return (np.maximum(err_r, err_e) > eps_abs) & (can_r != can_e)
 
     def decide(self, e_b, r_b, err_r, err_e, eps_abs, is_light) -> tuple[np.ndarray, np.ndarray]:
         """(split emitter, split receiver) per link: refine where the error passes eps_abs, on the side it
@@ -103,7 +123,7 @@ class Oracle:
         val = np.where(h.m_t[r_idx][..., None] > 0, val, 0.0)
         return np.maximum(-val.min(axis=(1, 2)), 0.0)
 
-    def power_error(self, is_light, e_b, r_b, batch, scale) -> tuple[np.ndarray, np.ndarray]:
+    def power_error(self, is_light, e_b, r_b, batch, scale, skip=None, kernel=None) -> tuple[np.ndarray, np.ndarray]:
         """The oracle's power checks, in W per link: (receiver side, emitter side), f[L] each.
 
         Point lights: the power the link's quadrature sees against the power held by its coefficients (the
@@ -111,7 +131,9 @@ class Oracle:
         the exact power the emitter sends into the receiver (``energy.area_link_power`` between whole
         parallelograms, ``polygon_power`` where the receiver or a leaf emitter is a masked support).
         A link whose power is wrong is refined even where its testing points agree (a spike between them,
-        a grazing light)."""
+        a grazing light). ``skip`` b[L]: links not checked (zero error, no exact power); ``kernel``: (err_r,
+        err_e, eps_abs) of ``errors``, with which links that the receiver-side check alone sends past eps_abs
+        on a fixed side (``decided``) skip the emitter-side check."""
         h = self.h
         dH = batch.dH
         err_e = np.zeros(len(r_b))
@@ -120,6 +142,8 @@ class Oracle:
         if is_light:
             return np.max(np.abs(np.asarray(batch.P_inc) - P_held), axis=1), err_e
         ok = np.all(batch.V >= 1.0, axis=1)
+        if skip is not None:
+            ok &= ~skip
         err = np.zeros(len(r_b))
         if ok.any():
             # masked receivers, and masked leaf emitters: over the real supports (polygon_power)
@@ -140,7 +164,11 @@ class Oracle:
                     self.solver.q,
                 )  # fmt: skip
             err[ok] = np.nan_to_num(np.max(np.abs(P_held[ok] - exact), axis=1), nan=0.0)
-            err_e, leaves = self._emitter_power_error(e_b, r_b, ok, exact, scale)
+            ok_e = ok
+            if kernel is not None:
+                late = self.decided(False, e_b, r_b, np.maximum(kernel[0], err), kernel[1], kernel[2])
+                ok_e = ok if late is None else ok & ~late
+            err_e, leaves = self._emitter_power_error(e_b, r_b, ok_e, exact[ok_e[pos]], scale)
             leaf_rule = leaves[4] if leaves else None
             self.link_power = exact_power.from_oracle(h, e_b, ok, exact, *leaves[:4], r_b=r_b, leaf_rule=leaf_rule)
         return err, err_e

@@ -301,11 +301,24 @@ def node_link_power(h, supports, r_idx, e_idx, U_e, e_rule, q: int, e_cut=None) 
     es, ew = e_rule
     re, rok = supports.gather(r_idx)
     ee, eok = supports.gather(e_idx)
-    step = max(1, MAX_WORK // (max(rs.shape[1], re.shape[1]) * max(es.shape[1], 8)))
-    for a in range(0, L, step):  # bounded temporaries
-        c = slice(a, a + step)
-        out[c] = link_power(
-            h.geom(r_idx[c]), re[c], rok[c], rs[c], rw[c], h.geom(e_idx[c]), ee[c], eok[c], es[c], ew[c], U_e[c], h.k,
-            cut[c],
-        )  # fmt: skip
+    # rows padded to the batch's largest rule: grouped by their own sizes, each group cut to its largest
+    nx, ny = _used(rw), _used(ew)
+    ner, nee = _used(rok), _used(eok)
+    group = np.ceil(np.log2(np.maximum(nx, 1)) * 4) * 64 + np.ceil(np.log2(np.maximum(ny, 1)) * 4)
+    for g in np.unique(group):  # a few size classes
+        rows = np.nonzero(group == g)[0]
+        X, Y, Er, Ee = (max(int(n[rows].max()), 1) for n in (nx, ny, ner, nee))
+        step = max(1, MAX_WORK // (max(X, Er) * max(Y, 8)))
+        for a in range(0, len(rows), step):  # bounded temporaries
+            c = rows[a : a + step]
+            out[c] = link_power(
+                h.geom(r_idx[c]), re[c, :Er], rok[c, :Er], rs[c, :X], rw[c, :X], h.geom(e_idx[c]), ee[c, :Ee],
+                eok[c, :Ee], es[c, :Y], ew[c, :Y], U_e[c], h.k, cut[c],
+            )  # fmt: skip
     return out
+
+
+def _used(w) -> np.ndarray:
+    """Per row of w f[L, N], the length of its part up to the last nonzero entry (padding is at the end): i[L]."""
+    nz = w != 0
+    return np.where(nz.any(axis=1), w.shape[1] - np.argmax(nz[:, ::-1], axis=1), 0)

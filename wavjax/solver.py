@@ -383,7 +383,7 @@ class Solver:
             pend_e, pend_r = pend_e[cfg.max_batch :], pend_r[cfg.max_batch :]
             res = self._point_batch(shooter, r_b) if is_light else self._area_batch(shooter, e_b, r_b)
             dR, dH, P_inc, Vq = res.dR, res.dH, res.P_inc, res.V[:, : self.q * self.q]
-            err_r, err_e = self.oracle.errors(is_light, e_b, r_b, res)
+            err_r, err_e = self.oracle.errors(is_light, e_b, r_b, res, eps_abs=eps_abs)
             split_e, split_r = self.oracle.decide(e_b, r_b, err_r, err_e, eps_abs, is_light)
             accept = ~(split_e | split_r)
             exact = power = None
