@@ -1,8 +1,9 @@
 """Exact power onto masked supports, before/after in one process: the oracle's power checks on every unoccluded
 area link and ``polygon_power.node_link_power`` padding every row to the batch's largest rule ("before", the
-earlier code, kept here as ``_node_link_power_padded``), against skipping the checks on links the oracle
-refines on a side fixed whatever they say (``Oracle.decided``, "skip") and rows grouped by their own rule sizes
-("skip+groups", the code as it is), interleaved.
+earlier code, kept here as ``_node_link_power_padded``) and the supports' rules made one node at a time,
+against skipping the checks on links the oracle refines on a side fixed whatever they say (``Oracle.decided``,
+"skip"), rows grouped by their own rule sizes ("skip+groups") and the rules of a batch's new nodes made
+together (``polygon_power._node_rules``, "all": the code as it is), interleaved.
 
 Per scene and variant: median CPU s of the solve less compilation over ``--repeat`` runs after a warm-up
 solve, patches, links, visibility counts, and the largest difference of the hierarchy's B (relative to its
@@ -35,11 +36,16 @@ SCENES = {
 }
 DECIDED = oracle.Oracle.decided
 NODE_LINK_POWER = polygon_power.node_link_power
-VARIANTS = ("before", "skip", "skip+groups")
+NODE_RULES = polygon_power._node_rules
+VARIANTS = ("before", "skip", "skip+groups", "all")
 
 
 def _check_all(self, *args, **kw):
     return None
+
+
+def _one_at_a_time(h, idx, q):
+    """No batch: ``node_rule`` makes each node's rule alone."""
 
 
 def _node_link_power_padded(h, supports, r_idx, e_idx, U_e, e_rule, q: int, e_cut=None):
@@ -66,7 +72,9 @@ def _node_link_power_padded(h, supports, r_idx, e_idx, U_e, e_rule, q: int, e_cu
 
 def _solve(scene, cfg, variant: str):
     oracle.Oracle.decided = _check_all if variant == "before" else DECIDED
-    polygon_power.node_link_power = NODE_LINK_POWER if variant == "skip+groups" else _node_link_power_padded
+    grouped = variant in ("skip+groups", "all")
+    polygon_power.node_link_power = NODE_LINK_POWER if grouped else _node_link_power_padded
+    polygon_power._node_rules = NODE_RULES if variant == "all" else _one_at_a_time
     try:
         cpu0 = time.process_time()
         sol = wj.solve(scene, cfg)
@@ -74,6 +82,7 @@ def _solve(scene, cfg, variant: str):
     finally:
         oracle.Oracle.decided = DECIDED
         polygon_power.node_link_power = NODE_LINK_POWER
+        polygon_power._node_rules = NODE_RULES
 
 
 def main():

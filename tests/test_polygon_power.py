@@ -261,3 +261,21 @@ def test_pair_rows_cached_equal_the_direct_power_float64(rng, x64):
     np.testing.assert_allclose(
         got[3], exact_power.pair_power(h, se, src[1:2], rec[1:2], U[3:4], rule[1:2], q)[0], rtol=1e-12
     )
+
+
+def test_support_rules_of_many_supports_equal_each_alone_float64(rng):
+    """float64: the support rules of many supports made together (each level's cells in one shapely call) are
+    those of each support alone, to the bit, and their weights sum to the support's area (1e-12): whole,
+    triangular, convex, holed (the square less a convex polygon) and empty supports."""
+    from wavjax.polygon_power import _support_rules
+
+    sups = [shapely.box(0, 0, 1, 1), shapely.Polygon([(0, 0), (1, 0), (0, 1)]), shapely.Polygon()]
+    for i in range(40):
+        p = shapely.convex_hull(shapely.MultiPoint(rng.random((int(rng.integers(3, 8)), 2))))
+        sups.append(shapely.difference(shapely.box(0, 0, 1, 1), p) if i % 3 == 0 else p)
+    together = _support_rules(sups, 3)
+    for sp, (st, w) in zip(sups, together, strict=True):
+        st1, w1 = _support_rule(sp, 3)
+        np.testing.assert_array_equal(st, st1)
+        np.testing.assert_array_equal(w, w1)
+        assert abs(w.sum() - sp.area) <= 1e-12

@@ -59,33 +59,49 @@ def _support_rule(support, q: int, depth: int = POLY_DEPTH) -> tuple[np.ndarray,
     The square split in 4 ** depth cells: a cell inside the support gets the q x q Gauss rule (a tensor rule
     along the parallelogram's sides, where supports meet other walls: the form factor's logarithmic edge), a
     cut cell the collapsed rule of order q + 1 on an exact triangulation of its piece; cells outside none."""
-    if support is None or support.is_empty:
-        return np.zeros((0, 2)), np.zeros(0)
+    return _support_rules([support], q, depth)[0]
+
+
+def _support_rules(supports: list, q: int, depth: int = POLY_DEPTH) -> list:
+    """``_support_rule`` of several supports, each level's cells of all of them in one shapely call."""
+    empty = (np.zeros((0, 2)), np.zeros(0))
     g_st, g_w = gauss_square(q)
-    pts, ws = [], []
-    cells = [(s0, s0 + 0.5, t0, t0 + 0.5) for t0 in (0.0, 0.5) for s0 in (0.0, 0.5)]
-    for level in range(1, depth + 1):  # a few levels of cells per node, once per node
-        nxt = []
-        for s0, s1, t0, t1 in cells:
-            box = shapely.box(s0, t0, s1, t1)
-            if shapely.contains(support, box) and level == depth:
-                pts.append(np.stack([s0 + (s1 - s0) * g_st[:, 0], t0 + (t1 - t0) * g_st[:, 1]], 1))
-                ws.append(g_w * (s1 - s0) * (t1 - t0))
-                continue
-            piece = shapely.intersection(support, box)
-            if piece.is_empty or piece.area <= 0:
-                continue
-            if level == depth:
-                p, w = triangle_rule(triangulate(piece), q + 1)
-                pts.append(p)
-                ws.append(w)
+    live = [i for i, sp in enumerate(supports) if sp is not None and not sp.is_empty]
+    quarters = np.array([(s0, s0 + 0.5, t0, t0 + 0.5) for t0 in (0.0, 0.5) for s0 in (0.0, 0.5)])
+    owner = np.repeat(np.asarray(live, np.int64), 4)  # cells of each support, in its visiting order
+    cells = np.tile(quarters, (len(live), 1))
+    geoms = np.empty(len(supports), object)
+    geoms[:] = [None] * len(supports)
+    for i in live:
+        geoms[i] = supports[i]
+    parts: list[list] = [[] for _ in supports]
+    for level in range(1, depth + 1):  # a few levels of cells, all supports at once
+        box = shapely.box(cells[:, 0], cells[:, 2], cells[:, 1], cells[:, 3])
+        sup = geoms[owner]
+        inside = shapely.contains(sup, box) if level == depth else np.zeros(len(cells), bool)
+        piece = np.empty(len(cells), object)
+        cut = np.nonzero(~inside)[0]
+        piece[cut] = shapely.intersection(sup[cut], box[cut])
+        keep = inside.copy()
+        keep[cut] = ~shapely.is_empty(piece[cut]) & (shapely.area(piece[cut]) > 0)
+        if level < depth:
+            sel = np.nonzero(keep)[0]
+            s0, s1, t0, t1 = cells[sel].T
+            sm, tm = 0.5 * (s0 + s1), 0.5 * (t0 + t1)
+            kids = np.stack(
+                [np.stack(c, axis=1) for c in ((s0, sm, t0, tm), (sm, s1, t0, tm), (s0, sm, tm, t1), (sm, s1, tm, t1))],
+                axis=1,
+            )
+            cells, owner = kids.reshape(-1, 4), np.repeat(owner[sel], 4)
+            continue
+        for j in np.nonzero(keep)[0]:  # the leaf cells, in each support's order
+            s0, s1, t0, t1 = cells[j]
+            if inside[j]:
+                pts = np.stack([s0 + (s1 - s0) * g_st[:, 0], t0 + (t1 - t0) * g_st[:, 1]], 1)
+                parts[owner[j]].append((pts, g_w * (s1 - s0) * (t1 - t0)))
             else:
-                sm, tm = 0.5 * (s0 + s1), 0.5 * (t0 + t1)
-                nxt += [(s0, sm, t0, tm), (sm, s1, t0, tm), (s0, sm, tm, t1), (sm, s1, tm, t1)]
-        cells = nxt
-    if not pts:
-        return np.zeros((0, 2)), np.zeros(0)
-    return np.concatenate(pts), np.concatenate(ws)
+                parts[owner[j]].append(triangle_rule(triangulate(piece[j]), q + 1))
+    return [(np.concatenate([p for p, _ in ps]), np.concatenate([w for _, w in ps])) if ps else empty for ps in parts]
 
 
 def node_rule(h, i: int, q: int) -> tuple[np.ndarray, np.ndarray]:
@@ -100,6 +116,17 @@ def node_rule(h, i: int, q: int) -> tuple[np.ndarray, np.ndarray]:
         r = _support_rule(shapely.box(0.0, 0.0, 1.0, 1.0) if sup is None else sup, q)
         cache[1][int(i)] = r
     return r
+
+
+def _node_rules(h, idx, q: int) -> None:
+    """``node_rule`` of nodes idx made and cached, those not yet cached in one ``_support_rules`` call."""
+    cache = getattr(h, "_poly_rules", None)
+    if cache is None or cache[0] != q:
+        cache = h._poly_rules = (q, {})
+    miss = [int(i) for i in idx if int(i) not in cache[1]]
+    unit = shapely.box(0.0, 0.0, 1.0, 1.0)
+    got = _support_rules([unit if h.support[i] is None else h.support[i] for i in miss], q)
+    cache[1].update(zip(miss, got, strict=True))
 
 
 def _front_part(h, i: int, r: int):
@@ -282,6 +309,8 @@ def rules(h, idx, kind, q: int) -> tuple[np.ndarray, np.ndarray]:
     idx = np.asarray(idx, np.int64)
     u, inv = np.unique(idx, return_inverse=True)
     get = node_rule if kind == "node" else leaf_rule
+    if kind == "node":
+        _node_rules(h, u, q)
     st, w = gather_rule([get(h, i, q) for i in u])  # a loop over distinct nodes
     return st[inv], w[inv]
 
