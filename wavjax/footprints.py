@@ -28,8 +28,9 @@ import numpy as np
 import shapely
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+from shapely import affinity
 
-from .geometry import cluster_points
+from .geometry import cluster_points, to_st
 
 __all__ = ["FOOTPRINT_RTOL", "Footprint", "Footprints", "find_footprints", "support_less_cut"]
 
@@ -219,10 +220,6 @@ def find_footprints(scene, rtol: float = FOOTPRINT_RTOL) -> Footprints:
 def support_less_cut(surface, par, support, cut):
     """A root's support in its parallelogram's (s, t) (None: the whole parallelogram) less a cut given in the
     surface's plane frame: a shapely polygon or multipolygon in (s, t)."""
-    from shapely import affinity
-
-    from .geometry import to_st
-
     c, e1, e2 = surface.frame
     o, a, b = to_st(par, np.stack([c, c + e1, c + e2]))
     cut_st = affinity.affine_transform(cut, [*(a - o)[:1], *(b - o)[:1], *(a - o)[1:], *(b - o)[1:], *o])

@@ -70,8 +70,7 @@ def _support_rules(supports: list, q: int, depth: int = POLY_DEPTH) -> list:
     quarters = np.array([(s0, s0 + 0.5, t0, t0 + 0.5) for t0 in (0.0, 0.5) for s0 in (0.0, 0.5)])
     owner = np.repeat(np.asarray(live, np.int64), 4)  # cells of each support, in its visiting order
     cells = np.tile(quarters, (len(live), 1))
-    geoms = np.empty(len(supports), object)
-    geoms[:] = [None] * len(supports)
+    geoms = np.empty(len(supports), object)  # None where a support is missing or empty
     for i in live:
         geoms[i] = supports[i]
     parts: list[list] = [[] for _ in supports]
@@ -107,26 +106,31 @@ def _support_rules(supports: list, q: int, depth: int = POLY_DEPTH) -> list:
 def node_rule(h, i: int, q: int) -> tuple[np.ndarray, np.ndarray]:
     """The rule of node i over its real support: (st f[N, 2], w f[N]), weights summing to the support's area
     in the node's (s, t) (1 for a whole node), ``_support_rule``. Cached on the hierarchy."""
+    cache = _rule_cache(h, q)
+    r = cache.get(int(i))
+    if r is None:
+        sup = h.support[int(i)]
+        r = cache[int(i)] = _support_rule(shapely.box(0.0, 0.0, 1.0, 1.0) if sup is None else sup, q)
+    return r
+
+
+def _rule_cache(h, q: int) -> dict:
+    """The hierarchy's cache of ``node_rule`` for quadrature order q: {node: (st, w)}."""
     cache = getattr(h, "_poly_rules", None)
     if cache is None or cache[0] != q:
         cache = h._poly_rules = (q, {})
-    r = cache[1].get(int(i))
-    if r is None:
-        sup = h.support[int(i)]
-        r = _support_rule(shapely.box(0.0, 0.0, 1.0, 1.0) if sup is None else sup, q)
-        cache[1][int(i)] = r
-    return r
+    return cache[1]
 
 
 def _node_rules(h, idx, q: int) -> None:
     """``node_rule`` of nodes idx made and cached, those not yet cached in one ``_support_rules`` call."""
-    cache = getattr(h, "_poly_rules", None)
-    if cache is None or cache[0] != q:
-        cache = h._poly_rules = (q, {})
-    miss = [int(i) for i in idx if int(i) not in cache[1]]
+    cache = _rule_cache(h, q)
+    miss = [int(i) for i in idx if int(i) not in cache]
+    if not miss:
+        return
     unit = shapely.box(0.0, 0.0, 1.0, 1.0)
     got = _support_rules([unit if h.support[i] is None else h.support[i] for i in miss], q)
-    cache[1].update(zip(miss, got, strict=True))
+    cache.update(zip(miss, got, strict=True))
 
 
 def _front_part(h, i: int, r: int):

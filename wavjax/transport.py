@@ -464,7 +464,6 @@ class FrozenTransport:
         n_leaves = int(np.sum(h.n_children[order] == 0))
         self._zero_mat = len(h.mats)
         slots, starts, pos, Np, self.chunk = _padded_slots(bfs_levels, n_leaves)
-        self.levels = [(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:], strict=True)]
         self.up_order = i32(_up_order(starts, self.chunk))
         new = np.full(h.size, -1, np.int64)
         new[order] = pos
