@@ -1,0 +1,170 @@
+"""Emitter-weighted visible integrals (wavjax.visibility.weighted) against brute-force quadrature, float64.
+
+The contour reduction int_P f G = sum over boundary pieces of int Phi dtheta is checked against a
+high-order product rule on a shapely triangulation of the visible part (clipped to the receiver's
+tangent plane), for linear, quadratic and bi-quadratic f and random convex and non-convex occluders.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from wavjax.reference import exact as ref
+from wavjax.visibility import weighted as W
+
+LIGHT = np.array([[1.75, 1.75, 2.0], [1.75, 2.25, 2.0], [2.25, 2.25, 2.0], [2.25, 1.75, 2.0]])  # faces -z
+
+
+def _quad(centre, half, angle, z, tilt=0.0):
+    c, s = np.cos(angle), np.sin(angle)
+    u = half * np.array([c, s, 0.0])
+    v = half * np.array([-s, c, tilt])
+    p = np.array([centre[0], centre[1], z], float)
+    return np.array([p - u - v, p + u - v, p + u + v, p - u + v])
+
+
+def _occluder_sets(rng):
+    sets = [
+        [
+            _quad(
+                rng.uniform(1.7, 2.3, 2),
+                rng.uniform(0.08, 0.2),
+                rng.uniform(0, np.pi),
+                rng.uniform(1.0, 1.7),
+                tilt=rng.uniform(-0.3, 0.3),
+            )
+            for _ in range(3)
+        ]
+        for _ in range(2)
+    ]
+    sets.append(
+        [
+            np.array([rng.uniform(1.8, 2.2), rng.uniform(1.8, 2.2), rng.uniform(1.0, 1.7)])
+            + rng.uniform(-0.2, 0.2, (3, 3))
+            for _ in range(4)
+        ]
+    )
+    L = np.array(
+        [
+            [1.85, 1.85, 1.4],
+            [2.15, 1.85, 1.4],
+            [2.15, 1.95, 1.4],
+            [1.95, 1.95, 1.4],
+            [1.95, 2.15, 1.4],
+            [1.85, 2.15, 1.4],
+        ]
+    )
+    sets.append([L])  # non-convex
+    return sets
+
+
+def _brute(x, n, region_rings, C, frame, order: int = 30, levels: int = 2) -> float:
+    """int f G over the region clipped to x's tangent plane: Duffy-collapsed Gauss product rule on a
+    constrained Delaunay triangulation, each triangle split 4^levels times."""
+    c, e1, e2, m = frame
+    geom = shapely.Polygon()
+    for ext, holes in region_rings:
+        to2 = lambda p: np.stack([(p - c) @ e1, (p - c) @ e2], axis=1)  # noqa: E731
+        geom = geom.union(shapely.Polygon(to2(ext), [to2(h) for h in holes]))
+    geom = W._clip_front(geom, x, n, c, e1, e2)
+    if geom.is_empty:
+        return 0.0
+    tris = []
+    for g in getattr(geom, "geoms", [geom]):
+        if g.geom_type == "Polygon" and g.area > 0:
+            parts = shapely.get_parts(shapely.constrained_delaunay_triangles(g))
+            tris += [np.asarray(t.exterior.coords)[:3] for t in parts]
+    for _ in range(levels):
+        nxt = []
+        for a, b, cc in tris:
+            ab, bc, ca = (a + b) / 2, (b + cc) / 2, (cc + a) / 2
+            nxt += [np.array(t) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, cc), (ab, bc, ca))]
+        tris = nxt
+    xi, wi = np.polynomial.legendre.leggauss(order)
+    s, w = (xi + 1) / 2, wi / 2
+    S, T = np.meshgrid(s, s, indexing="ij")
+    Wt = np.outer(w, w)
+    tris = np.array(tris)
+    A, B, Cc = tris[:, 0], tris[:, 1], tris[:, 2]
+    P = A[:, None, None] + S[None, ..., None] * (B - A)[:, None, None]
+    P = P + (S * T)[None, ..., None] * (Cc - B)[:, None, None]
+    jac = np.abs((B - A)[:, 0] * (Cc - B)[:, 1] - (B - A)[:, 1] * (Cc - B)[:, 0])[:, None, None] * S[None]
+    y = c + P[..., :1] * e1 + P[..., 1:] * e2
+    d = y - x
+    r2 = np.sum(d * d, axis=-1)
+    G = np.maximum(d @ n, 0.0) * (-(d @ m)) / r2**2
+    D = C.shape[0] - 1
+    f = sum(C[i, j] * P[..., 0] ** i * P[..., 1] ** j for i in range(D + 1) for j in range(D + 1 - i))
+    return float(np.sum(Wt[None] * jac * f * G))
+
+
+def _polys(rng):
+    C1 = np.zeros((5, 5))
+    C1[0, 0], C1[1, 0], C1[0, 1] = 1.0, rng.uniform(-1, 1), rng.uniform(-1, 1)  # linear
+    C2 = np.zeros((5, 5))
+    C2[0, 0], C2[2, 0], C2[1, 1], C2[0, 2], C2[1, 0] = 1.0, 3.0, -2.0, 1.5, 0.7  # quadratic
+    C4 = np.zeros((5, 5))
+    C4[:3, :3] = rng.uniform(-2, 2, (3, 3))  # bi-quadratic, the M3 case (total degree 4)
+    C4[0, 0] = 3.0
+    return [C1, C2, C4]
+
+
+def test_radial_moments_closed_form_and_series_agree(x64):
+    """float64: H_k by the closed forms and the series on both sides of the switch, against composite Gauss."""
+    T = np.array([0.0, 1e-3, 0.124, 0.125, 0.3, 0.5, 0.7, 3.0, 40.0])
+    H = W.radial_moments(T, 6)
+    xi, wi = np.polynomial.legendre.leggauss(60)
+    for k in range(7):
+        for Ti, Hi in zip(T, H[k], strict=True):
+            # composite Gauss on geometric pieces (the integrand varies on the scale of u)
+            want = 0.0
+            cuts = [0.0] + [b for b in (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0) if b < Ti] + [Ti]
+            for lo, hi in zip(cuts[:-1], cuts[1:], strict=True):
+                u = lo + (hi - lo) * (xi + 1) / 2
+                want += (hi - lo) / 2 * np.sum(wi * u**k / (1 + u * u) ** 2)
+            # the recursion's rounding is absolute (eps x atan T): what Phi, dominated by H_2 ~ T^3, can take
+            assert abs(Hi - want) <= 1e-13 * abs(want) + 1e-15 * Ti, (k, Ti, Hi, want)
+
+
+def test_constant_weight_is_lambert(x64, rng):
+    """float64: f = 1 gives pi times Lambert's form factor (tilted receivers: tangent-plane clipping)."""
+    C = np.zeros((5, 5))
+    C[0, 0] = 1.0
+    for _ in range(200):
+        x = np.array([*rng.uniform(1.0, 3.0, 2), rng.uniform(0.0, 1.8)])
+        n = rng.normal(size=3)
+        n[2] = abs(n[2]) * 0.3
+        n /= np.linalg.norm(n)
+        got = W.weighted_integral(x, n, LIGHT, C)
+        want = np.pi * ref.point_polygon_form_factor(x[None], n[None], LIGHT)[0]
+        # Lambert's contour terms cancel on a sliver behind the tangent plane: its rounding, not ours
+        toward = LIGHT.mean(axis=0) - x
+        scale = np.pi * ref.point_polygon_form_factor(x[None], (toward / np.linalg.norm(toward))[None], LIGHT)[0]
+        assert abs(got - want) <= 1e-11 * abs(want) + 1e-14 * scale
+
+
+def test_weighted_visible_integral_matches_brute_force(x64, rng):
+    """float64, 1e-10 relative: linear / quadratic / bi-quadratic f, random convex and non-convex occluders,
+    floor and tilted receivers."""
+    frame = W._frame(LIGHT)
+    worst = 0.0
+    n_shadowed = 0
+    for polys in _occluder_sets(rng):
+        for C in _polys(rng):
+            for _ in range(4):
+                x = np.array([*rng.uniform(1.6, 2.4, 2), rng.uniform(0.0, 0.6)])
+                n = np.array([0.0, 0.0, 1.0]) if rng.uniform() < 0.5 else rng.normal(size=3)
+                n[2] = abs(n[2])
+                n /= np.linalg.norm(n)
+                got = W.visible_weighted_integral(x, n, LIGHT, polys, C)
+                region = ref.visible_light_region(x, LIGHT, polys)
+                want = _brute(x, n, region, C, frame)
+                full = _brute(x, n, [(LIGHT, [])], C, frame)
+                if full == 0.0:  # the light lies wholly behind x's tangent plane
+                    assert got == 0.0
+                    continue
+                n_shadowed += abs(want - full) > 1e-3 * abs(full)
+                worst = max(worst, abs(got - want) / abs(full))
+    assert n_shadowed >= 10  # the occluders really cut the light
+    assert worst <= 1e-10, worst
