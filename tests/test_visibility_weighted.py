@@ -168,3 +168,31 @@ def test_weighted_visible_integral_matches_brute_force(x64, rng):
                 worst = max(worst, abs(got - want) / abs(full))
     assert n_shadowed >= 10  # the occluders really cut the light
     assert worst <= 1e-10, worst
+
+
+def test_kernel_weighted_integrals_match_reference(x64, rng):
+    """float64, 1e-10 relative: the jitted kernel's weighted integrals against the numpy reference, one
+    candidate shape (16 triangles), tilted receivers, bi-quadratic weight."""
+    from wavjax.visibility import exact as ex
+
+    worst = 0.0
+    for polys in _occluder_sets(rng):
+        tris = []
+        for p in polys:
+            tris += (
+                [p[[0, 1, 2]], p[[0, 2, 3]], p[[0, 3, 5]], p[[3, 4, 5]]]
+                if len(p) == 6
+                else [p[[0, i, i + 1]] for i in range(1, len(p) - 1)]
+            )
+        C = _polys(rng)[2]
+        x = np.c_[rng.uniform(1.5, 2.5, (16, 2)), rng.uniform(0.0, 0.8, 16)]
+        n = rng.normal(size=(16, 3))
+        n[:, 2] = np.abs(n[:, 2])
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        wv, wf = ex.weighted_integrals(x, n, LIGHT, np.array(tris), C)
+        for i in range(16):
+            want_v = W.visible_weighted_integral(x[i], n[i], LIGHT, polys, C)
+            want_f = W.weighted_integral(x[i], n[i], LIGHT, C)
+            scale = abs(want_f) + 1e-300
+            worst = max(worst, abs(wv[i] - want_v) / scale, abs(wf[i] - want_f) / scale)
+    assert worst <= 1e-10, worst

@@ -41,6 +41,7 @@ __all__ = [
     "visible_form_factors",
     "visible_form_factor",
     "area_fraction",
+    "weighted_integrals",
     "point_fraction",
     "points_blocked",
     "convex_pieces",
@@ -132,12 +133,13 @@ def _free_pieces(lo, hi, act):
     return s, end, s_ok & ~covered & ~dup & (end > s)
 
 
-def _batch(x, n, c, e1, e2, m, Eu, Ev, nE, tris, tv, rtol, active):
+def _batch(x, n, c, e1, e2, m, Eu, Ev, nE, tris, tv, rtol, active, Cw=None):
     """Visible and unoccluded form factors and ok, f[B] each, for a batch of B receiver points.
 
     x, n, c, e1, e2, m: component tuples of f[B] (point, unit normal, emitter frame with e1 x e2 = m);
     Eu, Ev f[K, B]: convex emitter polygon in the frame, first nE i[B] vertices; tris: [vertex][component]
-    f[C, B]; tv b[C, B]."""
+    f[C, B]; tv b[C, B]. Cw f[D+1, D+1, B]: monomial coefficients of an emitter weight f in the frame
+    (``weighted``); with it the weighted integrals int_vis f G and int_E' f G follow (two more f[B])."""
     dt = x[0].dtype
     K, Bn = Eu.shape
     C = tv.shape[0]
@@ -327,7 +329,95 @@ def _batch(x, n, c, e1, e2, m, Eu, Ev, nE, tris, tv, rtol, active):
     full = jnp.arctan2(crn, RR[:, 0] + RD[:, 0])
     unocc = jnp.sum(jnp.where(ok_c & ~shadow_edge, ncos * full, 0.0), axis=0)
     inv = 1.0 / (2.0 * np.pi)
-    return jnp.where(front, vis * inv, 0.0), jnp.where(front, unocc * inv, 0.0), status
+    if Cw is None:
+        return jnp.where(front, vis * inv, 0.0), jnp.where(front, unocc * inv, 0.0), status
+    w_vis, w_free = _weighted(eA, eD, eV, p0, p1, free_piece, shadow_edge, ok_c, xr, n, e1, e2, m, delta, front, Cw)
+    return jnp.where(front, vis * inv, 0.0), jnp.where(front, unocc * inv, 0.0), w_vis, w_free, status
+
+
+# sub-intervals x Gauss nodes per boundary piece of the weighted integrals (1e-14 against brute force)
+W_PARTS, W_NODES = 3, 12
+
+
+def _weighted(eA, eD, eV, p0, p1, free_piece, shadow_edge, ok_c, xr, n, e1, e2, m, delta, front, Cw):
+    """int_vis f G and int_E' f G (``weighted.piece_terms``) over the free pieces and E'\'s edges: f[B] each."""
+    from . import weighted as wt
+
+    Ne, M1, Bn = p0.shape
+    fu, fv = _dot(xr, e1), _dot(xr, e2)
+    h = jnp.where(front, delta, 1.0)
+    Nt = (_dot(n, e1), _dot(n, e2))
+    nm = _dot(n, m)
+    D1 = Cw.shape[0]
+    Bc = wt.shift_monomials([[Cw[i, j] for j in range(D1)] for i in range(D1)], fu, fv, xp=jnp)
+    sign = jnp.where(shadow_edge, -1.0, 1.0)
+    # visible: every free piece; unoccluded: E'\'s edges whole. One flat set of pieces [Np, B].
+    use_v = free_piece & eV[:, None] & ok_c[:, None]
+    a0 = tuple(jnp.where(use_v, a[:, None] + p0 * d[:, None], 0.0).reshape(Ne * M1, Bn) for a, d in zip(eA, eD, strict=True))
+    a1 = tuple(jnp.where(use_v, a[:, None] + p1 * d[:, None], 0.0).reshape(Ne * M1, Bn) for a, d in zip(eA, eD, strict=True))
+    use_f = eV & ~shadow_edge
+    b0 = tuple(jnp.where(use_f, a, 0.0) for a in eA)
+    b1 = tuple(jnp.where(use_f, a + d, 0.0) for a, d in zip(eA, eD, strict=True))
+    foot = (fu, fv)
+    P0 = tuple(jnp.concatenate([q, r]) - f[None] for q, r, f in zip(a0, b0, foot, strict=True))
+    P1 = tuple(jnp.concatenate([q, r]) - f[None] for q, r, f in zip(a1, b1, foot, strict=True))
+    live = jnp.concatenate([use_v.reshape(Ne * M1, Bn), use_f])
+    P1 = tuple(jnp.where(live, q, r) for q, r in zip(P1, P0, strict=True))  # dead pieces: zero length, zero term
+    terms = _piece_terms_scan(P0, P1, h[None], Nt, nm, Bc)
+    sg = jnp.concatenate([jnp.broadcast_to(sign[:, None], (Ne, M1, Bn)).reshape(Ne * M1, Bn), jnp.ones_like(sign)])
+    nv = Ne * M1
+    w_vis = jnp.sum(jnp.where(live[:nv], sg[:nv] * terms[:nv], 0.0), axis=0)
+    w_free = jnp.sum(jnp.where(live[nv:], terms[nv:], 0.0), axis=0)
+    return jnp.where(front, w_vis, 0.0), jnp.where(front, w_free, 0.0)
+
+
+def _piece_terms_scan(P0, P1, h, Nt, nm, B):
+    """``weighted.piece_terms`` with its Gauss nodes in a fori_loop (a small graph to compile)."""
+    from . import weighted as wt
+
+    D = len(B) - 1
+    Dx, Dy = P1[0] - P0[0], P1[1] - P0[1]
+    L2 = Dx * Dx + Dy * Dy
+    Ls = jnp.sqrt(jnp.where(L2 > 0, L2, 1.0))
+    tx, ty = Dx / Ls, Dy / Ls
+    dsg = P0[0] * ty - P0[1] * tx
+    s0 = P0[0] * tx + P0[1] * ty
+    s1 = s0 + Ls
+    ad = jnp.abs(dsg)
+    live = (L2 > 0) & (ad > 1e-15 * (Ls + jnp.abs(s0) + jnp.abs(s1)))
+    ads = jnp.where(live, ad, 1.0)
+    nx, ny = (P0[0] - s0 * tx) / ads, (P0[1] - s0 * ty) / ads
+    sg0 = jnp.where(live, jnp.arcsinh(s0 / ads), 0.0)
+    sg1 = jnp.where(live, jnp.arcsinh(s1 / ads), 0.0)
+    orient = jnp.where(nx * ty - ny * tx > 0, 1.0, -1.0)
+    xi, wi = np.polynomial.legendre.leggauss(W_NODES)
+    loc = np.concatenate([(p + 0.5 * (xi + 1.0)) / W_PARTS for p in range(W_PARTS)])
+    wts = np.tile(wi, W_PARTS)
+    dt = P0[0].dtype
+    loc_j, wts_j = jnp.asarray(loc, dt), jnp.asarray(wts, dt)
+    width = sg1 - sg0
+
+    def body(j, total):
+        sg = sg0 + width * loc_j[j]
+        ch = jnp.cosh(sg)
+        th = jnp.tanh(sg)
+        cw, sw = nx / ch + th * tx, ny / ch + th * ty
+        Hk = wt.radial_moments(ads * ch / h, D + 2, jnp)
+        a = Nt[0] * cw + Nt[1] * sw
+        cpow, spow = [jnp.ones_like(cw)], [jnp.ones_like(sw)]
+        for _ in range(D):
+            cpow.append(cpow[-1] * cw)
+            spow.append(spow[-1] * sw)
+        phi = jnp.zeros_like(sg)
+        hd = jnp.ones_like(h)
+        for d in range(D + 1):
+            g = sum(B[i][d - i] * cpow[i] * spow[d - i] for i in range(d + 1))
+            phi = phi + g * hd * (a * Hk[d + 2] - nm * Hk[d + 1])
+            hd = hd * h
+        return total + wts_j[j] * phi / ch
+
+    total = jax.lax.fori_loop(0, len(loc), body, jnp.zeros_like(sg0))
+    return jnp.where(live, orient * 0.5 * width / W_PARTS * total, 0.0)
 
 
 # Points per step of the kernel's inner loop: the largest temporaries ([edges, polygons, edges, points])
@@ -355,6 +445,29 @@ def _vff_flat(x, n, frame, E, nE, tris, tv, rtol: float, active: int):
     lanes = min(LANES, Bn)
     split = lambda a: a.reshape((Bn // lanes, lanes) + a.shape[1:])  # noqa: E731
     out = jax.lax.map(step, tuple(split(a) for a in (x, n, frame, E, nE, tris, tv)))
+    return tuple(o.reshape(Bn) for o in out)
+
+
+@partial(jax.jit, static_argnames=("rtol", "active"))
+def _vff_flat_w(x, n, frame, E, nE, tris, tv, Cw, rtol: float, active: int):
+    """``_vff_flat`` with emitter weights Cw f[B, D+1, D+1] (monomials in the frame): F_vis, F_free,
+    W_vis, W_free f[B] and status i[B]."""
+
+    def step(args):
+        x, n, frame, E, nE, tris, tv, Cw = args
+        comp = lambda a: tuple(a[:, i] for i in range(3))  # noqa: E731
+        fr = jnp.moveaxis(frame, 0, -1)
+        c, e1, e2, m = (tuple(fr[r, i] for i in range(3)) for r in range(4))
+        Et = jnp.moveaxis(E, 0, -1)
+        tt = jnp.moveaxis(tris, 0, -1)
+        tr = [tuple(tt[:, v, i] for i in range(3)) for v in range(3)]
+        Cb = jnp.moveaxis(Cw, 0, -1)
+        return _batch(comp(x), comp(n), c, e1, e2, m, Et[:, 0], Et[:, 1], nE, tr, tv.T, rtol, active, Cb)
+
+    Bn = x.shape[0]
+    lanes = min(LANES, Bn)
+    split = lambda a: a.reshape((Bn // lanes, lanes) + a.shape[1:])  # noqa: E731
+    out = jax.lax.map(step, tuple(split(a) for a in (x, n, frame, E, nE, tris, tv, Cw)))
     return tuple(o.reshape(Bn) for o in out)
 
 
@@ -421,6 +534,58 @@ def visible_form_factor(points, normal, polygon, occluders) -> np.ndarray:
     f[T, 3, 3]: f[N]. Same quantity as ``reference.exact.visible_form_factor``, from the kernel."""
     F_vis, _ = _polygon_queries(points, normal, polygon, occluders)
     return F_vis
+
+
+def weighted_integrals(points, normal, polygon, occluders, C):
+    """int_vis f G and int f G (G = cos_x cos_y / r^2, front of x's tangent plane) from points f[N, 3]
+    (normals f[N, 3] or f[3]) over a planar polygon f[k, 3] through occluder triangles f[T, 3, 3], the
+    weight f given by monomials C f[D+1, D+1] in ``weighted``'s frame of the polygon: f[N] twice, from
+    the kernel (``weighted.visible_weighted_integral`` is the numpy reference)."""
+    from . import weighted as wt
+
+    x = np.asarray(points, np.float64).reshape(-1, 3)
+    nrm = np.broadcast_to(np.asarray(normal, np.float64), x.shape)
+    poly = np.asarray(polygon, np.float64)
+    tris = np.asarray(occluders, np.float64).reshape(-1, 3, 3)
+    c, e1, e2, m = wt._frame(poly)
+    pieces = convex_pieces(np.stack([(poly - c) @ e1, (poly - c) @ e2], axis=1))
+    K = bucket(max(len(p) for p in pieces), 4)
+    E = np.zeros((len(pieces), K, 2))
+    for i, p in enumerate(pieces):
+        E[i, : len(p)] = p
+    nE = np.array([len(p) for p in pieces])
+    frame = np.stack([c, e1, e2, m])
+    dt = _dtype()
+    N, Pc = len(x), len(E)
+    T = bucket(max(1, len(tris)), _MIN_CAND)
+    tp = np.zeros((T, 3, 3))
+    tp[: len(tris)] = tris
+    Np = bucket(N, 8)
+    xp = np.zeros((Np, 3))
+    xp[:N] = x
+    npad = np.zeros((Np, 3))
+    npad[:N] = nrm
+    npad[N:] = [0.0, 0.0, 1.0]
+    Q = Np * Pc
+    out = _run_kernel(
+        np.repeat(xp[:, None, :], Pc, axis=1).reshape(Q, 1, 3),
+        np.repeat(npad[:, None, :], Pc, axis=1).reshape(Q, 3),
+        np.broadcast_to(frame, (Q, 4, 3)),
+        np.tile(E, (Np, 1, 1)),
+        np.tile(nE, Np),
+        np.broadcast_to(tp, (Q, T, 3, 3)),
+        np.broadcast_to(np.arange(T) < len(tris), (Q, T)),
+        dt,
+        Cw=np.broadcast_to(np.asarray(C, np.float64), (Q,) + np.shape(C)),
+    )
+    W_vis = np.asarray(out[2], np.float64).reshape(Np, Pc).sum(axis=1)[:N]
+    W_free = np.asarray(out[3], np.float64).reshape(Np, Pc).sum(axis=1)[:N]
+    ok = np.asarray(out[4]).reshape(Np, Pc).all(axis=1)[:N]
+    occ = _nondegenerate(tris)
+    for i in np.nonzero(~ok)[0]:  # degenerate clips: the numpy reference
+        W_vis[i] = wt.visible_weighted_integral(x[i], nrm[i], poly, occ, C)
+        W_free[i] = wt.weighted_integral(x[i], nrm[i], poly, C)
+    return W_vis, W_free
 
 
 def _polygon_queries(points, normal, polygon, occluders):
@@ -689,28 +854,33 @@ def _node_frame(solver, e: int):
     return np.stack([c, e1, e2, m]), pieces
 
 
-def _run_kernel(x, n, frame, E, nE, tris, tv, dt, compiled=None):
+def _run_kernel(x, n, frame, E, nE, tris, tv, dt, compiled=None, Cw=None):
     """The kernel on Q queries of P points each: (F_vis, F_free) f[Q, P], ok b[Q, P] (False: degenerate
     clip, the caller asks the reference). Points whose box more than ACTIVE shadows reach are done
-    again with every candidate. ``compiled``: the solver's ahead-of-time cache (compile time apart)."""
+    again with every candidate. ``compiled``: the solver's ahead-of-time cache (compile time apart).
+    With emitter weights Cw f[Q, D+1, D+1]: (F_vis, F_free, W_vis, W_free, ok)."""
     Q, P = x.shape[:2]
     C = tris.shape[1]
     xf = x.reshape(Q * P, 3)
     q_of = np.repeat(np.arange(Q), P)
-    data = (n, frame, E, nE, tris, tv)
-    F_vis, F_free, status = _run_points(xf, q_of, data, dt, min(C, ACTIVE), compiled)
+    data = (n, frame, E, nE, tris, tv) + (() if Cw is None else (Cw,))
+    out = _run_points(xf, q_of, data, dt, min(C, ACTIVE), compiled)
+    status = out[-1]
     wide = np.nonzero(status == 1)[0]
     if len(wide):
-        a, b, st = _run_points(xf[wide], q_of[wide], data, dt, C, compiled)
-        F_vis[wide], F_free[wide], status[wide] = a, b, st
-    return F_vis.reshape(Q, P), F_free.reshape(Q, P), (status == 0).reshape(Q, P)
+        again = _run_points(xf[wide], q_of[wide], data, dt, C, compiled)
+        for o, a in zip(out, again, strict=True):
+            o[wide] = a
+    return tuple(o.reshape(Q, P) for o in out[:-1]) + ((status == 0).reshape(Q, P),)
 
 
 def _run_points(xf, q_of, data, dt, active: int, compiled):
     """Flat points xf f[B, 3] of queries q_of i[B], in calls of two fixed sizes (a few compiles)."""
-    n, frame, E, nE, tris, tv = data
+    n, frame, E, nE, tris, tv = data[:6]
+    Cw = data[6] if len(data) > 6 else None
+    fn = _vff_flat if Cw is None else _vff_flat_w
     Bn = len(xf)
-    out = [np.zeros(Bn), np.zeros(Bn), np.zeros(Bn, np.int64)]
+    out = [np.zeros(Bn) for _ in range(2 if Cw is None else 4)] + [np.zeros(Bn, np.int64)]
     static = dict(rtol=RTOL[np.dtype(dt)], active=active)
     start = 0
     while start < Bn:
@@ -725,7 +895,9 @@ def _run_points(xf, q_of, data, dt, active: int, compiled):
         ne[r:] = 0  # padded lanes: no emitter, no occluder, exactly zero
         vv[r:] = False
         args = (xx.astype(dt), nn.astype(dt), ff.astype(dt), ee.astype(dt), ne, tt.astype(dt), vv)
-        res = sharding.call(_vff_flat, *args, **static) if compiled is None else compiled(_vff_flat, args, static)
+        if Cw is not None:
+            args = args + (Cw[q].astype(dt),)
+        res = sharding.call(fn, *args, **static) if compiled is None else compiled(fn, args, static)
         for o, v in zip(out, res, strict=True):
             o[start:stop] = np.asarray(v)[:r]
         start = stop

@@ -208,6 +208,8 @@ def _frame(polygon):
 
 def _clip_front(geom, x, n, c, e1, e2):
     """The part of a plane region (shapely, frame coordinates) strictly in front of x's tangent plane."""
+    if geom.is_empty:
+        return geom
     Nt = np.array([n @ e1, n @ e2])
     off = n @ (x - c)
     if np.linalg.norm(Nt) == 0.0:  # tangent plane parallel to the emitter's: all or nothing
