@@ -353,8 +353,12 @@ def _weighted(eA, eD, eV, p0, p1, free_piece, shadow_edge, ok_c, xr, n, e1, e2, 
     sign = jnp.where(shadow_edge, -1.0, 1.0)
     # visible: every free piece; unoccluded: E'\'s edges whole. One flat set of pieces [Np, B].
     use_v = free_piece & eV[:, None] & ok_c[:, None]
-    a0 = tuple(jnp.where(use_v, a[:, None] + p0 * d[:, None], 0.0).reshape(Ne * M1, Bn) for a, d in zip(eA, eD, strict=True))
-    a1 = tuple(jnp.where(use_v, a[:, None] + p1 * d[:, None], 0.0).reshape(Ne * M1, Bn) for a, d in zip(eA, eD, strict=True))
+    a0 = tuple(
+        jnp.where(use_v, a[:, None] + p0 * d[:, None], 0.0).reshape(Ne * M1, Bn) for a, d in zip(eA, eD, strict=True)
+    )
+    a1 = tuple(
+        jnp.where(use_v, a[:, None] + p1 * d[:, None], 0.0).reshape(Ne * M1, Bn) for a, d in zip(eA, eD, strict=True)
+    )
     use_f = eV & ~shadow_edge
     b0 = tuple(jnp.where(use_f, a, 0.0) for a in eA)
     b1 = tuple(jnp.where(use_f, a + d, 0.0) for a, d in zip(eA, eD, strict=True))
