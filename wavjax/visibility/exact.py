@@ -811,6 +811,8 @@ class SolverState:
         self.fallback_points = 0  # points the kernel flagged (degenerate clip): shapely reference
         self.kernel_points = 0
         self.kernel_seconds = 0.0  # wall time in kernel calls with packing and read-back (compile too, when cold)
+        self.weighted_points = 0  # points of emitters with non-constant unshot radiosity: V weighted by it
+        self.weighted_plain = 0  # of those, where int_E U G <= 0 or the ratio left [0, 1]: the plain V kept
 
     def stats(self) -> dict:
         return {
@@ -819,6 +821,8 @@ class SolverState:
             "exact_fallback_points": self.fallback_points,
             "exact_kernel_points": self.kernel_points,
             "exact_kernel_seconds": self.kernel_seconds,
+            "exact_weighted_points": self.weighted_points,
+            "exact_weighted_plain": self.weighted_plain,
         }
 
 
@@ -945,8 +949,47 @@ def _padded_candidates(solver, links, per_link, counts, C: int):
     return np.where(tv[..., None, None], solver.tris[idx], 0.0), tv
 
 
+def _unshot_coefficients(solver, e_nodes):
+    """Channel-summed unshot coefficients f[L, n2] of emitter nodes and which are not constant b[L]
+    (M1, or only the constant coefficient: the plain V is exact)."""
+    coef = solver.h.U[np.asarray(e_nodes, np.int64)].sum(axis=-1)
+    return coef, np.any(coef[:, 1:] != 0.0, axis=1)
+
+
+def _node_monomials(solver, e: int, coef, frame):
+    """Monomials (``weighted``) of node e's unshot radiosity in the plane frame (c, e1, e2, m)."""
+    from . import weighted as wt
+
+    h = solver.h
+    c, e1, e2, _ = frame
+    return wt.legendre_monomials(solver.k, coef, h.origin[e], h.u[e], h.v[e], c, e1, e2)
+
+
+def _weighted_ratio(state, plain, w_vis, w_free):
+    """V = int_vis U G / int U G where that is a fraction, else the plain (unweighted) V (counted)."""
+    pos = w_free > 0
+    r = w_vis / np.where(pos, w_free, 1.0)
+    # the exact ratio lies in [0, 1] for U >= 0; rounding of the contour sums allows 1e-9 beyond
+    good = pos & (r >= -1e-9) & (r <= 1.0 + 1e-9)
+    state.weighted_points += w_vis.size
+    state.weighted_plain += int(np.sum(~good))
+    return np.where(good, np.clip(r, 0.0, 1.0), plain)
+
+
+def _reference_weighted(solver, e: int, coef, x, nrm, poly3, cand):
+    """int_vis U G and int U G from the numpy reference at points x f[N, 3] (normal nrm f[3]) over poly3."""
+    from . import weighted as wt
+
+    C = _node_monomials(solver, e, coef, wt._frame(poly3))
+    occ = _nondegenerate(cand)
+    wv = np.array([wt.visible_weighted_integral(xi, nrm, poly3, occ, C) for xi in x])
+    wf = np.array([wt.weighted_integral(xi, nrm, poly3, C) for xi in x])
+    return wv, wf
+
+
 def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -> None:
-    """V[need] = exact visible fractions: F_visible / F_unoccluded per receiver point (0/1 for a point light)."""
+    """V[need] = exact visible fractions: F_visible / F_unoccluded per receiver point (0/1 for a point light);
+    for an emitter whose unshot radiosity U is not constant, int_vis U G / int U G (U summed over channels)."""
     h = solver.h
     state = solver.vis_state
     dt = np.float64 if solver.dtype == np.float64 else np.float32
@@ -980,8 +1023,30 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
         for kk in np.unique(nE):  # pieces of equal vertex count in one assignment
             sel = np.nonzero(nE == kk)[0]
             E[sel, :kk] = np.stack([polys[q] for q in sel])
+        coef, varying = _unshot_coefficients(solver, e_idx[links])
+        wrow = varying[rows]
         t0 = time.perf_counter()
-        F_vis, F_free, ok = _run_kernel(x[links[rows]], nrm[links[rows]], frames, E, nE, tris[rows], tv[rows], dt)
+        if not wrow.any():
+            F_vis, F_free, ok = _run_kernel(x[links[rows]], nrm[links[rows]], frames, E, nE, tris[rows], tv[rows], dt)
+        else:  # emitters with non-constant unshot radiosity: the weighted kernel on their rows
+            F_vis, F_free, ok = np.zeros((len(rows), P)), np.zeros((len(rows), P)), np.ones((len(rows), P), bool)
+            W_vis, W_free = np.zeros((len(rows), P)), np.zeros((len(rows), P))
+            ic, iw = np.nonzero(~wrow)[0], np.nonzero(wrow)[0]
+            if len(ic):
+                lr = links[rows[ic]]
+                F_vis[ic], F_free[ic], ok[ic] = _run_kernel(
+                    x[lr], nrm[lr], frames[ic], E[ic], nE[ic], tris[rows[ic]], tv[rows[ic]], dt
+                )
+            Cw = {}
+            for q in iw:  # once per distinct emitter node: its rows share its frame
+                e = int(e_idx[links[rows[q]]])
+                if e not in Cw:
+                    Cw[e] = _node_monomials(solver, e, coef[rows[q]], frames[q])
+            Cq = np.stack([Cw[int(e_idx[links[rows[q]]])] for q in iw])
+            lr = links[rows[iw]]
+            F_vis[iw], F_free[iw], W_vis[iw], W_free[iw], ok[iw] = _run_kernel(
+                x[lr], nrm[lr], frames[iw], E[iw], nE[iw], tris[rows[iw]], tv[rows[iw]], dt, Cw=Cq
+            )
         state.kernel_seconds += time.perf_counter() - t0
         for q, pi in zip(*np.nonzero(~ok), strict=True):  # degenerate clips: the reference at those points
             li = links[rows[q]]
@@ -997,12 +1062,24 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
             cand = solver.tris[per_link[li]]
             a, b = reference_form_factors(x[li, pi : pi + 1], nrm[li : li + 1], poly3, cand)
             F_vis[q, pi], F_free[q, pi] = a[0], b[0]
+            if wrow[q]:
+                wv, wf = _reference_weighted(
+                    solver, int(e_idx[li]), coef[rows[q]], x[li, pi : pi + 1], nrm[li], poly3, cand
+                )
+                W_vis[q, pi], W_free[q, pi] = wv[0], wf[0]
             state.fallback_points += 1
         vis = np.zeros((len(links), P))
         free = np.zeros((len(links), P))
         np.add.at(vis, rows, F_vis)
         np.add.at(free, rows, F_free)
         V[links] = _ratio(vis, free)
+        if wrow.any():
+            wl = np.nonzero(varying)[0]
+            wvis = np.zeros((len(links), P))
+            wfree = np.zeros((len(links), P))
+            np.add.at(wvis, rows, W_vis)
+            np.add.at(wfree, rows, W_free)
+            V[links[wl]] = _weighted_ratio(state, V[links[wl]], wvis[wl], wfree[wl])
     for li in big:  # more candidates than the kernel takes: the shapely reference, exact and slow
         state.fallback_links += 1
         cand = solver.tris[per_link[li]]
@@ -1012,11 +1089,20 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
             V[li] = ref.point_visibility(x[li], light_pos, _nondegenerate(cand))
             continue
         frame, pieces = _node_frame(solver, int(e_idx[li]))
+        coef, varying = _unshot_coefficients(solver, e_idx[li : li + 1])
         vis = np.zeros(P)
         free = np.zeros(P)
+        wvis = np.zeros(P)
+        wfree = np.zeros(P)
         for p in pieces:
             poly3 = frame[0] + p[:, :1] * frame[1] + p[:, 1:] * frame[2]
             a, b = reference_form_factors(x[li], np.broadcast_to(nrm[li], (P, 3)), poly3, cand)
             vis += a
             free += b
+            if varying[0]:
+                wv, wf = _reference_weighted(solver, int(e_idx[li]), coef[0], x[li], nrm[li], poly3, cand)
+                wvis += wv
+                wfree += wf
         V[li] = _ratio(vis, free)
+        if varying[0]:
+            V[li] = _weighted_ratio(state, V[li], wvis, wfree)
