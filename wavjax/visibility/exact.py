@@ -800,6 +800,8 @@ CALL_POINTS = (2048, 256)
 # (A counting pass with tiers of 0, 1, 2 and 4 slots saved 8 % of a figure2_area solve and tripled
 # its compile time.)
 ACTIVE = 4
+# Weigh V by the emitter's unshot radiosity where it is not constant (False: the plain fraction, for A/B runs).
+WEIGHT_UNSHOT = True
 
 
 class SolverState:
@@ -953,7 +955,7 @@ def _unshot_coefficients(solver, e_nodes):
     """Channel-summed unshot coefficients f[L, n2] of emitter nodes and which are not constant b[L]
     (M1, or only the constant coefficient: the plain V is exact)."""
     coef = solver.h.U[np.asarray(e_nodes, np.int64)].sum(axis=-1)
-    return coef, np.any(coef[:, 1:] != 0.0, axis=1)
+    return coef, np.any(coef[:, 1:] != 0.0, axis=1) & WEIGHT_UNSHOT
 
 
 def _node_monomials(solver, e: int, coef, frame):
