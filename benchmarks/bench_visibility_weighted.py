@@ -51,7 +51,8 @@ def main():
     plain_ref, _ = solve(sc, a.ref_eps, False, a.min_area)
     bias = np.linalg.norm(plain_ref.radiosity(pts, "floor") - ref) / np.linalg.norm(ref)
     print(f"reference: weighted, eps {a.ref_eps:g}, {ref_sol.stats['patches']} patches; plain at that eps: {bias:.3e}")
-    print(f"{'V':>9s} {'eps':>8s} {'solve s':>8s} {'compile':>8s} {'vis s':>7s} {'patches':>8s} {'weighted pts':>12s} {'L2 err':>9s}")
+    head = f"{'V':>9s} {'eps':>8s} {'solve s':>8s} {'compile':>8s} {'vis s':>7s} {'patches':>8s}"
+    print(head + f" {'weighted pts':>12s} {'L2 err':>9s}")
     for eps in [float(e) for e in a.eps.split(",")]:
         for weighted in (False, True):
             sol, comp = solve(sc, eps, weighted, a.min_area)
