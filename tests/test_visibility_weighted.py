@@ -8,6 +8,7 @@ tangent plane), for linear, quadratic and bi-quadratic f and random convex and n
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import shapely
 
 from wavjax.reference import exact as ref
@@ -170,9 +171,33 @@ def test_weighted_visible_integral_matches_brute_force(x64, rng):
     assert worst <= 1e-10, worst
 
 
+def test_legendre_monomials_reproduce_the_node_polynomial(x64, rng):
+    """float64: the monomials of sum_ab c_ab L_a(s) L_b(t) / sqrt(A) in a rotated, shifted plane frame
+    equal the Legendre sum at random points of a skewed parallelogram (k = 2, 3)."""
+    from wavjax.basis import legendre_2d
+
+    for k in (2, 3):
+        o, u, v = np.array([0.3, -0.2, 0.7]), np.array([1.3, 0.4, 0.0]), np.array([-0.2, 0.9, 0.0])
+        m = np.cross(u, v) / np.linalg.norm(np.cross(u, v))
+        e1 = np.array([np.cos(0.7), np.sin(0.7), 0.0])
+        e2 = np.cross(m, e1)
+        c = np.array([0.5, 0.1, 0.7])
+        coef = rng.normal(size=k * k)
+        C = W.legendre_monomials(k, coef, o, u, v, c, e1, e2)
+        st = rng.uniform(0, 1, (50, 2))
+        y = o + st[:, :1] * u + st[:, 1:] * v
+        want = legendre_2d(k, st[:, 0], st[:, 1]) @ coef / np.sqrt(np.linalg.norm(np.cross(u, v)))
+        U, V = (y - c) @ e1, (y - c) @ e2
+        D = C.shape[0] - 1
+        got = sum(C[i, j] * U**i * V**j for i in range(D + 1) for j in range(D + 1 - i))
+        assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want))
+
+
+@pytest.mark.slow
 def test_kernel_weighted_integrals_match_reference(x64, rng):
     """float64, 1e-10 relative: the jitted kernel's weighted integrals against the numpy reference, one
-    candidate shape (16 triangles), tilted receivers, bi-quadratic weight."""
+    candidate shape (16 triangles), tilted receivers, bi-quadratic weight. Slow: one compile of the
+    weighted kernel (about 90 s on a loaded 2-core machine), the check itself takes a second."""
     from wavjax.visibility import exact as ex
 
     worst = 0.0
