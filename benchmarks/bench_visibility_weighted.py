@@ -18,6 +18,7 @@ import argparse
 import numpy as np
 
 import wavjax as wj
+from wavjax.reference.exact import exact_direct_radiosity
 from wavjax.scene import Scene
 from wavjax.scenes import figure2_area, rectangle
 from wavjax.visibility import exact as ex
@@ -49,19 +50,27 @@ def main():
     pts = ref_sol.surface_points("floor", n=48)
     ref = ref_sol.radiosity(pts, "floor")
     plain_ref, _ = solve(sc, a.ref_eps, False, a.min_area)
-    bias = np.linalg.norm(plain_ref.radiosity(pts, "floor") - ref) / np.linalg.norm(ref)
-    print(f"reference: weighted, eps {a.ref_eps:g}, {ref_sol.stats['patches']} patches; plain at that eps: {bias:.3e}")
+    indirect = np.linalg.norm(ref - exact_direct_radiosity(sc, "floor", pts))
+    diff = np.linalg.norm(plain_ref.radiosity(pts, "floor") - ref)
+    print(
+        f"reference: weighted, eps {a.ref_eps:g}, {ref_sol.stats['patches']} patches; plain at that eps differs by "
+        f"{diff / np.linalg.norm(ref):.3e} of the floor radiosity, {diff / indirect:.3e} of its indirect part"
+    )
     head = f"{'V':>9s} {'eps':>8s} {'solve s':>8s} {'compile':>8s} {'vis s':>7s} {'patches':>8s}"
-    print(head + f" {'weighted pts':>12s} {'L2 err':>9s}")
+    print(head + f" {'weighted pts':>12s} {'L2 err':>9s} {'w - p / indirect':>16s}")
     for eps in [float(e) for e in a.eps.split(",")]:
+        prev = None
         for weighted in (False, True):
             sol, comp = solve(sc, eps, weighted, a.min_area)
-            err = np.linalg.norm(sol.radiosity(pts, "floor") - ref) / np.linalg.norm(ref)
+            B = sol.radiosity(pts, "floor")
+            err = np.linalg.norm(B - ref) / np.linalg.norm(ref)
+            wp = "" if prev is None else f"{np.linalg.norm(B - prev) / indirect:16.3e}"
+            prev = B
             v = sol.stats["visibility"]
             print(
                 f"{'weighted' if weighted else 'plain':>9s} {eps:8.1e} {sol.stats['solve_seconds']:8.2f} {comp:8.2f} "
                 f"{v.get('exact_kernel_seconds', 0.0):7.2f} {sol.stats['patches']:8d} "
-                f"{v.get('exact_weighted_points', 0):12d} {err:9.3e}",
+                f"{v.get('exact_weighted_points', 0):12d} {err:9.3e} {wp}",
                 flush=True,
             )
 
