@@ -221,3 +221,23 @@ def test_kernel_weighted_integrals_match_reference(x64, rng):
             scale = abs(want_f) + 1e-300
             worst = max(worst, abs(wv[i] - want_v) / scale, abs(wf[i] - want_f) / scale)
     assert worst <= 1e-10, worst
+
+
+def test_degenerate_feet_and_heights(x64, rng):
+    """float64: foot of x on an edge line, on a vertex, inside near the plane (h = 1e-9) and just beside
+    the light: finite, against brute force (1e-10 of int f G) or pi * Lambert for f = 1 near the plane."""
+    frame = W._frame(LIGHT)
+    C = _polys(rng)[2]
+    up = np.array([0.0, 0.0, 1.0])
+    for x in ([2.0, 1.75, 1.2], [1.75, 1.75, 1.0], [2.25, 2.1, 0.6], [1.75 - 1e-9, 2.0, 1.5], [2.6, 2.0, 1.9]):
+        x = np.array(x)
+        got = W.weighted_integral(x, up, LIGHT, C)
+        want = _brute(x, up, [(LIGHT, [])], C, frame)
+        assert np.isfinite(got) and abs(got - want) <= 1e-10 * abs(want), (x, got, want)
+    one = np.zeros((5, 5))
+    one[0, 0] = 1.0
+    for x in ([2.1, 2.05, 2.0 - 1e-9], [2.25, 2.0, 2.0 - 1e-6]):  # beneath the light, almost on its plane
+        x = np.array(x)
+        got = W.weighted_integral(x, up, LIGHT, one)
+        want = np.pi * ref.point_polygon_form_factor(x[None], up[None], LIGHT)[0]
+        assert np.isfinite(got) and abs(got - want) <= 1e-9 * abs(want), (x, got, want)
