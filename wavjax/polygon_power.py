@@ -51,6 +51,7 @@ MAX_WORK = 4_000_000  # links x nodes x nodes (or edges) per chunk: bounds the t
 # multiply-adds per link in a block of the remainder: one BLAS thread (OpenBLAS threads from 2**18), whose
 # second thread on a loaded machine stalls the product for a time slice; and temporaries that stay in cache
 REM_PRODUCT = 1 << 17
+JIT = True  # node_link_power by the jitted kernels (polygon_power_kernel); False: by link_power, the numpy reference
 
 
 def _support_rule(support, q: int, depth: int = POLY_DEPTH) -> tuple[np.ndarray, np.ndarray]:
@@ -231,20 +232,15 @@ def link_power(
     rn, en = rn / A_r[:, None], en / A_e[:, None]
     ra, rb = _to3(r_geom, r_edges[..., :2]), _to3(r_geom, r_edges[..., 2:])
     ea, eb = _to3(e_geom, e_edges[..., :2]), _to3(e_geom, e_edges[..., 2:])
-    size = np.sqrt(A_e)[:, None]
+    front, big = _sides(r_geom, r_edges, r_eok, r_w, e_geom, e_edges, e_eok, e_w, e_cut)
     dist = lambda p, o, n: np.einsum("lvc,lc->lv", p - o[:, None], n)  # noqa: E731
-    r_front = np.all((dist(ra, e_geom[:, 0], en) >= -1e-9 * size) | (r_eok <= 0), axis=1)
-    e_front = np.all((dist(ea, r_geom[:, 0], rn) >= -1e-9 * size) | (e_eok <= 0), axis=1)
-    cut = np.zeros(L, bool) if e_cut is None else np.asarray(e_cut, bool)
     y = _to3(e_geom, e_st)  # f[L, Y, 3]
     u_y = _u_at(e_st, U_e, k, A_e)
     # over the emitter: U(y) F(y -> R)
     F = lambert_edges(y, ra, rb, en)
     F = np.where(dist(y, r_geom[:, 0], rn) > 0, F, 0.0)  # a node in the receiver's plane sends nothing
     P = np.einsum("lf,lf,lfc->lc", e_w, F, u_y) * A_e[:, None]
-    # ... or over the receiver where the emitter's support is the larger
-    big = (A_e * e_w.sum(axis=1) > BIG * A_r * r_w.sum(axis=1)) & ~cut
-    if big.any():
+    if big.any():  # ... or over the receiver where the emitter's support is the larger
         b = np.nonzero(big)[0]
         x = _to3(r_geom[b], r_st[b])
         Fx = lambert_edges(x, ea[b], eb[b], rn[b])
@@ -253,7 +249,23 @@ def link_power(
         u_s = _u_at(sn, U_e[b], k, A_e[b])  # U(y*) f[B, X, 3]
         P_rem = _remainder(x, y[b], rn[b], en[b], e_w[b], u_y[b], u_s) * A_e[b, None, None]
         P[b] = np.einsum("lx,lxc->lc", r_w[b], Fx[..., None] * u_s + P_rem) * A_r[b, None]
-    return np.where((r_front & (e_front | cut))[:, None], P, np.nan)
+    return np.where(front[:, None], P, np.nan)
+
+
+def _sides(r_geom, r_edges, r_eok, r_w, e_geom, e_edges, e_eok, e_w, e_cut=None) -> tuple[np.ndarray, np.ndarray]:
+    """``link_power``'s choices (float64 arguments): (front b[L], where Lambert's formula applies; big b[L],
+    where the power is integrated over the receiver)."""
+    rn, en = np.cross(r_geom[:, 1], r_geom[:, 2]), np.cross(e_geom[:, 1], e_geom[:, 2])
+    A_r, A_e = np.linalg.norm(rn, axis=1), np.linalg.norm(en, axis=1)
+    rn, en = rn / A_r[:, None], en / A_e[:, None]
+    ra, ea = _to3(r_geom, r_edges[..., :2]), _to3(e_geom, e_edges[..., :2])
+    size = np.sqrt(A_e)[:, None]
+    dist = lambda p, o, n: np.einsum("lvc,lc->lv", p - o[:, None], n)  # noqa: E731
+    r_front = np.all((dist(ra, e_geom[:, 0], en) >= -1e-9 * size) | (r_eok <= 0), axis=1)
+    e_front = np.all((dist(ea, r_geom[:, 0], rn) >= -1e-9 * size) | (e_eok <= 0), axis=1)
+    cut = np.zeros(len(r_geom), bool) if e_cut is None else np.asarray(e_cut, bool)
+    big = (A_e * e_w.sum(axis=1) > BIG * A_r * r_w.sum(axis=1)) & ~cut
+    return r_front & (e_front | cut), big
 
 
 def _remainder(x, y, rn, en, e_w, u_y, u_s):
@@ -334,6 +346,10 @@ def node_link_power(h, supports, r_idx, e_idx, U_e, e_rule, q: int, e_cut=None) 
     es, ew = e_rule
     re, rok = supports.gather(r_idx)
     ee, eok = supports.gather(e_idx)
+    if JIT:  # tiles of any rule sizes: one batch
+        from .polygon_power_kernel import link_power as jitted
+
+        return jitted(h.geom(r_idx), re, rok, rs, rw, h.geom(e_idx), ee, eok, es, ew, U_e, h.k, cut)
     # rows padded to the batch's largest rule: grouped by their own sizes, each group cut to its largest
     nx, ny = _used(rw), _used(ew)
     ner, nee = _used(rok), _used(eok)

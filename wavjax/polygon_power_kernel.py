@@ -1,0 +1,257 @@
+"""The exact power onto masked supports (``polygon_power.link_power``) as jitted JAX kernels over tiles.
+
+A link's rules have any number of nodes (a support's cells, whole or triangulated: 9 to several hundred), so a
+batch padded per link to its largest rule would compile a shape per pair of rule sizes. Here every link's
+nodes are cut into fixed-size **tiles** and the kernels see rows of tiles, whatever the rules:
+
+- ``_lambert_tiles``: a row is ``TILE`` nodes of one patch and the other patch's support polygon (its
+  boundary edges, padded to ``edge_rows``): sum_n w_n F(x_n -> polygon) phi(x_n), the Lambert term, over the
+  emitter (phi at the node) or over the receiver (phi at the emitter point nearest to the node);
+- ``_remainder_tiles``: a row is ``TILE`` receiver nodes x ``Y_TILE`` emitter nodes of one link:
+  sum_x w_x int_tile (phi(y) - phi(y*)) G(x, y) dy, as G.phi(y) - phi(y*) sum G (``polygon_power._remainder``).
+
+phi runs over the emitter's k x k basis functions (``legendre_2d``, without 1 / sqrt(A)): the kernels return
+each basis function's power, f[rows, n2], and the host sums the rows of a link and contracts them with its
+coefficients. The power is linear in them, and the power links' rows (``exact_power.pair_rows``) are exactly
+these. Rows are padded to ``rows(n)`` (powers of four from ``MIN_ROWS``, then whole ``sharding.BLOCK`` blocks):
+a solve compiles each kernel for a few row counts (and edge counts for the Lambert one), whatever its rules.
+Padded nodes have weight 0 and padded edges zero length; padded rows hold two facing unit squares and are
+zeroed by ``valid``: they contribute exactly zero.
+
+dtype: float64 in every solve, as ``power_kernel`` (the same reasons: the oracle compares the exact power with
+the coefficients' to eps, and Lambert's arctan2 next to a shared edge loses digits): the calls switch JAX's
+64-bit mode on for themselves only (``jax.enable_x64``).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import padding, sharding
+from .basis import legendre_2d
+from .power_kernel import _UNIT, _UNIT_R, _col, _cross, _dot, _nearest, _sub
+
+__all__ = ["TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "rows", "edge_rows", "link_power"]
+
+TILE = 16  # nodes of a Lambert row, receiver nodes of a remainder row
+Y_TILE = 48  # emitter nodes of a remainder row (a whole cell's 3 x 3 rule is 9 of them, a whole support's 144)
+MIN_ROWS = 64  # the smallest padded row count: 64, 256, then whole blocks
+MIN_EDGES = 8  # the fewest padded edges (most pieces have 3 to 8)
+MAX_ROWS = 16 * 1024  # remainder rows per host chunk: bounds the host's tile arrays (~25 MB)
+
+
+def rows(n: int) -> int:
+    """Padded row count of n rows (``padding.link_rows``: a few shapes per kernel)."""
+    return padding.link_rows(n, sharding.BLOCK, MIN_ROWS)
+
+
+def edge_rows(n: int) -> int:
+    """Padded edge count of polygons with up to n edges: a power of two, at least ``MIN_EDGES``."""
+    return max(MIN_EDGES, 1 << max(0, int(n - 1).bit_length()))
+
+
+def _frame(g):
+    """(o, u, v, unit normal) of parallelograms g f[R, 3, 3], each a 3-tuple of f[R]."""
+    o, u, v = (tuple(g[:, i, c] for c in range(3)) for i in range(3))
+    n = _cross(u, v)
+    A = jnp.sqrt(_dot(n, n))
+    return o, u, v, tuple(c / A for c in n)
+
+
+def _pts(o, u, v, st):
+    """Points o + s u + t v at per-row nodes st f[R, N, 2]: f[R, N] x 3."""
+    s, t = st[..., 0], st[..., 1]
+    return tuple(oc[:, None] + s * uc[:, None] + t * vc[:, None] for oc, uc, vc in zip(o, u, v, strict=True))
+
+
+def _pad_rows(valid, g, unit):
+    return jnp.where(valid[:, None, None], g, jnp.asarray(unit, g.dtype))
+
+
+def _lambert_tiles(a_geom, b_geom, st, w, edges, near, valid, *, k):
+    """Rows f[R, n2]: sum_n w_n F(x_n -> b's polygon) phi(.) over nodes st f[R, T, 2] (weights w f[R, T]) of
+    patches a_geom f[R, 3, 3]; the polygon's directed edges a -> b f[R, E, 6] (3D) on b_geom; phi at the node
+    (``near`` false: a is the emitter) or at b's point nearest to it (``near``: b is the emitter)."""
+    ao, au, av, an = _frame(_pad_rows(valid, a_geom, _UNIT_R))
+    bo, bu, bv, bn = _frame(_pad_rows(valid, b_geom, _UNIT))
+    x = _pts(ao, au, av, st)
+    nn = _col(an, 1)
+    F = 0.0
+    for j in range(edges.shape[1]):  # unrolled: a handful of edges, each a few f[R, T] ops
+        ra = tuple(edges[:, j, c, None] - x[c] for c in range(3))
+        rb = tuple(edges[:, j, 3 + c, None] - x[c] for c in range(3))
+        kk = _cross(ra, rb)
+        kn = jnp.sqrt(_dot(kk, kk))
+        theta = jnp.arctan2(kn, _dot(ra, rb))
+        pos = kn > 1e-300
+        F = F + theta * jnp.where(pos, _dot(kk, nn) / jnp.where(pos, kn, 1.0), 0.0)
+    F = jnp.abs(F) / (2 * np.pi)
+    F = jnp.where(_dot(_sub(x, _col(bo, 1)), _col(bn, 1)) > 0, F, 0.0)  # a node in b's plane sends nothing
+    ns, nt = _nearest(x, bo, bu, bv)
+    m = near[:, None]
+    phi = legendre_2d(k, jnp.where(m, ns, st[..., 0]), jnp.where(m, nt, st[..., 1]), jnp)  # f[R, T, n2]
+    out = jnp.einsum("rt,rta->ra", w * F, phi)
+    return jnp.where(valid[:, None], out, 0.0)
+
+
+def _remainder_tiles(r_geom, e_geom, x_st, x_w, y_st, y_w, valid, *, k):
+    """Rows f[R, n2]: sum_x w_x sum_y w_y G(x, y) (phi(y) - phi(y*)) over receiver nodes x_st f[R, TX, 2] (weights
+    x_w) and emitter nodes y_st f[R, TY, 2] (weights y_w, per unit area) of one link, y* the emitter point
+    nearest to x; the cosines' (y - x).n as differences of heights over the receiver's origin."""
+    ro, ru, rv, rn = _frame(_pad_rows(valid, r_geom, _UNIT_R))
+    eo, eu, ev, en = _frame(_pad_rows(valid, e_geom, _UNIT))
+    x, y = _pts(ro, ru, rv, x_st), _pts(eo, eu, ev, y_st)
+    h = lambda p, n: _dot(_sub(p, _col(ro, 1)), _col(n, 1))  # noqa: E731
+    cx = jnp.maximum(h(y, rn)[:, None, :] - h(x, rn)[:, :, None], 0.0)
+    cy = jnp.maximum(h(x, en)[:, :, None] - h(y, en)[:, None, :], 0.0)
+    r2 = sum((y[c][:, None, :] - x[c][:, :, None]) ** 2 for c in range(3))
+    # r2 = 0 only where y = x, whose cosines are then exactly 0: G = 0 there
+    G = cx * cy / jnp.maximum(r2, 1e-150) ** 2 * (y_w / np.pi)[:, None, :]  # f[R, TX, TY]
+    phi_y = legendre_2d(k, y_st[..., 0], y_st[..., 1], jnp)  # f[R, TY, n2]
+    phi_s = legendre_2d(k, *_nearest(x, eo, eu, ev), jnp)  # phi(y*) f[R, TX, n2]
+    # sum_x w_x (G.phi(y) - phi(y*) sum G): one weighted sum over x and one over y, no f[R, TX, TY, n2]
+    out = jnp.einsum("rx,rxy,rya->ra", x_w, G, phi_y) - jnp.einsum("rx,rxa->ra", x_w * G.sum(axis=2), phi_s)
+    return jnp.where(valid[:, None], out, 0.0)
+
+
+def _tiles(st, w, size: int):
+    """A rule st f[L, N, 2], w f[L, N] (padding at the end) cut into tiles: st f[L, nT, size, 2], w f[L, nT, size],
+    and each link's count of tiles with a node i[L] (padded nodes at (0.5, 0.5), weight 0)."""
+    L, N = w.shape
+    nz = w != 0
+    used = np.where(nz.any(axis=1), N - np.argmax(nz[:, ::-1], axis=1), 0)
+    nT = max(1, -(-N // size))
+    s = np.full((L, nT * size, 2), 0.5)
+    ww = np.zeros((L, nT * size))
+    s[:, :N], ww[:, :N] = st, w
+    return s.reshape(L, nT, size, 2), ww.reshape(L, nT, size), -(-used // size)
+
+
+def _padded(n: int, *arrays):
+    """Arrays with zero rows up to ``rows(n)`` and the valid mask."""
+    R = rows(n)
+    out = []
+    for a in arrays:
+        p = np.zeros((R,) + np.shape(a)[1:], np.asarray(a).dtype)
+        p[:n] = a
+        out.append(p)
+    return out, np.arange(R) < n
+
+
+def _sum_rows(vals, link, L: int) -> np.ndarray:
+    """Rows vals f[R, n2] summed per link (link i[R] ascending): f[L, n2]."""
+    out = np.zeros((L, vals.shape[1]))
+    if len(link):
+        u, start = np.unique(link, return_index=True)
+        out[u] = np.add.reduceat(vals, start, axis=0)
+    return out
+
+
+def _edges3(geom, edges, eok):
+    """Directed edges (s0, t0, s1, t1) f[L, E, 4] of supports on parallelograms geom, cut to the largest count
+    (validity eok) and padded to ``edge_rows``: 3D endpoints f[L, E', 6] (padded edges at the origin, zero length)."""
+    n = int(((eok > 0).any(axis=0)).nonzero()[0].max()) + 1 if (eok > 0).any() else 0
+    E = edge_rows(max(n, 1))
+    e = np.zeros((len(geom), E, 4))
+    e[:, : min(n, edges.shape[1])] = edges[:, :n]
+    to3 = lambda st: geom[:, None, 0] + st[..., 0, None] * geom[:, None, 1] + st[..., 1, None] * geom[:, None, 2]  # noqa: E731
+    return np.concatenate([to3(e[..., :2]), to3(e[..., 2:])], axis=2)
+
+
+def link_power(
+    r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, U_e, k: int, e_cut=None
+) -> np.ndarray:
+    """``polygon_power.link_power`` by the kernels (same arguments, same result to rounding): f[L, C], NaN where
+    Lambert's formula does not apply. Links it does not apply to are not computed."""
+    from .polygon_power import _sides  # polygon_power calls this module: imported when first used
+
+    L = len(r_geom)
+    U_e = np.asarray(U_e, np.float64)
+    out = np.full((L, U_e.shape[2]), np.nan)
+    if L == 0:
+        return out
+    r_geom, e_geom = np.asarray(r_geom, np.float64), np.asarray(e_geom, np.float64)
+    r_w, e_w = np.asarray(r_w, np.float64), np.asarray(e_w, np.float64)
+    front, big = _sides(r_geom, r_edges, r_eok, r_w, e_geom, e_edges, e_eok, e_w, e_cut)
+    f = np.nonzero(front)[0]
+    if len(f):
+        rows_f = basis_power(
+            r_geom[f], r_edges[f], r_eok[f], r_st[f], r_w[f], e_geom[f], e_edges[f], e_eok[f], e_st[f], e_w[f], k,
+            big[f],
+        )  # fmt: skip
+        out[f] = np.einsum("la,lac->lc", rows_f, U_e[f])
+    return out
+
+
+def basis_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, k: int, big) -> np.ndarray:
+    """Power of each emitter basis function (unit coefficient) into each receiver, both on their supports,
+    unoccluded: f[L, n2] (no front test). Over the emitter, or over the receiver where ``big`` b[L]
+    (``polygon_power.link_power``'s arguments and choice)."""
+    L = len(r_geom)
+    A = lambda g: np.linalg.norm(np.cross(g[:, 1], g[:, 2]), axis=1)  # noqa: E731
+    A_r, A_e = A(r_geom), A(e_geom)
+    big = np.asarray(big, bool)
+    with jax.enable_x64(True):  # float64 whatever the process's setting (see the module docstring)
+        lam = _lambert(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, k, big)
+        rem = _remainder(r_geom, r_st, r_w, e_geom, e_st, e_w, k, np.nonzero(big)[0])
+    P = np.where(big[:, None], (lam + A_e[:, None] * rem) * A_r[:, None], lam * A_e[:, None])
+    return P / np.sqrt(A_e)[:, None] if L else P
+
+
+def _lambert(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, k, big):
+    """The Lambert rows of every link, summed: over the emitter's nodes (to the receiver's polygon), or where
+    ``big`` over the receiver's (to the emitter's polygon, phi at the nearest point): f[L, n2]."""
+    L, n2 = len(r_geom), k * k
+    ea, ra = _edges3(r_geom, r_edges, r_eok), _edges3(e_geom, e_edges, e_eok)  # the polygon each side sees
+    E = max(ea.shape[1], ra.shape[1])
+    side = []
+    for over_r in (False, True):
+        sel = np.nonzero(big == over_r)[0]
+        st, w = (r_st, r_w) if over_r else (e_st, e_w)
+        s, ww, nt = _tiles(st[sel], w[sel], TILE)
+        li, ti = np.nonzero(np.arange(s.shape[1])[None, :] < nt[:, None])  # link-major: ascending links
+        a, b = (r_geom, e_geom) if over_r else (e_geom, r_geom)
+        poly = ra if over_r else ea
+        ed = np.zeros((len(sel), E, 6))
+        ed[:, : poly.shape[1]] = poly[sel]
+        side.append((sel[li], a[sel][li], b[sel][li], s[li, ti], ww[li, ti], ed[li], np.full(len(li), over_r)))
+    link, a, b, s, ww, ed, near = (np.concatenate(c) for c in zip(*side, strict=True))
+    out = np.zeros((L, n2))
+    if len(link) == 0:
+        return out
+    order = np.argsort(link, kind="stable")
+    (a, b, s, ww, ed, near), valid = _padded(len(link), *(x[order] for x in (a, b, s, ww, ed, near)))
+    vals = sharding.call(_lambert_tiles, a, b, s, ww, ed, near, valid, k=int(k))
+    return _sum_rows(np.asarray(vals, np.float64)[: len(link)], link[order], L)
+
+
+def _remainder(r_geom, r_st, r_w, e_geom, e_st, e_w, k, sel):
+    """sum_x w_x int_e (phi(y) - phi(y*)) G dy of links sel (the others 0): f[L, n2], in host chunks of links whose
+    tiles number at most ``MAX_ROWS``."""
+    L, n2 = len(r_geom), k * k
+    out = np.zeros((L, n2))
+    if len(sel) == 0:
+        return out
+    xs, xw, nx = _tiles(r_st[sel], r_w[sel], TILE)
+    ys, yw, ny = _tiles(e_st[sel], e_w[sel], Y_TILE)
+    per = nx * ny
+    ends = np.cumsum(per)
+    a = 0
+    while a < len(sel):  # chunks of links: a few per batch
+        b = max(a + 1, int(np.searchsorted(ends, (ends[a - 1] if a else 0) + MAX_ROWS, side="right")))
+        c = np.arange(a, b)
+        m = (np.arange(xs.shape[1])[None, :, None] < nx[c, None, None]) & (
+            np.arange(ys.shape[1])[None, None, :] < ny[c, None, None]
+        )
+        li, xi, yi = np.nonzero(m)
+        li = c[li]
+        if len(li):
+            args, valid = _padded(
+                len(li), r_geom[sel[li]], e_geom[sel[li]], xs[li, xi], xw[li, xi], ys[li, yi], yw[li, yi]
+            )
+            vals = sharding.call(_remainder_tiles, *args, valid, k=int(k))
+            out[sel] += _sum_rows(np.asarray(vals, np.float64)[: len(li)], li, len(sel))
+        a = b
+    return out
