@@ -70,10 +70,11 @@ def _pad_rows(valid, g, unit):
     return jnp.where(valid[:, None, None], g, jnp.asarray(unit, g.dtype))
 
 
-def _lambert_tiles(a_geom, b_geom, st, w, edges, near, valid, *, k):
+def _lambert_tiles(a_geom, b_geom, st, w, edges, e_ok, near, valid, *, k):
     """Rows f[R, n2]: sum_n w_n F(x_n -> b's polygon) phi(.) over nodes st f[R, T, 2] (weights w f[R, T]) of
-    patches a_geom f[R, 3, 3]; the polygon's directed edges a -> b f[R, E, 6] (3D) on b_geom; phi at the node
-    (``near`` false: a is the emitter) or at b's point nearest to it (``near``: b is the emitter)."""
+    patches a_geom f[R, 3, 3]; the polygon's directed edges a -> b f[R, E, 6] (3D, validity e_ok b[R, E]) on
+    b_geom; phi at the node (``near`` false: a is the emitter) or at b's point nearest to it (``near``: b is the
+    emitter)."""
     ao, au, av, an = _frame(_pad_rows(valid, a_geom, _UNIT_R))
     bo, bu, bv, bn = _frame(_pad_rows(valid, b_geom, _UNIT))
     x = _pts(ao, au, av, st)
@@ -85,7 +86,7 @@ def _lambert_tiles(a_geom, b_geom, st, w, edges, near, valid, *, k):
         kk = _cross(ra, rb)
         kn = jnp.sqrt(_dot(kk, kk))
         theta = jnp.arctan2(kn, _dot(ra, rb))
-        pos = kn > 1e-300
+        pos = (kn > 1e-300) & e_ok[:, j, None]  # a padded edge adds an exact zero (no fused rounding residue)
         F = F + theta * jnp.where(pos, _dot(kk, nn) / jnp.where(pos, kn, 1.0), 0.0)
     F = jnp.abs(F) / (2 * np.pi)
     F = jnp.where(_dot(_sub(x, _col(bo, 1)), _col(bn, 1)) > 0, F, 0.0)  # a node in b's plane sends nothing
@@ -151,13 +152,14 @@ def _sum_rows(vals, link, L: int) -> np.ndarray:
 
 def _edges3(geom, edges, eok):
     """Directed edges (s0, t0, s1, t1) f[L, E, 4] of supports on parallelograms geom, cut to the largest count
-    (validity eok) and padded to ``edge_rows``: 3D endpoints f[L, E', 6] (padded edges at the origin, zero length)."""
+    (validity eok) and padded to ``edge_rows``: 3D endpoints f[L, E', 6] (padded edges at the origin, zero length)
+    and their validity b[L, E']."""
     n = int(((eok > 0).any(axis=0)).nonzero()[0].max()) + 1 if (eok > 0).any() else 0
     E = edge_rows(max(n, 1))
-    e = np.zeros((len(geom), E, 4))
-    e[:, : min(n, edges.shape[1])] = edges[:, :n]
+    e, ok = np.zeros((len(geom), E, 4)), np.zeros((len(geom), E), bool)
+    e[:, :n], ok[:, :n] = edges[:, :n], eok[:, :n] > 0
     to3 = lambda st: geom[:, None, 0] + st[..., 0, None] * geom[:, None, 1] + st[..., 1, None] * geom[:, None, 2]  # noqa: E731
-    return np.concatenate([to3(e[..., :2]), to3(e[..., 2:])], axis=2)
+    return np.concatenate([to3(e[..., :2]), to3(e[..., 2:])], axis=2), ok
 
 
 def link_power(
@@ -204,8 +206,9 @@ def _lambert(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_
     """The Lambert rows of every link, summed: over the emitter's nodes (to the receiver's polygon), or where
     ``big`` over the receiver's (to the emitter's polygon, phi at the nearest point): f[L, n2]."""
     L, n2 = len(r_geom), k * k
-    ea, ra = _edges3(r_geom, r_edges, r_eok), _edges3(e_geom, e_edges, e_eok)  # the polygon each side sees
-    E = max(ea.shape[1], ra.shape[1])
+    # the polygon each side sees: the receiver's from the emitter's nodes, the emitter's from the receiver's
+    ea, ra = _edges3(r_geom, r_edges, r_eok), _edges3(e_geom, e_edges, e_eok)
+    E = max(ea[0].shape[1], ra[0].shape[1])
     side = []
     for over_r in (False, True):
         sel = np.nonzero(big == over_r)[0]
@@ -213,17 +216,17 @@ def _lambert(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_
         s, ww, nt = _tiles(st[sel], w[sel], TILE)
         li, ti = np.nonzero(np.arange(s.shape[1])[None, :] < nt[:, None])  # link-major: ascending links
         a, b = (r_geom, e_geom) if over_r else (e_geom, r_geom)
-        poly = ra if over_r else ea
-        ed = np.zeros((len(sel), E, 6))
-        ed[:, : poly.shape[1]] = poly[sel]
-        side.append((sel[li], a[sel][li], b[sel][li], s[li, ti], ww[li, ti], ed[li], np.full(len(li), over_r)))
-    link, a, b, s, ww, ed, near = (np.concatenate(c) for c in zip(*side, strict=True))
+        (poly, ok) = ra if over_r else ea
+        ed, eo = np.zeros((len(sel), E, 6)), np.zeros((len(sel), E), bool)
+        ed[:, : poly.shape[1]], eo[:, : ok.shape[1]] = poly[sel], ok[sel]
+        side.append((sel[li], a[sel][li], b[sel][li], s[li, ti], ww[li, ti], ed[li], eo[li], np.full(len(li), over_r)))
+    link, a, b, s, ww, ed, eo, near = (np.concatenate(c) for c in zip(*side, strict=True))
     out = np.zeros((L, n2))
     if len(link) == 0:
         return out
     order = np.argsort(link, kind="stable")
-    (a, b, s, ww, ed, near), valid = _padded(len(link), *(x[order] for x in (a, b, s, ww, ed, near)))
-    vals = sharding.call(_lambert_tiles, a, b, s, ww, ed, near, valid, k=int(k))
+    (a, b, s, ww, ed, eo, near), valid = _padded(len(link), *(x[order] for x in (a, b, s, ww, ed, eo, near)))
+    vals = sharding.call(_lambert_tiles, a, b, s, ww, ed, eo, near, valid, k=int(k))
     return _sum_rows(np.asarray(vals, np.float64)[: len(link)], link[order], L)
 
 
