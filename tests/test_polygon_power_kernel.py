@@ -120,13 +120,9 @@ def test_padded_rows_nodes_and_edges_are_exact_zeros_float64():
     clean_ys = ys.copy()
     clean_ys[:, 30:] = 0.5
     with jax.enable_x64(True):
-        lam = [
-            np.asarray(pk._lambert_tiles(e, r, s, w, ed, ok, near, valid, k=k))
-            for s, ed in ((st, edges), (clean_st, clean_e))
-        ]
-        rem = [
-            np.asarray(pk._remainder_tiles(r, e, s, w, y, yw, valid, k=k)) for s, y in ((st, ys), (clean_st, clean_ys))
-        ]
+        lam_k, rem_k = (jax.jit(f, static_argnames="k") for f in (pk._lambert_tiles, pk._remainder_tiles))
+        lam = [np.asarray(lam_k(e, r, s, w, ed, ok, near, valid, k=k)) for s, ed in ((st, edges), (clean_st, clean_e))]
+        rem = [np.asarray(rem_k(r, e, s, w, y, yw, valid, k=k)) for s, y in ((st, ys), (clean_st, clean_ys))]
     for got, clean in (lam, rem):
         assert got.dtype == np.float64 and np.all(got[40:] == 0.0) and np.abs(got[:40]).min(axis=1).max() > 0
         assert np.array_equal(got, clean)
