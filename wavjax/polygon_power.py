@@ -30,7 +30,7 @@ import shapely
 
 from .basis import legendre_2d
 from .energy import lambert_edges, nearest_st
-from .quadrature import gauss_square, triangle_rule, triangulate
+from .quadrature import gauss_square, triangle_rule
 
 __all__ = [
     "POLY_DEPTH",
@@ -74,7 +74,6 @@ def _support_rules(supports: list, q: int, depth: int = POLY_DEPTH) -> list:
     geoms = np.empty(len(supports), object)  # None where a support is missing or empty
     for i in live:
         geoms[i] = supports[i]
-    parts: list[list] = [[] for _ in supports]
     for level in range(1, depth + 1):  # a few levels of cells, all supports at once
         box = shapely.box(cells[:, 0], cells[:, 2], cells[:, 1], cells[:, 3])
         sup = geoms[owner]
@@ -94,14 +93,54 @@ def _support_rules(supports: list, q: int, depth: int = POLY_DEPTH) -> list:
             )
             cells, owner = kids.reshape(-1, 4), np.repeat(owner[sel], 4)
             continue
-        for j in np.nonzero(keep)[0]:  # the leaf cells, in each support's order
-            s0, s1, t0, t1 = cells[j]
-            if inside[j]:
-                pts = np.stack([s0 + (s1 - s0) * g_st[:, 0], t0 + (t1 - t0) * g_st[:, 1]], 1)
-                parts[owner[j]].append((pts, g_w * (s1 - s0) * (t1 - t0)))
-            else:
-                parts[owner[j]].append(triangle_rule(triangulate(piece[j]), q + 1))
-    return [(np.concatenate([p for p, _ in ps]), np.concatenate([w for _, w in ps])) if ps else empty for ps in parts]
+        leaf = np.nonzero(keep)[0]  # the leaf cells, in each support's order (owner is sorted)
+        return _leaf_rules(cells[leaf], inside[leaf], piece[leaf], owner[leaf], len(supports), g_st, g_w, q + 1)
+    return [empty for _ in supports]
+
+
+def _leaf_rules(cells, inside, piece, owner, n: int, g_st, g_w, order: int) -> list:
+    """The rules of ``_support_rules``' leaf cells (s0, s1, t0, t1) f[C, 4] (sorted by owner i[C]): the Gauss
+    rule g_st, g_w on a cell inside, the collapsed rule of ``order`` on the triangulated piece of a cut one;
+    concatenated per support in cell order: [(st f[N, 2], w f[N])] * n. Every cell's triangles and rule in a
+    few array calls (the same numbers as ``triangle_rule(triangulate(piece))`` per cell)."""
+    s0, s1, t0, t1 = cells.T
+    ins = np.nonzero(inside)[0]
+    cut = np.nonzero(~inside)[0]
+    tris, tri_cell = _triangulate_many(piece[cut])
+    t_pts, t_w = triangle_rule(tris, order)
+    per_tri = order * order
+    count = np.where(inside, len(g_w), 0)
+    np.add.at(count, cut, per_tri * np.bincount(tri_cell, minlength=len(cut)))
+    start = np.concatenate([[0], np.cumsum(count)])
+    pts, w = np.zeros((start[-1], 2)), np.zeros(start[-1])
+    pos = start[ins][:, None] + np.arange(len(g_w))[None, :]
+    pts[pos, 0] = s0[ins, None] + (s1 - s0)[ins, None] * g_st[None, :, 0]
+    pts[pos, 1] = t0[ins, None] + (t1 - t0)[ins, None] * g_st[None, :, 1]
+    w[pos] = g_w[None, :] * (s1 - s0)[ins, None] * (t1 - t0)[ins, None]
+    if len(tris):  # a cut cell's triangles are contiguous and in its order: its points follow its start
+        first = np.searchsorted(tri_cell, np.arange(len(cut)))
+        rank = np.arange(len(tris)) - first[tri_cell]
+        tpos = (start[cut][tri_cell] + rank * per_tri)[:, None] + np.arange(per_tri)[None, :]
+        pts[tpos.ravel()], w[tpos.ravel()] = t_pts, t_w
+    ends = np.bincount(owner, weights=count, minlength=n).astype(np.int64).cumsum()
+    bounds = np.concatenate([[0], ends])
+    return [(pts[bounds[i] : bounds[i + 1]], w[bounds[i] : bounds[i + 1]]) for i in range(n)]
+
+
+def _triangulate_many(pieces) -> tuple[np.ndarray, np.ndarray]:
+    """``quadrature.triangulate`` of each piece at once: triangles f[T, 3, 2] (each piece's in its order) and
+    their piece i[T]."""
+    if len(pieces) == 0:
+        return np.zeros((0, 3, 2)), np.zeros(0, np.int64)
+    parts, own = shapely.get_parts(pieces, return_index=True)
+    ok = (shapely.get_type_id(parts) == 3) & (shapely.area(parts) > 0)  # polygons with an area
+    parts, own = parts[ok], own[ok]
+    tri, sub = shapely.get_parts(shapely.constrained_delaunay_triangles(parts), return_index=True)
+    ring = shapely.get_exterior_ring(tri)
+    if len(tri) and np.any(shapely.get_num_coordinates(ring) != 4):
+        raise ValueError("polygon_power: a constrained Delaunay triangle without 4 ring coordinates")
+    xy = shapely.get_coordinates(ring).reshape(-1, 4, 2)[:, :3]
+    return xy, own[sub].astype(np.int64)
 
 
 def node_rule(h, i: int, q: int) -> tuple[np.ndarray, np.ndarray]:
