@@ -13,8 +13,9 @@ nodes are cut into fixed-size **tiles** and the kernels see rows of tiles, whate
 phi runs over the emitter's k x k basis functions (``legendre_2d``, without 1 / sqrt(A)): the kernels return
 each basis function's power, f[rows, n2], and the host sums the rows of a link and contracts them with its
 coefficients. The power is linear in them, and the power links' rows (``exact_power.pair_rows``) are exactly
-these. Rows are padded to ``rows(n)`` (powers of four from ``MIN_ROWS``, then whole ``sharding.BLOCK`` blocks):
-a solve compiles each kernel for a few row counts (and edge counts for the Lambert one), whatever its rules.
+these. Rows are padded to ``rows(n)`` (``MIN_ROWS`` or whole ``sharding.BLOCK`` blocks) and the
+Lambert rows grouped by their polygon's edge count (4, 8, 16...): a solve compiles each kernel for two row counts
+(and a few edge counts), whatever its rules.
 Padded nodes have weight 0 and padded edges zero length; padded rows hold two facing unit squares and are
 zeroed by ``valid``: they contribute exactly zero.
 
@@ -37,8 +38,8 @@ __all__ = ["TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "rows", "edge_rows", "link
 
 TILE = 16  # nodes of a Lambert row, receiver nodes of a remainder row
 Y_TILE = 48  # emitter nodes of a remainder row (a whole cell's 3 x 3 rule is 9 of them, a whole support's 144)
-MIN_ROWS = 64  # the smallest padded row count: 64, 256, then whole blocks
-MIN_EDGES = 8  # the fewest padded edges (most pieces have 3 to 8)
+MIN_ROWS = 256  # the smallest padded row count: 256, then whole blocks
+MIN_EDGES = 4  # the fewest padded edges: a whole or parallelogram support's 4 (pieces have 3 to 8)
 MAX_ROWS = 16 * 1024  # remainder rows per host chunk: bounds the host's tile arrays (~25 MB)
 
 
@@ -234,9 +235,15 @@ def _lambert(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_
     if len(link) == 0:
         return out
     order = np.argsort(link, kind="stable")
-    (a, b, s, ww, ed, eo, near), valid = _padded(len(link), *(x[order] for x in (a, b, s, ww, ed, eo, near)))
-    vals = sharding.call(_lambert_tiles, a, b, s, ww, ed, eo, near, valid, k=int(k))
-    return _sum_rows(np.asarray(vals, np.float64)[: len(link)], link[order], L)
+    link, a, b, s, ww, ed, eo, near = (x[order] for x in (link, a, b, s, ww, ed, eo, near))
+    n_e = np.where(eo.any(axis=1), E - np.argmax(eo[:, ::-1], axis=1), 1)  # each row's polygon's edges
+    bucket = np.array([edge_rows(n) for n in range(E + 1)])[n_e]
+    vals = np.zeros((len(link), n2))
+    for Eg in np.unique(bucket):  # rows by their own edge count: one or two calls
+        g = np.nonzero(bucket == Eg)[0]
+        args, valid = _padded(len(g), a[g], b[g], s[g], ww[g], ed[g, :Eg], eo[g, :Eg], near[g])
+        vals[g] = np.asarray(sharding.call(_lambert_tiles, *args, valid, k=int(k)), np.float64)[: len(g)]
+    return _sum_rows(vals, link, L)
 
 
 def _remainder(r_geom, r_st, r_w, e_geom, e_st, e_w, k, sel):
