@@ -130,7 +130,8 @@ def test_padded_rows_nodes_and_edges_are_exact_zeros_float64():
 
 def test_pair_rows_by_the_kernel_equal_numpy_float64(monkeypatch):
     """float64: exact_power's rows of masked power links (POLY apart and crossing the receiver's plane, the
-    clipped rule; POLY_LEAF) through node_link_power's kernel path equal its numpy path to 1e-12."""
+    clipped rule; POLY_LEAF) through node_link_power's kernel path equal its numpy path to 1e-12 (the kernels
+    are used from ``JIT_WORK`` node pairs: here on every batch)."""
     from wavjax.hierarchy import Hierarchy
     from wavjax.scene import Scene, Surface
     from wavjax.supports import SupportEdges
@@ -157,6 +158,7 @@ def test_pair_rows_by_the_kernel_equal_numpy_float64(monkeypatch):
     src, rec = src[keep], rec[keep]
     rule = np.where(np.arange(len(src)) % 3 == 0, exact_power.POLY_LEAF, exact_power.POLY).astype(np.uint8)
     assert polygon_power.crosses_plane(h, se, src, rec).any()
+    monkeypatch.setattr(polygon_power, "JIT_WORK", 0)  # the kernels on every batch, however small
     got = exact_power._pair_rows(h, se, src, rec, rule, q)
     monkeypatch.setattr(polygon_power, "JIT", False)
     ref = exact_power._pair_rows(h, se, src, rec, rule, q)

@@ -52,6 +52,8 @@ MAX_WORK = 4_000_000  # links x nodes x nodes (or edges) per chunk: bounds the t
 # second thread on a loaded machine stalls the product for a time slice; and temporaries that stay in cache
 REM_PRODUCT = 1 << 17
 JIT = True  # node_link_power by the jitted kernels (polygon_power_kernel); False: by link_power, the numpy reference
+# node pairs of a batch (bound) from which the kernels are used: below, a few calls' fixed cost exceeds numpy's
+JIT_WORK = 1 << 16
 
 
 def _support_rule(support, q: int, depth: int = POLY_DEPTH) -> tuple[np.ndarray, np.ndarray]:
@@ -385,13 +387,13 @@ def node_link_power(h, supports, r_idx, e_idx, U_e, e_rule, q: int, e_cut=None) 
     es, ew = e_rule
     re, rok = supports.gather(r_idx)
     ee, eok = supports.gather(e_idx)
-    if JIT:  # tiles of any rule sizes: one batch
+    nx, ny = _used(rw), _used(ew)
+    ner, nee = _used(rok), _used(eok)
+    if JIT and int((ny * (nx + ner)).sum()) >= JIT_WORK:  # tiles of any rule sizes: one batch
         from .polygon_power_kernel import link_power as jitted
 
         return jitted(h.geom(r_idx), re, rok, rs, rw, h.geom(e_idx), ee, eok, es, ew, U_e, h.k, cut)
     # rows padded to the batch's largest rule: grouped by their own sizes, each group cut to its largest
-    nx, ny = _used(rw), _used(ew)
-    ner, nee = _used(rok), _used(eok)
     group = np.ceil(np.log2(np.maximum(nx, 1)) * 4) * 64 + np.ceil(np.log2(np.maximum(ny, 1)) * 4)
     for g in np.unique(group):  # a few size classes
         rows = np.nonzero(group == g)[0]
