@@ -13,11 +13,10 @@ nodes are cut into fixed-size **tiles** and the kernels see rows of tiles, whate
 phi runs over the emitter's k x k basis functions (``legendre_2d``, without 1 / sqrt(A)): the kernels return
 each basis function's power, f[rows, n2], and the host sums the rows of a link and contracts them with its
 coefficients. The power is linear in them, and the power links' rows (``exact_power.pair_rows``) are exactly
-these. Rows are padded to ``rows(n)`` (``MIN_ROWS`` or whole ``sharding.BLOCK`` blocks) and the
-Lambert rows grouped by their polygon's edge count (4, 8, 16...): a solve compiles each kernel for two row counts
-(and a few edge counts), whatever its rules.
-Padded nodes have weight 0 and padded edges zero length; padded rows hold two facing unit squares and are
-zeroed by ``valid``: they contribute exactly zero.
+these. Rows are padded to ``rows(n)`` (``MIN_ROWS`` or whole ``sharding.BLOCK`` blocks) and the Lambert rows
+grouped by their polygon's edge count (4, 8, 16...): a solve compiles each kernel for two row counts (and a
+few edge counts), whatever its rules. Padded nodes have weight 0, padded edges are masked, padded rows hold
+two facing unit squares and are zeroed by ``valid``: they contribute exactly zero.
 
 dtype: float64 in every solve, as ``power_kernel`` (the same reasons: the oracle compares the exact power with
 the coefficients' to eps, and Lambert's arctan2 next to a shared edge loses digits): the calls switch JAX's
