@@ -34,6 +34,7 @@ KERNELS = {
     "point_vectors",
     "_link_fractions",
     "_vff_flat",
+    "_vff_flat_w",  # exact visibility weighted by a non-constant shooter's unshot radiosity
     "_emitter_side",  # power_kernel: the oracle's exact power checks
     "_receiver_side",
 }
