@@ -203,6 +203,44 @@ def test_clustered_furnace_float64():
     assert np.all(np.abs(np.asarray(s["escaped_power"])) <= TOL["furnace"] * emitted)
 
 
+
+def test_shooter_receivers_rooms_float64():
+    # the per-shot cluster test: no surface of another closed room is kept, every surface of the shooter's
+    # room that faces it is
+    surfs = _room(0) + _room(1) + _room(2) + _room(3)
+    verts, normals, areas = _arrays(surfs)
+    bvh = clustering.build_bvh(verts, normals, areas, 1e-9)
+    scene = wj.Scene(surfs)
+    room = np.arange(len(surfs)) // 12
+    for shooter in range(len(surfs)):
+        keep = clustering.shooter_receivers(bvh, shooter, verts, normals, 1e-9)
+        assert not np.any(keep & (room != room[shooter])), shooter
+        facing = [b for b in range(len(surfs)) if b != shooter and room[b] == room[shooter] and _faces(scene, shooter, b)]
+        assert np.all(keep[facing]), shooter
+    with pytest.raises(ValueError, match="shooter"):
+        clustering.shooter_receivers(bvh, len(surfs), verts, normals, 1e-9)
+
+
+def test_clustered_shooting_equals_unclustered_float64():
+    # shots skip the receivers behind another room's walls: they received nothing, so the radiosity and the
+    # energy books are those of the unclustered shooting solve ("scene" area scale: the oracle is unchanged)
+    scene = wj.Scene(_room(0) + _room(1), name="two_rooms")
+    sol = {}
+    for cl in (True, False):
+        cfg = wj.SolverConfig(method="shooting", basis="M1", dtype="float64", eps=2e-2, min_area=5e-2, clustering=cl)
+        sol[cl] = wj.solve(scene, cfg)
+    st, su = sol[True].stats, sol[False].stats
+    assert st["patches"] == su["patches"] and st["shots"] == su["shots"]
+    assert st["links"] < su["links"] and st["skipped_receivers"] > su["skipped_receivers"]
+    B = {
+        cl: np.concatenate([x.radiosity(x.surface_points(i, 5), i).ravel() for i in range(len(scene.surfaces))])
+        for cl, x in sol.items()
+    }
+    assert np.max(np.abs(B[True] - B[False])) <= TOL["same"] * np.max(np.abs(B[False]))
+    emitted = np.asarray(su["emitted_power"])
+    for key in ("absorbed_power", "escaped_power"):
+        assert np.all(np.abs(np.subtract(st[key], su[key])) <= TOL["same"] * emitted), key
+
 def test_clustering_is_validated():
     with pytest.raises(ConfigError, match="clustering"):
         wj.SolverConfig(clustering="yes")

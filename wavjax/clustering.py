@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BVH", "build_bvh", "cluster_pairs", "SHELL"]
+__all__ = ["BVH", "build_bvh", "cluster_pairs", "shooter_receivers", "SHELL"]
 
 SHELL = 6  # blocker candidates kept per cluster (a box-shaped room has 6 walls)
 MIN_TESTED = 64  # surface pairs below a cluster link for it to be tested (below, refining is cheaper)
@@ -238,3 +238,28 @@ def cluster_pairs(bvh: BVH, verts, normals, tol: float) -> tuple[np.ndarray, np.
     stats["surface_pairs"] = len(s)
     o = np.lexsort((r, s))
     return s[o], r[o], stats
+
+
+def shooter_receivers(bvh: BVH, shooter: int, verts, normals, tol: float) -> np.ndarray:
+    """b[n]: the surfaces that no shell blocker separates from surface ``shooter`` (itself included), found
+    top-down on the BVH with the shooter's leaf fixed on the emitting side: a blocked cluster is dropped with
+    nothing below it examined, so a shot in one closed room of many looks at O(log n) clusters of the others.
+    The same test and MIN_TESTED rule as ``cluster_pairs``; a cluster with fewer surfaces is kept untested."""
+    n = len(bvh.order)
+    if not 0 <= shooter < n:
+        raise ValueError(f"shooter_receivers: shooter {shooter} is not a surface index (0..{n - 1})")
+    leaf = bvh.left < 0
+    me = np.nonzero(leaf & (bvh.leaf_surface == shooter))[0][:1]
+    out = np.zeros(n, bool)
+    b = np.zeros(1, np.int64)
+    while len(b):
+        small = leaf[b]
+        s = b[small]
+        if len(s):  # every surface below the small clusters, as one array
+            c = bvh.count[s]
+            out[bvh.order[np.arange(c.sum()) - np.repeat(np.cumsum(c) - c, c) + np.repeat(bvh.first[s], c)]] = True
+        b = b[~small]
+        b = b[~blocked(bvh, np.repeat(me, len(b)), b, verts, normals, tol)]
+        b = np.concatenate([bvh.left[b], bvh.right[b]])
+    return out
+

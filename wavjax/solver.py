@@ -16,7 +16,7 @@ import time
 import numpy as np
 import shapely
 
-from . import convergence, energy, exact_power, refine, sharding
+from . import clustering, convergence, energy, exact_power, refine, sharding
 from .checks import check_dtype_range
 from .config import SolverConfig
 from .discontinuity.driver import DiscontinuityDriver
@@ -132,6 +132,13 @@ class Solver:
         else:
             self.c.pairs_without_occluders += 1
         return cand
+
+    def _unblocked(self, shooter: int) -> np.ndarray:
+        """b[n]: the surfaces no cluster shell separates from the shooter (``clustering.shooter_receivers``)."""
+        if getattr(self, "bvh", None) is None:
+            areas = np.array([s.area for s in self.scene.surfaces])
+            self.bvh = clustering.build_bvh(self.vert_pad, self.normals, areas, self.tol_geom)
+        return clustering.shooter_receivers(self.bvh, shooter, self.vert_pad, self.normals, self.tol_geom)
 
     # -- masks of emitter nodes -------------------------------------------------------------------------------
     def _fine_mask(self, i: int) -> np.ndarray:
@@ -360,6 +367,8 @@ class Solver:
             offsets = np.sum(self.centres * self.normals, axis=1)
             s_front = np.max(self.normals @ self.vert_pad[shooter].T - offsets[:, None], axis=1) > self.tol_geom
             faces = r_front & s_front
+            if cfg.clustering and self.vis.queries:  # surfaces behind a closed cluster's wall: no link, no query
+                faces &= self._unblocked(shooter)
             faces[shooter] = False
             receivers = list(np.nonzero(faces)[0])
             shooter_nodes = np.concatenate(h.descendants_by_level(h.roots[[shooter]]))
