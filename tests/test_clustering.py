@@ -203,7 +203,6 @@ def test_clustered_furnace_float64():
     assert np.all(np.abs(np.asarray(s["escaped_power"])) <= TOL["furnace"] * emitted)
 
 
-
 def test_shooter_receivers_rooms_float64():
     # the per-shot cluster test: no surface of another closed room is kept, every surface of the shooter's
     # room that faces it is
@@ -215,7 +214,8 @@ def test_shooter_receivers_rooms_float64():
     for shooter in range(len(surfs)):
         keep = clustering.shooter_receivers(bvh, shooter, verts, normals, 1e-9)
         assert not np.any(keep & (room != room[shooter])), shooter
-        facing = [b for b in range(len(surfs)) if b != shooter and room[b] == room[shooter] and _faces(scene, shooter, b)]
+        mine = [b for b in range(len(surfs)) if b != shooter and room[b] == room[shooter]]
+        facing = [b for b in mine if _faces(scene, shooter, b)]
         assert np.all(keep[facing]), shooter
     with pytest.raises(ValueError, match="shooter"):
         clustering.shooter_receivers(bvh, len(surfs), verts, normals, 1e-9)
@@ -240,6 +240,7 @@ def test_clustered_shooting_equals_unclustered_float64():
     emitted = np.asarray(su["emitted_power"])
     for key in ("absorbed_power", "escaped_power"):
         assert np.all(np.abs(np.subtract(st[key], su[key])) <= TOL["same"] * emitted), key
+
 
 def test_clustering_is_validated():
     with pytest.raises(ConfigError, match="clustering"):

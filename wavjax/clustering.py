@@ -262,4 +262,3 @@ def shooter_receivers(bvh: BVH, shooter: int, verts, normals, tol: float) -> np.
         b = b[~blocked(bvh, np.repeat(me, len(b)), b, verts, normals, tol)]
         b = np.concatenate([bvh.left[b], bvh.right[b]])
     return out
-
