@@ -240,11 +240,13 @@ def cluster_pairs(bvh: BVH, verts, normals, tol: float) -> tuple[np.ndarray, np.
     return s[o], r[o], stats
 
 
-def shooter_receivers(bvh: BVH, shooter: int, verts, normals, tol: float) -> np.ndarray:
+def shooter_receivers(bvh: BVH, shooter: int, verts, normals, tol: float, blockers: bool = False):
     """b[n]: the surfaces that no shell blocker separates from surface ``shooter`` (itself included), found
     top-down on the BVH with the shooter's leaf fixed on the emitting side: a blocked cluster is dropped with
     nothing below it examined, so a shot in one closed room of many looks at O(log n) clusters of the others.
-    The same test and MIN_TESTED rule as ``cluster_pairs``; a cluster with fewer surfaces is kept untested."""
+    The same test as ``cluster_pairs``, down to single surfaces. blockers: also return the shell surfaces
+    of the dropped clusters (i[B]): every segment from the shooter into a dropped cluster crosses one of
+    them, so a ray from the shooter first hits a kept surface or one of these."""
     n = len(bvh.order)
     if not 0 <= shooter < n:
         raise ValueError(f"shooter_receivers: shooter {shooter} is not a surface index (0..{n - 1})")
@@ -252,6 +254,7 @@ def shooter_receivers(bvh: BVH, shooter: int, verts, normals, tol: float) -> np.
     me = np.nonzero(leaf & (bvh.leaf_surface == shooter))[0][:1]
     out = np.zeros(n, bool)
     b = np.zeros(1, np.int64)
+    walls = []
     while len(b):
         small = leaf[b]
         s = b[small]
@@ -259,6 +262,11 @@ def shooter_receivers(bvh: BVH, shooter: int, verts, normals, tol: float) -> np.
             c = bvh.count[s]
             out[bvh.order[np.arange(c.sum()) - np.repeat(np.cumsum(c) - c, c) + np.repeat(bvh.first[s], c)]] = True
         b = b[~small]
-        b = b[~blocked(bvh, np.repeat(me, len(b)), b, verts, normals, tol)]
+        blk = blocked(bvh, np.repeat(me, len(b)), b, verts, normals, tol)
+        walls.append(bvh.shell[b[blk]].ravel())
+        b = b[~blk]
         b = np.concatenate([bvh.left[b], bvh.right[b]])
-    return out
+    if not blockers:
+        return out
+    w = np.concatenate(walls)
+    return out, np.unique(w[w >= 0])

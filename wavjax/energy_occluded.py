@@ -118,6 +118,10 @@ def shot_reference(solver, shooter: int, is_light: bool, receivers, seed: int) -
     n_surf = len(scene.surfaces)
     if not is_light:
         keep = owner != shooter  # a planar shooter cannot hit itself
+        if solver.cfg.clustering and solver.vis.queries:  # first hits: unblocked surfaces or the walls that block
+            seen, walls = solver._unblocked(shooter, blockers=True)
+            seen[walls] = True
+            keep &= seen[owner]
         tris, owner = tris[keep], owner[keep]
     R = min(MC_RAYS, MAX_MC_WORK // max(len(tris), 1))
     if R < MIN_RAYS:

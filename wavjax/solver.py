@@ -133,12 +133,14 @@ class Solver:
             self.c.pairs_without_occluders += 1
         return cand
 
-    def _unblocked(self, shooter: int) -> np.ndarray:
-        """b[n]: the surfaces no cluster shell separates from the shooter (``clustering.shooter_receivers``)."""
+    def _unblocked(self, shooter: int, blockers: bool = False):
+        """b[n]: the surfaces no cluster shell separates from the shooter (``clustering.shooter_receivers``);
+        blockers: with the shell surfaces that separate the others, (b[n], i[B])."""
         if getattr(self, "bvh", None) is None:
             areas = np.array([s.area for s in self.scene.surfaces])
             self.bvh = clustering.build_bvh(self.vert_pad, self.normals, areas, self.tol_geom)
-        return clustering.shooter_receivers(self.bvh, shooter, self.vert_pad, self.normals, self.tol_geom)
+        args = (self.bvh, shooter, self.vert_pad, self.normals, self.tol_geom)
+        return clustering.shooter_receivers(*args, blockers=blockers)
 
     # -- masks of emitter nodes -------------------------------------------------------------------------------
     def _fine_mask(self, i: int) -> np.ndarray:
