@@ -221,6 +221,34 @@ def test_shooter_receivers_rooms_float64():
         clustering.shooter_receivers(bvh, len(surfs), verts, normals, 1e-9)
 
 
+def test_shooter_blockers_keep_every_first_hit_float64():
+    # rays from a shooter against the kept surfaces and the blocking walls hit what they hit in the whole scene
+    from wavjax.energy_occluded import _cosine_directions, closest_hits
+    from wavjax.geometry import triangulate_surface
+
+    surfs = _room(0) + _room(1) + _room(2) + _room(3)
+    verts, normals, areas = _arrays(surfs)
+    bvh = clustering.build_bvh(verts, normals, areas, 1e-9)
+    tris = [triangulate_surface(s) for s in surfs]
+    owner = np.concatenate([np.full(len(t), i) for i, t in enumerate(tris)])
+    tris = np.concatenate(tris)
+    rng = np.random.default_rng(0)
+    for shooter in (5, 12 + 11, 36 + 2):  # a wall, a lamp, a wall of the last room
+        keep, walls = clustering.shooter_receivers(bvh, shooter, verts, normals, 1e-9, blockers=True)
+        seen = keep.copy()
+        seen[walls] = True
+        assert len(walls) > 0 and not np.all(seen)
+        v = surfs[shooter].vertices
+        w = rng.dirichlet(np.ones(len(v)), 2000)
+        o = w @ v
+        d = _cosine_directions(np.broadcast_to(surfs[shooter].normal, (2000, 3)), rng)
+        hit = {}
+        for name, sel in (("all", owner != shooter), ("kept", (owner != shooter) & seen[owner])):
+            j, _ = closest_hits(o, d, tris[sel], 1e-9)
+            hit[name] = np.where(j >= 0, owner[sel][np.maximum(j, 0)], -1)
+        assert np.all(hit["all"] >= 0) and np.array_equal(hit["all"], hit["kept"]), shooter
+
+
 def test_clustered_shooting_equals_unclustered_float64():
     # shots skip the receivers behind another room's walls: they received nothing, so the radiosity and the
     # energy books are those of the unclustered shooting solve ("scene" area scale: the oracle is unchanged)
