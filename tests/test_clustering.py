@@ -249,6 +249,7 @@ def test_shooter_blockers_keep_every_first_hit_float64():
         assert np.all(hit["all"] >= 0) and np.array_equal(hit["all"], hit["kept"]), shooter
 
 
+@pytest.mark.slow  # two full shooting solves (compilation dominates)
 def test_clustered_shooting_equals_unclustered_float64():
     # shots skip the receivers behind another room's walls: they received nothing, so the radiosity and the
     # energy books are those of the unclustered shooting solve ("scene" area scale: the oracle is unchanged)
