@@ -37,7 +37,7 @@ class SolverConfig:
     dtype: str = "float32"  # kernel dtype: "float32" | "float64"
     progress: bool = False  # progress bar over shots
     method: str = "shooting"  # "shooting" (HA04, links not stored) | "galerkin" (stored links, linear solve)
-    clustering: bool = True  # galerkin: first links between clusters of surfaces (wavjax.clustering)
+    clustering: bool = True  # first links between clusters (galerkin); shots skip surfaces behind cluster walls
     positivity: bool = False  # the oracle also refines links whose received light dips below zero (M2/M3 lobes)
     oracle_area: str = "scene"  # the oracle's area scale: "scene" | "reach" (what the emitter's light reaches)
     footprints: bool = False  # surfaces lose the parts closed off by objects standing on them (wavjax.footprints)
