@@ -75,7 +75,7 @@ def test_kernel_matches_numpy_float64(k):
     assert 0 < big.sum() < front.sum() < L and not front[behind & ~cut].any()  # every case is there
     for U in (rng.uniform(-0.5, 1.0, (L, k * k, 3)), np.broadcast_to(np.eye(k * k), (L, k * k, k * k))):
         ref = polygon_power.link_power(*args, U, k, cut)
-        got = pk.link_power(*args, U, k, cut)
+        got = polygon_power.kernel_link_power(*args, U, k, cut)
         assert got.dtype == np.float64 and np.isfinite(got[touch & front]).all()
         assert _close(ref, got) <= REL
 
@@ -89,11 +89,11 @@ def test_float64_in_a_float32_process_and_any_chunking(monkeypatch):
     U = rng.uniform(0.0, 1.0, (L, k * k, 3))
     ref = polygon_power.link_power(*args, U, k)
     with jax.enable_x64(False):
-        got = pk.link_power(*args, U, k)
+        got = polygon_power.kernel_link_power(*args, U, k)
     assert got.dtype == np.float64 and _close(ref, got) <= REL
     monkeypatch.setattr(pk, "MAX_ROWS", 50)
     monkeypatch.setattr(sharding, "BLOCK", 64)
-    assert _close(ref, pk.link_power(*args, U, k)) <= REL
+    assert _close(ref, polygon_power.kernel_link_power(*args, U, k)) <= REL
 
 
 def test_padded_rows_nodes_and_edges_are_exact_zeros_float64():

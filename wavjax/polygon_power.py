@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
+from . import polygon_power_kernel
 from .basis import legendre_2d
 from .energy import lambert_edges, nearest_st
 from .quadrature import gauss_square, triangle_rule
@@ -42,6 +43,7 @@ __all__ = [
     "gather_rule",
     "rules",
     "link_power",
+    "kernel_link_power",
     "node_link_power",
 ]
 
@@ -309,6 +311,29 @@ def _sides(r_geom, r_edges, r_eok, r_w, e_geom, e_edges, e_eok, e_w, e_cut=None)
     return r_front & (e_front | cut), big
 
 
+def kernel_link_power(
+    r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, U_e, k: int, e_cut=None
+) -> np.ndarray:
+    """``link_power`` by the jitted kernels of ``polygon_power_kernel`` (same arguments, same result to
+    rounding): f[L, C], NaN where Lambert's formula does not apply (those links are not computed)."""
+    L = len(r_geom)
+    U_e = np.asarray(U_e, np.float64)
+    out = np.full((L, U_e.shape[2]), np.nan)
+    if L == 0:
+        return out
+    r_geom, e_geom = np.asarray(r_geom, np.float64), np.asarray(e_geom, np.float64)
+    r_w, e_w = np.asarray(r_w, np.float64), np.asarray(e_w, np.float64)
+    front, big = _sides(r_geom, r_edges, r_eok, r_w, e_geom, e_edges, e_eok, e_w, e_cut)
+    f = np.nonzero(front)[0]
+    if len(f):
+        rows_f = polygon_power_kernel.basis_power(
+            r_geom[f], r_edges[f], r_eok[f], r_st[f], r_w[f], e_geom[f], e_edges[f], e_eok[f], e_st[f], e_w[f], k,
+            big[f],
+        )  # fmt: skip
+        out[f] = np.einsum("la,lac->lc", rows_f, U_e[f])
+    return out
+
+
 def _remainder(x, y, rn, en, e_w, u_y, u_s):
     """int_E (U(y) - U(y*)) G(x, y) dy at receiver points x f[B, X, 3] from emitter nodes y f[B, Y, 3] of
     weights e_w f[B, Y] (per unit area), normals rn, en f[B, 3], U at the nodes u_y f[B, Y, C] and at the
@@ -390,9 +415,7 @@ def node_link_power(h, supports, r_idx, e_idx, U_e, e_rule, q: int, e_cut=None) 
     nx, ny = _used(rw), _used(ew)
     ner, nee = _used(rok), _used(eok)
     if JIT and int((ny * (nx + ner)).sum()) >= JIT_WORK:  # tiles of any rule sizes: one batch
-        from .polygon_power_kernel import link_power as jitted
-
-        return jitted(h.geom(r_idx), re, rok, rs, rw, h.geom(e_idx), ee, eok, es, ew, U_e, h.k, cut)
+        return kernel_link_power(h.geom(r_idx), re, rok, rs, rw, h.geom(e_idx), ee, eok, es, ew, U_e, h.k, cut)
     # rows padded to the batch's largest rule: grouped by their own sizes, each group cut to its largest
     group = np.ceil(np.log2(np.maximum(nx, 1)) * 4) * 64 + np.ceil(np.log2(np.maximum(ny, 1)) * 4)
     for g in np.unique(group):  # a few size classes

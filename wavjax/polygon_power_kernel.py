@@ -31,9 +31,9 @@ import numpy as np
 
 from . import padding, sharding
 from .basis import legendre_2d
-from .power_kernel import _UNIT, _UNIT_R, _col, _cross, _dot, _nearest, _sub
+from .power_kernel import UNIT, UNIT_R, col, cross, dot, nearest, sub
 
-__all__ = ["TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "rows", "edge_rows", "link_power"]
+__all__ = ["TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "rows", "edge_rows", "basis_power"]
 
 TILE = 16  # nodes of a Lambert row, receiver nodes of a remainder row
 Y_TILE = 48  # emitter nodes of a remainder row (a whole cell's 3 x 3 rule is 9 of them, a whole support's 144)
@@ -55,8 +55,8 @@ def edge_rows(n: int) -> int:
 def _frame(g):
     """(o, u, v, unit normal) of parallelograms g f[R, 3, 3], each a 3-tuple of f[R]."""
     o, u, v = (tuple(g[:, i, c] for c in range(3)) for i in range(3))
-    n = _cross(u, v)
-    A = jnp.sqrt(_dot(n, n))
+    n = cross(u, v)
+    A = jnp.sqrt(dot(n, n))
     return o, u, v, tuple(c / A for c in n)
 
 
@@ -84,22 +84,22 @@ def _lambert_tiles(a_geom, b_geom, st, w, edges, e_ok, near, valid, *, k):
     patches a_geom f[R, 3, 3]; the polygon's directed edges a -> b f[R, E, 6] (3D, validity e_ok b[R, E]) on
     b_geom; phi at the node (``near`` false: a is the emitter) or at b's point nearest to it (``near``: b is the
     emitter)."""
-    ao, au, av, an = _frame(_pad_rows(valid, a_geom, _UNIT_R))
-    bo, bu, bv, bn = _frame(_pad_rows(valid, b_geom, _UNIT))
+    ao, au, av, an = _frame(_pad_rows(valid, a_geom, UNIT_R))
+    bo, bu, bv, bn = _frame(_pad_rows(valid, b_geom, UNIT))
     x = _pts(ao, au, av, st)
-    nn = _col(an, 1)
+    nn = col(an, 1)
     F = 0.0
     for j in range(edges.shape[1]):  # unrolled: a handful of edges, each a few f[R, T] ops
         ra = tuple(edges[:, j, c, None] - x[c] for c in range(3))
         rb = tuple(edges[:, j, 3 + c, None] - x[c] for c in range(3))
-        kk = _cross(ra, rb)
-        kn = jnp.sqrt(_dot(kk, kk))
-        theta = _angle(kn, _dot(ra, rb))
+        kk = cross(ra, rb)
+        kn = jnp.sqrt(dot(kk, kk))
+        theta = _angle(kn, dot(ra, rb))
         pos = (kn > 1e-300) & e_ok[:, j, None]  # a padded edge adds an exact zero (no fused rounding residue)
-        F = F + theta * jnp.where(pos, _dot(kk, nn) / jnp.where(pos, kn, 1.0), 0.0)
+        F = F + theta * jnp.where(pos, dot(kk, nn) / jnp.where(pos, kn, 1.0), 0.0)
     F = jnp.abs(F) / (2 * np.pi)
-    F = jnp.where(_dot(_sub(x, _col(bo, 1)), _col(bn, 1)) > 0, F, 0.0)  # a node in b's plane sends nothing
-    ns, nt = _nearest(x, bo, bu, bv)
+    F = jnp.where(dot(sub(x, col(bo, 1)), col(bn, 1)) > 0, F, 0.0)  # a node in b's plane sends nothing
+    ns, nt = nearest(x, bo, bu, bv)
     m = near[:, None]
     phi = legendre_2d(k, jnp.where(m, ns, st[..., 0]), jnp.where(m, nt, st[..., 1]), jnp)  # f[R, T, n2]
     out = jnp.einsum("rt,rta->ra", w * F, phi)
@@ -110,17 +110,17 @@ def _remainder_tiles(r_geom, e_geom, x_st, x_w, y_st, y_w, valid, *, k):
     """Rows f[R, n2]: sum_x w_x sum_y w_y G(x, y) (phi(y) - phi(y*)) over receiver nodes x_st f[R, TX, 2] (weights
     x_w) and emitter nodes y_st f[R, TY, 2] (weights y_w, per unit area) of one link, y* the emitter point
     nearest to x; the cosines' (y - x).n as differences of heights over the receiver's origin."""
-    ro, ru, rv, rn = _frame(_pad_rows(valid, r_geom, _UNIT_R))
-    eo, eu, ev, en = _frame(_pad_rows(valid, e_geom, _UNIT))
+    ro, ru, rv, rn = _frame(_pad_rows(valid, r_geom, UNIT_R))
+    eo, eu, ev, en = _frame(_pad_rows(valid, e_geom, UNIT))
     x, y = _pts(ro, ru, rv, x_st), _pts(eo, eu, ev, y_st)
-    h = lambda p, n: _dot(_sub(p, _col(ro, 1)), _col(n, 1))  # noqa: E731
+    h = lambda p, n: dot(sub(p, col(ro, 1)), col(n, 1))  # noqa: E731
     cx = jnp.maximum(h(y, rn)[:, None, :] - h(x, rn)[:, :, None], 0.0)
     cy = jnp.maximum(h(x, en)[:, :, None] - h(y, en)[:, None, :], 0.0)
     r2 = sum((y[c][:, None, :] - x[c][:, :, None]) ** 2 for c in range(3))
     # r2 = 0 only where y = x, whose cosines are then exactly 0: G = 0 there
     G = cx * cy / jnp.maximum(r2, 1e-150) ** 2 * (y_w / np.pi)[:, None, :]  # f[R, TX, TY]
     phi_y = legendre_2d(k, y_st[..., 0], y_st[..., 1], jnp)  # f[R, TY, n2]
-    phi_s = legendre_2d(k, *_nearest(x, eo, eu, ev), jnp)  # phi(y*) f[R, TX, n2]
+    phi_s = legendre_2d(k, *nearest(x, eo, eu, ev), jnp)  # phi(y*) f[R, TX, n2]
     # sum_x w_x (G.phi(y) - phi(y*) sum G): one weighted sum over x and one over y, no f[R, TX, TY, n2]
     out = jnp.einsum("rx,rxy,rya->ra", x_w, G, phi_y) - jnp.einsum("rx,rxa->ra", x_w * G.sum(axis=2), phi_s)
     return jnp.where(valid[:, None], out, 0.0)
@@ -169,31 +169,6 @@ def _edges3(geom, edges, eok):
     e[:, :n], ok[:, :n] = edges[:, :n], eok[:, :n] > 0
     to3 = lambda st: geom[:, None, 0] + st[..., 0, None] * geom[:, None, 1] + st[..., 1, None] * geom[:, None, 2]  # noqa: E731
     return np.concatenate([to3(e[..., :2]), to3(e[..., 2:])], axis=2), ok
-
-
-def link_power(
-    r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, U_e, k: int, e_cut=None
-) -> np.ndarray:
-    """``polygon_power.link_power`` by the kernels (same arguments, same result to rounding): f[L, C], NaN where
-    Lambert's formula does not apply. Links it does not apply to are not computed."""
-    from .polygon_power import _sides  # polygon_power calls this module: imported when first used
-
-    L = len(r_geom)
-    U_e = np.asarray(U_e, np.float64)
-    out = np.full((L, U_e.shape[2]), np.nan)
-    if L == 0:
-        return out
-    r_geom, e_geom = np.asarray(r_geom, np.float64), np.asarray(e_geom, np.float64)
-    r_w, e_w = np.asarray(r_w, np.float64), np.asarray(e_w, np.float64)
-    front, big = _sides(r_geom, r_edges, r_eok, r_w, e_geom, e_edges, e_eok, e_w, e_cut)
-    f = np.nonzero(front)[0]
-    if len(f):
-        rows_f = basis_power(
-            r_geom[f], r_edges[f], r_eok[f], r_st[f], r_w[f], e_geom[f], e_edges[f], e_eok[f], e_st[f], e_w[f], k,
-            big[f],
-        )  # fmt: skip
-        out[f] = np.einsum("la,lac->lc", rows_f, U_e[f])
-    return out
 
 
 def basis_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, k: int, big) -> np.ndarray:

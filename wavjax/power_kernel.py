@@ -42,19 +42,19 @@ def rows(n: int) -> int:
 
 
 # A 3-vector is a tuple of three arrays (no length-3 minor axis: XLA CPU vectorises over the links then).
-def _dot(a, b):
+def dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _cross(a, b):
+def cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def _sub(a, b):
+def sub(a, b):
     return tuple(x - y for x, y in zip(a, b, strict=True))
 
 
-def _col(a, *ax):
+def col(a, *ax):
     """A per-link vector f[L] components as f[L, 1, ...] (ax new axes) to broadcast over nodes."""
     return tuple(c[(slice(None),) + (None,) * len(ax)] for c in a)
 
@@ -67,16 +67,16 @@ def _corners(o, u, v):
 def _lambert_rows(x, corners, n):
     """Form factor from points x (f[L,N] each) with normals n (f[L]) to polygons corners (f[L] each): f[L,N]."""
     V = len(corners)
-    r = [_sub(_col(c, 1), x) for c in corners]
-    nn = _col(n, 1)
+    r = [sub(col(c, 1), x) for c in corners]
+    nn = col(n, 1)
     F = 0.0
     for j in range(V):
         a, b = r[j], r[(j + 1) % V]
-        k = _cross(a, b)
-        kn = jnp.sqrt(_dot(k, k))
-        theta = jnp.arctan2(kn, _dot(a, b))
+        k = cross(a, b)
+        kn = jnp.sqrt(dot(k, k))
+        theta = jnp.arctan2(kn, dot(a, b))
         pos = kn > 1e-300
-        F = F + theta * jnp.where(pos, _dot(k, nn) / jnp.where(pos, kn, 1.0), 0.0)
+        F = F + theta * jnp.where(pos, dot(k, nn) / jnp.where(pos, kn, 1.0), 0.0)
     return jnp.abs(F) / (2 * np.pi)
 
 
@@ -97,28 +97,28 @@ def _u_at(s, t, U, U_kids, k, size):
     return Uq / (0.5 * size[:, None, None])
 
 
-def _nearest(x, o, u, v):
+def nearest(x, o, u, v):
     """(s, t) of the point of each parallelogram (o, u, v) nearest to x (f[L,N] each), clamped: f[L,N] x 2."""
-    d = _sub(x, _col(o, 1))
-    uu, uv, vv = (_dot(a, b)[:, None] for a, b in ((u, u), (u, v), (v, v)))
-    du, dv = _dot(d, _col(u, 1)), _dot(d, _col(v, 1))
+    d = sub(x, col(o, 1))
+    uu, uv, vv = (dot(a, b)[:, None] for a, b in ((u, u), (u, v), (v, v)))
+    du, dv = dot(d, col(u, 1)), dot(d, col(v, 1))
     det = uu * vv - uv * uv
     return jnp.clip((vv * du - uv * dv) / det, 0.0, 1.0), jnp.clip((uu * dv - uv * du) / det, 0.0, 1.0)
 
 
-_UNIT = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # a padded lane's emitter (z = 0, up)
-_UNIT_R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # ... and receiver (z = 1, down)
+UNIT = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # a padded lane's emitter (z = 0, up)
+UNIT_R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # ... and receiver (z = 1, down)
 
 
 def _frames(r_geom, e_geom, valid):
     """Both patches' (o, u, v, unit normal, area); padded lanes hold two facing unit squares (finite values)."""
     v3 = valid[:, None, None]
     out = []
-    for g, pad in ((r_geom, _UNIT_R), (e_geom, _UNIT)):
+    for g, pad in ((r_geom, UNIT_R), (e_geom, UNIT)):
         g = jnp.where(v3, g, jnp.asarray(pad, g.dtype))
         o, u, v = (tuple(g[:, i, c] for c in range(3)) for i in range(3))
-        n = _cross(u, v)
-        A = jnp.sqrt(_dot(n, n))
+        n = cross(u, v)
+        A = jnp.sqrt(dot(n, n))
         out.append((o, u, v, tuple(c / A for c in n), A))
     return out
 
@@ -140,14 +140,14 @@ def _emitter_side(r_geom, e_geom, U_e, m_fine, valid, U_kids=None, *, k, st, w):
     (ro, ru, rv, rn, _), (eo, eu, ev, en, A_e) = _frames(r_geom, e_geom, valid)
     rc, ec = _corners(ro, ru, rv), _corners(eo, eu, ev)
     size = jnp.sqrt(A_e)
-    r_front = jnp.all(jnp.stack([_dot(_sub(c, eo), en) for c in rc]) >= -1e-9 * size, axis=0)
-    e_front = jnp.all(jnp.stack([_dot(_sub(c, ro), rn) for c in ec]) >= -1e-9 * size, axis=0)
+    r_front = jnp.all(jnp.stack([dot(sub(c, eo), en) for c in rc]) >= -1e-9 * size, axis=0)
+    e_front = jnp.all(jnp.stack([dot(sub(c, ro), rn) for c in ec]) >= -1e-9 * size, axis=0)
     y = _pts(eo, eu, ev, st)
     L = size.shape[0]
     s, t = (jnp.broadcast_to(st[None, :, i], (L, st.shape[0])) for i in range(2))
     u_y = _u_at(s, t, U_e, U_kids, k, size)
     F = _lambert_rows(y, rc, en)
-    F = jnp.where(_dot(_sub(y, _col(ro, 1)), _col(rn, 1)) > 0, F, 0.0)  # a node in r's plane sends nothing
+    F = jnp.where(dot(sub(y, col(ro, 1)), col(rn, 1)) > 0, F, 0.0)  # a node in r's plane sends nothing
     P = jnp.einsum("lf,lfc->lc", w[None] * m_fine * F, u_y) * A_e[:, None]
     return jnp.where(valid[:, None], P, 0.0), r_front & e_front & valid
 
@@ -163,12 +163,12 @@ def _receiver_side(r_geom, e_geom, U_e, valid, U_kids=None, *, k, st, w):
     s, t = (jnp.broadcast_to(st[None, :, i], (L, st.shape[0])) for i in range(2))
     u_y = _u_at(s, t, U_e, U_kids, k, size)  # f[L, Y, 3]
     Fx = _lambert_rows(x, _corners(eo, eu, ev), rn)
-    Fx = jnp.where(_dot(_sub(x, _col(eo, 1)), _col(en, 1)) > 0, Fx, 0.0)
-    u_s = _u_at(*_nearest(x, eo, eu, ev), U_e, U_kids, k, size)  # U(y*) f[L, X, 3]
+    Fx = jnp.where(dot(sub(x, col(eo, 1)), col(en, 1)) > 0, Fx, 0.0)
+    u_s = _u_at(*nearest(x, eo, eu, ev), U_e, U_kids, k, size)  # U(y*) f[L, X, 3]
     dxy = tuple(yc[:, None, :] - xc[:, :, None] for yc, xc in zip(y, x, strict=True))  # f[L, X, Y] x 3
-    r2 = _dot(dxy, dxy)
-    cx = jnp.maximum(_dot(dxy, _col(rn, 1, 2)), 0.0)
-    cy = jnp.maximum(-_dot(dxy, _col(en, 1, 2)), 0.0)
+    r2 = dot(dxy, dxy)
+    cx = jnp.maximum(dot(dxy, col(rn, 1, 2)), 0.0)
+    cy = jnp.maximum(-dot(dxy, col(en, 1, 2)), 0.0)
     G = jnp.where(r2 > 0, cx * cy / (np.pi * jnp.where(r2 > 0, r2, 1.0) ** 2), 0.0) * w[None, None, :]
     # int_e (U(y) - U(y*)) G per channel, as G.U(y) - U(y*) sum G: two contractions instead of f[L,X,Y,3]
     rem = (jnp.einsum("lxy,lyc->lxc", G, u_y) - u_s * jnp.sum(G, axis=2)[..., None]) * A_e[:, None, None]
