@@ -10,9 +10,12 @@ with a logarithmic edge: 0.2-1 % low, booked as escaped in a closed room.
 For a link that nothing occludes (every receiver quadrature node and testing point sees the whole emitter)
 onto a whole receiver parallelogram, the oracle's power check computes the exact power
 (``energy.area_link_power``, Lambert's formula) from the emitter itself (a leaf) or from each leaf under it
-(an inner node: a leaf crossing or behind the receiver's plane by the polygon rule, clipped to its part
-in front). Such a link's constant coefficient is set to deliver that power; its higher coefficients
-(the shape of the light) keep the kernel's values. The power is linear in the coefficients of its sources,
+(an inner node). A source (emitter leaf or leaf under one) crossing or behind the receiver's plane takes the
+polygon rule clipped to its part in front (zero when wholly behind), the same rule either way (``rule_for``),
+so that a link's exactness does not depend on the order of splits; the power stays undefined (no power
+check, not exact) only where the receiver is not wholly in front of the emitter's plane. Such a link's
+constant coefficient is set to deliver that power; its higher coefficients (the shape of the light) keep the
+kernel's values. The power is linear in the coefficients of its sources,
 so each (source, receiver) pair is kept as a *power link*: a block whose only nonzero row is the constant
 one, and the link's own block loses its constant row. The shooting solver records them
 (``ShotLinks.exact`` and ``power_*``), the Galerkin mode stores them per pass, and ``transport`` builds their
@@ -28,8 +31,10 @@ receiver: the power into the receiver's real support polygon from the emitter's 
 Rules (``ShotLinks.power_rule``): FINE, the fine 2x2 rule over a whole emitter leaf (the oracle's exact
 power); LEAF, the q x q rule with the leaf's quadrature masks (the oracle's emitter check), both onto whole
 receivers; POLY, ``polygon_power`` with the source's ``node_rule`` (a masked leaf emitter, a masked leaf
-under an inner emitter, or a leaf emitter onto a masked receiver); POLY_LEAF, ``polygon_power`` with a whole
-leaf's q x q rule (a whole leaf under an inner emitter onto a masked receiver).
+under an inner emitter, or a leaf emitter onto a masked receiver or not wholly in front of the receiver's
+plane); POLY_LEAF, ``polygon_power`` with a whole leaf's q x q rule (a whole leaf under an inner emitter onto a
+masked receiver, or not wholly in front of the receiver's plane). Either polygon rule of a source crossing
+the plane is ``polygon_power.clipped_rule``.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ __all__ = [
     "POLY_LEAF",
     "LinkPower",
     "rule_for",
+    "in_front",
     "pair_power",
     "pair_rows",
     "from_oracle",
@@ -65,28 +71,35 @@ FINE, LEAF, POLY, POLY_LEAF = 0, 1, 2, 3
 def rule_for(h, src, rec, under_inner: bool) -> np.ndarray:
     """The rule of power links (source node src i[M], receiver rec i[M]): u8[M]; ``under_inner``: the
     sources are leaves under an inner emitter (LEAF / POLY_LEAF / POLY), else the emitters themselves
-    (FINE / POLY)."""
+    (FINE / POLY: the rule of the oracle's power check of a link from src, leaf or inner).
+
+    Lambert's formula on a whole parallelogram needs it wholly in front of the receiver's plane: a source
+    that crosses that plane (or lies behind it) takes a polygon rule, clipped to its part in front (zero
+    behind: ``_pair_rows``), whether it is an emitter or a leaf under one, so that whether a link gets its
+    exact power does not depend on the order in which its emitter was split."""
+    src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
     m_src, m_rec = refine.has_support(h, src), refine.has_support(h, rec)
+    poly = m_rec | ~in_front(h, src, rec)
     if not under_inner:
-        return np.where(m_src | m_rec, POLY, FINE).astype(np.uint8)
-    # Lambert's formula needs the whole leaf in front of the receiver's plane: a leaf of an inner emitter that
-    # crosses it (or lies behind it) takes a polygon rule, clipped to its part in front (``_pair_rows``)
-    poly_leaf = m_rec | ~_in_front(h, src, rec)
-    return np.where(m_src, POLY, np.where(poly_leaf, POLY_LEAF, LEAF)).astype(np.uint8)
+        # a masked inner emitter's own power is checked on its fine masks (its leaves carry the power links)
+        poly |= m_src & (h.n_children[src] == 0)
+        return np.where(poly, POLY, FINE).astype(np.uint8)
+    return np.where(m_src, POLY, np.where(poly, POLY_LEAF, LEAF)).astype(np.uint8)
 
 
-def _in_front(h, e, r) -> np.ndarray:
+def in_front(h, e, r, scale=None) -> np.ndarray:
     """b[M]: every corner of node e's parallelogram lies in front of (or on) node r's plane, within the
-    tolerance of ``energy.area_link_power``."""
+    tolerance of ``energy.area_link_power`` (1e-9 sqrt(area) of node ``scale``, default e: that link's emitter)."""
     e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
     if len(e) == 0:
         return np.zeros(0, bool)
     eg, rg = h.geom(e), h.geom(r)
+    sg = eg if scale is None else h.geom(np.asarray(scale, np.int64))
     corners = eg[:, None, 0] + np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) @ eg[:, 1:]
     rn = np.cross(rg[:, 1], rg[:, 2])
     rn = rn / np.linalg.norm(rn, axis=1)[:, None]
     d = np.einsum("lvc,lc->lv", corners - rg[:, None, 0], rn)
-    size = np.sqrt(np.linalg.norm(np.cross(eg[:, 1], eg[:, 2]), axis=1))[:, None]
+    size = np.sqrt(np.linalg.norm(np.cross(sg[:, 1], sg[:, 2]), axis=1))[:, None]
     return np.all(d >= -1e-9 * size, axis=1)
 
 

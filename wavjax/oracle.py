@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import convergence, energy, exact_power, refine
+from . import convergence, energy, exact_power
 from .basis import legendre_2d
 from .quadrature import fine_square
 
@@ -146,11 +146,12 @@ class Oracle:
             ok &= ~skip
         err = np.zeros(len(r_b))
         if ok.any():
-            # masked receivers, and masked leaf emitters: over the real supports (polygon_power)
-            poly = refine.has_support(h, r_b) | (refine.has_support(h, e_b) & (h.n_children[e_b] == 0))
             pos = np.nonzero(ok)[0]
+            # masked receivers, masked leaf emitters and emitters not wholly in front of the receiver's plane:
+            # over the real supports (polygon_power), the rule the power links of the link then get
+            pp = exact_power.rule_for(h, e_b[pos], r_b[pos], False) == exact_power.POLY
             exact = np.full((len(pos), 3), np.nan)
-            whole, pp = ~poly[pos], poly[pos]
+            whole = ~pp
             if whole.any():
                 st_f, w_f = fine_square(self.solver.q)
                 w = pos[whole]
@@ -163,7 +164,12 @@ class Oracle:
                     h, self.solver.support_edges, e_b[p], r_b[p], h.U[e_b[p]], np.full(len(p), exact_power.POLY),
                     self.solver.q,
                 )  # fmt: skip
-            err[ok] = np.nan_to_num(np.max(np.abs(P_held[ok] - exact), axis=1), nan=0.0)
+            # Lambert's formula has no value where the receiver is not wholly in front of the emitter's plane
+            # (both rules): such a link gets no power check and no exact power; NaN anywhere else is a bug
+            undefined = ~np.isfinite(exact).all(axis=1)
+            if undefined.any():
+                _check_undefined(h, e_b[pos[undefined]], r_b[pos[undefined]])
+            err[pos[~undefined]] = np.max(np.abs(P_held[pos[~undefined]] - exact[~undefined]), axis=1)
             ok_e = ok
             if kernel is not None:
                 late = self.decided(False, e_b, r_b, np.maximum(kernel[0], err), kernel[1], kernel[2])
@@ -218,6 +224,8 @@ class Oracle:
                     h, self.solver.support_edges, l_c[poly], r_c[poly], h.U[l_c[poly]], rl[poly], self.solver.q
                 )
             P_leaf[c] = P_c
+        # NaN only where the receiver is not wholly in front of the emitter's plane (``power_error`` checked
+        # that), then for every leaf and the node alike: that link gets no emitter check and no exact power
         fine = np.zeros((len(e_b), 3))
         np.add.at(fine, rep, np.nan_to_num(P_leaf, nan=0.0))
         pos = np.nonzero(ok)[0]
@@ -226,3 +234,15 @@ class Oracle:
         rel = np.abs(fine[sel] - ex[sel]) / np.maximum(np.abs(ex[sel]), 1e-300)
         out[sel] = np.nan_to_num(np.max(rel, axis=1), nan=0.0) * np.broadcast_to(scale, (len(e_b),))[sel]
         return out, (sel, rep, lf, P_leaf, rule)
+
+
+def _check_undefined(h, e, r) -> None:
+    """Raise FloatingPointError unless every receiver node r i[M] has a corner behind emitter node e's plane
+    (where the link's exact power is undefined: ``Oracle.power_error``)."""
+    bad = exact_power.in_front(h, r, e, scale=e)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise FloatingPointError(
+            f"oracle: {int(bad.sum())} unoccluded links have no exact power with their receiver wholly in front of "
+            f"the emitter's plane, first: emitter node {int(e[i])} -> receiver node {int(r[i])}"
+        )
