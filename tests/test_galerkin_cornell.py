@@ -21,6 +21,7 @@ from test_polygon_power import _brute
 import wavjax as wj
 from wavjax import exact_power, refine
 from wavjax.convergence import ConvergenceWarning
+from wavjax.energy import EnergyWarning
 from wavjax.hierarchy import Hierarchy
 from wavjax.scene import Scene, Surface
 from wavjax.supports import SupportEdges
@@ -60,21 +61,101 @@ def test_leaves_crossing_or_behind_the_receivers_plane_float64(floor, x64):
     rows = exact_power.power_rows(h, src, rec, rule, k, q, SupportEdges(h))
     assert np.isfinite(rows).all()
     assert np.all(rows[behind] == 0.0)
-    # a uniform floor, B = 1: constant coefficient sqrt(A) on every leaf
+    got = _uniform_power(h, src, rows, root_r, k)
+    ref = _front_power(h, root_e, root_r, k)
+    assert np.all(np.abs(got - ref) <= 5e-3 * np.abs(ref).max()), (got - ref) / np.abs(ref).max()
+
+
+def _uniform_power(h, src, rows, r: int, k: int) -> np.ndarray:
+    """Power f[3] that power links of sources src with constant rows ``rows`` bring receiver node r from a
+    uniform floor, B = 1 (constant coefficient sqrt(A) on every source)."""
     U = np.zeros((len(src), k * k, 3))
     U[:, 0, :] = np.sqrt(h.area[src])[:, None]
-    got = np.einsum("ma,mac->c", rows, U) * np.sqrt(h.area[root_r]) * h.moment[root_r, 0]
-    eg, rg = h.geom(np.array([root_e]))[0], h.geom(np.array([root_r]))[0]
+    return np.einsum("ma,mac->c", rows, U) * np.sqrt(h.area[r]) * h.moment[r, 0]
+
+
+def _front_power(h, e: int, r: int, k: int) -> np.ndarray:
+    """Brute-force power f[3] a uniform floor node e (B = 1) sends the face node r from its part x <= 0.3."""
+    eg, rg = h.geom(np.array([e]))[0], h.geom(np.array([r]))[0]
     g = np.array([eg[1, 0], eg[2, 0]])  # x = o_x + g . (s, t) on the floor's node
     p0 = g * (0.3 - eg[0, 0]) / (g @ g)
     d, inward = np.array([-g[1], g[0]]) / np.linalg.norm(g), -g / np.linalg.norm(g)
     part = shapely.Polygon([p0 - 9 * d, p0 + 9 * d, p0 + 9 * d + 9 * inward, p0 - 9 * d + 9 * inward])  # x <= 0.3
-    sup = h.support[root_e]
+    sup = h.support[e]
     esup = (shapely.box(0, 0, 1, 1) if sup is None else sup).intersection(part)
-    U_root = np.zeros((k * k, 3))
-    U_root[0] = np.sqrt(h.area[root_e])
-    ref = _brute(rg, h.support[root_r], eg, esup, U_root, k)
-    assert np.all(np.abs(got - ref) <= 5e-3 * np.abs(ref).max()), (got - ref) / np.abs(ref).max()
+    U_e = np.zeros((k * k, 3))
+    U_e[0] = np.sqrt(h.area[e])
+    return _brute(rg, h.support[r], eg, esup, U_e, k)
+
+
+@pytest.mark.parametrize("floor", ["square", "triangle"])
+def test_leaf_emitters_crossing_or_behind_take_the_rule_of_leaves_under_one_float64(floor, x64):
+    """float64, M3: a floor leaf emitter crossing the face's plane, and after two splits its leaves as
+    emitters, take the clipped polygon rule (POLY) where leaves under an inner emitter take POLY_LEAF (POLY
+    masked), FINE where they take LEAF: whether the link floor -> face has an exact power does not depend on
+    when the floor was split. Rows are finite, exactly zero behind the plane, and the powers of the root as
+    one leaf, of its leaves as emitters and of its leaves under it agree with the brute-force power of
+    the part in front within 5e-3 (test_polygon_power's crossing-plane tolerance)."""
+    k, q = 3, 3
+    verts = SQUARE_FLOOR if floor == "square" else TRIANGLE_FLOOR
+    scene = Scene([Surface(vertices=verts, reflectance=(0.5,) * 3, emission=(1.0,) * 3), Surface(vertices=FACE)])
+    h = Hierarchy(scene, k, q)
+    root_e, root_r = int(h.roots[0]), int(h.roots[1])
+    se, ref = SupportEdges(h), _front_power(h, root_e, root_r, k)
+    one = exact_power.rule_for(h, np.array([root_e]), np.array([root_r]), False)
+    assert one[0] == exact_power.POLY
+    rows = exact_power.power_rows(h, np.array([root_e]), np.array([root_r]), one, k, q, se)
+    got = {"leaf": _uniform_power(h, [root_e], rows, root_r, k)}
+    h.split_regular_many(np.array([root_e]))
+    kids = np.array([c for c in range(h.size) if h.surface[c] == 0 and c != root_e and not h.empty[c]])
+    h.split_regular_many(kids)
+    kids = np.array([c for c in range(h.size) if h.surface[c] == 0 and h.n_children[c] == 0 and not h.empty[c]])
+    rec = np.full(len(kids), root_r)
+    alone, under = exact_power.rule_for(h, kids, rec, False), exact_power.rule_for(h, kids, rec, True)
+    x = h.geom(kids)[:, 0, 0][:, None] + np.array([0, 1, 0, 1])[None] * h.geom(kids)[:, 1, 0][:, None]
+    x = x + np.array([0, 0, 1, 1])[None] * h.geom(kids)[:, 2, 0][:, None]
+    behind, front = x.min(axis=1) >= 0.3 - 1e-12, x.max(axis=1) <= 0.3 + 1e-12
+    assert behind.any() and front.any() and (~behind & ~front).any()
+    masked = refine.has_support(h, kids)
+    np.testing.assert_array_equal(alone, np.where(front & ~masked, exact_power.FINE, exact_power.POLY))
+    np.testing.assert_array_equal(under == exact_power.LEAF, alone == exact_power.FINE)
+    for name, rule in (("emitters", alone), ("under", under)):
+        rows = exact_power.power_rows(h, kids, rec, rule, k, q, se)
+        assert np.isfinite(rows).all() and np.all(rows[behind] == 0.0), name
+        got[name] = _uniform_power(h, kids, rows, root_r, k)
+    for name, p in got.items():
+        assert np.all(np.abs(p - ref) <= 5e-3 * np.abs(ref).max()), (name, (p - ref) / np.abs(ref).max())
+
+
+def test_shot_from_a_floor_leaf_crossing_the_receivers_plane_is_exact_float64():
+    """float64, M1, one shot from a floor that cannot be split (min_area) to a face standing on it, whose
+    plane the floor crosses: the oracle's power check takes the clipped polygon rule (POLY), so the link
+    gets its exact power and the face receives the brute-force power of the floor's part in front within 5e-3;
+    the face's own link to the floor, which crosses the face's plane as a receiver, has no exact power and
+    raises nothing."""
+    scene = Scene([Surface(vertices=SQUARE_FLOOR, reflectance=(0.5,) * 3, emission=(1.0,) * 3), Surface(vertices=FACE)])
+    cfg = wj.SolverConfig(
+        basis="M1",
+        dtype="float64",
+        eps=1e-3,
+        min_area=10.0,
+        max_shots=2,
+        visibility="none",
+        record_links=True,
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)  # max_shots
+        warnings.simplefilter("ignore", EnergyWarning)  # the face's unsplittable M1 link to the floor it stands on
+        sol = wj.solve(scene, cfg)
+    h = sol.hierarchy
+    first, second = sol.links[0], sol.links[1]
+    assert first.shooter == 0 and len(first.receiver) == 1 and bool(first.exact[0])
+    np.testing.assert_array_equal(first.power_rule, [exact_power.POLY])
+    assert second.shooter == 1 and not bool(second.exact[0])
+    r = int(h.roots[1])
+    P = np.sqrt(h.area[r]) * h.moment[r, 0] * h.B[r, 0] / 0.5  # the face's irradiance power: B / rho
+    ref = _front_power(h, int(h.roots[0]), r, 1)
+    assert np.all(np.abs(P - ref) <= 5e-3 * np.abs(ref).max()), (P - ref) / ref
 
 
 @pytest.mark.slow

@@ -164,9 +164,14 @@ def _link_fractions(x, y, w_y, nx, ny, tris, tri_valid, chunk: int):
         # where the kernel vanishes over the whole emitter the weighting says nothing: plain fraction
         flat = jnp.sum(wgt, axis=-1, keepdims=True) <= 0
         wgt = jnp.where(flat, wc[:, None, :], wgt)
+        # seen / (seen + blocked), not seen / sum(wgt): two float32 sums of the same weights round apart by
+        # the batch's reduction order, and a point that no sample's ray hits must see exactly 1 (the oracle's
+        # unoccluded test, V >= 1), one that every ray hits exactly 0
         seen = jnp.sum(jnp.where(hit, 0.0, wgt), axis=-1)
-        tot = jnp.sum(wgt, axis=-1)
-        return jnp.where(tot > 0, seen / jnp.where(tot > 0, tot, 1.0), 1.0)
+        blocked = jnp.sum(jnp.where(hit, wgt, 0.0), axis=-1)
+        tot = seen + blocked
+        frac = seen / jnp.where(tot > 0, tot, 1.0)
+        return jnp.where(blocked > 0, jnp.where(seen > 0, frac, 0.0), 1.0)
 
     L = x.shape[0]
     split = lambda a: a.reshape((L // chunk, chunk) + a.shape[1:])  # noqa: E731
