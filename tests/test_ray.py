@@ -205,3 +205,27 @@ def test_link_fractions_scale_invariant(rng):
     for f in (1e-4, 1e4):
         frac = ray.link_fractions(x * f, y * f, w, tris.reshape(L, C, 9) * f, tv, nz, -nz)
         np.testing.assert_allclose(frac, ref, rtol=0, atol=tol("float32", "ray_scale_invariance"))
+
+
+def test_link_fractions_are_exactly_one_unhit_and_zero_all_hit_in_any_batch(rng):
+    """float32 fractions, kernel-weighted: a receiver point that no sample's ray hits sees exactly 1 and one
+    that every ray hits exactly 0, whatever batch the link is evaluated in (the oracle's unoccluded test is
+    V >= 1; two float32 sums of the same weights used to round apart by the batch's reduction order)."""
+    P, S = 7, 16
+    x = np.c_[rng.uniform(0, 2, size=(P, 2)), np.zeros(P)]
+    y = np.c_[rng.uniform(0, 2, size=(S, 2)), np.full(S, 2.0)]
+    w = rng.uniform(0.1, 1.0, size=S)
+    nz = np.array([0.0, 0.0, 1.0])
+    far = np.array([[10.0, 10, 1], [11, 10, 1], [10, 11, 1]])  # blocks nothing
+    plate = np.array([[-50.0, -50, 1], [50, -50, 1], [0, 50, 1]])  # between every point and sample
+    for occ, want in ((far, 1.0), (plate, 0.0)):
+        for L in (1, 3, 40, 129):
+            xs, ys = rng.uniform(0, 2, size=(L, P, 3)), rng.uniform(0, 2, size=(L, S, 3))
+            xs[..., 2], ys[..., 2] = 0.0, 2.0
+            xs[0], ys[0] = x, y  # the same link in batches of several sizes, beside others
+            ws = np.broadcast_to(w, (L, S)).copy()
+            tris = np.broadcast_to(occ.reshape(1, 1, 9), (L, 1, 9)).copy()
+            frac = ray.link_fractions(
+                xs, ys, ws, tris, np.ones((L, 1), bool), np.tile(nz, (L, 1)), -np.tile(nz, (L, 1))
+            )
+            assert np.all(frac == want), (L, want, frac[0])
