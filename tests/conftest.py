@@ -106,6 +106,8 @@ TOL["float64"].update(
         "push_pull_power": 1e-12,  # root power vs the leaves' after push-pull of random coefficients (of sum |P|)
         "shot_delivery": 1e-3,  # a triangle emitter's shot in a closed box at the default eps: escaped / emitted
         "shot_delivery_shadowed": 3e-3,  # the same with ray visibility and blocks casting shadows
+        "holed_poly_power": 1e-5,  # polygon_power's rule over a holed square vs a converged Gauss sum (relative)
+        "holed_visibility_bias": 1e-2,  # ray visible fraction around a footprint, 16 samples: mean bias (absolute)
         "wall_contact": 1e-9,  # a generated furniture vertex counts as on a room wall within this (absolute, m)
         "fitted_parallelogram": 1e-9,  # parallelograms fitted to polygons by least squares: areas, angles (relative)
         "export_vertex_value": 1e-5,  # exported vertex values vs radiosity looked up 1e-6 of the way to the centre

@@ -34,6 +34,7 @@ from .supports import SupportEdges
 from .visibility import culling
 from .visibility.backends import get_backend as visibility_backend
 from .visibility.ray import emitter_samples
+from .visibility.support_samples import support_samples
 
 __all__ = ["solve", "Solver", "ShotLinks"]
 
@@ -138,13 +139,22 @@ class Solver:
         return self.support_edges.fine_masks([i])[0]
 
     def _sample_mask(self, i: int) -> np.ndarray:
+        return self._sample_rule(i)[1]
+
+    def _sample_st(self, idx) -> np.ndarray:
+        """Visibility sample positions of emitter nodes idx i[L] (``support_samples``): f[L, S, 2]."""
+        u, inv = np.unique(np.asarray(idx, np.int64), return_inverse=True)
+        if not len(u):
+            return np.zeros((0,) + self.st_samples.shape)
+        return np.stack([self._sample_rule(int(i))[0] for i in u])[inv.ravel()]  # once per distinct node
+
+    def _sample_rule(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         sup = self.h.support[i]
         if sup is None:
-            return np.ones(len(self.st_samples))
+            return self.st_samples, np.ones(len(self.st_samples))
         m = self._sample_mask_cache.get(i)
         if m is None:
-            m = point_mask(sup, self.st_samples)
-            self._sample_mask_cache[i] = m
+            m = self._sample_mask_cache[i] = support_samples(sup, self.st_samples)
         return m
 
     def _inside_st(self, i: int, st: np.ndarray) -> np.ndarray:

@@ -96,8 +96,10 @@ def _ray_width(solver, V, x, e_idx, r_idx, need, per_link, counts, C: int, light
     xx = np.zeros((Ln, P, 3))
     xx[: len(need)] = x[need]
     if light_pos is None:
-        y = solver._points(e_idx[need], solver.st_samples)
-        w = unshot_weights.sample_weights(solver, e_idx[need], solver.st_samples, solver._sample_mask)
+        st = solver._sample_st(e_idx[need])  # per node: a support with holes has its own (support_samples)
+        e = e_idx[need]
+        y = h.origin[e, None] + st[..., :1] * h.u[e, None] + st[..., 1:] * h.v[e, None]
+        w = unshot_weights.sample_weights(solver, e, st, solver._sample_mask)
     else:
         y = np.broadcast_to(light_pos, (len(need), 1, 3))
         w = np.ones((len(need), 1))

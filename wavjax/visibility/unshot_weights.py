@@ -55,13 +55,16 @@ def leaf_values(h, node: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def sample_weights(solver, e_idx: np.ndarray, st: np.ndarray, mask) -> np.ndarray:
-    """Visibility sample weights f[L, S] of the emitter nodes e_idx i[L] at samples st f[S, 2]: mask(e) f[S]
-    times the unshot radiosity there (channels summed, clipped at zero); area weights where that is all zero.
-    Computed once per distinct emitter node of the batch."""
+    """Visibility sample weights f[L, S] of the emitter nodes e_idx i[L] at samples st f[S, 2] (or per link,
+    f[L, S, 2]): mask(e) f[S] times the unshot radiosity there (channels summed, clipped at zero); area
+    weights where that is all zero. Computed once per distinct emitter node of the batch."""
     h = solver.h
-    ue, inv = np.unique(np.asarray(e_idx, np.int64), return_inverse=True)
-    p = h.origin[ue, None] + st[None, :, 0, None] * h.u[ue, None] + st[None, :, 1, None] * h.v[ue, None]
-    u = leaf_values(h, np.repeat(ue, len(st)), p.reshape(-1, 3)).reshape(len(ue), len(st), 3)
+    ue, first, inv = np.unique(np.asarray(e_idx, np.int64), return_index=True, return_inverse=True)
+    st = np.asarray(st)
+    st_u = st[None] if st.ndim == 2 else st[first]  # f[U or 1, S, 2]
+    p = h.origin[ue, None] + st_u[..., 0, None] * h.u[ue, None] + st_u[..., 1, None] * h.v[ue, None]
+    S = st.shape[-2]
+    u = leaf_values(h, np.repeat(ue, S), p.reshape(-1, 3)).reshape(len(ue), S, 3)
     m = np.stack([np.asarray(mask(int(e)), np.float64) for e in ue])
     w = m * np.maximum(u.sum(axis=-1), 0.0)
     w = np.where(w.sum(axis=1, keepdims=True) > 0, w, m)
