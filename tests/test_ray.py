@@ -229,3 +229,26 @@ def test_link_fractions_are_exactly_one_unhit_and_zero_all_hit_in_any_batch(rng)
                 xs, ys, ws, tris, np.ones((L, 1), bool), np.tile(nz, (L, 1)), -np.tile(nz, (L, 1))
             )
             assert np.all(frac == want), (L, want, frac[0])
+
+
+def test_a_face_behind_the_emitters_plane_does_not_shade_grazing_rays():
+    """float32 kernels: a unit cube's west face (x = 1.5, normal -x) lights floor points a hair in front of its
+    plane, past the cube's corner; the rays clear the north face's edge (x = 1.5, y = 2.5) by 0.7-1e-6 m, inside
+    B_EPS of it, but that face lies behind the emitter's plane and cannot block them: V exactly 1. The same
+    face turned in front of the plane (a concave corner) blocks the same rays."""
+    st = (np.arange(4) + 0.5) / 4
+    sz, sy = np.meshgrid(st, st, indexing="ij")
+    y = np.c_[np.full(16, 1.5), 2.375 + 0.125 * sy.ravel(), 0.125 * sz.ravel()]  # emitter samples
+    x = np.c_[np.full(5, 1.5 - 1.25e-5), 2.625 + 0.125 * np.linspace(1e-4, 1 - 1e-4, 5), np.zeros(5)]
+    north = np.array(
+        [[[1.5, 2.5, 0.0], [1.5, 2.5, 1.0], [2.5, 2.5, 1.0]], [[1.5, 2.5, 0.0], [2.5, 2.5, 1.0], [2.5, 2.5, 0.0]]]
+    )
+    concave = north.copy()
+    concave[..., 0] = 3.0 - concave[..., 0]  # the same face mirrored across x = 1.5, on the emitter's lit side
+    nx, ny = np.array([[0.0, 0.0, 1.0]]), np.array([[-1.0, 0.0, 0.0]])
+    frac = [
+        ray.link_fractions(x[None], y[None], np.ones((1, 16)), occ.reshape(1, 2, 9), np.ones((1, 2), bool), nx, ny)[0]
+        for occ in (north, concave)
+    ]
+    np.testing.assert_array_equal(frac[0], 1.0)
+    assert np.all(frac[1] < 1.0)

@@ -179,6 +179,25 @@ def _link_fractions(x, y, w_y, nx, ny, tris, tri_valid, chunk: int):
     return out.reshape(L, x.shape[1])
 
 
+def _behind_emitter(x, y, tris, ny) -> np.ndarray:
+    """b[L, C]: candidate triangles wholly on or behind the emitter's plane (normal ny, through the samples y)
+    of links whose receiver points x all lie in front of it, in link_fractions' float64 coordinates (O(1)).
+
+    Such a triangle meets a segment from the emitter to x only at its emitter end, which T_FAR leaves out; but
+    B_EPS grows it past that plane, so a neighbouring face sharing the emitter's edge (a cube's side beside
+    the lit face) shaded grazing rays to points just in front of the emitter's plane. The tolerance is far
+    below what the float32 kernel resolves."""
+    tol = 1e-9
+    lit = np.sum(ny * ny, axis=-1) > 0
+    if not lit.any():
+        return np.zeros(tris.shape[:2], bool)
+    p = y[:, :1, :]  # every emitter sample lies in the emitter's plane
+    dx = np.einsum("lpc,lc->lp", x - p, ny)
+    dt = np.einsum("ltkc,lc->ltk", tris.reshape(tris.shape[:2] + (3, 3)) - p[:, :, None, :], ny)
+    front = lit & np.all(dx > tol, axis=1)
+    return front[:, None] & np.all(dt <= tol, axis=-1)
+
+
 def link_fractions(x, y, w_y, tris, tri_valid, nx=None, ny=None) -> np.ndarray:
     """Per-link visible fractions with per-link candidate occluders (padded arrays, see _link_fractions).
 
@@ -205,5 +224,6 @@ def link_fractions(x, y, w_y, tris, tri_valid, nx=None, ny=None) -> np.ndarray:
     )
     nx = np.zeros((L, 3)) if nx is None else nx
     ny = np.zeros((L, 3)) if ny is None else ny
-    args = (f32(x), f32(y), f32(w_y), f32(nx), f32(ny), f32(tris), np.asarray(tri_valid))
+    tri_valid = np.asarray(tri_valid) & ~_behind_emitter(x, y, tris, ny)
+    args = (f32(x), f32(y), f32(w_y), f32(nx), f32(ny), f32(tris), tri_valid)
     return np.asarray(sharding.call(_link_fractions, *args, chunk=chunk))
