@@ -205,3 +205,50 @@ def test_link_fractions_scale_invariant(rng):
     for f in (1e-4, 1e4):
         frac = ray.link_fractions(x * f, y * f, w, tris.reshape(L, C, 9) * f, tv, nz, -nz)
         np.testing.assert_allclose(frac, ref, rtol=0, atol=tol("float32", "ray_scale_invariance"))
+
+
+def test_link_fractions_are_exactly_one_unhit_and_zero_all_hit_in_any_batch(rng):
+    """float32 fractions, kernel-weighted: a receiver point that no sample's ray hits sees exactly 1 and one
+    that every ray hits exactly 0, whatever batch the link is evaluated in (the oracle's unoccluded test is
+    V >= 1; two float32 sums of the same weights used to round apart by the batch's reduction order)."""
+    P, S = 7, 16
+    x = np.c_[rng.uniform(0, 2, size=(P, 2)), np.zeros(P)]
+    y = np.c_[rng.uniform(0, 2, size=(S, 2)), np.full(S, 2.0)]
+    w = rng.uniform(0.1, 1.0, size=S)
+    nz = np.array([0.0, 0.0, 1.0])
+    far = np.array([[10.0, 10, 1], [11, 10, 1], [10, 11, 1]])  # blocks nothing
+    plate = np.array([[-50.0, -50, 1], [50, -50, 1], [0, 50, 1]])  # between every point and sample
+    for occ, want in ((far, 1.0), (plate, 0.0)):
+        for L in (1, 3, 40, 129):
+            xs, ys = rng.uniform(0, 2, size=(L, P, 3)), rng.uniform(0, 2, size=(L, S, 3))
+            xs[..., 2], ys[..., 2] = 0.0, 2.0
+            xs[0], ys[0] = x, y  # the same link in batches of several sizes, beside others
+            ws = np.broadcast_to(w, (L, S)).copy()
+            tris = np.broadcast_to(occ.reshape(1, 1, 9), (L, 1, 9)).copy()
+            frac = ray.link_fractions(
+                xs, ys, ws, tris, np.ones((L, 1), bool), np.tile(nz, (L, 1)), -np.tile(nz, (L, 1))
+            )
+            assert np.all(frac == want), (L, want, frac[0])
+
+
+def test_a_face_behind_the_emitters_plane_does_not_shade_grazing_rays():
+    """float32 kernels: a unit cube's west face (x = 1.5, normal -x) lights floor points a hair in front of its
+    plane, past the cube's corner; the rays clear the north face's edge (x = 1.5, y = 2.5) by 0.7-1e-6 m, inside
+    B_EPS of it, but that face lies behind the emitter's plane and cannot block them: V exactly 1. The same
+    face turned in front of the plane (a concave corner) blocks the same rays."""
+    st = (np.arange(4) + 0.5) / 4
+    sz, sy = np.meshgrid(st, st, indexing="ij")
+    y = np.c_[np.full(16, 1.5), 2.375 + 0.125 * sy.ravel(), 0.125 * sz.ravel()]  # emitter samples
+    x = np.c_[np.full(5, 1.5 - 1.25e-5), 2.625 + 0.125 * np.linspace(1e-4, 1 - 1e-4, 5), np.zeros(5)]
+    north = np.array(
+        [[[1.5, 2.5, 0.0], [1.5, 2.5, 1.0], [2.5, 2.5, 1.0]], [[1.5, 2.5, 0.0], [2.5, 2.5, 1.0], [2.5, 2.5, 0.0]]]
+    )
+    concave = north.copy()
+    concave[..., 0] = 3.0 - concave[..., 0]  # the same face mirrored across x = 1.5, on the emitter's lit side
+    nx, ny = np.array([[0.0, 0.0, 1.0]]), np.array([[-1.0, 0.0, 0.0]])
+    frac = [
+        ray.link_fractions(x[None], y[None], np.ones((1, 16)), occ.reshape(1, 2, 9), np.ones((1, 2), bool), nx, ny)[0]
+        for occ in (north, concave)
+    ]
+    np.testing.assert_array_equal(frac[0], 1.0)
+    assert np.all(frac[1] < 1.0)
