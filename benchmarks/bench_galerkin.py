@@ -10,6 +10,9 @@ Each setting is solved twice in one process; the second run has every kernel com
 figures, asserts nothing.
 
     .venv/bin/python benchmarks/bench_galerkin.py [--bases M3] [--eps 0.1,0.03,0.01] [--ref-eps 5e-4]
+
+``--scene configs/scenes/cornell_box.mgf`` (any file ``wj.load_scene`` reads) solves that scene instead;
+``--min-area`` sets the swept runs' min_area (the reference's stays ``--ref-eps``).
 """
 
 from __future__ import annotations
@@ -57,9 +60,11 @@ def main():
     ap.add_argument("--ref-eps", type=float, default=5e-4)
     ap.add_argument("--n", type=int, default=16)
     ap.add_argument("--dtype", default="float32")
+    ap.add_argument("--scene", default=None, help="a scene file (MGF, .rad, TOML) instead of the built-in box")
+    ap.add_argument("--min-area", type=float, default=1e-4)
     ap.add_argument("--oracle-areas", default="reach", help="SolverConfig.oracle_area values to compare: reach,scene")
     args = ap.parse_args()
-    scene = closed_cornell()
+    scene = closed_cornell() if args.scene is None else wj.load_scene(args.scene)
     names = [s.name for s in scene.surfaces if not s.is_emitter]
     pts = sample_points(scene, names, args.n)
     t0 = time.perf_counter()
@@ -67,7 +72,7 @@ def main():
     ref = _values(wj.solve(scene, ref_cfg), pts)
     coarse = _values(wj.solve(scene, ref_cfg.replace(eps=2 * args.ref_eps)), pts)
     print(
-        f"{scene.name}: {len(scene.surfaces)} polygons; reference galerkin M3 eps {args.ref_eps:g} float64 "
+        f"{scene.name}: {len(scene.surfaces)} surfaces; reference galerkin M3 eps {args.ref_eps:g} float64 "
         f"({time.perf_counter() - t0:.0f} s), change vs eps x2: {relative_l2(coarse, ref):.2%}"
     )
     print(
@@ -79,7 +84,7 @@ def main():
             reached = {}
             for eps in (float(e) for e in args.eps.split(",")):
                 cfg = wj.SolverConfig(
-                    method=method, basis=basis, eps=eps, min_area=1e-4, dtype=args.dtype, oracle_area=area
+                    method=method, basis=basis, eps=eps, min_area=args.min_area, dtype=args.dtype, oracle_area=area
                 )
                 compile_s = wj.solve(scene, cfg).stats["compile_seconds"]  # the first run compiles
                 sol = wj.solve(scene, cfg)

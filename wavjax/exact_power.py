@@ -10,7 +10,8 @@ with a logarithmic edge: 0.2-1 % low, booked as escaped in a closed room.
 For a link that nothing occludes (every receiver quadrature node and testing point sees the whole emitter)
 onto a whole receiver parallelogram, the oracle's power check computes the exact power
 (``energy.area_link_power``, Lambert's formula) from the emitter itself (a leaf) or from each leaf under it
-(an inner node). Such a link's constant coefficient is set to deliver that power; its higher coefficients
+(an inner node: a leaf crossing or behind the receiver's plane by the polygon rule, clipped to its part
+in front). Such a link's constant coefficient is set to deliver that power; its higher coefficients
 (the shape of the light) keep the kernel's values. The power is linear in the coefficients of its sources,
 so each (source, receiver) pair is kept as a *power link*: a block whose only nonzero row is the constant
 one, and the link's own block loses its constant row. The shooting solver records them
@@ -68,7 +69,42 @@ def rule_for(h, src, rec, under_inner: bool) -> np.ndarray:
     m_src, m_rec = refine.has_support(h, src), refine.has_support(h, rec)
     if not under_inner:
         return np.where(m_src | m_rec, POLY, FINE).astype(np.uint8)
-    return np.where(m_src, POLY, np.where(m_rec, POLY_LEAF, LEAF)).astype(np.uint8)
+    # Lambert's formula needs the whole leaf in front of the receiver's plane: a leaf of an inner emitter that
+    # crosses it (or lies behind it) takes a polygon rule, clipped to its part in front (``_pair_rows``)
+    poly_leaf = m_rec | ~_in_front(h, src, rec)
+    return np.where(m_src, POLY, np.where(poly_leaf, POLY_LEAF, LEAF)).astype(np.uint8)
+
+
+def _in_front(h, e, r) -> np.ndarray:
+    """b[M]: every corner of node e's parallelogram lies in front of (or on) node r's plane, within the
+    tolerance of ``energy.area_link_power``."""
+    e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
+    if len(e) == 0:
+        return np.zeros(0, bool)
+    eg, rg = h.geom(e), h.geom(r)
+    corners = eg[:, None, 0] + np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) @ eg[:, 1:]
+    rn = np.cross(rg[:, 1], rg[:, 2])
+    rn = rn / np.linalg.norm(rn, axis=1)[:, None]
+    d = np.einsum("lvc,lc->lv", corners - rg[:, None, 0], rn)
+    size = np.sqrt(np.linalg.norm(np.cross(eg[:, 1], eg[:, 2]), axis=1))[:, None]
+    return np.all(d >= -1e-9 * size, axis=1)
+
+
+def _behind(h, supports, e, r) -> np.ndarray:
+    """b[M]: no point of emitter node e's support lies in front of receiver node r's plane (behind it or in
+    it, within ``polygon_power.crosses_plane``'s tolerance): it sends the receiver's front nothing."""
+    e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
+    if len(e) == 0:
+        return np.zeros(0, bool)
+    eg, rg = h.geom(e), h.geom(r)
+    ee, eok = supports.gather(e)
+    st = ee[..., :2]
+    pts = eg[:, None, 0] + st[..., 0, None] * eg[:, None, 1] + st[..., 1, None] * eg[:, None, 2]
+    rn = np.cross(rg[:, 1], rg[:, 2])
+    rn = rn / np.linalg.norm(rn, axis=1)[:, None]
+    d = np.einsum("lvc,lc->lv", pts - rg[:, None, 0], rn)
+    tol = 1e-9 * np.sqrt(np.linalg.norm(np.cross(eg[:, 1], eg[:, 2]), axis=1))[:, None]
+    return ~np.any((d > tol) & (eok > 0), axis=1)
 
 
 def pair_power(h, supports, src, rec, U, rule, q: int) -> np.ndarray:
@@ -137,15 +173,17 @@ class PairRows:
 def _pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
     """``pair_rows`` computed: the emitter basis functions as channels of ``polygon_power.node_link_power``.
     A source crossing its receiver's plane takes, with either rule, the rule over its part in front
-    (``polygon_power.clipped_rule``)."""
+    (``polygon_power.clipped_rule``); one wholly behind it (or in it) delivers zero."""
     n2 = h.k * h.k
     out = np.full((len(src), n2), np.nan)
     eye = lambda n: np.broadcast_to(np.eye(n2), (n, n2, n2))  # noqa: E731
     poly = (rule == POLY) | (rule == POLY_LEAF)
-    cut = np.zeros(len(src), bool)
+    cut, behind = np.zeros(len(src), bool), np.zeros(len(src), bool)
     cut[poly] = polygon_power.crosses_plane(h, supports, src[poly], rec[poly])
+    behind[poly] = _behind(h, supports, src[poly], rec[poly])
+    out[behind] = 0.0  # a source wholly behind (or in) the receiver's plane lights none of its front
     for r, kind in ((POLY, "node"), (POLY_LEAF, "leaf")):
-        sel = np.nonzero((rule == r) & ~cut)[0]
+        sel = np.nonzero((rule == r) & ~cut & ~behind)[0]
         if len(sel):
             e_rule = polygon_power.rules(h, src[sel], kind, q)
             out[sel] = polygon_power.node_link_power(h, supports, rec[sel], src[sel], eye(len(sel)), e_rule, q)
@@ -308,7 +346,15 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
     shot = cat([np.full(len(get(sl, "power_emitter", 0, np.int64)), j) for j, sl in enumerate(shots)], np.int64)
     K = np.zeros((len(src), n2, n2), dtype)
     if len(src):
-        K[:, 0, :] = power_rows(h, src, rec, rule, k, q)
+        rows = power_rows(h, src, rec, rule, k, q)
+        bad = np.nonzero(~np.isfinite(rows).all(axis=1))[0]
+        if len(bad):  # a power link's rule must be defined where the oracle booked it
+            i = int(bad[0])
+            raise FloatingPointError(
+                f"exact_power.frozen: {len(bad)} of {len(src)} power links have non-finite rows, first: source node "
+                f"{int(src[i])} -> receiver node {int(rec[i])}, rule {int(rule[i])}"
+            )
+        K[:, 0, :] = rows
     return exact, src, rec, shot, K
 
 

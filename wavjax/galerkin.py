@@ -118,6 +118,11 @@ class _Links:
         return len(self.r)
 
 
+def _exact_keys(area: _Links) -> np.ndarray:
+    """Sorted (emitter, receiver) keys of the area links that deliver their exact power: i64[X]."""
+    return np.sort((area.e[area.X].astype(np.int64) << 32) | area.r[area.X].astype(np.int64))
+
+
 class GalerkinSolver(Solver):
     """A ``Solver`` whose links are stored and solved as one linear system; ``run`` returns a Solution.
 
@@ -352,6 +357,14 @@ class GalerkinSolver(Solver):
         else:
             fr.linear = self.linear
             X, self.residual, B = fr.solve_residual()  # one compilation per pass, not two
+        if not (np.isfinite(self.residual) and np.isfinite(B).all()):
+            K = np.asarray(fr.K)
+            raise FloatingPointError(
+                f"galerkin solve of {self.scene.name!r}: pass {self.passes}'s linear solve gave residual "
+                f"{self.residual:.3g} and {int((~np.isfinite(B)).sum())} non-finite coefficients of B; the stored link "
+                f"system has {int((~np.isfinite(K).all(axis=(1, 2))).sum())} non-finite link blocks of {len(K)}"
+            )
+        self._solved_exact = _exact_keys(area)
         h.B[: h.size] = B[fr._new[: h.size]]
         h.U[: h.size] = h.B[: h.size]  # the oracle's emitter function is the emitter's radiosity
         self.frozen = fr
@@ -379,7 +392,10 @@ class GalerkinSolver(Solver):
             t2 = time.perf_counter()
             self.timing["oracle"] += t2 - t1
             self.passes += 1
-            links_converged = p > 0 and refined == 0  # then the last solve was on exactly these links
+            # then the last solve was on exactly these links, with the same power links (an emitter split after
+            # the oracle saw its link changes whether the link's exact power is defined)
+            same = np.array_equal(_exact_keys(area), getattr(self, "_solved_exact", None))
+            links_converged = p > 0 and refined == 0 and same
             if not links_converged:
                 self._solve_links(area, point)
                 self.timing["solve"] += time.perf_counter() - t2
