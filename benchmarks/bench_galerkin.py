@@ -18,12 +18,16 @@ figures, asserts nothing.
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 
 import wavjax as wj
 from wavjax.reference.converged import relative_l2, sample_points
+from wavjax.scene import scene_digest
 from wavjax.scenes import box_faces, rectangle
 
 
@@ -52,6 +56,24 @@ def _values(sol, pts: dict) -> np.ndarray:
     return np.concatenate([sol.radiosity(p, s) for s, p in pts.items()])
 
 
+def _reference(scene: wj.Scene, pts: dict, args) -> tuple[np.ndarray, np.ndarray, float]:
+    """Galerkin M3 float64 at ref_eps and at twice it, at pts; read from / written to ``--ref-cache``."""
+    key = hashlib.sha256(json.dumps([scene_digest(scene), args.ref_eps, args.n, sorted(pts)]).encode()).hexdigest()[:16]
+    path = Path(args.ref_cache) / f"bench_galerkin-{scene.name}-{key}.npz" if args.ref_cache else None
+    if path is not None and path.exists():
+        z = np.load(path)
+        return z["ref"], z["coarse"], float(z["seconds"])
+    t0 = time.perf_counter()
+    ref_cfg = wj.SolverConfig(method="galerkin", eps=args.ref_eps, min_area=args.ref_eps, dtype="float64")
+    ref = _values(wj.solve(scene, ref_cfg), pts)
+    coarse = _values(wj.solve(scene, ref_cfg.replace(eps=2 * args.ref_eps)), pts)
+    seconds = time.perf_counter() - t0
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, ref=ref, coarse=coarse, seconds=seconds)
+    return ref, coarse, seconds
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bases", default="M3")
@@ -63,18 +85,20 @@ def main():
     ap.add_argument("--scene", default=None, help="a scene file (MGF, .rad, TOML) instead of the built-in box")
     ap.add_argument("--min-area", type=float, default=1e-4)
     ap.add_argument("--oracle-areas", default="reach", help="SolverConfig.oracle_area values to compare: reach,scene")
+    ap.add_argument("--ref-cache", default=None, help="folder for the reference values (computed once per setting)")
+    ap.add_argument("--ref-only", action="store_true", help="build (or read) the reference and stop")
     args = ap.parse_args()
+    wj.enable_x64()  # the reference is float64; the swept runs keep --dtype
     scene = closed_cornell() if args.scene is None else wj.load_scene(args.scene)
     names = [s.name for s in scene.surfaces if not s.is_emitter]
     pts = sample_points(scene, names, args.n)
-    t0 = time.perf_counter()
-    ref_cfg = wj.SolverConfig(method="galerkin", eps=args.ref_eps, min_area=args.ref_eps, dtype="float64")
-    ref = _values(wj.solve(scene, ref_cfg), pts)
-    coarse = _values(wj.solve(scene, ref_cfg.replace(eps=2 * args.ref_eps)), pts)
+    ref, coarse, ref_s = _reference(scene, pts, args)
     print(
         f"{scene.name}: {len(scene.surfaces)} surfaces; reference galerkin M3 eps {args.ref_eps:g} float64 "
-        f"({time.perf_counter() - t0:.0f} s), change vs eps x2: {relative_l2(coarse, ref):.2%}"
+        f"({ref_s:.0f} s), change vs eps x2: {relative_l2(coarse, ref):.2%}"
     )
+    if args.ref_only:
+        return
     print(
         f"{'method':9s} {'area':6s} {'basis':5s} {'eps':>7s} {'solve s':>8s} {'compile':>8s} {'patches':>8s} "
         f"{'links':>8s} {'L2 err':>7s}"

@@ -34,7 +34,7 @@ from .config import ConfigError
 from .oracle import reach_area
 from .runtime import CompileClock
 from .solver import METHODS, Solver
-from .transport import LINEAR_SOLVERS, FrozenTransport, Operator
+from .transport import LINEAR_SOLVERS, BlockCache, FrozenTransport, Operator
 
 __all__ = ["GalerkinSolver", "MAX_PASSES", "GALERKIN_LINEAR"]
 
@@ -144,6 +144,7 @@ class GalerkinSolver(Solver):
         self.timing = {"oracle": 0.0, "solve": 0.0}
         self.bvh = None
         self.cluster_stats = None
+        self.block_cache = BlockCache()  # link blocks carried from one pass's operator to the next
 
     # -- visibility: reuse what each stored link already knows ------------------------------------------
     def _visibility(self, e_idx, r_idx, shooter, light_pos=None, extra_st=None):
@@ -349,7 +350,7 @@ class GalerkinSolver(Solver):
 
         h = self.h
         self.links = self._shot_links(area, point)
-        fr = FrozenTransport(Solution(self.scene, self.cfg, h, {}, self.links))
+        fr = FrozenTransport(Solution(self.scene, self.cfg, h, {}, self.links), block_cache=self.block_cache)
         if self.linear == "gauss_seidel":
             X, sweeps = _gauss_seidel(fr._static, fr._arrays(), *fr._args(None, None, None), float(fr.tol), fr.max_iter)
             self.sweeps = int(sweeps)

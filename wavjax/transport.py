@@ -75,7 +75,7 @@ from .kernels import bucket, point_constant, transport_blocks
 from .quadrature import gauss_square
 from .supports import SupportEdges
 
-__all__ = ["freeze", "FrozenTransport", "Probe", "point_vectors"]
+__all__ = ["freeze", "FrozenTransport", "BlockCache", "Probe", "point_vectors"]
 
 _CHUNK = 4096  # links per block computation (bounds the kernel's temporaries)
 
@@ -431,6 +431,41 @@ def freeze(solution) -> FrozenTransport:
     return FrozenTransport(solution)
 
 
+class BlockCache:
+    """Area-link blocks K of an earlier build, by (emitter, receiver) node pair and V_q: a block depends on
+    the two nodes' geometry and supports and on V_q only, so a rebuild on a grown hierarchy (the next pass
+    of a galerkin solve) computes the new links' blocks alone. Node ids must stay valid between builds."""
+
+    def __init__(self):
+        self.keys = np.zeros(0, np.int64)
+        self.V_q = self.K = None
+        self.hits = self.misses = 0
+
+    @staticmethod
+    def _keys(emi, rec) -> np.ndarray:
+        return (emi.astype(np.int64) << 32) | rec.astype(np.int64)
+
+    def fill(self, emi, rec, V_q, K) -> np.ndarray:
+        """Copy the known blocks into K (rows of the links); returns the rows still to compute."""
+        L = len(rec)
+        if self.K is None or not len(self.keys) or self.K.dtype != K.dtype or self.K.shape[1:] != K.shape[1:]:
+            self.misses += L
+            return np.arange(L)
+        keys = self._keys(emi, rec)
+        at = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        # the same pair with other visible fractions (NaN never equal) is another block
+        hit = (self.keys[at] == keys) & np.all(self.V_q[at] == V_q, axis=1)
+        K[:L][hit] = self.K[at[hit]]
+        self.hits += int(hit.sum())
+        self.misses += int(L - hit.sum())
+        return np.nonzero(~hit)[0]
+
+    def store(self, emi, rec, V_q, K) -> None:
+        """Keep the blocks of this build (and only these: links refined away drop out)."""
+        keys, first = np.unique(self._keys(emi, rec), return_index=True)
+        self.keys, self.V_q, self.K = keys, np.asarray(V_q)[first].copy(), K[first].copy()
+
+
 class FrozenTransport:
     """Frozen gather-form system of a solution; its methods on arrays are pure JAX functions.
 
@@ -439,7 +474,8 @@ class FrozenTransport:
     La / Lp area / point-light links (padded to bucket sizes).
     """
 
-    def __init__(self, solution):
+    def __init__(self, solution, block_cache: BlockCache | None = None):
+        self._block_cache = block_cache
         h = solution.hierarchy
         scene = solution.scene
         cfg = solution.config
@@ -510,6 +546,7 @@ class FrozenTransport:
         # each emitter shot once (every galerkin solve): its weight is the identity, no replay needed
         unique = len(set(self._area_shooter)) == len(self._area_shooter)
         self._build_weights(None if unique else self.replay()[0])
+        self._block_cache = None  # the caller keeps it; a frozen solution does not
 
     # -- construction ----------------------------------------------------------------------------------------
     def _build_area(self, h, shots, ids):
@@ -525,8 +562,11 @@ class FrozenTransport:
         K = np.zeros((n, self.n2, self.n2), self._np_dtype)
         dt = self._np_dtype
         supports = SupportEdges(h)
-        for s in range(0, L, _CHUNK):
-            e_c, r_c = emi[s : s + _CHUNK], rec[s : s + _CHUNK]
+        cache = self._block_cache
+        todo = np.arange(L) if cache is None else cache.fill(emi, rec, V_q, K)
+        for s in range(0, len(todo), _CHUNK):
+            rows = todo[s : s + _CHUNK]
+            e_c, r_c = emi[rows], rec[rows]
             full_c = supports.is_full(e_c)
             # as the solver: the exact term over the real support of masked emitters, grouped by edge count
             group = np.where(full_c, 0, supports.bucket_of(e_c))
@@ -547,7 +587,7 @@ class FrozenTransport:
                     _pad_rows(h.geom(e_b), nb, dt),
                     _pad_rows(supports.weights(e_b), nb, dt),
                     _pad_rows(full_c[sel].astype(float), nb, dt),
-                    _pad_rows(V_q[s + sel], nb, dt),
+                    _pad_rows(V_q[rows[sel]], nb, dt),
                     np.arange(nb) < m,
                     edges,
                     edge_ok,
@@ -556,7 +596,9 @@ class FrozenTransport:
                     k=self.k,
                     q=self.q,
                 )
-                K[s + sel] = np.asarray(Kb)[:m]
+                K[rows[sel]] = np.asarray(Kb)[:m]
+        if cache is not None:
+            cache.store(emi, rec, V_q, K[:L])
         # as the solver: links with exact power get their constant row from their power links
         exact, p_emi, p_rec, p_shot, K_p = exact_power.frozen(h, shots, self.k, self.q, self._np_dtype)
         if len(p_emi) or exact.any():
