@@ -87,7 +87,12 @@ def main():
     ap.add_argument("--oracle-areas", default="reach", help="SolverConfig.oracle_area values to compare: reach,scene")
     ap.add_argument("--ref-cache", default=None, help="folder for the reference values (computed once per setting)")
     ap.add_argument("--ref-only", action="store_true", help="build (or read) the reference and stop")
+    ap.add_argument(
+        "--jax-cache", action="store_true", help="JAX's persistent compilation cache on (the compile column shrinks)"
+    )
     args = ap.parse_args()
+    if args.jax_cache:
+        wj.enable_compilation_cache()
     wj.enable_x64()  # the reference is float64; the swept runs keep --dtype
     scene = closed_cornell() if args.scene is None else wj.load_scene(args.scene)
     names = [s.name for s in scene.surfaces if not s.is_emitter]

@@ -432,14 +432,17 @@ def freeze(solution) -> FrozenTransport:
 
 
 class BlockCache:
-    """Area-link blocks K of an earlier build, by (emitter, receiver) node pair and V_q: a block depends on
-    the two nodes' geometry and supports and on V_q only, so a rebuild on a grown hierarchy (the next pass
-    of a galerkin solve) computes the new links' blocks alone. Node ids must stay valid between builds."""
+    """Area-link blocks K and power-link rows of earlier builds, for the next one. A block depends on its
+    (emitter, receiver) nodes' geometry and supports and on V_q only, a power row on (source, receiver,
+    rule) only, so a rebuild on a grown hierarchy (the next pass of a galerkin solve) computes the new
+    links' alone. Node ids must stay valid between builds."""
 
     def __init__(self):
         self.keys = np.zeros(0, np.int64)
         self.V_q = self.K = None
         self.hits = self.misses = 0
+        self.p_keys, self.p_rows = np.zeros(0, np.int64), None  # power links' constant rows
+        self.power_hits = self.power_misses = 0
 
     @staticmethod
     def _keys(emi, rec) -> np.ndarray:
@@ -464,6 +467,49 @@ class BlockCache:
         """Keep the blocks of this build (and only these: links refined away drop out)."""
         keys, first = np.unique(self._keys(emi, rec), return_index=True)
         self.keys, self.V_q, self.K = keys, np.asarray(V_q)[first].copy(), K[first].copy()
+
+    def frozen_power(self, h, shots, k: int, q: int, dtype) -> tuple:
+        """``exact_power.frozen``, with the rows of power links an earlier build made taken from here (a row
+        depends on its source, receiver and rule only; rows made in another batch may differ by 1 ulp, so a
+        fresh ``freeze`` of the solution does not use this)."""
+        n2 = k * k
+        get = lambda sl, f, n, dt: np.zeros(n, dt) if getattr(sl, f, None) is None else np.asarray(getattr(sl, f), dt)  # noqa: E731
+        cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
+        exact = cat([get(sl, "exact", len(sl.receiver), bool) for sl in shots], bool)
+        src = cat([get(sl, "power_emitter", 0, np.int64) for sl in shots], np.int64)
+        rec = cat([get(sl, "power_receiver", 0, np.int64) for sl in shots], np.int64)
+        rule = cat([get(sl, "power_rule", 0, np.uint8) for sl in shots], np.uint8)
+        shot = cat([np.full(len(get(sl, "power_emitter", 0, np.int64)), j) for j, sl in enumerate(shots)], np.int64)
+        K = np.zeros((len(src), n2, n2), dtype)
+        if not len(src):
+            return exact, src, rec, shot, K
+        if max(int(src.max()), int(rec.max())) >= 1 << 28 or int(rule.max()) >= 16:
+            return exact_power.frozen(h, shots, k, q, dtype)  # keys would collide: no caching
+        keys = (src << 32) | (rec << 4) | rule.astype(np.int64)
+        rows = np.full((len(src), n2), np.nan)
+        hit = np.zeros(len(src), bool)
+        if self.p_rows is not None and len(self.p_keys) and self.p_rows.shape[1] == n2:
+            at = np.minimum(np.searchsorted(self.p_keys, keys), len(self.p_keys) - 1)
+            hit = self.p_keys[at] == keys
+            rows[hit] = self.p_rows[at[hit]]
+        miss = np.nonzero(~hit)[0]
+        self.power_hits += int(hit.sum())
+        self.power_misses += len(miss)
+        if len(miss):
+            uk, first, inv = np.unique(keys[miss], return_index=True, return_inverse=True)
+            m = miss[first]  # each distinct new power link once
+            rows[miss] = exact_power.power_rows(h, src[m], rec[m], rule[m], k, q)[inv.ravel()]
+        bad = np.nonzero(~np.isfinite(rows).all(axis=1))[0]
+        if len(bad):  # a power link's rule must be defined where the oracle booked it
+            i = int(bad[0])
+            raise FloatingPointError(
+                f"exact_power.frozen: {len(bad)} of {len(src)} power links have non-finite rows, first: source node "
+                f"{int(src[i])} -> receiver node {int(rec[i])}, rule {int(rule[i])}"
+            )
+        self.p_keys, first = np.unique(keys, return_index=True)
+        self.p_rows = rows[first]
+        K[:, 0, :] = rows
+        return exact, src, rec, shot, K
 
 
 class FrozenTransport:
@@ -600,7 +646,10 @@ class FrozenTransport:
         if cache is not None:
             cache.store(emi, rec, V_q, K[:L])
         # as the solver: links with exact power get their constant row from their power links
-        exact, p_emi, p_rec, p_shot, K_p = exact_power.frozen(h, shots, self.k, self.q, self._np_dtype)
+        if cache is None:
+            exact, p_emi, p_rec, p_shot, K_p = exact_power.frozen(h, shots, self.k, self.q, self._np_dtype)
+        else:
+            exact, p_emi, p_rec, p_shot, K_p = cache.frozen_power(h, shots, self.k, self.q, self._np_dtype)
         if len(p_emi) or exact.any():
             exact_power.drop_constant_rows(h, rec, K, exact)
             pad = np.zeros((bucket(L + len(p_emi)) - L - len(p_emi),) + K.shape[1:], K.dtype)
