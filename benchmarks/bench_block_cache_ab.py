@@ -1,5 +1,5 @@
 """Galerkin solve with and without the link-block cache between passes (``transport.BlockCache``), in one
-process, interleaved: median solve seconds, the frozen operator's build seconds, cache hits, and whether
+process, interleaved: median solve seconds (wall and process CPU), the frozen operator's build seconds, cache hits, and whether
 the two give the same mesh and B. Compilation is out: one warm-up solve per variant first. Prints figures,
 asserts nothing.
 
@@ -32,13 +32,15 @@ def _run(scene, cfg, cached: bool):
         build[0] += time.perf_counter() - t0
 
     transport.FrozenTransport.__init__ = timed
+    c0 = time.process_time()
     try:
         sol = solver.run()
     finally:
         transport.FrozenTransport.__init__ = init
+    cpu = time.process_time() - c0
     hits = solver.block_cache.hits if cached else 0
     misses = solver.block_cache.misses if cached else 0
-    return sol, build[0], hits, misses
+    return sol, build[0], hits, misses, cpu
 
 
 def main():
@@ -61,8 +63,8 @@ def main():
     sols = {}
     for _ in range(args.repeat):
         for cached in (False, True):
-            sol, build, hits, misses = _run(scene, cfg, cached)
-            rows[cached].append((sol.stats["solve_seconds"], build, hits, misses, sol.stats["compile_seconds"]))
+            sol, build, hits, misses, cpu = _run(scene, cfg, cached)
+            rows[cached].append((sol.stats["solve_seconds"], build, hits, misses, sol.stats["compile_seconds"], cpu))
             sols[cached] = sol
     a, b = sols[False], sols[True]
     same_mesh = a.stats["patches"] == b.stats["patches"] and a.stats["links"] == b.stats["links"]
@@ -78,10 +80,14 @@ def main():
         runs = ", ".join(f"{x:.2f}" for x in r[:, 0])
         print(
             f"  cache {'on ' if cached else 'off'}: solve {med[0]:.2f} s (runs {runs}), "
-            f"operator build {med[1]:.2f} s, block hits {int(med[2])} / {int(med[2] + med[3])}, compile {med[4]:.2f} s"
+            f"process CPU {med[5]:.1f} s, operator build {med[1]:.2f} s, block hits {int(med[2])} / {int(med[2] + med[3])}, "
+            f"compile {med[4]:.2f} s"
         )
     off, on = (np.median(np.array(rows[c])[:, 0]) for c in (False, True))
-    print(f"  solve ratio off / on: {off / on:.2f}x; same mesh: {same_mesh}; max |B_on - B_off| / max |B|: {diff:.2e}")
+    c_off, c_on = (np.median(np.array(rows[c])[:, 5]) for c in (False, True))
+    print(
+        f"  solve ratio off / on: wall {off / on:.2f}x, CPU {c_off / c_on:.2f}x; same mesh: {same_mesh}; max |B_on - B_off| / max |B|: {diff:.2e}"
+    )
 
 
 if __name__ == "__main__":
