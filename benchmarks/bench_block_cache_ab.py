@@ -1,6 +1,6 @@
 """Galerkin solve with and without the link-block cache between passes (``transport.BlockCache``), in one
-process, interleaved: median solve seconds (wall and process CPU), the frozen operator's build seconds, cache hits, and whether
-the two give the same mesh and B. Compilation is out: one warm-up solve per variant first. Prints figures,
+process, interleaved: median solve seconds (wall and process CPU), the frozen operator's build seconds,
+cache hits, and whether the two give the same mesh and B. Compilation is out: one warm-up solve per variant first. Prints figures,
 asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_block_cache_ab.py \\
@@ -80,13 +80,14 @@ def main():
         runs = ", ".join(f"{x:.2f}" for x in r[:, 0])
         print(
             f"  cache {'on ' if cached else 'off'}: solve {med[0]:.2f} s (runs {runs}), "
-            f"process CPU {med[5]:.1f} s, operator build {med[1]:.2f} s, block hits {int(med[2])} / {int(med[2] + med[3])}, "
-            f"compile {med[4]:.2f} s"
+            f"process CPU {med[5]:.1f} s, operator build {med[1]:.2f} s, "
+            f"block hits {int(med[2])} / {int(med[2] + med[3])}, compile {med[4]:.2f} s"
         )
     off, on = (np.median(np.array(rows[c])[:, 0]) for c in (False, True))
     c_off, c_on = (np.median(np.array(rows[c])[:, 5]) for c in (False, True))
     print(
-        f"  solve ratio off / on: wall {off / on:.2f}x, CPU {c_off / c_on:.2f}x; same mesh: {same_mesh}; max |B_on - B_off| / max |B|: {diff:.2e}"
+        f"  solve ratio off / on: wall {off / on:.2f}x, CPU {c_off / c_on:.2f}x; same mesh: {same_mesh}; "
+        f"max |B_on - B_off| / max |B|: {diff:.2e}"
     )
 
 
