@@ -1,7 +1,7 @@
 """Galerkin solve with and without the link-block cache between passes (``transport.BlockCache``), in one
 process, interleaved: median solve seconds (wall and process CPU), the frozen operator's build seconds,
-cache hits, and whether the two give the same mesh and B. Compilation is out: one warm-up solve per variant first. Prints figures,
-asserts nothing.
+cache hits, and whether the two give the same mesh and B. Compilation is out: one warm-up solve per variant
+first. Prints figures, asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_block_cache_ab.py \\
         [--scene configs/scenes/cornell_box.mgf] [--basis M3] [--eps 3e-2] [--min-area 1e-3] [--repeat 3]
