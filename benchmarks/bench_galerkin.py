@@ -23,6 +23,7 @@ import json
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 import wavjax as wj
@@ -63,6 +64,9 @@ def _reference(scene: wj.Scene, pts: dict, args) -> tuple[np.ndarray, np.ndarray
     if path is not None and path.exists():
         z = np.load(path)
         return z["ref"], z["coarse"], float(z["seconds"])
+    # JAX's 64-bit mode also changes float32 solves' host arithmetic: with --ref-cache, build the reference
+    # with --ref-only first, so that the swept runs start with it off
+    wj.enable_x64()
     t0 = time.perf_counter()
     ref_cfg = wj.SolverConfig(method="galerkin", eps=args.ref_eps, min_area=args.ref_eps, dtype="float64")
     ref = _values(wj.solve(scene, ref_cfg), pts)
@@ -93,7 +97,6 @@ def main():
     args = ap.parse_args()
     if args.jax_cache:
         wj.enable_compilation_cache()
-    wj.enable_x64()  # the reference is float64; the swept runs keep --dtype
     scene = closed_cornell() if args.scene is None else wj.load_scene(args.scene)
     names = [s.name for s in scene.surfaces if not s.is_emitter]
     pts = sample_points(scene, names, args.n)
@@ -104,6 +107,8 @@ def main():
     )
     if args.ref_only:
         return
+    if jax.config.jax_enable_x64 and args.dtype == "float32":
+        print("note: JAX's 64-bit mode is on (the reference was built in this process)")
     print(
         f"{'method':9s} {'area':6s} {'basis':5s} {'eps':>7s} {'solve s':>8s} {'compile':>8s} {'patches':>8s} "
         f"{'links':>8s} {'L2 err':>7s}"
