@@ -47,6 +47,7 @@ from . import energy, polygon_power, refine
 from .quadrature import fine_square, gauss_square
 
 __all__ = [
+    "gather",
     "FINE",
     "LEAF",
     "POLY",
@@ -346,10 +347,9 @@ def recorded(exacts: list, powers: list) -> dict:
     )
 
 
-def frozen(h, shots, k: int, q: int, dtype) -> tuple:
-    """The power links of recorded shots for the frozen transport: (exact b[L] over the shots' links, source
-    node i[M], receiver i[M], shot i[M] (position in ``shots``), blocks f[M, n2, n2] nonzero in row 0 only)."""
-    n2 = k * k
+def gather(shots) -> tuple:
+    """The recorded shots' power links, concatenated: (exact b[L] over the shots' links, source node i[M],
+    receiver i[M], rule u8[M], shot i[M] (position in ``shots``))."""
     get = lambda sl, f, n, dt: np.zeros(n, dt) if getattr(sl, f, None) is None else np.asarray(getattr(sl, f), dt)  # noqa: E731
     cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
     exact = cat([get(sl, "exact", len(sl.receiver), bool) for sl in shots], bool)
@@ -357,6 +357,14 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
     rec = cat([get(sl, "power_receiver", 0, np.int64) for sl in shots], np.int64)
     rule = cat([get(sl, "power_rule", 0, np.uint8) for sl in shots], np.uint8)
     shot = cat([np.full(len(get(sl, "power_emitter", 0, np.int64)), j) for j, sl in enumerate(shots)], np.int64)
+    return exact, src, rec, rule, shot
+
+
+def frozen(h, shots, k: int, q: int, dtype) -> tuple:
+    """The power links of recorded shots for the frozen transport: (exact b[L] over the shots' links, source
+    node i[M], receiver i[M], shot i[M] (position in ``shots``), blocks f[M, n2, n2] nonzero in row 0 only)."""
+    n2 = k * k
+    exact, src, rec, rule, shot = gather(shots)
     K = np.zeros((len(src), n2, n2), dtype)
     if len(src):
         rows = power_rows(h, src, rec, rule, k, q)

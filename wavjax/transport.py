@@ -473,13 +473,7 @@ class BlockCache:
         depends on its source, receiver and rule only; rows made in another batch may differ by 1 ulp, so a
         fresh ``freeze`` of the solution does not use this)."""
         n2 = k * k
-        get = lambda sl, f, n, dt: np.zeros(n, dt) if getattr(sl, f, None) is None else np.asarray(getattr(sl, f), dt)  # noqa: E731
-        cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
-        exact = cat([get(sl, "exact", len(sl.receiver), bool) for sl in shots], bool)
-        src = cat([get(sl, "power_emitter", 0, np.int64) for sl in shots], np.int64)
-        rec = cat([get(sl, "power_receiver", 0, np.int64) for sl in shots], np.int64)
-        rule = cat([get(sl, "power_rule", 0, np.uint8) for sl in shots], np.uint8)
-        shot = cat([np.full(len(get(sl, "power_emitter", 0, np.int64)), j) for j, sl in enumerate(shots)], np.int64)
+        exact, src, rec, rule, shot = exact_power.gather(shots)
         K = np.zeros((len(src), n2, n2), dtype)
         if not len(src):
             return exact, src, rec, shot, K
