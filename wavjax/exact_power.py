@@ -57,6 +57,8 @@ __all__ = [
     "in_front",
     "pair_power",
     "pair_rows",
+    "area_rows",
+    "known_rows",
     "from_oracle",
     "apply",
     "power_rows",
@@ -161,27 +163,104 @@ def _pair_keys(src, rec, rule) -> np.ndarray:
 
 
 class PairRows:
-    """Rows f[n, n2] of (source, receiver, rule) keys, kept sorted for vectorised look-ups."""
+    """Rows f[n, n2] of (source, receiver, rule) keys, kept sorted for vectorised look-ups; ``hits`` and
+    ``misses`` count the rows asked for (``get``) that were found or not."""
 
     def __init__(self, k: int, q: int):
         self.k, self.q = int(k), int(q)
         self.keys = np.zeros(0, np.int64)
         self.rows = np.zeros((0, k * k))
+        self.hits = self.misses = 0
 
     def get(self, keys) -> tuple[np.ndarray, np.ndarray]:
         """(rows f[M, n2], NaN where missing; found b[M])."""
         out = np.full((len(keys), self.k * self.k), np.nan)
         if len(self.keys) == 0:
+            self.misses += len(keys)
             return out, np.zeros(len(keys), bool)
         pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
         hit = self.keys[pos] == keys
         out[hit] = self.rows[pos[hit]]
+        n_hit = int(hit.sum())
+        self.hits += n_hit
+        self.misses += len(keys) - n_hit
         return out, hit
 
     def put(self, keys, rows) -> None:
-        keys = np.concatenate([self.keys, keys])
-        order = np.argsort(keys, kind="stable")
-        self.keys, self.rows = keys[order], np.concatenate([self.rows, rows])[order]
+        """Add rows of new keys (sorted, distinct, none already held): merged in place of a full re-sort."""
+        if len(keys) == 0:
+            return
+        at = np.searchsorted(self.keys, keys)
+        self.keys, self.rows = np.insert(self.keys, at, keys), np.insert(self.rows, at, rows, axis=0)
+
+
+def area_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
+    """Power of each basis function of sources src i[M] (unit coefficient) into whole receivers rec i[M] by the
+    whole-parallelogram rules, unscaled (W per unit coefficient, as ``pair_rows``): FINE, the fine 2 x 2 rule
+    with the source's fine masks (``SupportEdges.fine_masks``: ones for a whole node, as ``power_rows``), the
+    oracle's power check of a link from src; LEAF, the q x q rule with its quadrature masks, the oracle's
+    emitter check of a leaf under an inner emitter. f[M, n2], NaN where Lambert's formula does not apply or
+    the rule is a polygon one. The power of coefficients U f[M, n2, C] is rows . U.
+
+    Cached on the hierarchy (``PairRows``, apart from ``pair_rows``' cache): the oracle's checks of the next
+    Galerkin pass, which sees the same links with a new B, find them made. Rounding depends on the batch a
+    row was made in (1 ulp of the power)."""
+    src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
+    rule = np.asarray(rule, np.uint8)
+    cache = getattr(h, "_area_rows", None)
+    if cache is None or cache.q != q or cache.k != h.k:
+        cache = h._area_rows = PairRows(h.k, q)
+    keys = _pair_keys(src, rec, rule)
+    out, hit = cache.get(keys)
+    miss = np.nonzero(~hit)[0]
+    if len(miss):
+        uk, first, inv = np.unique(keys[miss], return_index=True, return_inverse=True)
+        m = miss[first]  # each distinct missing pair once
+        rows = _area_rows(h, supports, src[m], rec[m], rule[m], q)
+        cache.put(uk, rows)
+        out[miss] = rows[inv.ravel()]
+    return out
+
+
+def _area_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
+    """``area_rows`` computed: every emitter basis function as one channel of ``energy.area_link_power``."""
+    n2 = h.k * h.k
+    out = np.full((len(src), n2), np.nan)
+    for r, (st, w) in ((FINE, fine_square(q)), (LEAF, gauss_square(q))):
+        sel = np.nonzero(rule == r)[0]
+        if len(sel) == 0:
+            continue
+        e, rc = src[sel], rec[sel]
+        masks = supports.fine_masks(e) if r == FINE else h.m_q[e]
+        U = np.broadcast_to(np.eye(n2), (len(sel), n2, n2))
+        out[sel] = energy.area_link_power(h.geom(rc), h.geom(e), U, masks, h.k, st, w)
+    return out
+
+
+def known_rows(h, src, rec, rule, q: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of power links (src, rec, rule) that the oracle's checks already made on this hierarchy
+    (``area_rows``, ``pair_rows``), scaled as ``power_rows``'s: (rows f[M, n2], NaN where not known; known
+    b[M]). Rows made in the oracle's batches differ from ``power_rows``' own by rounding (1 ulp)."""
+    src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
+    rule = np.asarray(rule, np.uint8)
+    rows = np.full((len(src), h.k * h.k), np.nan)
+    found = np.zeros(len(src), bool)
+    if len(src) == 0:
+        return rows, found
+    keys = _pair_keys(src, rec, rule)
+    poly = (rule == POLY) | (rule == POLY_LEAF)
+    for name, sel in (("_area_rows", ~poly), ("_pair_rows", poly)):
+        cache = getattr(h, name, None)
+        idx = np.nonzero(sel)[0]
+        if cache is None or cache.q != q or cache.k != h.k or len(idx) == 0 or len(cache.keys) == 0:
+            continue
+        pos = np.minimum(np.searchsorted(cache.keys, keys[idx]), len(cache.keys) - 1)
+        hit = cache.keys[pos] == keys[idx]
+        rows[idx[hit]] = cache.rows[pos[hit]]
+        found[idx[hit]] = np.isfinite(cache.rows[pos[hit]]).all(axis=1)
+    rows[found] /= _scale(h, rec[found])[:, None]
+    rows[~found] = np.nan
+    return rows, found
 
 
 def _pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:

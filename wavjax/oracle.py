@@ -15,10 +15,13 @@ from . import convergence, energy, exact_power
 from .basis import legendre_2d
 from .quadrature import fine_square
 
-__all__ = ["Oracle", "MAX_LEAF_PAIRS", "reach_area"]
+__all__ = ["Oracle", "MAX_LEAF_PAIRS", "CACHE_ROWS", "reach_area"]
 
 # Link x leaf pairs per call of the emitter's power check (Oracle._emitter_power_error).
 MAX_LEAF_PAIRS = 200_000
+# Galerkin solves keep each checked pair's power rows between passes (``Oracle.cache_rows``); False: the
+# power of U computed anew at every check, as before (benchmarks/bench_power_cache_ab.py switches it)
+CACHE_ROWS = True
 
 
 def reach_area(solver, emitter: np.ndarray, receiver: np.ndarray, n: int, own=None) -> np.ndarray:
@@ -47,6 +50,10 @@ class Oracle:
         self.P_shot_max = 1.0
         self._leaf_cache: dict[int, np.ndarray] = {}
         self.link_power = None  # exact_power.LinkPower of the last area batch whose power was checked
+        # the Galerkin mode's passes check the same links with a new B: the exact power of each basis function
+        # of a (source, receiver) pair is kept on the hierarchy (``exact_power.area_rows``) and contracted with
+        # the source's U; shooting computes the power of U directly (its memory stays per shot)
+        self.cache_rows = CACHE_ROWS and getattr(solver.cfg, "method", "shooting") == "galerkin"
 
     def start_shot(self, P_shot: np.ndarray, area_ref: float | None = None) -> None:
         """A new shot of power P_shot: the emitter power check's scale; leaves are looked up anew.
@@ -153,11 +160,17 @@ class Oracle:
             exact = np.full((len(pos), 3), np.nan)
             whole = ~pp
             if whole.any():
-                st_f, w_f = fine_square(self.solver.q)
                 w = pos[whole]
-                exact[whole] = energy.area_link_power(
-                    h.geom(r_b[w]), h.geom(e_b[w]), h.U[e_b[w]], batch.m_fine[w], self.solver.k, st_f, w_f
-                )
+                if self.cache_rows:  # each basis function's power, kept for the next pass (and power_rows)
+                    rows = exact_power.area_rows(
+                        h, self.solver.support_edges, e_b[w], r_b[w], np.full(len(w), exact_power.FINE), self.solver.q
+                    )
+                    exact[whole] = np.einsum("ma,mac->mc", rows, h.U[e_b[w]])
+                else:
+                    st_f, w_f = fine_square(self.solver.q)
+                    exact[whole] = energy.area_link_power(
+                        h.geom(r_b[w]), h.geom(e_b[w]), h.U[e_b[w]], batch.m_fine[w], self.solver.k, st_f, w_f
+                    )
             if pp.any():
                 p = pos[pp]
                 exact[pp] = exact_power.pair_power(
@@ -216,9 +229,13 @@ class Oracle:
             poly = rl != exact_power.LEAF
             P_c = np.zeros((len(l_c), 3))
             g = ~poly
-            P_c[g] = energy.area_link_power(
-                h.geom(r_c[g]), h.geom(l_c[g]), h.U[l_c[g]], h.m_q[l_c[g]], self.solver.k, st_q, w_q
-            )
+            if self.cache_rows:
+                rows = exact_power.area_rows(h, self.solver.support_edges, l_c[g], r_c[g], rl[g], self.solver.q)
+                P_c[g] = np.einsum("ma,mac->mc", rows, h.U[l_c[g]])
+            else:
+                P_c[g] = energy.area_link_power(
+                    h.geom(r_c[g]), h.geom(l_c[g]), h.U[l_c[g]], h.m_q[l_c[g]], self.solver.k, st_q, w_q
+                )
             if poly.any():
                 P_c[poly] = exact_power.pair_power(
                     h, self.solver.support_edges, l_c[poly], r_c[poly], h.U[l_c[poly]], rl[poly], self.solver.q

@@ -443,6 +443,10 @@ class BlockCache:
         self.hits = self.misses = 0
         self.p_keys, self.p_rows = np.zeros(0, np.int64), None  # power links' constant rows
         self.power_hits = self.power_misses = 0
+        # new power rows taken from the oracle's checks of the same pass (``exact_power.known_rows``); False: all
+        # computed by ``power_rows`` (benchmarks/bench_power_cache_ab.py switches it)
+        self.reuse_oracle = True
+        self.oracle_rows = 0  # distinct new power rows found there
 
     @staticmethod
     def _keys(emi, rec) -> np.ndarray:
@@ -492,7 +496,16 @@ class BlockCache:
         if len(miss):
             uk, first, inv = np.unique(keys[miss], return_index=True, return_inverse=True)
             m = miss[first]  # each distinct new power link once
-            rows[miss] = exact_power.power_rows(h, src[m], rec[m], rule[m], k, q)[inv.ravel()]
+            # the oracle's power checks made most of them in this pass (``exact_power.known_rows``)
+            new, known = exact_power.known_rows(h, src[m], rec[m], rule[m], q) if self.reuse_oracle else (None, None)
+            if known is None:
+                new = exact_power.power_rows(h, src[m], rec[m], rule[m], k, q)
+            elif not known.all():
+                u = np.nonzero(~known)[0]
+                new[u] = exact_power.power_rows(h, src[m[u]], rec[m[u]], rule[m[u]], k, q)
+            if known is not None:
+                self.oracle_rows += int(known.sum())
+            rows[miss] = new[inv.ravel()]
         bad = np.nonzero(~np.isfinite(rows).all(axis=1))[0]
         if len(bad):  # a power link's rule must be defined where the oracle booked it
             i = int(bad[0])
