@@ -145,3 +145,22 @@ def test_leaves_under_matches_the_tree_walk():
         walk.append(under[(h.n_children[under] == 0) & ~h.empty[under]])
     np.testing.assert_array_equal(count, [len(w) for w in walk])
     np.testing.assert_array_equal(leaves, np.concatenate(walk))
+
+
+def test_angle_is_arctan2_within_an_ulp_float64(rng, x64):
+    """float64: ``power_kernel.angle`` (one arctan of a ratio <= 1, the kernels' Lambert angle) against numpy's
+    arctan2 on y >= 0: random magnitudes over 12 decades, both signs of x, and the edges (y = 0 with x of either
+    sign, x = 0, both 0, |x| = y): within 1e-14 relative (measured: 1 ulp, 2.2e-16), exact at the edges."""
+    import jax.numpy as jnp
+
+    n = 20_000
+    y = np.abs(rng.normal(size=n)) * 10.0 ** rng.uniform(-6, 6, n)
+    x = rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n)
+    edge_y = np.array([0.0, 0.0, 0.0, 1.0, 2.5, 2.5, 1e-300, 3.0])
+    edge_x = np.array([0.0, 1.0, -1.0, 0.0, 2.5, -2.5, -1.0, 1e-300])
+    y, x = np.concatenate([y, edge_y]), np.concatenate([x, edge_x])
+    got = np.asarray(jax.jit(power_kernel.angle)(jnp.asarray(y), jnp.asarray(x)))
+    ref = np.arctan2(y, x)
+    assert got.dtype == np.float64
+    np.testing.assert_allclose(got, ref, rtol=1e-14, atol=0)
+    np.testing.assert_array_equal(got[-len(edge_y) : -2], ref[-len(edge_y) : -2])

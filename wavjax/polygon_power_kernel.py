@@ -31,7 +31,7 @@ import numpy as np
 
 from . import padding, sharding
 from .basis import legendre_2d
-from .power_kernel import UNIT, UNIT_R, col, cross, dot, nearest, sub
+from .power_kernel import UNIT, UNIT_R, angle, col, cross, dot, nearest, sub
 
 __all__ = ["TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "rows", "edge_rows", "basis_power"]
 
@@ -70,15 +70,6 @@ def _pad_rows(valid, g, unit):
     return jnp.where(valid[:, None, None], g, jnp.asarray(unit, g.dtype))
 
 
-def _angle(y, x):
-    """arctan2(y, x) for y >= 0, in [0, pi], by one arctan of a ratio of magnitude at most 1: XLA CPU's float64
-    arctan2 is a scalar call, 4-6x the time of its arctan and a division (0 where both are 0)."""
-    flat = jnp.abs(x) >= y
-    num, den = jnp.where(flat, y, x), jnp.where(flat, x, y)
-    t = jnp.arctan(num / jnp.where(den == 0, 1.0, den))
-    return jnp.where(flat, jnp.where(x >= 0, t, np.pi + t), 0.5 * np.pi - t)
-
-
 def _lambert_tiles(a_geom, b_geom, st, w, edges, e_ok, near, valid, *, k):
     """Rows f[R, n2]: sum_n w_n F(x_n -> b's polygon) phi(.) over nodes st f[R, T, 2] (weights w f[R, T]) of
     patches a_geom f[R, 3, 3]; the polygon's directed edges a -> b f[R, E, 6] (3D, validity e_ok b[R, E]) on
@@ -94,7 +85,7 @@ def _lambert_tiles(a_geom, b_geom, st, w, edges, e_ok, near, valid, *, k):
         rb = tuple(edges[:, j, 3 + c, None] - x[c] for c in range(3))
         kk = cross(ra, rb)
         kn = jnp.sqrt(dot(kk, kk))
-        theta = _angle(kn, dot(ra, rb))
+        theta = angle(kn, dot(ra, rb))
         pos = (kn > 1e-300) & e_ok[:, j, None]  # a padded edge adds an exact zero (no fused rounding residue)
         F = F + theta * jnp.where(pos, dot(kk, nn) / jnp.where(pos, kn, 1.0), 0.0)
     F = jnp.abs(F) / (2 * np.pi)

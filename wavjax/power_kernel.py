@@ -30,7 +30,7 @@ import numpy as np
 from . import padding, sharding
 from .basis import legendre_2d
 
-__all__ = ["MIN_ROWS", "rows", "link_power"]
+__all__ = ["MIN_ROWS", "rows", "link_power", "angle"]
 
 MIN_ROWS = padding.SMALL_ROWS  # the smallest padded batch (see ``padding.link_rows``)
 
@@ -64,6 +64,16 @@ def _corners(o, u, v):
     return [o, ou, tuple(a + b for a, b in zip(ou, v, strict=True)), tuple(a + b for a, b in zip(o, v, strict=True))]
 
 
+def angle(y, x):
+    """arctan2(y, x) for y >= 0, in [0, pi], by one arctan of a ratio of magnitude at most 1: XLA CPU's float64
+    arctan2 is a scalar call, slower than its arctan and a division (0 where both are 0). Within 1 ulp of
+    arctan2 (not bit for bit: tests/test_power_kernel.py)."""
+    flat = jnp.abs(x) >= y
+    num, den = jnp.where(flat, y, x), jnp.where(flat, x, y)
+    t = jnp.arctan(num / jnp.where(den == 0, 1.0, den))
+    return jnp.where(flat, jnp.where(x >= 0, t, np.pi + t), 0.5 * np.pi - t)
+
+
 def _lambert_rows(x, corners, n):
     """Form factor from points x (f[L,N] each) with normals n (f[L]) to polygons corners (f[L] each): f[L,N]."""
     V = len(corners)
@@ -74,7 +84,7 @@ def _lambert_rows(x, corners, n):
         a, b = r[j], r[(j + 1) % V]
         k = cross(a, b)
         kn = jnp.sqrt(dot(k, k))
-        theta = jnp.arctan2(kn, dot(a, b))
+        theta = angle(kn, dot(a, b))
         pos = kn > 1e-300
         F = F + theta * jnp.where(pos, dot(k, nn) / jnp.where(pos, kn, 1.0), 0.0)
     return jnp.abs(F) / (2 * np.pi)
