@@ -1,4 +1,4 @@
-"""The power rows the oracle keeps between Galerkin passes (``exact_power.area_rows``, ``known_rows``;
+"""The power rows the oracle keeps between Galerkin passes (``exact_power.area_rows``, ``cached_power_rows``;
 ``oracle.CACHE_ROWS``, ``transport.BlockCache.reuse_oracle``). All float64.
 
 References: ``energy.area_link_power`` on the coefficients themselves (the direct power the oracle computed
@@ -73,10 +73,10 @@ def test_area_rows_times_U_are_the_direct_power_and_cached_float64(rng, x64):
     assert len(h._area_rows.keys) == len(src) - 1  # (lamp, floor, FINE) twice
 
 
-def test_known_rows_are_power_rows_float64(x64):
-    """float64, M3: the rows the oracle's checks made (FINE, LEAF by ``area_rows``; POLY, POLY_LEAF by
-    ``pair_rows``), scaled, equal ``power_rows``' own within 1e-12 relative; pairs never checked are not
-    known (NaN)."""
+def test_cached_power_rows_are_power_rows_float64(x64):
+    """float64, M3: the power rows through the hierarchy's caches (FINE, LEAF by ``area_rows``; POLY,
+    POLY_LEAF by ``pair_rows``), half of them made before by the oracle's calls, equal ``power_rows``' own within
+    1e-12 relative, and the other half are kept in the caches (found when asked again)."""
     h, se = _hierarchy()
     q = h.q
     lamp, floor, wall, _ = (int(i) for i in h.roots)
@@ -90,14 +90,19 @@ def test_known_rows_are_power_rows_float64(x64):
          [exact_power.POLY_LEAF]]
     ).astype(np.uint8)  # fmt: skip
     poly = (rule == exact_power.POLY) | (rule == exact_power.POLY_LEAF)
-    exact_power.area_rows(h, se, src[~poly], rec[~poly], rule[~poly], q)
-    exact_power.pair_rows(h, se, src[poly], rec[poly], rule[poly], q)
-    got, known = exact_power.known_rows(h, src, rec, rule, q)
+    first = np.arange(len(src)) % 2 == 0  # made by the "oracle" first
+    a, p = first & ~poly, first & poly
+    exact_power.area_rows(h, se, src[a], rec[a], rule[a], q)
+    exact_power.pair_rows(h, se, src[p], rec[p], rule[p], q)
+    hits = h._area_rows.hits + h._pair_rows.hits
+    got = exact_power.cached_power_rows(h, se, src, rec, rule, q)
+    assert h._area_rows.hits + h._pair_rows.hits - hits == int(first.sum())
     ref = exact_power.power_rows(h, src, rec, rule, h.k, q, se)
-    assert known.all()
+    assert np.isfinite(got).all()
     np.testing.assert_allclose(got, ref, rtol=0, atol=TOL["rows"] * np.abs(ref).max())
-    other, known2 = exact_power.known_rows(h, np.array([lamp]), np.array([wall]), np.array([exact_power.LEAF]), q)
-    assert not known2.any() and np.isnan(other).all()
+    hits = h._area_rows.hits + h._pair_rows.hits
+    np.testing.assert_array_equal(exact_power.cached_power_rows(h, se, src, rec, rule, q), got)
+    assert h._area_rows.hits + h._pair_rows.hits - hits == len(src)
 
 
 def _box() -> Scene:

@@ -58,7 +58,7 @@ __all__ = [
     "pair_power",
     "pair_rows",
     "area_rows",
-    "known_rows",
+    "cached_power_rows",
     "from_oracle",
     "apply",
     "power_rows",
@@ -237,30 +237,21 @@ def _area_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
     return out
 
 
-def known_rows(h, src, rec, rule, q: int) -> tuple[np.ndarray, np.ndarray]:
-    """The rows of power links (src, rec, rule) that the oracle's checks already made on this hierarchy
-    (``area_rows``, ``pair_rows``), scaled as ``power_rows``'s: (rows f[M, n2], NaN where not known; known
-    b[M]). Rows made in the oracle's batches differ from ``power_rows``' own by rounding (1 ulp)."""
+def cached_power_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
+    """``power_rows`` through the hierarchy's caches (``area_rows``, ``pair_rows``): the rows the oracle's
+    checks made are taken, the others made and kept there for its next pass. f[M, n2], scaled as
+    ``power_rows``' (which computes its own: rounding differs by the batch a row was made in, 1 ulp)."""
     src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
     rule = np.asarray(rule, np.uint8)
     rows = np.full((len(src), h.k * h.k), np.nan)
-    found = np.zeros(len(src), bool)
     if len(src) == 0:
-        return rows, found
-    keys = _pair_keys(src, rec, rule)
+        return rows
     poly = (rule == POLY) | (rule == POLY_LEAF)
-    for name, sel in (("_area_rows", ~poly), ("_pair_rows", poly)):
-        cache = getattr(h, name, None)
-        idx = np.nonzero(sel)[0]
-        if cache is None or cache.q != q or cache.k != h.k or len(idx) == 0 or len(cache.keys) == 0:
-            continue
-        pos = np.minimum(np.searchsorted(cache.keys, keys[idx]), len(cache.keys) - 1)
-        hit = cache.keys[pos] == keys[idx]
-        rows[idx[hit]] = cache.rows[pos[hit]]
-        found[idx[hit]] = np.isfinite(cache.rows[pos[hit]]).all(axis=1)
-    rows[found] /= _scale(h, rec[found])[:, None]
-    rows[~found] = np.nan
-    return rows, found
+    if poly.any():
+        rows[poly] = pair_rows(h, supports, src[poly], rec[poly], rule[poly], q)
+    if (~poly).any():
+        rows[~poly] = area_rows(h, supports, src[~poly], rec[~poly], rule[~poly], q)
+    return rows / _scale(h, rec)[:, None]
 
 
 def _pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:

@@ -443,10 +443,11 @@ class BlockCache:
         self.hits = self.misses = 0
         self.p_keys, self.p_rows = np.zeros(0, np.int64), None  # power links' constant rows
         self.power_hits = self.power_misses = 0
-        # new power rows taken from the oracle's checks of the same pass (``exact_power.known_rows``); False: all
-        # computed by ``power_rows`` (benchmarks/bench_power_cache_ab.py switches it)
+        # new power rows through the hierarchy's caches of the oracle's checks (``exact_power.cached_power_rows``:
+        # those it made are taken, the others kept for its next pass); False: all computed by ``power_rows``
+        # (benchmarks/bench_power_cache_ab.py switches it)
         self.reuse_oracle = True
-        self.oracle_rows = 0  # distinct new power rows found there
+        self.oracle_rows = 0  # distinct new power rows found made there
 
     @staticmethod
     def _keys(emi, rec) -> np.ndarray:
@@ -472,6 +473,14 @@ class BlockCache:
         keys, first = np.unique(self._keys(emi, rec), return_index=True)
         self.keys, self.V_q, self.K = keys, np.asarray(V_q)[first].copy(), K[first].copy()
 
+    def _supports_of(self, h):
+        """The ``SupportEdges`` of hierarchy h, made once (they grow with it)."""
+        from .supports import SupportEdges
+
+        if getattr(self, "_supports", None) is None or self._supports.h is not h:
+            self._supports = SupportEdges(h)
+        return self._supports
+
     def frozen_power(self, h, shots, k: int, q: int, dtype) -> tuple:
         """``exact_power.frozen``, with the rows of power links an earlier build made taken from here (a row
         depends on its source, receiver and rule only; rows made in another batch may differ by 1 ulp, so a
@@ -496,15 +505,13 @@ class BlockCache:
         if len(miss):
             uk, first, inv = np.unique(keys[miss], return_index=True, return_inverse=True)
             m = miss[first]  # each distinct new power link once
-            # the oracle's power checks made most of them in this pass (``exact_power.known_rows``)
-            new, known = exact_power.known_rows(h, src[m], rec[m], rule[m], q) if self.reuse_oracle else (None, None)
-            if known is None:
+            if self.reuse_oracle:  # the oracle's checks made many (``exact_power.cached_power_rows``)
+                caches = [getattr(h, a, None) for a in ("_area_rows", "_pair_rows")]
+                before = sum(c.hits for c in caches if c is not None)
+                new = exact_power.cached_power_rows(h, self._supports_of(h), src[m], rec[m], rule[m], q)
+                self.oracle_rows += sum(getattr(h, a).hits for a in ("_area_rows", "_pair_rows")) - before
+            else:
                 new = exact_power.power_rows(h, src[m], rec[m], rule[m], k, q)
-            elif not known.all():
-                u = np.nonzero(~known)[0]
-                new[u] = exact_power.power_rows(h, src[m[u]], rec[m[u]], rule[m[u]], k, q)
-            if known is not None:
-                self.oracle_rows += int(known.sum())
             rows[miss] = new[inv.ravel()]
         bad = np.nonzero(~np.isfinite(rows).all(axis=1))[0]
         if len(bad):  # a power link's rule must be defined where the oracle booked it
