@@ -64,7 +64,7 @@ def _run(scene, cfg, cached: bool):
     cpu = time.process_time() - c0
     c = getattr(solver.h, "_area_rows", None)
     passes.append((0, 0) if c is None else (c.hits, c.misses))
-    per = np.diff(np.array(passes), axis=0)[1:] if len(passes) > 1 else np.zeros((0, 2))
+    per = np.diff(np.array(passes), axis=0) if len(passes) > 1 else np.zeros((0, 2))  # one row per pass
     new = [f"{int(m)}/{int(h + m)}" for h, m in per]
     return sol, acc.get("power_error", 0.0), acc.get("__init__", 0.0), cpu, new, solver.block_cache.oracle_rows
 
