@@ -147,3 +147,32 @@ def test_cached_power_rows_give_the_uncached_solve_float64(x64):
     np.testing.assert_allclose(B1, B0, rtol=0, atol=TOL["solve"] * np.abs(B0).max())
     assert solver.h._area_rows.hits > 0 and solver.block_cache.oracle_rows > 0
     assert getattr(off.hierarchy, "_area_rows", None) is None
+
+
+def test_clipped_rules_made_together_equal_each_alone_float64():
+    """float64: the clipped rules of a floor's 16 leaves (in front of, crossing and behind a face standing on it)
+    and of the root, made in one ``polygon_power.clipped_rules`` call, equal ``clipped_rule`` one at a time on
+    another hierarchy of the same scene, bit for bit; asked again they come from the cache."""
+    from wavjax import polygon_power
+
+    face = np.array([[0.3, 0.1, 0.0], [0.3, 0.1, 0.4], [0.3, 0.6, 0.4], [0.3, 0.6, 0.0]])
+    floor = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])  # a triangle: masked supports, some leaves empty
+
+    def tree():
+        h = Hierarchy(Scene([Surface(vertices=floor, emission=(1.0,) * 3), Surface(vertices=face)]), 3, 3)
+        h.split_regular_many(h.roots[:1])
+        h.split_regular_many(np.nonzero(h.parent[: h.size] == h.roots[0])[0])
+        return h
+
+    h1, h2 = tree(), tree()
+    nodes = np.nonzero(h1.surface[: h1.size] == 0)[0]
+    r = int(h1.roots[1])
+    pairs = [(int(i), r) for i in nodes] + [(int(nodes[0]), r)]
+    together = polygon_power.clipped_rules(h1, pairs, 3)
+    for (i, _), (st, w) in zip(pairs, together, strict=True):
+        st2, w2 = polygon_power.clipped_rule(h2, i, r, 3)
+        np.testing.assert_array_equal(st, st2)
+        np.testing.assert_array_equal(w, w2)
+    assert any(len(w) == 0 for _, w in together) and any(len(w) > 0 for _, w in together)
+    again = polygon_power.clipped_rules(h1, pairs, 3)
+    assert all(a[0] is b[0] for a, b in zip(again, together, strict=True))

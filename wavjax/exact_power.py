@@ -274,7 +274,8 @@ def _pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
     sel = np.nonzero(cut)[0]  # emitters crossing the receiver's plane: the part in front of it, either kind
     if len(sel):
         pairs = {(int(a), int(h.surface[b])): int(b) for a, b in zip(src[sel], rec[sel], strict=True)}
-        got = {key: polygon_power.clipped_rule(h, key[0], b, q) for key, b in pairs.items()}  # distinct pairs
+        made = polygon_power.clipped_rules(h, [(key[0], b) for key, b in pairs.items()], q)
+        got = dict(zip(pairs, made, strict=True))  # distinct pairs, their rules made together
         e_rule = polygon_power.gather_rule(
             [got[(int(a), int(h.surface[b]))] for a, b in zip(src[sel], rec[sel], strict=True)]
         )

@@ -39,6 +39,7 @@ __all__ = [
     "node_rule",
     "leaf_rule",
     "clipped_rule",
+    "clipped_rules",
     "crosses_plane",
     "gather_rule",
     "rules",
@@ -209,6 +210,24 @@ def clipped_rule(h, i: int, r: int, q: int) -> tuple[np.ndarray, np.ndarray]:
         sup = shapely.box(0.0, 0.0, 1.0, 1.0) if sup is None else sup
         out = cache[1][key] = _support_rule(shapely.intersection(sup, _front_part(h, int(i), int(r))), q)
     return out
+
+
+def clipped_rules(h, pairs, q: int) -> list:
+    """``clipped_rule`` of several (node, receiver node) pairs: [(st, w)], those not yet cached made in one
+    ``_support_rules`` call (the same numbers as one at a time)."""
+    cache = getattr(h, "_poly_clip_rules", None)
+    if cache is None or cache[0] != q:
+        cache = h._poly_clip_rules = (q, {})
+    keys = [(int(i), int(h.surface[int(r)])) for i, r in pairs]
+    miss = {}
+    for key, (i, r) in zip(keys, pairs, strict=True):  # a loop over the batch's distinct pairs
+        if key not in cache[1] and key not in miss:
+            sup = h.support[int(i)]
+            sup = shapely.box(0.0, 0.0, 1.0, 1.0) if sup is None else sup
+            miss[key] = shapely.intersection(sup, _front_part(h, int(i), int(r)))
+    if miss:
+        cache[1].update(zip(miss, _support_rules(list(miss.values()), q), strict=True))
+    return [cache[1][key] for key in keys]
 
 
 def crosses_plane(h, supports, e_idx, r_idx) -> np.ndarray:
