@@ -276,3 +276,127 @@ def test_clustering_is_validated():
         wj.SolverConfig(clustering="yes")
     with pytest.raises(ValueError, match="no surfaces"):
         clustering.build_bvh(np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0), 1e-9)
+
+
+def _bookcase(x0, y0, prefix, shelves, books, depth=0.35, width=0.9, height=2.0):
+    """Sides, back, boards and books of a bookcase against the west wall (as in the office room)."""
+    t, wood = 0.02, (0.55, 0.4, 0.25)
+
+    def box(lo, hi, name, skip=("bottom",), rho=wood):
+        return box_faces(lo, hi, inward=False, prefix=f"{prefix}{name}_", reflectance=rho, skip=skip)
+
+    out = box((x0, y0, 0.0), (x0 + depth, y0 + t, height), "side0")
+    out += box((x0, y0 + width - t, 0.0), (x0 + depth, y0 + width, height), "side1")
+    out += box((x0, y0 + t, 0.0), (x0 + t, y0 + width - t, height), "back", skip=("bottom", "west"))
+    levels = np.linspace(0.05, height - t, shelves + 1)
+    for k, z in enumerate(levels):
+        out += box((x0 + t, y0 + t, z), (x0 + depth, y0 + width - t, z + t), f"board{k}", () if k else ("bottom",))
+    for k, z in enumerate(levels[:-1]):
+        for b in range(books):
+            y = y0 + 0.05 + (width - 0.15) * b / books
+            out += box((x0 + 0.04, y, z + t), (x0 + 0.3, y + 0.05, z + t + 0.3), f"book{k}_{b}", rho=(0.4,) * 3)
+    return out
+
+
+def _shelf_room(i: int, shelves: int = 3, books: int = 2) -> list:
+    """A closed 3 x 3 x 2.5 m room (inward faces) with two bookcases side by side and a lamp, shifted along x."""
+    x0 = i * 3.1
+    faces = box_faces((x0, 0, 0), (x0 + 3, 3, 2.5), inward=True, prefix=f"r{i}_", reflectance=(0.6, 0.5, 0.4))
+    faces += _bookcase(x0 + 0.01, 0.5, f"r{i}_A_", shelves, books) + _bookcase(
+        x0 + 0.01, 1.6, f"r{i}_B_", shelves, books
+    )
+    lamp = rectangle((x0 + 1.5, 1.5, 2.49), (0.25, 0, 0), (0, -0.25, 0), reflectance=(0, 0, 0), emission=(50,) * 3)
+    return faces + [lamp]
+
+
+def _facing(verts, normals, tol=1e-9):
+    """f[s, r]: some vertex of each surface in front of the other's plane, s != r."""
+    off = np.einsum("nc,nc->n", normals, verts[:, 0])
+    front = (np.einsum("rvk,sk->srv", verts, normals) - off[:, None, None]).max(axis=-1) > tol
+    out = front & front.T
+    np.fill_diagonal(out, False)
+    return out
+
+
+def _ray_unblocked(surfs, s: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """b[P]: whether some of the 25 segments between 5 points of surface s[i] (its centroid and its corners moved
+    20 % towards it) and 5 of r[i] reaches r[i] before any triangle of the scene (brute force, every triangle;
+    the segment's own ends are on s and r, so hits within 1e-7 of either end are theirs)."""
+    from wavjax.energy_occluded import closest_hits
+    from wavjax.geometry import triangulate_surface
+
+    tris = np.concatenate([triangulate_surface(x) for x in surfs])
+    pts = []
+    for x in surfs:
+        v = x.vertices
+        c = v.mean(axis=0)
+        pts.append(np.concatenate([c[None], c + 0.8 * (v - c)])[:5])
+    pts = np.stack(pts)  # f[n, 5, 3]
+    o = np.repeat(pts[s], 5, axis=1).reshape(-1, 3)  # pair-major, 25 segments per pair
+    d = np.tile(pts[r], (1, 5, 1)).reshape(-1, 3) - o
+    _, t = closest_hits(o, d, tris, 1e-7)
+    return np.any((t >= 1 - 1e-7).reshape(len(s), 25), axis=1)
+
+
+def test_cluster_pairs_drop_no_unblocked_pair_float64():
+    # brute force: every facing pair that the cluster links drop has all its sampled segments blocked by some
+    # triangle of the scene (two closed rooms, two bookcases each); the inherited blockers drop at least as much
+    surfs = _shelf_room(0) + _shelf_room(1)
+    verts, normals, areas = _arrays(surfs)
+    bvh = clustering.build_bvh(verts, normals, areas, 1e-9)
+    facing = _facing(verts, normals)
+    s, r, _ = clustering.cluster_pairs(bvh, verts, normals, 1e-9)
+    kept = np.zeros_like(facing)
+    kept[s, r] = True
+    ds, dr = np.nonzero(facing & ~kept)
+    assert len(ds) > facing.sum() // 3  # the cross-room pairs at least
+    # every 6th dropped pair (a brute-force ray test of all 9,686 takes minutes), all of them blocked
+    assert not np.any(_ray_unblocked(surfs, ds[::6], dr[::6]))
+    # the reference sees through where it should: most kept facing pairs (one room, every 20th) are connected
+    ks, kr = np.nonzero(facing & kept)
+    assert np.mean(_ray_unblocked(surfs, ks[::20], kr[::20])) > 0.25
+
+
+def test_inherited_blockers_drop_more_blocked_pairs_float64():
+    # a wall of a cluster blocks for its sub-clusters too: with the ancestors' shells the cluster links drop pairs
+    # inside one room (10,152 -> 9,914 facing pairs here) that the own-shell test keeps (the larger cluster was
+    # split away from its wall); each newly dropped pair is blocked (rays), none the own-shell test dropped is back
+    surfs = _shelf_room(0, shelves=5, books=3)
+    verts, normals, areas = _arrays(surfs)
+    bvh = clustering.build_bvh(verts, normals, areas, 1e-9)
+    assert bvh.inherited.shape == (len(bvh.lo), clustering.INHERITED)
+    own = clustering.BVH(**{**bvh.__dict__, "inherited": None})
+    facing = _facing(verts, normals)
+    got = {}
+    for name, tree in (("inherited", bvh), ("own", own)):
+        s, r, _ = clustering.cluster_pairs(tree, verts, normals, 1e-9)
+        got[name] = np.zeros_like(facing)
+        got[name][s, r] = True
+        got[name] &= facing
+    assert not np.any(got["inherited"] & ~got["own"])
+    ns, nr = np.nonzero(got["own"] & ~got["inherited"])
+    assert len(ns) > 0
+    assert not np.any(_ray_unblocked(surfs, ns, nr))
+    # every ancestor's shell surface has the node's box in front of it
+    for node, j in zip(*np.nonzero(bvh.inherited >= 0), strict=True):
+        c = bvh.lo[node] + clustering._CORNERS * (bvh.hi[node] - bvh.lo[node])
+        w = bvh.inherited[node, j]
+        assert np.all((c - verts[w, 0]) @ normals[w] >= -1e-9)
+
+
+def test_galerkin_visibility_none_keeps_every_facing_pair_float64():
+    # with visibility "none" nothing occludes: the cluster walls must not drop a link (the clustered solver's
+    # first links are the unclustered ones); with an occluding backend the cross-room pairs are dropped
+    from wavjax.galerkin import GalerkinSolver
+
+    scene = wj.Scene(_room(0) + _room(1), name="two_rooms")
+    links = {}
+    for vis, cl in (("none", True), ("none", False), ("ray", True)):
+        cfg = wj.SolverConfig(method="galerkin", basis="M1", dtype="float64", visibility=vis, clustering=cl)
+        area, _ = GalerkinSolver(scene, cfg)._initial_links()
+        links[vis, cl] = set(zip(area.e.tolist(), area.r.tolist(), strict=True))
+    assert links["none", True] == links["none", False]
+    room = np.arange(24) // 12
+    h = GalerkinSolver(scene, wj.SolverConfig(method="galerkin", basis="M1", dtype="float64")).h
+    cross = {(e, r) for e, r in links["none", True] if room[h.surface[e]] != room[h.surface[r]]}
+    assert len(cross) > 0 and not (cross & links["ray", True])

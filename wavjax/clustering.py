@@ -17,8 +17,11 @@ solution equals the unclustered one.
 Blockers of a cluster (``BVH.shell``): its convex surfaces with the whole cluster box in front of them
 (the walls of a closed room), at most SHELL per cluster, those covering most of the box's cross-section
 first; a surface whose plane holds another surface of the cluster facing the other way (two sides of a
-thin wall) is not one. A cluster link is tested only when at least MIN_TESTED surface pairs lie below
-it (below that, refining costs less than testing).
+thin wall) is not one. A cluster's shell walls also block for every cluster below it (the sub-box is
+in front of them too), so ``cluster_pairs`` tests each cluster link against the INHERITED candidates of
+each end (``BVH.inherited``: its own shell, then its ancestors', nearest first): once the larger cluster
+of a link is split, the child that lost the wall still has it. A cluster link is tested only when at
+least MIN_TESTED surface pairs lie below it (below that, refining costs less than testing).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import numpy as np
 __all__ = ["BVH", "build_bvh", "cluster_pairs", "shooter_receivers", "SHELL"]
 
 SHELL = 6  # blocker candidates kept per cluster (a box-shaped room has 6 walls)
+INHERITED = 6  # blocker candidates per cluster link end in cluster_pairs: its own shell, then its ancestors'
 MIN_TESTED = 64  # surface pairs below a cluster link for it to be tested (below, refining is cheaper)
 _CORNERS = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], float)
 
@@ -39,7 +43,8 @@ class BVH:
     """Binary tree over surfaces, struct of arrays over M nodes (node 0 the root).
 
     lo, hi: f[M, 3] node boxes; left, right: i[M] children (-1 at a leaf); first, count: i[M] the node's
-    surfaces are order[first : first + count]; shell: i[M, SHELL] blocker surfaces (-1 none)."""
+    surfaces are order[first : first + count]; shell: i[M, SHELL] blocker surfaces (-1 none); inherited:
+    i[M, INHERITED] the shell followed by the ancestors' shell surfaces (``_inherit``; None: shell only)."""
 
     lo: np.ndarray
     hi: np.ndarray
@@ -49,6 +54,7 @@ class BVH:
     count: np.ndarray
     order: np.ndarray
     shell: np.ndarray
+    inherited: np.ndarray | None = None
 
     @property
     def leaf_surface(self) -> np.ndarray:
@@ -100,7 +106,31 @@ def build_bvh(verts: np.ndarray, normals: np.ndarray, areas: np.ndarray, tol: fl
     hi = _range_reduce(np.maximum, s_hi[order], first, count)
     bvh = BVH(lo, hi, left, right, first, count, order, np.full((M, SHELL), -1))
     bvh.shell = _shells(bvh, verts, normals, areas, tol)
+    bvh.inherited = _inherit(bvh, INHERITED)
     return bvh
+
+
+def _inherit(bvh: BVH, width: int) -> np.ndarray:
+    """Per node, its own shell surfaces followed by its ancestors' (nearest first), duplicates removed, at most
+    ``width``: i[M, width] (-1 none). An ancestor's shell has the ancestor's box, hence this node's, in front."""
+    M = len(bvh.left)
+    out = np.full((M, width), -1)
+    w0 = min(width, SHELL)
+    out[:, :w0] = bvh.shell[:, :w0]
+    level = np.array([0])
+    while len(level):
+        level = level[bvh.left[level] >= 0]
+        if not len(level):
+            break
+        kids = np.concatenate([bvh.left[level], bvh.right[level]])
+        cand = np.concatenate([bvh.shell[kids], out[np.concatenate([level, level])]], axis=1)  # [m, SHELL + width]
+        dup = cand < 0
+        for j in range(1, cand.shape[1]):  # a loop over slots, not nodes
+            dup[:, j] |= np.any(cand[:, :j] == cand[:, j : j + 1], axis=1)
+        o = np.argsort(dup, axis=1, kind="stable")[:, :width]
+        out[kids] = np.where(np.take_along_axis(dup, o, 1), -1, np.take_along_axis(cand, o, 1))
+        level = kids
+    return out
 
 
 def _convex(verts: np.ndarray, normals: np.ndarray, tol: float) -> np.ndarray:
@@ -150,17 +180,19 @@ def _shells(bvh: BVH, verts, normals, areas, tol: float) -> np.ndarray:
     return out
 
 
-def blocked(bvh: BVH, a: np.ndarray, b: np.ndarray, verts, normals, tol: float) -> np.ndarray:
-    """Whether a shell surface of cluster a or of cluster b blocks every segment between the two boxes."""
+def blocked(bvh: BVH, a: np.ndarray, b: np.ndarray, verts, normals, tol: float, shells=None) -> np.ndarray:
+    """Whether a shell surface of cluster a or of cluster b blocks every segment between the two boxes
+    (shells: i[M, S] the candidates per node, default ``bvh.shell``)."""
+    shells = bvh.shell if shells is None else shells
     L = len(a)
     if L == 0:
         return np.zeros(0, bool)
     ca = bvh.lo[a][:, None] + _CORNERS[None] * (bvh.hi[a] - bvh.lo[a])[:, None]  # [L, 8, 3]
     cb = bvh.lo[b][:, None] + _CORNERS[None] * (bvh.hi[b] - bvh.lo[b])[:, None]
     out = np.zeros(L, bool)
-    for own, near, far, far_lo, far_hi in ((bvh.shell[a], ca, cb, bvh.lo[b], bvh.hi[b]),
-                                           (bvh.shell[b], cb, ca, bvh.lo[a], bvh.hi[a])):  # fmt: skip
-        for j in range(SHELL):  # a loop over candidate slots, not over links
+    for own, near, far, far_lo, far_hi in ((shells[a], ca, cb, bvh.lo[b], bvh.hi[b]),
+                                           (shells[b], cb, ca, bvh.lo[a], bvh.hi[a])):  # fmt: skip
+        for j in range(own.shape[1]):  # a loop over candidate slots, not over links
             s = own[:, j]
             live = np.nonzero((s >= 0) & ~out)[0]
             if not len(live):
@@ -200,12 +232,14 @@ def _all_pairs(bvh: BVH, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.n
 
 def cluster_pairs(bvh: BVH, verts, normals, tol: float) -> tuple[np.ndarray, np.ndarray, dict]:
     """Ordered pairs of distinct surfaces (s, r) that no shell blocker separates, found top-down from the
-    root's self link; returns (s, r) and counts: cluster links tested, dropped as blocked, at each step."""
+    root's self link, each cluster link tested against the inherited blockers of both ends (``bvh.inherited``,
+    else ``bvh.shell``); returns (s, r) and counts: cluster links tested, dropped as blocked."""
     leaf = bvh.left < 0
     diag = np.linalg.norm(bvh.hi - bvh.lo, axis=1)
     a = b = np.zeros(1, np.int64)
     out_s, out_r = [], []
     stats = {"cluster_links": 0, "blocked": 0, "surface_pairs": 0}  # cluster links tested, found blocked
+    shells = bvh.shell if bvh.inherited is None else bvh.inherited
     while len(a):
         # a cluster link with fewer than MIN_TESTED surface pairs below: all of them at once, untested
         small = bvh.count[a] * bvh.count[b] < MIN_TESTED
@@ -220,7 +254,7 @@ def cluster_pairs(bvh: BVH, verts, normals, tol: float) -> tuple[np.ndarray, np.
         d = ~same
         a, b = a[d], b[d]
         stats["cluster_links"] += len(a)
-        blk = blocked(bvh, a, b, verts, normals, tol)
+        blk = blocked(bvh, a, b, verts, normals, tol, shells)
         stats["blocked"] += int(blk.sum())
         a, b = a[~blk], b[~blk]
         both = leaf[a] & leaf[b]

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections import deque
 from functools import partial
 
 import jax
@@ -118,6 +119,40 @@ class _Links:
         return len(self.r)
 
 
+class _Pending:
+    """Links still to evaluate, first in first out, kept as a queue of parts: taking a batch slices the front
+    parts (views) and new links are appended, so a pass copies each link a constant number of times (the
+    rest of the queue is not concatenated again after every batch)."""
+
+    def __init__(self, first: _Links):
+        self.parts = deque([first] if len(first) else [])
+        self.n = len(first)
+
+    def __len__(self):
+        return self.n
+
+    def push(self, links: _Links) -> None:
+        if len(links):
+            self.parts.append(links)
+            self.n += len(links)
+
+    def take(self, nb: int, width: int) -> _Links:
+        """The next nb links (fewer at the end): emitter, receiver, light and visibility rows."""
+        out = []
+        while nb > 0 and self.parts:
+            p = self.parts[0]
+            if len(p) <= nb:
+                out.append(p)
+                self.parts.popleft()
+            else:
+                out.append(_Links(p.e[:nb], p.r[:nb], p.j[:nb], p.V[:nb]))
+                self.parts[0] = _Links(p.e[nb:], p.r[nb:], p.j[nb:], p.V[nb:])
+            nb -= len(out[-1])
+        batch = _Links.cat([_Links(p.e, p.r, p.j, p.V) for p in out], width)
+        self.n -= len(batch)
+        return batch
+
+
 def _exact_keys(area: _Links) -> np.ndarray:
     """Sorted (emitter, receiver) keys of the area links that deliver their exact power: i64[X]."""
     return np.sort((area.e[area.X].astype(np.int64) << 32) | area.r[area.X].astype(np.int64))
@@ -167,14 +202,15 @@ class GalerkinSolver(Solver):
     # -- links ------------------------------------------------------------------------------------------
     def _initial_links(self) -> tuple[_Links, _Links]:
         """Root-to-root links between every pair of surfaces facing each other (the emitter emitting or
-        reflecting) that no cluster link proved blocked (``clustering``), and from every point light to
-        every root in front of it."""
+        reflecting) that no cluster link proved blocked (``clustering``; only with a visibility backend that
+        occludes: with visibility "none" a wall blocks nothing, so no pair is dropped), and from every point
+        light to every root in front of it."""
         h, scene = self.h, self.scene
         n = len(scene.surfaces)
         Wa, Wp = self.q * self.q + len(self.st_t), self.q * self.q + len(self.st_t) + 1
         offsets = np.sum(self.centres * self.normals, axis=1)
         active = np.array([s.is_emitter or np.any(s.reflectance > 0) for s in scene.surfaces])
-        if self.cfg.clustering:
+        if self.cfg.clustering and self.vis.queries:
             s, r = self._cluster_pairs()
             # some vertex of r in front of s's plane, and of s in front of r's
             fr = np.einsum("pvk,pk->pv", self.vert_pad[r], self.normals[s]).max(axis=1) - offsets[s] > self.tol_geom
@@ -297,26 +333,20 @@ class GalerkinSolver(Solver):
         self.c.links = len(area) + len(point)  # stored links, for the max_links budget
         self.oracle.new_pass()
         eps_surf = cfg.eps * np.maximum(h.power(h.roots, h.B).max(axis=1), 1e-300)
-        kept_a, pend = [], area
-        while len(pend):
-            nb = cfg.max_batch
-            batch = _Links(pend.e[:nb], pend.r[:nb], pend.j[:nb], pend.V[:nb])
-            rest = _Links(pend.e[nb:], pend.r[nb:], pend.j[nb:], pend.V[nb:])
-            keep, new = self._area_step(batch, eps_surf)
+        kept_a, pend = [], _Pending(area)
+        while len(pend):  # a loop over batches of max_batch links
+            keep, new = self._area_step(pend.take(cfg.max_batch, area.V.shape[1]), eps_surf)
             kept_a.append(keep)
-            pend = _Links.cat([rest, new], area.V.shape[1])
+            pend.push(new)
         kept_p = []
         for j, light in enumerate(self.scene.point_lights):  # a loop over lights, not links
             eps_abs = cfg.eps * max(float(np.max(4 * np.pi * light.intensity)), 1e-300)
             sel = point.j == j
-            pend = _Links(point.e[sel], point.r[sel], point.j[sel], point.V[sel])
+            pend = _Pending(_Links(point.e[sel], point.r[sel], point.j[sel], point.V[sel]))
             while len(pend):
-                nb = cfg.max_batch
-                batch = _Links(pend.e[:nb], pend.r[:nb], pend.j[:nb], pend.V[:nb])
-                rest = _Links(pend.e[nb:], pend.r[nb:], pend.j[nb:], pend.V[nb:])
-                keep, new = self._point_step(j, batch, eps_abs)
+                keep, new = self._point_step(j, pend.take(cfg.max_batch, point.V.shape[1]), eps_abs)
                 kept_p.append(keep)
-                pend = _Links.cat([rest, new], point.V.shape[1])
+                pend.push(new)
         refined = self.c.refined_receiver + self.c.refined_emitter - before
         return _Links.cat(kept_a, area.V.shape[1]), _Links.cat(kept_p, point.V.shape[1]), refined
 
