@@ -9,9 +9,13 @@ square of the polygon count. Runs: ``direct`` (shooting, each emitter shoots onc
 ``galerkin`` (full global illumination to shoot_tol / until no link is refined; first links between
 clusters, ``wavjax.clustering``), ``galerkin_nc`` (the same without clustering). Each run is a
 separate process (peak RSS is per process); the solve is repeated in it so that ``solve s`` excludes
-compilation. Prints figures, asserts nothing.
+compilation. ``--cache DIR`` turns JAX's persistent compilation cache on in every run (a folder of your
+own, e.g. under /tmp): the runs for larger k then load most kernels that k = 1 compiled, which saves
+minutes of wall time on a loaded machine and changes no solve-s figure (those are second solves). Prints
+figures, asserts nothing.
 
-    .venv/bin/python benchmarks/bench_scaling.py [--room small] [--ks 1,2,4,8,16] [--runs galerkin,galerkin_nc]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_scaling.py [--room small] [--ks 1,2,4,8,16] [--runs galerkin]
+        [--cache /tmp/$USER/jax_cache]
 """
 
 from __future__ import annotations
@@ -58,7 +62,9 @@ def rooms(kind: str, k: int) -> wj.Scene:
     return wj.Scene(out, name=f"{kind}_x{k}")
 
 
-def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: str = "reach") -> dict:
+def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: str = "reach", cache=None) -> dict:
+    if cache:
+        wj.enable_compilation_cache(cache)
     scene = rooms(kind, k)
     n_emit = sum(s.is_emitter for s in scene.surfaces)
     method = "galerkin" if run.startswith("galerkin") else "shooting"
@@ -96,10 +102,12 @@ def main():
     ap.add_argument("--min-area", type=float, default=1e-2)
     ap.add_argument("--oracle-area", default="reach", choices=("reach", "scene"), help="SolverConfig.oracle_area")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per run before it is reported as not done")
+    ap.add_argument("--cache", default=None, help="JAX persistent compilation cache folder for every run")
     ap.add_argument("--one", nargs=2, metavar=("K", "RUN"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        print(json.dumps(one(args.room, int(args.one[0]), args.one[1], args.eps, args.min_area, args.oracle_area)))
+        r = one(args.room, int(args.one[0]), args.one[1], args.eps, args.min_area, args.oracle_area, args.cache)
+        print(json.dumps(r))
         return
     print(f"room {args.room}, M3, eps {args.eps:g}, min_area {args.min_area:g}, float32, oracle {args.oracle_area}")
     head = ("run", "k", "polys", "solve s", "compile", "patches", "links", "RSS MB", "blocked", "links/room")
@@ -110,6 +118,7 @@ def main():
         for k in (int(x) for x in args.ks.split(",")):
             cmd = [sys.executable, __file__, "--room", args.room, "--eps", str(args.eps), "--min-area",
                    str(args.min_area), "--oracle-area", args.oracle_area, "--one", str(k), run]  # fmt: skip
+            cmd += ["--cache", args.cache] if args.cache else []
             try:
                 out = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout, check=True)
             except subprocess.TimeoutExpired:
