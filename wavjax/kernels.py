@@ -199,9 +199,8 @@ def _clipped_contour(x, nx, en, segs, size):
         lam = _dot(pc, tuple(c[None] for c in d))
         mu = _dot(_cross(pc, tuple(c[None] for c in d)), n)
         live = cut[None] & (mu != 0)  # mu = 0: x on the line l, in the emitter's plane, never ok
-        lm = jnp.where(live, jnp.where(mu > 0, lam, -lam), 0.0)  # atan(lambda / mu) = sign(lm) atan2(|lm|, |mu|)
-        phi = _atan2_pos(jnp.abs(lm), jnp.where(live, jnp.abs(mu), 1.0))
-        F = F + jnp.where(live, jnp.where(f0[None] == (lm >= 0), phi, -phi), 0.0)  # exit: +atan(lambda / mu)
+        phi = jnp.arctan2(jnp.where(live, jnp.where(mu > 0, lam, -lam), 0.0), jnp.where(live, jnp.abs(mu), 1.0))
+        F = F + jnp.where(live, jnp.where(f0[None], phi, -phi), 0.0)  # exit: +atan(lambda / mu), entry: -
     return F
 
 
