@@ -131,38 +131,15 @@ def test_kernel_lambert_matches_exact_point_polygon_form_factor(dtype, rng, x64)
     np.testing.assert_allclose(np.asarray(F, np.float64), ref, rtol=tol(dtype, "lambert"), atol=0)
 
 
-def test_kernel_lambert_clips_an_emitter_straddling_the_tangent_plane_float64(rng, x64):
-    """Receiver tangent planes cutting the emitter (a contact edge: a block's face standing on a floor patch
-    that runs under it): F is the form factor of the emitter's part in front of the plane, against the
-    exact clipped contour (``point_polygon_form_factor``) to the Lambert tolerance; points behind the
-    emitter or on its plane decline (ok = False, F = 0: quadrature is kept); float64."""
-    g = PAR_EMI  # z = 1, normal -z
+def test_kernel_lambert_declines_where_the_emitter_straddles_the_tangent_plane_float64(x64):
+    """Receiver tangent plane cutting the emitter, or a point behind it: ok = False and F = 0 (quadrature is kept)."""
+    g = PAR_EMI
+    x = np.array([[[0.5, 0.5, 0.0], [0.5, 0.5, 2.0], [0.5, 0.5, 1.0]]])  # plane through the middle; behind; on it
+    nx = np.array([[1.0, 0.0, 0.0]])
     eo, eu, ev = (jnp.asarray(g[None, i]) for i in range(3))
-    en = jnp.asarray(normal(g)[None])
-    x = np.array([[[0.5, 0.5, 2.0], [0.5, 0.5, 1.0]]])  # behind; on its plane
-    F, ok = _lambert(jnp.asarray(x), jnp.asarray([[1.0, 0.0, 0.0]]), eo, eu, ev, en, jnp.asarray([1.0]))
+    F, ok = _lambert(jnp.asarray(x), jnp.asarray(nx), eo, eu, ev, jnp.asarray(normal(g)[None]), jnp.asarray([1.0]))
     assert not np.any(np.asarray(ok))
     assert np.all(np.asarray(F) == 0.0)
-    n_cut = 0
-    for _ in range(40):
-        c = np.array([rng.uniform(0.1, 0.9), rng.uniform(0.1, 0.9), 1.0])  # the plane passes through the square
-        nx = rng.normal(size=3)
-        nx[2] = -abs(nx[2]) * rng.uniform(0.0, 1.0)  # facing the emitter's front side at least a little
-        nx /= np.linalg.norm(nx)
-        t1 = np.cross(nx, [0.3, 0.5, 0.7])
-        t1 /= np.linalg.norm(t1)
-        t2 = np.cross(nx, t1)
-        pts = c + rng.uniform(-1, 1, (12, 1)) * t1 + rng.uniform(-1, 1, (12, 1)) * t2
-        pts = pts[pts[:, 2] < 0.98][None]  # in front of the emitter
-        if pts.shape[1] == 0:
-            continue
-        h = (corners(g) - c) @ nx
-        n_cut += int(h.min() < 0 < h.max())
-        F, ok = _lambert(jnp.asarray(pts), jnp.asarray(nx[None]), eo, eu, ev, en, jnp.asarray([1.0]))
-        assert np.all(np.asarray(ok))
-        ref = point_polygon_form_factor(pts[0], nx, corners(g))
-        np.testing.assert_allclose(np.asarray(F)[0], ref, rtol=tol("float64", "lambert"), atol=FEW_ULPS)
-    assert n_cut >= 20
 
 
 # --------------------------------------------------------------------------- area transport
@@ -170,21 +147,16 @@ def test_kernel_lambert_clips_an_emitter_straddling_the_tangent_plane_float64(rn
 
 @pytest.mark.parametrize("k", sorted(BASES.values()))
 def test_area_link_constant_emitter_vs_exact_form_factor_at_nodes_float64(k, x64):
-    """dR_a = rho sqrt(A_r) sum_i w_i L_a(x_i) E F(x_i), F exact (Lambert, the part of the emitter in front of
-    the receiver's plane) at the receiver's Gauss nodes."""
+    """dR_a = rho sqrt(A_r) sum_i w_i L_a(x_i) E F(x_i), F exact (Lambert) at the receiver's Gauss nodes."""
     q = 3
-    # link 1: facing squares; link 2: the perpendicular emitter, receiver moved off the shared edge; link 3: a
-    # contact edge, a face standing on a floor emitter that runs under it (the face's plane cuts the floor in
-    # two: only the part in front of the face lights it; plain quadrature got 30-60 % of this, see the README)
-    face = np.array([[0.4, 0.7, 0.0], [0.0, -0.4, 0.0], [0.0, 0.0, 0.3]])  # in x = 0.4, normal -x
-    floor = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # z = 0, normal +z
-    rec = np.stack([PAR_REC, PAR_REC + [[0.2, 0.1, 0], [0, 0, 0], [0, 0, 0]], face])
-    emi = np.stack([PAR_EMI, PERP_EMI, floor])
-    E, rho = 2.0, np.array([[0.5, 0.25, 0.75]] * 3)
+    # link 1: facing squares; link 2: the perpendicular emitter, receiver moved off the shared edge
+    rec = np.stack([PAR_REC, PAR_REC + [[0.2, 0.1, 0], [0, 0, 0], [0, 0, 0]]])
+    emi = np.stack([PAR_EMI, PERP_EMI])
+    E, rho = 2.0, np.array([[0.5, 0.25, 0.75]] * 2)
     dR, _, _, P_inc = area_link_kernel(*area_args(rec, emi, constant_U(emi, E, k), rho, q, "float64"), k=k, q=q)
     st, w = gauss_square(q)
     La = legendre_2d(k, st[:, 0], st[:, 1])
-    for li in range(3):
+    for li in range(2):
         x = rec[li, 0] + st[:, :1] * rec[li, 1] + st[:, 1:] * rec[li, 2]
         F = point_polygon_form_factor(x, normal(rec[li]), corners(emi[li]))
         A_r = np.linalg.norm(np.cross(rec[li, 1], rec[li, 2]))

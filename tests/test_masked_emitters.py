@@ -20,9 +20,8 @@ from test_kernels import _near_pairs, area_args
 
 import wavjax as wj
 from wavjax.basis import legendre_2d
-from wavjax.kernels import _lambert_poly_c, _nearest_poly_st, area_link_kernel, transport_blocks
+from wavjax.kernels import _nearest_poly_st, area_link_kernel, transport_blocks
 from wavjax.quadrature import gauss_1d, gauss_square, mask_weights
-from wavjax.reference.exact import point_polygon_form_factor
 from wavjax.scene import Scene, Surface
 from wavjax.scenes import box_faces, cornell_box
 from wavjax.supports import UNIT_SQUARE_EDGES, SupportEdges, edge_bucket, fitted_weights, support_edges
@@ -190,73 +189,6 @@ def test_nearest_support_point_lies_on_the_support_and_is_nearest_float64(rng, x
     x = (jnp.asarray(inside[:, :1]), jnp.asarray(inside[:, 1:]), jnp.asarray(h[:, None]))
     s, t = _nearest_poly_st(x, eo, eu, ev, edges, e_ok)
     np.testing.assert_allclose(np.concatenate([np.asarray(s), np.asarray(t)], 1), inside, atol=OWN_PROJECTION)
-
-
-def _clipped_support_form_factor(geom, g, x, nx):
-    """Exact form factor at points x f[P, 3] (normal nx) of the support geom (shapely, in the emitter's (s, t))
-    of the parallelogram g = (origin, u, v), its part behind the plane through x[0] cut away by shapely
-    first: every ring by ``point_polygon_form_factor``, holes subtracted."""
-    o, u, v = g
-    n_e = np.cross(u, v)
-    # the receiver's plane in (s, t): nx . (o + s u + t v - x0) >= 0
-    a, b, c = nx @ u, nx @ v, nx @ (o - x[0])
-    big = 1e3
-    line = np.array([-b, a]) / np.hypot(a, b)
-    foot = -c * np.array([a, b]) / (a * a + b * b)
-    inward = np.array([a, b]) / np.hypot(a, b)
-    half = shapely.Polygon([foot + big * line, foot + big * line + big * inward, foot - big * line + big * inward,
-                            foot - big * line])
-    part = shapely.intersection(geom, half)
-    out = np.zeros(len(x))
-    to3 = lambda ring: np.array([o + p[0] * u + p[1] * v for p in np.asarray(ring.coords)[:-1]])  # noqa: E731
-    for poly in getattr(part, "geoms", [part]):
-        if poly.is_empty or poly.area < 1e-14:
-            continue
-        poly = shapely.geometry.polygon.orient(poly, 1.0)  # exterior CCW, holes CW
-        out += point_polygon_form_factor(x, nx, to3(poly.exterior))
-        for hole in poly.interiors:
-            out -= point_polygon_form_factor(x, nx, to3(shapely.geometry.polygon.orient(shapely.Polygon(hole), 1.0).exterior))
-    assert np.all(n_e @ (x - o).T > 0)
-    return out
-
-
-@pytest.mark.parametrize("support", ["triangle", "holed", "notched"])
-def test_support_lambert_clips_the_part_behind_the_receivers_plane_float64(support, rng, x64):
-    """A masked emitter crossing the receiver's plane (a floor piece running under a block, the block's face
-    receiving): Lambert's form factor over the support's part in front of the plane, against shapely's
-    clipped support and the exact contour per ring (holes subtracted), to the Lambert tolerance; float64."""
-    geom = {
-        "triangle": TRI,
-        "holed": shapely.Polygon([(0, 0), (1, 0), (1, 1), (0, 1)], [[(0.3, 0.3), (0.3, 0.6), (0.6, 0.6), (0.6, 0.3)]]),
-        "notched": shapely.Polygon([(0, 0), (1, 0), (1, 1), (0.6, 1), (0.6, 0.4), (0.4, 0.4), (0.4, 1), (0, 1)]),
-    }[support]
-    e, ok = _padded(support_edges(geom), 16)
-    g = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.1, 0.9, 0.0]])  # sheared, normal +z
-    cut = 0
-    for _ in range(24):
-        c = np.array([rng.uniform(0.05, 0.95), rng.uniform(0.05, 0.85), 0.0])
-        nx = rng.normal(size=3)
-        nx[2] = abs(nx[2]) * rng.uniform(0.0, 1.0)
-        nx /= np.linalg.norm(nx)
-        t1 = np.cross(nx, [0.3, 0.5, 0.7])
-        t1 /= np.linalg.norm(t1)
-        t2 = np.cross(nx, t1)
-        x = c + rng.uniform(-1, 1, (10, 1)) * t1 + rng.uniform(-1, 1, (10, 1)) * t2
-        x = x[x[:, 2] > 0.02]
-        if len(x) == 0:
-            continue
-        h = np.array([(g[0] + p[0] * g[1] + p[1] * g[2] - c) @ nx for p in np.asarray(geom.exterior.coords)])
-        cut += int(h.min() < 0 < h.max())
-        col = lambda a: tuple(jnp.asarray(a[None, i]) for i in range(3))  # noqa: E731
-        xs = tuple(jnp.asarray(x[:, i : i + 1]) for i in range(3))
-        A = np.linalg.norm(np.cross(g[1], g[2]))
-        edges = [tuple(jnp.asarray(e[j, m : m + 1]) for m in range(4)) for j in range(len(e))]
-        F, valid = _lambert_poly_c(xs, col(nx), col(g[0]), col(g[1]), col(g[2]), col(np.array([0.0, 0.0, 1.0])),
-                                   jnp.asarray([A]), edges, [jnp.asarray(ok[j : j + 1] > 0) for j in range(len(e))])
-        assert np.all(np.asarray(valid))
-        ref = _clipped_support_form_factor(geom, g, x, nx)
-        np.testing.assert_allclose(np.asarray(F)[:, 0], ref, rtol=tol("float64", "lambert"), atol=FEW_ULPS)
-    assert cut >= 8
 
 
 def test_support_edges_of_holes_and_multipolygons_give_exact_areas():

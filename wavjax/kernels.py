@@ -139,69 +139,34 @@ def _lambert_c(x, nx, eo, eu, ev, en, A_e):
     """Point-to-parallelogram form factor by Lambert's contour formula, and where it is valid: f[P,L], b[P,L].
 
     x: receiver points f[P,L] on the receiver's plane, its normal nx f[L] (component tuples); emitter
-    eo, eu, ev, en f[L]. The form factor of the emitter's part in front of the receiver's plane (the rest
-    sends the receiver's front nothing: ``_clipped_contour``), valid where the point is in front of the
-    emitter (height above its plane > 1e-6 sqrt(A_e), so no corner is near the point); elsewhere the
-    caller keeps quadrature. Written per edge on f[P, L] arrays (a sum over a small stacked axis becomes
-    a slow matrix-vector product on the CPU).
+    eo, eu, ev, en f[L]. Valid where the whole emitter is in front of the receiver's plane and the point
+    is in front of the emitter (height above its plane > 1e-6 sqrt(A_e), so no corner is near the point);
+    elsewhere the caller keeps quadrature. Written per edge on f[P, L] arrays (a sum over a small stacked
+    axis becomes a slow matrix-vector product on the CPU).
     """
     cor = [eo, tuple(eo[i] + eu[i] for i in range(3)), tuple(eo[i] + eu[i] + ev[i] for i in range(3))]
     cor.append(tuple(eo[i] + ev[i] for i in range(3)))  # CCW seen from the front
     size = jnp.sqrt(A_e)
+    # the receiver points share one plane: the whole emitter is in front of it or not, per link
+    in_front = None
+    for c in cor:
+        f = _dot(tuple(c[i] - x[i][0] for i in range(3)), nx) >= -1e-7 * size
+        in_front = f if in_front is None else in_front & f
     height = _dot(tuple(x[i] - eo[i][None] for i in range(3)), tuple(c[None] for c in en))
-    ok = height > 1e-6 * size[None]
-    F = _clipped_contour(x, nx, en, [(cor[j], cor[(j + 1) % 4], None) for j in range(4)], size)
-    return jnp.where(ok, F / (2 * np.pi), 0.0), ok
-
-
-def _clipped_contour(x, nx, en, segs, size):
-    """Lambert's contour sum -sum_j theta_j n.(a_j x b_j)/|a_j x b_j| (times -1/2pi: the form factor) over
-    the emitter's part in front of the receiver's plane: f[P, L].
-
-    segs: the support's directed edges (c0, c1, ok) with corners c f[L] (component tuples) and ok b[L]
-    (None: always). A corner counts as in front at a height over the receiver's plane >= -1e-7 size (as
-    the formula's old validity test: an edge lying in the receiver's plane, a shared edge, stays whole).
-    An edge crossing the plane keeps its front part; the clipped polygon's boundary then runs along the
-    line l where the two planes meet, from each exit point to an entry point. The receiver's points x lie
-    in its plane, so such a segment's term is the signed angle it subtends at x: with d along l,
-    lambda = (p - x).d and mu = ((p - x) x d).n_x (the same for every p on l), the term of a segment from
-    p to p' is -(atan(lambda' / mu) - atan(lambda / mu)): the closing segments add up to
-    sum_exits atan(lambda / mu) - sum_entries atan(lambda / mu), whatever their pairing (non-convex
-    supports and holes too). A support wholly in front gives the plain contour sum bit for bit.
-    """
-    x0 = tuple(x[i][0] for i in range(3))  # a point of the receiver's plane, per link
-    lim = -1e-7 * size
-    d = _cross(en, nx)  # along the planes' common line (zero for parallel planes, which never cross)
+    ok = in_front[None] & (height > 1e-6 * size[None])
+    r = [tuple(c[i][None] - x[i] for i in range(3)) for c in cor]  # corner - x: f[P, L]
     n = tuple(c[None] for c in nx)
     F = 0.0
-    for c0, c1, ok_j in segs:
-        h0 = _dot(tuple(c0[i] - x0[i] for i in range(3)), nx)
-        h1 = _dot(tuple(c1[i] - x0[i] for i in range(3)), nx)
-        f0, f1 = h0 >= lim, h1 >= lim
-        cut = f0 != f1
-        if ok_j is not None:
-            f0, f1, cut = f0 & ok_j, f1 & ok_j, cut & ok_j
-        dh = h0 - h1
-        tau = jnp.clip(h0 / jnp.where(cut & (dh != 0), dh, 1.0), 0.0, 1.0)
-        cx = tuple(c0[i] + tau * (c1[i] - c0[i]) for i in range(3))  # the crossing point, per link
-        p0 = tuple(jnp.where(f0, c0[i], cx[i]) for i in range(3))
-        p1 = tuple(jnp.where(f1, c1[i], cx[i]) for i in range(3))
-        a = tuple(p0[i][None] - x[i] for i in range(3))
-        b = tuple(p1[i][None] - x[i] for i in range(3))
+    for j in range(4):
+        a, b = r[j], r[(j + 1) % 4]
         k = _cross(a, b)
         kn = _safe_norm(*k)
         # arctan2 at (0, 0) has an undefined gradient: kn = 0 only for x on an edge's line, in the
         # emitter's plane, which is never ok
         theta = _atan2_pos(kn, jnp.where(kn > 0, _dot(a, b), 1.0))
-        good = (kn > 1e-30) & (f0 | f1)[None]  # an edge wholly behind the plane: nothing
+        good = kn > 1e-30
         F = F - theta * jnp.where(good, _dot(k, n) / jnp.where(good, kn, 1.0), 0.0)
-        pc = tuple(cx[i][None] - x[i] for i in range(3))
-        lam = _dot(pc, tuple(c[None] for c in d))
-        mu = _dot(_cross(pc, tuple(c[None] for c in d)), n)
-        live = cut[None] & (mu != 0)  # mu = 0: x on the line l, in the emitter's plane, never ok
-        phi = jnp.arctan2(jnp.where(live, jnp.where(mu > 0, lam, -lam), 0.0), jnp.where(live, jnp.abs(mu), 1.0))
-        F = F + jnp.where(live, jnp.where(f0[None], phi, -phi), 0.0)  # exit: +atan(lambda / mu), entry: -
-    return F
+    return jnp.where(ok, F / (2 * np.pi), 0.0), ok
 
 
 def _nearest_st(x, eo, eu, ev):
@@ -298,17 +263,31 @@ def _lambert_poly_c(x, nx, eo, eu, ev, en, A_e, edges, e_ok):
     """Point-to-polygon form factor by Lambert's contour formula over the support's directed edges, and where
     it is valid: f[P,L], b[P,L].
 
-    As ``_lambert_c``, on the real support instead of the whole parallelogram (its part in front of the
-    receiver's plane): edges is a list over E of (s0, t0, s1, t1) f[L] in the emitter's (s, t), e_ok a list
-    of b[L] (padded edges contribute exactly zero). A corner is eo + s u + t v in the order of
-    ``_lambert_c``'s corners, so the unit square's edges give its result bit for bit.
+    As ``_lambert_c``, on the real support instead of the whole parallelogram: edges is a list over E of
+    (s0, t0, s1, t1) f[L] in the emitter's (s, t), e_ok a list of b[L] (padded edges contribute exactly
+    zero). A corner is eo + s u + t v in the order of ``_lambert_c``'s corners, so the unit square's edges
+    give its result bit for bit.
     """
     pt = lambda s, t: tuple(eo[i] + s * eu[i] + t * ev[i] for i in range(3))  # noqa: E731
     size = jnp.sqrt(A_e)
+    in_front = None
+    for (s0, t0, _, _), ok_j in zip(edges, e_ok, strict=True):
+        c = pt(s0, t0)
+        f = (_dot(tuple(c[i] - x[i][0] for i in range(3)), nx) >= -1e-7 * size) | ~ok_j
+        in_front = f if in_front is None else in_front & f
     height = _dot(tuple(x[i] - eo[i][None] for i in range(3)), tuple(c[None] for c in en))
-    ok = height > 1e-6 * size[None]
-    segs = [(pt(s0, t0), pt(s1, t1), ok_j) for (s0, t0, s1, t1), ok_j in zip(edges, e_ok, strict=True)]
-    F = _clipped_contour(x, nx, en, segs, size)
+    ok = in_front[None] & (height > 1e-6 * size[None])
+    n = tuple(c[None] for c in nx)
+    F = 0.0
+    for (s0, t0, s1, t1), ok_j in zip(edges, e_ok, strict=True):
+        c0, c1 = pt(s0, t0), pt(s1, t1)
+        a = tuple(c0[i][None] - x[i] for i in range(3))
+        b = tuple(c1[i][None] - x[i] for i in range(3))
+        k = _cross(a, b)
+        kn = _safe_norm(*k)
+        theta = _atan2_pos(kn, jnp.where(kn > 0, _dot(a, b), 1.0))
+        good = (kn > 1e-30) & ok_j[None]
+        F = F - theta * jnp.where(good, _dot(k, n) / jnp.where(good, kn, 1.0), 0.0)
     return jnp.where(ok, F / (2 * np.pi), 0.0), ok
 
 
