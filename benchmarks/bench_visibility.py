@@ -113,7 +113,7 @@ def bench_solves(scenes, eps_list, min_area, samples, time_limit, backends=("exa
         reached = {}
         print(f"\n{name}")
         head = f"{'method':>14s} {'eps':>8s} {'solve s':>8s} {'compile':>8s} {'vis s':>7s} {'patches':>8s} {'KB':>8s}"
-        print(head + f" {'L2 err':>9s}")
+        print(head + f" {'L2 err':>9s} {'wpts':>6s}")
         for vis in backends:
             for dm in dms:
                 label = f"{vis}{'+DM' if dm else ''}"
@@ -132,9 +132,10 @@ def bench_solves(scenes, eps_list, min_area, samples, time_limit, backends=("exa
                     s = sol.stats
                     kb = s["memory_bytes"] / 1024
                     vis_s = s["visibility"].get("exact_kernel_seconds", float("nan"))
+                    wpts = s["visibility"].get("exact_weighted_points", 0)  # points of non-constant emitters
                     print(
                         f"{label:>14s} {eps:8.1e} {s['solve_seconds']:8.2f} {compile_s:8.2f} {vis_s:7.2f} "
-                        f"{s['patches']:8d} {kb:8.1f} {err:9.2e}",
+                        f"{s['patches']:8d} {kb:8.1f} {err:9.2e} {wpts:6d}",
                         flush=True,
                     )
                     for tgt in TARGETS:

@@ -241,3 +241,101 @@ def test_degenerate_feet_and_heights(x64, rng):
         got = W.weighted_integral(x, up, LIGHT, one)
         want = np.pi * ref.point_polygon_form_factor(x[None], up[None], LIGHT)[0]
         assert np.isfinite(got) and abs(got - want) <= 1e-9 * abs(want), (x, got, want)
+
+
+def _tris(polys):
+    tris = []
+    for p in polys:
+        tris += (
+            [p[[0, 1, 2]], p[[0, 2, 3]], p[[0, 3, 5]], p[[3, 4, 5]]]
+            if len(p) == 6
+            else [p[[0, i, i + 1]] for i in range(1, len(p) - 1)]
+        )
+    return np.array(tris)
+
+
+@pytest.mark.slow
+def test_kernel_weights_per_channel_match_brute_force(x64, rng):
+    """float64, 1e-10 of int f_c G: one weight per colour channel (three different bi-quadratic f_c, one
+    pass of the kernel, f[N, 3]) against the brute-force rule on the visible part, channel by channel, for
+    convex and non-convex occluders and tilted receivers. Slow: one compile of the 3-channel kernel."""
+    from wavjax.visibility import exact as ex
+
+    frame = W._frame(LIGHT)
+    worst = 0.0
+    n_shadowed = 0
+    for polys in _occluder_sets(rng):
+        C3 = np.stack([_polys(rng)[2] for _ in range(3)])
+        C3[1, 0, 0] = 1.0  # channels that differ in shape: not multiples of one function
+        x = np.c_[rng.uniform(1.6, 2.4, (6, 2)), rng.uniform(0.0, 0.6, 6)]
+        n = rng.normal(size=(6, 3))
+        n[:, 2] = np.abs(n[:, 2]) + 0.5
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        wv, wf = ex.weighted_integrals(x, n, LIGHT, _tris(polys), C3)
+        assert wv.shape == wf.shape == (6, 3)
+        for i in range(6):
+            region = ref.visible_light_region(x[i], LIGHT, polys)
+            for ch in range(3):
+                want = _brute(x[i], n[i], region, C3[ch], frame)
+                full = _brute(x[i], n[i], [(LIGHT, [])], C3[ch], frame)
+                scale = abs(full) + 1e-300
+                n_shadowed += abs(want - full) > 1e-3 * abs(full)
+                worst = max(worst, abs(wv[i, ch] - want) / scale, abs(wf[i, ch] - full) / scale)
+    assert n_shadowed >= 10
+    assert worst <= 1e-10, worst
+
+
+@pytest.mark.slow
+def test_compacted_pieces_equal_every_slot(x64, rng, monkeypatch):
+    """float64, 1e-13 of int f G: the weighted kernel with its live free pieces gathered into exact.WCAP slots
+    equals the kernel over every piece slot (wcap None, the code before the compaction), and so do points
+    that overflow a small cap (WCAP = 4: status 3, done again over every slot). Slow: three compiles."""
+    from wavjax.visibility import exact as ex
+
+    C = _polys(rng)[2]
+    got = {}
+    for cap in (None, ex.WCAP, 4):
+        monkeypatch.setattr(ex, "WCAP", cap)
+        r = np.random.default_rng(7)
+        out = []
+        for polys in _occluder_sets(r):
+            x = np.c_[r.uniform(1.5, 2.5, (40, 2)), r.uniform(0.0, 0.8, 40)]
+            nrm = r.normal(size=(40, 3))
+            nrm[:, 2] = np.abs(nrm[:, 2])
+            nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+            out.append(ex.weighted_integrals(x, nrm, LIGHT, _tris(polys), C))
+        got[cap] = out
+    for cap in (32, 4):
+        for (av, af), (bv, bf) in zip(got[None], got[cap], strict=True):
+            scale = np.abs(af) + 1e-300
+            assert np.max(np.abs(bv - av) / scale) <= 1e-13, cap
+            assert np.max(np.abs(bf - af) / scale) <= 1e-13, cap
+
+
+def test_proportional_channels_share_one_v(x64, rng):
+    """float64: emitters whose unshot channels are multiples of one function (grey, or white light on a
+    coloured surface) take the summed weight's path; channels of different shape take one V per channel;
+    a constant U takes neither."""
+    from types import SimpleNamespace
+
+    from wavjax.visibility import exact as ex
+
+    u = rng.normal(size=9)
+    grey = np.repeat(u[:, None], 3, axis=1)
+    tinted = u[:, None] * np.array([0.8, 0.3, 0.05])[None]
+    mixed = np.stack([u, rng.normal(size=9), u], axis=1)
+    const = np.zeros((9, 3))
+    const[0] = [1.0, 2.0, 3.0]
+    sum_const = np.zeros((9, 3))  # channels vary, their sum does not
+    sum_const[0] = 1.0
+    sum_const[1] = [0.5, -0.5, 0.0]
+    zero = np.zeros((9, 3))
+    U = np.stack([grey, tinted, mixed, const, sum_const, zero])
+    solver = SimpleNamespace(h=SimpleNamespace(U=U))
+    coef, varying, coef_c, coloured = ex._unshot_coefficients(solver, np.arange(6), True)
+    assert coloured.tolist() == [False, False, True, False, True, False]
+    assert varying.tolist() == [True, True, False, False, False, False]
+    np.testing.assert_array_equal(coef_c, U)
+    coef0, varying0 = ex._unshot_coefficients(solver, np.arange(6))
+    np.testing.assert_array_equal(coef0, coef)
+    assert varying0.tolist() == [True, True, True, False, False, False]

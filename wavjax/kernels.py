@@ -455,7 +455,8 @@ def area_link_kernel(
     (real support, for power) and emitter (only the real part emits);
     m_emi_fine: f[L,F]; emi_full: f[L] 1 where the emitter's whole parallelogram
     emits; m_test: f[L,T] testing points inside the receiver's
-    support; V_q: f[L,Q], V_t: f[L,T] visible fractions of the emitter; valid: b[L].
+    support; V_q: f[L,Q], V_t: f[L,T] visible fractions of the emitter (or one per colour channel,
+    f[L,Q,3] and f[L,T,3]: the exact backend's for emitters whose channels of U differ); valid: b[L].
     emi_edges f[L,E,4], emi_edge_valid f[L,E]: the emitter's real support as directed edges in its (s, t)
     (``supports.SupportEdges``); with them the singularity subtraction runs on every lane, over the real
     support (``_lambert_poly_terms``); without them only where emi_full (over the parallelogram).
@@ -481,7 +482,8 @@ def area_link_kernel(
     n2, L, P = k * k, rec.shape[0], Q + T
     st_r = jnp.concatenate([c["st_q"], c["st_t"]])
     st_e = jnp.concatenate([c["st_q"], c["st_f"]])
-    per_node = (m_emi, m_emi_fine, m_rec, m_test, V_q, V_t, U.reshape(L, n2 * 3), rho)
+    chan = V_q.ndim == 3  # one V per colour channel, V_q f[L, Q, 3] and V_t f[L, T, 3]
+    per_node = (m_emi, m_emi_fine, m_rec, m_test, V_q.reshape(L, -1), V_t.reshape(L, -1), U.reshape(L, n2 * 3), rho)
     g = _barrier(_pair_geometry, (st_r, st_e, rec, emi) + per_node, valid)
     r, Y, a, b, rn, A_r, eo, eu, ev, en, A_e, ro, m_e, m_ef, m_r, mt, Vq, Vt, Ut, rho_t = g
 
@@ -512,7 +514,10 @@ def area_link_kernel(
 
     vmask = valid.astype(rec.dtype)
     rho_c = rho_t.reshape(3, L)
-    VH_q = (Vq * vmask[None])[:, None, :] * H_q  # f[Q, 3, L]
+    if chan:
+        VH_q = (Vq.reshape(Q, 3, L) * vmask[None, None]) * H_q
+    else:
+        VH_q = (Vq * vmask[None])[:, None, :] * H_q  # f[Q, 3, L]
     sA_r = jnp.sqrt(A_r)
     if rec_proj is None:
         dR = (c["W_q"] @ VH_q.reshape(Q, 3 * L)).reshape(n2, 3, L) * (rho_c * sA_r[None])[None]  # f[n2, 3, L]
@@ -523,7 +528,10 @@ def area_link_kernel(
     P_inc = _rowsum([wA[i][None] * VH_q[i] for i in range(Q)])  # f[3, L]
     sA_r_safe = jnp.where(sA_r > 0, sA_r, 1.0)
     B_rec = (c["L_t"] @ dR.reshape(n2, 3 * L)).reshape(T, 3, L) / sA_r_safe[None, None]
-    Vr = (Vt * vmask[None])[:, None, :] * rho_c[None]  # f[T, 3, L]
+    if chan:
+        Vr = (Vt.reshape(T, 3, L) * vmask[None, None]) * rho_c[None]
+    else:
+        Vr = (Vt * vmask[None])[:, None, :] * rho_c[None]  # f[T, 3, L]
     B_coarse = Vr * H_t
     B_fine = Vr * H_tf
     err_rec = _rms_c(B_coarse - B_rec, mt) * vmask

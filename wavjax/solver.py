@@ -188,12 +188,14 @@ class Solver:
         h = self.h
         return h.origin[idx, None] + st[None, :, 0, None] * h.u[idx, None] + st[None, :, 1, None] * h.v[idx, None]
 
-    def _visibility(self, e_idx, r_idx, shooter: int, light_pos=None, extra_st=None) -> np.ndarray:
+    def _visibility(self, e_idx, r_idx, shooter: int, light_pos=None, extra_st=None, channels: bool = False):
         """Visible fractions at the receivers' quadrature nodes and testing points: f[L, Q + T]
-        (f[L, Q + T + 1] with one extra point per link, extra_st f[L, 2])."""
+        (f[L, Q + T + 1] with one extra point per link, extra_st f[L, 2]). ``channels``: (V, Vc) with Vc one
+        V per colour channel f[L, Q + T, 3] where a backend gives them (``VisibilityBackend.per_channel``:
+        emitters whose channels of U differ in shape), else None."""
         known = self.dm.known_sides(e_idx, r_idx, shooter, light_pos is not None)
         if known is not None:  # pieces wholly lit or wholly in the umbra need no query [HA04 4.3]
-            return self._visibility_known(known, e_idx, r_idx, shooter, light_pos, extra_st)
+            return self._visibility_known(known, e_idx, r_idx, shooter, light_pos, extra_st, channels)
         h = self.h
         L = len(r_idx)
         # Testing points on the patch boundary are moved a hair inside, so that a shadow boundary
@@ -201,7 +203,7 @@ class Solver:
         st = np.concatenate([self.st_q, 0.5 + (self.st_t - 0.5) * (1.0 - 2e-4)])
         V = np.ones((L, len(st) + (0 if extra_st is None else 1)))
         if not self.vis.queries or L == 0:
-            return V
+            return (V, None) if channels else V
         rsurf = h.surface[r_idx]
         groups = {}
         for r in np.unique(rsurf):
@@ -218,7 +220,7 @@ class Solver:
         self.c.vis_points += L * P
         if not any(len(c) for c in groups.values()):  # nothing can come between any pair: no visibility work
             self.c.vis_culled_points += L * P
-            return V
+            return (V, None) if channels else V
         x = self._points(r_idx, st)  # [L, P, 3]
         for li in np.nonzero(refine.has_support(h, r_idx))[0]:
             x[li] = self._points(r_idx[li : li + 1], self._inside_st(int(r_idx[li]), st))[0]
@@ -250,11 +252,14 @@ class Solver:
         need = np.nonzero(counts > 0)[0]
         self.c.vis_culled_points += (L - len(need)) * P
         if len(need) == 0:
-            return V
+            return (V, None) if channels else V
+        if channels and self.vis.per_channel:
+            Vc = self.vis.fill(self, V, x, e_idx, r_idx, need, per_link, counts, light_pos, channels=True)
+            return V, Vc
         self.vis.fill(self, V, x, e_idx, r_idx, need, per_link, counts, light_pos)  # visibility.backends
-        return V
+        return (V, None) if channels else V
 
-    def _visibility_known(self, known, e_idx, r_idx, shooter, light_pos, extra_st) -> np.ndarray:
+    def _visibility_known(self, known, e_idx, r_idx, shooter, light_pos, extra_st, channels: bool = False):
         """``_visibility`` with the links of known receivers answered without a query (``dm.known_sides``)."""
         P = len(self.st_q) + len(self.st_t) + (0 if extra_st is None else 1)
         V = np.repeat(np.where(known < 0, 1.0, known)[:, None], P, axis=1)
@@ -262,24 +267,35 @@ class Solver:
         self.c.vis_points += n_known
         self.c.vis_known_points += n_known
         sel = np.nonzero(known < 0)[0]
+        Vc = None
         if len(sel):
-            V[sel] = self._visibility(
+            got = self._visibility(
                 None if e_idx is None else e_idx[sel],
                 r_idx[sel],
                 shooter,
                 light_pos=light_pos,
                 extra_st=None if extra_st is None else extra_st[sel],
+                channels=channels,
             )
-        return V
+            V[sel], Vc_sel = got if channels else (got, None)
+            if Vc_sel is not None:  # known sides are 0 or 1 in every channel
+                Vc = np.repeat(V[..., None], Vc_sel.shape[-1], axis=-1)
+                Vc[sel] = Vc_sel
+        return (V, Vc) if channels else V
 
     # -- one batch of links --------------------------------------------------------------------------------
     def _area_batch(self, shooter: int, e_idx: np.ndarray, r_idx: np.ndarray, force_visible: bool = False):
         h = self.h
         L = len(r_idx)
+        Vc = None  # one V per colour channel f[L, P, 3] where the emitter's channels differ (shooting only:
+        # galerkin's stored links, shooter -1, keep one V for the B they transport in every pass)
         if force_visible:
             V = np.ones((L, self.q * self.q + len(self.st_t)))
+        elif shooter >= 0:
+            V, Vc = self._visibility(e_idx, r_idx, shooter, channels=True)
         else:
             V = self._visibility(e_idx, r_idx, shooter)
+        Vk = V if Vc is None else Vc  # what the transport multiplies H by (the oracle and DM read V)
         Q = self.q * self.q
         full = self.support_edges.is_full(e_idx).astype(float)
         m_fine = self.support_edges.fine_masks(e_idx)  # every new emitter node's quarter masks at once
@@ -306,8 +322,8 @@ class Solver:
                 b.pad(m_fine[sel]),
                 b.pad(full[sel]),
                 b.pad(h.m_t[r_idx[sel]]),
-                b.pad(V[sel, :Q]),
-                b.pad(V[sel, Q:]),
+                b.pad(Vk[sel, :Q]),
+                b.pad(Vk[sel, Q:]),
                 b.valid,
             )
             edges = edge_ok = proj = None

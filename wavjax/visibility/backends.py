@@ -33,7 +33,9 @@ class VisibilityBackend:
     ``fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos)`` writes V[need]
     (x f[L, P, 3] receiver points, per_link[li] candidate triangle indices into solver.tris,
     counts i[L], light_pos f[3] or None for area emitters e_idx); ``prepare(solver)`` runs once
-    per solve and may set state on it; ``stats(solver)`` adds keys to stats["visibility"]."""
+    per solve and may set state on it; ``stats(solver)`` adds keys to stats["visibility"].
+    ``per_channel``: fill also takes ``channels=True`` and then returns one V per colour channel f[L, P, 3]
+    (None where no link needs it; the rows it does not fill are V repeated); other backends return None."""
 
     name: str
     queries: bool
@@ -41,6 +43,7 @@ class VisibilityBackend:
     prepare: Callable = field(default=_nothing)
     stats: Callable = field(default=_no_stats)
     description: str = ""
+    per_channel: bool = False
 
 
 _REGISTRY: dict[str, VisibilityBackend] = {}
@@ -151,10 +154,10 @@ def _exact_prepare(solver) -> None:
     solver.vis_state = exact.SolverState()
 
 
-def _exact_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -> None:
+def _exact_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos, channels: bool = False):
     from . import exact
 
-    exact.solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos)
+    return exact.solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos, channels)
 
 
 def _exact_stats(solver) -> dict:
@@ -172,5 +175,6 @@ register(
         _exact_prepare,
         _exact_stats,
         description="backprojection: visible part of polygonal emitters, Lambert's formula",
+        per_channel=True,
     )
 )

@@ -133,7 +133,7 @@ def _free_pieces(lo, hi, act):
     return s, end, s_ok & ~covered & ~dup & (end > s)
 
 
-def _batch(x, n, c, e1, e2, m, Eu, Ev, nE, tris, tv, rtol, active, Cw=None):
+def _batch(x, n, c, e1, e2, m, Eu, Ev, nE, tris, tv, rtol, active, Cw=None, wcap=None):
     """Visible and unoccluded form factors and ok, f[B] each, for a batch of B receiver points.
 
     x, n, c, e1, e2, m: component tuples of f[B] (point, unit normal, emitter frame with e1 x e2 = m);
@@ -331,7 +331,11 @@ def _batch(x, n, c, e1, e2, m, Eu, Ev, nE, tris, tv, rtol, active, Cw=None):
     inv = 1.0 / (2.0 * np.pi)
     if Cw is None:
         return jnp.where(front, vis * inv, 0.0), jnp.where(front, unocc * inv, 0.0), status
-    w_vis, w_free = _weighted(eA, eD, eV, p0, p1, free_piece, shadow_edge, ok_c, xr, n, e1, e2, m, delta, front, Cw)
+    w_vis, w_free, over = _weighted(
+        eA, eD, eV, p0, p1, free_piece, shadow_edge, ok_c, xr, n, e1, e2, m, delta, front, Cw, W, wcap
+    )
+    # 3: more live free pieces than the weighted pass's wcap slots (rerun uncompacted)
+    status = jnp.where((status == 0) & over, 3, status)
     return jnp.where(front, vis * inv, 0.0), jnp.where(front, unocc * inv, 0.0), w_vis, w_free, status
 
 
@@ -339,8 +343,12 @@ def _batch(x, n, c, e1, e2, m, Eu, Ev, nE, tris, tv, rtol, active, Cw=None):
 W_PARTS, W_NODES = 3, 12
 
 
-def _weighted(eA, eD, eV, p0, p1, free_piece, shadow_edge, ok_c, xr, n, e1, e2, m, delta, front, Cw):
-    """int_vis f G and int_E' f G (``weighted.piece_terms``) over the free pieces and E'\'s edges: f[B] each."""
+def _weighted(eA, eD, eV, p0, p1, free_piece, shadow_edge, ok_c, xr, n, e1, e2, m, delta, front, Cw, W, wcap):
+    """int_vis f G and int_E' f G (``weighted.piece_terms``) over the free pieces and E'\'s edges: f[B] each,
+    and whether the free pieces overflowed ``wcap`` b[B] (then the sums are wrong: rerun with wcap None).
+
+    The free piece slots f[Ne, M + 1] are almost all dead (a few dozen live of hundreds): with ``wcap`` the
+    live ones are gathered, in slot order, into wcap slots per point before the Gauss nodes run."""
     from . import weighted as wt
 
     Ne, M1, Bn = p0.shape
@@ -348,8 +356,9 @@ def _weighted(eA, eD, eV, p0, p1, free_piece, shadow_edge, ok_c, xr, n, e1, e2, 
     h = jnp.where(front, delta, 1.0)
     Nt = (_dot(n, e1), _dot(n, e2))
     nm = _dot(n, m)
-    D1 = Cw.shape[0]
-    Bc = wt.shift_monomials([[Cw[i, j] for j in range(D1)] for i in range(D1)], fu, fv, xp=jnp)
+    chans = [Cw] if Cw.ndim == 3 else [Cw[ch] for ch in range(Cw.shape[0])]  # one weight, or one per channel
+    D1 = Cw.shape[-2]
+    Bcs = [wt.shift_monomials([[C[i, j] for j in range(D1)] for i in range(D1)], fu, fv, xp=jnp) for C in chans]
     sign = jnp.where(shadow_edge, -1.0, 1.0)
     # visible: every free piece; unoccluded: E'\'s edges whole. One flat set of pieces [Np, B].
     use_v = free_piece & eV[:, None] & ok_c[:, None]
@@ -359,27 +368,47 @@ def _weighted(eA, eD, eV, p0, p1, free_piece, shadow_edge, ok_c, xr, n, e1, e2, 
     a1 = tuple(
         jnp.where(use_v, a[:, None] + p1 * d[:, None], 0.0).reshape(Ne * M1, Bn) for a, d in zip(eA, eD, strict=True)
     )
+    sv = jnp.broadcast_to(sign[:, None], (Ne, M1, Bn)).reshape(Ne * M1, Bn)
+    lv = use_v.reshape(Ne * M1, Bn)
+    overflow = jnp.zeros((Bn,), bool)
     use_f = eV & ~shadow_edge
-    b0 = tuple(jnp.where(use_f, a, 0.0) for a in eA)
-    b1 = tuple(jnp.where(use_f, a + d, 0.0) for a, d in zip(eA, eD, strict=True))
+    if wcap is not None and wcap < Ne * M1:
+        # gather: slot j takes the (j + 1)-th live piece (cum: live pieces up to and including each slot)
+        cum = jnp.cumsum(lv.astype(jnp.int32), axis=0)  # [Ne * M1, B]
+        overflow = cum[-1] > wcap
+        idx = jnp.sum(cum[None] <= jnp.arange(wcap, dtype=jnp.int32)[:, None, None], axis=1)  # [wcap, B]
+        got = idx < Ne * M1
+        idx = jnp.minimum(idx, Ne * M1 - 1)
+        take = lambda a: jnp.take_along_axis(a, idx, axis=0)  # noqa: E731
+        a0, a1 = tuple(take(a) for a in a0), tuple(take(a) for a in a1)
+        sv, lv = take(sv), take(lv) & got
+        # E' is polygon 0: only its first W edge slots can hold E'\'s edges
+        eA, eD, use_f = tuple(a[:W] for a in eA), tuple(a[:W] for a in eD), use_f[:W]
+    use_f0 = use_f
+    b0 = tuple(jnp.where(use_f0, a, 0.0) for a in eA)
+    b1 = tuple(jnp.where(use_f0, a + d, 0.0) for a, d in zip(eA, eD, strict=True))
     foot = (fu, fv)
     P0 = tuple(jnp.concatenate([q, r]) - f[None] for q, r, f in zip(a0, b0, foot, strict=True))
     P1 = tuple(jnp.concatenate([q, r]) - f[None] for q, r, f in zip(a1, b1, foot, strict=True))
-    live = jnp.concatenate([use_v.reshape(Ne * M1, Bn), use_f])
+    live = jnp.concatenate([lv, use_f0])
     P1 = tuple(jnp.where(live, q, r) for q, r in zip(P1, P0, strict=True))  # dead pieces: zero length, zero term
-    terms = _piece_terms_scan(P0, P1, h[None], Nt, nm, Bc)
-    sg = jnp.concatenate([jnp.broadcast_to(sign[:, None], (Ne, M1, Bn)).reshape(Ne * M1, Bn), jnp.ones_like(sign)])
-    nv = Ne * M1
-    w_vis = jnp.sum(jnp.where(live[:nv], sg[:nv] * terms[:nv], 0.0), axis=0)
-    w_free = jnp.sum(jnp.where(live[nv:], terms[nv:], 0.0), axis=0)
-    return jnp.where(front, w_vis, 0.0), jnp.where(front, w_free, 0.0)
+    sg = jnp.concatenate([sv, jnp.ones_like(use_f0, dtype=sv.dtype)])
+    nv = lv.shape[0]
+    w_vis, w_free = [], []
+    for terms in _piece_terms_scan(P0, P1, h[None], Nt, nm, Bcs):  # the pieces' geometry shared by the channels
+        w_vis.append(jnp.where(front, jnp.sum(jnp.where(live[:nv], sg[:nv] * terms[:nv], 0.0), axis=0), 0.0))
+        w_free.append(jnp.where(front, jnp.sum(jnp.where(live[nv:], terms[nv:], 0.0), axis=0), 0.0))
+    if Cw.ndim == 3:
+        return w_vis[0], w_free[0], overflow & front
+    return jnp.stack(w_vis, axis=-1), jnp.stack(w_free, axis=-1), overflow & front  # f[B, channels]
 
 
-def _piece_terms_scan(P0, P1, h, Nt, nm, B):
-    """``weighted.piece_terms`` with its Gauss nodes in a fori_loop (a small graph to compile)."""
+def _piece_terms_scan(P0, P1, h, Nt, nm, Bs):
+    """``weighted.piece_terms`` with its Gauss nodes in a fori_loop (a small graph to compile), for each
+    weight's shifted monomials in Bs: a list of arrays, one per weight."""
     from . import weighted as wt
 
-    D = len(B) - 1
+    D = len(Bs[0]) - 1
     Dx, Dy = P1[0] - P0[0], P1[1] - P0[1]
     L2 = Dx * Dx + Dy * Dy
     Ls = jnp.sqrt(jnp.where(L2 > 0, L2, 1.0))
@@ -401,7 +430,7 @@ def _piece_terms_scan(P0, P1, h, Nt, nm, B):
     loc_j, wts_j = jnp.asarray(loc, dt), jnp.asarray(wts, dt)
     width = sg1 - sg0
 
-    def body(j, total):
+    def body(j, totals):
         sg = sg0 + width * loc_j[j]
         ch = jnp.cosh(sg)
         th = jnp.tanh(sg)
@@ -412,16 +441,19 @@ def _piece_terms_scan(P0, P1, h, Nt, nm, B):
         for _ in range(D):
             cpow.append(cpow[-1] * cw)
             spow.append(spow[-1] * sw)
-        phi = jnp.zeros_like(sg)
-        hd = jnp.ones_like(h)
-        for d in range(D + 1):
-            g = sum(B[i][d - i] * cpow[i] * spow[d - i] for i in range(d + 1))
-            phi = phi + g * hd * (a * Hk[d + 2] - nm * Hk[d + 1])
-            hd = hd * h
-        return total + wts_j[j] * phi / ch
+        out = []
+        for B, total in zip(Bs, totals, strict=True):
+            phi = jnp.zeros_like(sg)
+            hd = jnp.ones_like(h)
+            for d in range(D + 1):
+                g = sum(B[i][d - i] * cpow[i] * spow[d - i] for i in range(d + 1))
+                phi = phi + g * hd * (a * Hk[d + 2] - nm * Hk[d + 1])
+                hd = hd * h
+            out.append(total + wts_j[j] * phi / ch)
+        return tuple(out)
 
-    total = jax.lax.fori_loop(0, len(loc), body, jnp.zeros_like(sg0))
-    return jnp.where(live, orient * 0.5 * width / W_PARTS * total, 0.0)
+    totals = jax.lax.fori_loop(0, len(loc), body, tuple(jnp.zeros_like(sg0) for _ in Bs))
+    return [jnp.where(live, orient * 0.5 * width / W_PARTS * t, 0.0) for t in totals]
 
 
 # Points per step of the kernel's inner loop: the largest temporaries ([edges, polygons, edges, points])
@@ -452,10 +484,12 @@ def _vff_flat(x, n, frame, E, nE, tris, tv, rtol: float, active: int):
     return tuple(o.reshape(Bn) for o in out)
 
 
-@partial(jax.jit, static_argnames=("rtol", "active"))
-def _vff_flat_w(x, n, frame, E, nE, tris, tv, Cw, rtol: float, active: int):
+@partial(jax.jit, static_argnames=("rtol", "active", "wcap"))
+def _vff_flat_w(x, n, frame, E, nE, tris, tv, Cw, rtol: float, active: int, wcap: int | None = None):
     """``_vff_flat`` with emitter weights Cw f[B, D+1, D+1] (monomials in the frame): F_vis, F_free,
-    W_vis, W_free f[B] and status i[B]."""
+    W_vis, W_free f[B] and status i[B]; with Cw f[B, nch, D+1, D+1] (one weight per colour channel)
+    W_vis, W_free are f[B, nch] (3: more than ``wcap`` live free pieces, see ``_weighted``; None:
+    every piece slot, uncompacted)."""
 
     def step(args):
         x, n, frame, E, nE, tris, tv, Cw = args
@@ -466,13 +500,13 @@ def _vff_flat_w(x, n, frame, E, nE, tris, tv, Cw, rtol: float, active: int):
         tt = jnp.moveaxis(tris, 0, -1)
         tr = [tuple(tt[:, v, i] for i in range(3)) for v in range(3)]
         Cb = jnp.moveaxis(Cw, 0, -1)
-        return _batch(comp(x), comp(n), c, e1, e2, m, Et[:, 0], Et[:, 1], nE, tr, tv.T, rtol, active, Cb)
+        return _batch(comp(x), comp(n), c, e1, e2, m, Et[:, 0], Et[:, 1], nE, tr, tv.T, rtol, active, Cb, wcap)
 
     Bn = x.shape[0]
     lanes = min(LANES, Bn)
     split = lambda a: a.reshape((Bn // lanes, lanes) + a.shape[1:])  # noqa: E731
     out = jax.lax.map(step, tuple(split(a) for a in (x, n, frame, E, nE, tris, tv, Cw)))
-    return tuple(o.reshape(Bn) for o in out)
+    return tuple(o.reshape((Bn,) + o.shape[2:]) for o in out)  # W_vis, W_free f[B, channels] per channel
 
 
 def visible_form_factors(x, n, frame, E, nE, tris, tri_valid):
@@ -544,7 +578,8 @@ def weighted_integrals(points, normal, polygon, occluders, C):
     """int_vis f G and int f G (G = cos_x cos_y / r^2, front of x's tangent plane) from points f[N, 3]
     (normals f[N, 3] or f[3]) over a planar polygon f[k, 3] through occluder triangles f[T, 3, 3], the
     weight f given by monomials C f[D+1, D+1] in ``weighted``'s frame of the polygon: f[N] twice, from
-    the kernel (``weighted.visible_weighted_integral`` is the numpy reference)."""
+    the kernel (``weighted.visible_weighted_integral`` is the numpy reference). With one weight per colour
+    channel, C f[nch, D+1, D+1]: f[N, nch] twice, from one pass (the pieces' geometry shared)."""
     from . import weighted as wt
 
     x = np.asarray(points, np.float64).reshape(-1, 3)
@@ -582,13 +617,16 @@ def weighted_integrals(points, normal, polygon, occluders, C):
         dt,
         Cw=np.broadcast_to(np.asarray(C, np.float64), (Q,) + np.shape(C)),
     )
-    W_vis = np.asarray(out[2], np.float64).reshape(Np, Pc).sum(axis=1)[:N]
-    W_free = np.asarray(out[3], np.float64).reshape(Np, Pc).sum(axis=1)[:N]
+    ch = np.shape(C)[:-2]  # () or (nch,)
+    W_vis = np.asarray(out[2], np.float64).reshape((Np, Pc) + ch).sum(axis=1)[:N]
+    W_free = np.asarray(out[3], np.float64).reshape((Np, Pc) + ch).sum(axis=1)[:N]
     ok = np.asarray(out[4]).reshape(Np, Pc).all(axis=1)[:N]
     occ = _nondegenerate(tris)
+    Cs = np.asarray(C, np.float64).reshape((-1,) + np.shape(C)[-2:])
     for i in np.nonzero(~ok)[0]:  # degenerate clips: the numpy reference
-        W_vis[i] = wt.visible_weighted_integral(x[i], nrm[i], poly, occ, C)
-        W_free[i] = wt.weighted_integral(x[i], nrm[i], poly, C)
+        wv = [wt.visible_weighted_integral(x[i], nrm[i], poly, occ, Cc) for Cc in Cs]
+        wf = [wt.weighted_integral(x[i], nrm[i], poly, Cc) for Cc in Cs]
+        W_vis[i], W_free[i] = (np.array(w).reshape(ch) for w in (wv, wf))
     return W_vis, W_free
 
 
@@ -800,8 +838,14 @@ CALL_POINTS = (2048, 256)
 # (A counting pass with tiers of 0, 1, 2 and 4 slots saved 8 % of a figure2_area solve and tripled
 # its compile time.)
 ACTIVE = 4
+# Live free pieces per point the weighted pass gathers (``_weighted``); points with more are done again
+# with every piece slot (status 3). None: no compaction (the A/B runs' "before").
+WCAP = 32
 # Weigh V by the emitter's unshot radiosity where it is not constant (False: the plain fraction, for A/B runs).
 WEIGHT_UNSHOT = True
+# One V per colour channel for emitters whose channels of U differ in shape (False: the summed weight's V
+# for every channel, for A/B runs). Only where the solver asks for it (``solver_fill(channels=True)``).
+CHANNEL_V = True
 
 
 class SolverState:
@@ -815,6 +859,8 @@ class SolverState:
         self.kernel_seconds = 0.0  # wall time in kernel calls with packing and read-back (compile too, when cold)
         self.weighted_points = 0  # points of emitters with non-constant unshot radiosity: V weighted by it
         self.weighted_plain = 0  # of those, where int_E U G <= 0 or the ratio left [0, 1]: the plain V kept
+        self.channel_points = 0  # points of emitters whose channels of U differ in shape: one V per channel
+        self.channel_grey = 0  # channel values there where int_E U_c G <= 0 or the ratio left [0, 1]: summed V
 
     def stats(self) -> dict:
         return {
@@ -825,6 +871,8 @@ class SolverState:
             "exact_kernel_seconds": self.kernel_seconds,
             "exact_weighted_points": self.weighted_points,
             "exact_weighted_plain": self.weighted_plain,
+            "exact_channel_points": self.channel_points,
+            "exact_channel_grey": self.channel_grey,
         }
 
 
@@ -874,24 +922,38 @@ def _run_kernel(x, n, frame, E, nE, tris, tv, dt, compiled=None, Cw=None):
     xf = x.reshape(Q * P, 3)
     q_of = np.repeat(np.arange(Q), P)
     data = (n, frame, E, nE, tris, tv) + (() if Cw is None else (Cw,))
-    out = _run_points(xf, q_of, data, dt, min(C, ACTIVE), compiled)
+    wcap = WCAP if Cw is not None else None
+    out = _run_points(xf, q_of, data, dt, min(C, ACTIVE), compiled, wcap)
     status = out[-1]
     wide = np.nonzero(status == 1)[0]
     if len(wide):
-        again = _run_points(xf[wide], q_of[wide], data, dt, C, compiled)
+        again = _run_points(xf[wide], q_of[wide], data, dt, C, compiled, wcap)
         for o, a in zip(out, again, strict=True):
             o[wide] = a
-    return tuple(o.reshape(Q, P) for o in out[:-1]) + ((status == 0).reshape(Q, P),)
+    if wcap is not None:  # weighted points whose live pieces overflowed the compacted slots: every slot
+        over = np.nonzero(status == 3)[0]
+        if len(over):
+            act = np.where(np.isin(over, wide), C, min(C, ACTIVE))
+            for a_ in np.unique(act):
+                sel = over[act == a_]
+                again = _run_points(xf[sel], q_of[sel], data, dt, int(a_), compiled, None)
+                for o, a in zip(out, again, strict=True):
+                    o[sel] = a
+    return tuple(o.reshape((Q, P) + o.shape[1:]) for o in out[:-1]) + ((status == 0).reshape(Q, P),)
 
 
-def _run_points(xf, q_of, data, dt, active: int, compiled):
+def _run_points(xf, q_of, data, dt, active: int, compiled, wcap=None):
     """Flat points xf f[B, 3] of queries q_of i[B], in calls of two fixed sizes (a few compiles)."""
     n, frame, E, nE, tris, tv = data[:6]
     Cw = data[6] if len(data) > 6 else None
     fn = _vff_flat if Cw is None else _vff_flat_w
     Bn = len(xf)
-    out = [np.zeros(Bn) for _ in range(2 if Cw is None else 4)] + [np.zeros(Bn, np.int64)]
+    nch = () if Cw is None or Cw.ndim == 3 else Cw.shape[1:2]  # per-channel weights: W f[B, nch]
+    out = [np.zeros(Bn), np.zeros(Bn)] + ([] if Cw is None else [np.zeros((Bn,) + nch)] * 2)
+    out = [np.array(o) for o in out] + [np.zeros(Bn, np.int64)]
     static = dict(rtol=RTOL[np.dtype(dt)], active=active)
+    if Cw is not None:
+        static["wcap"] = wcap
     start = 0
     while start < Bn:
         size = CALL_POINTS[0] if Bn - start >= CALL_POINTS[0] else CALL_POINTS[1]
@@ -951,11 +1013,29 @@ def _padded_candidates(solver, links, per_link, counts, C: int):
     return np.where(tv[..., None, None], solver.tris[idx], 0.0), tv
 
 
-def _unshot_coefficients(solver, e_nodes):
+def _unshot_coefficients(solver, e_nodes, channels: bool = False):
     """Channel-summed unshot coefficients f[L, n2] of emitter nodes and which are not constant b[L]
-    (M1, or only the constant coefficient: the plain V is exact)."""
-    coef = solver.h.U[np.asarray(e_nodes, np.int64)].sum(axis=-1)
-    return coef, np.any(coef[:, 1:] != 0.0, axis=1) & WEIGHT_UNSHOT
+    (M1, or only the constant coefficient: the plain V is exact); with ``channels``, also the coefficients
+    per channel f[L, n2, 3] and which nodes need one V per channel b[L]: some channel is not constant and
+    the channels are not proportional (proportional channels share one V: the summed weight's)."""
+    U = solver.h.U[np.asarray(e_nodes, np.int64)]
+    coef = U.sum(axis=-1)
+    varying = np.any(coef[:, 1:] != 0.0, axis=1) & WEIGHT_UNSHOT
+    if not channels:
+        return coef, varying
+    coloured = np.any(U[:, 1:] != 0.0, axis=(1, 2)) & ~_proportional(U) & WEIGHT_UNSHOT & CHANNEL_V
+    return coef, varying & ~coloured, U, coloured
+
+
+def _proportional(U) -> np.ndarray:
+    """Whether the channels of coefficients U f[L, n2, 3] are multiples of one function: b[L] (to 1e-12
+    of the largest coefficient; a grey scene's channels are equal, so exactly)."""
+    s = U.sum(axis=-1)
+    ss = np.einsum("la,la->l", s, s)
+    a = np.einsum("lac,la->lc", U, s) / np.where(ss > 0, ss, 1.0)[:, None]
+    res = np.max(np.abs(U - a[:, None, :] * s[..., None]), axis=(1, 2))
+    big = np.max(np.abs(U), axis=(1, 2))
+    return np.where(ss > 0, res <= 1e-12 * big, big == 0.0)
 
 
 def _node_monomials(solver, e: int, coef, frame):
@@ -965,6 +1045,20 @@ def _node_monomials(solver, e: int, coef, frame):
     h = solver.h
     c, e1, e2, _ = frame
     return wt.legendre_monomials(solver.k, coef, h.origin[e], h.u[e], h.v[e], c, e1, e2)
+
+
+def _row_monomials(solver, e_rows, coef_rows, frames):
+    """Monomials of the emitter nodes e_rows i[n] (unshot coefficients coef_rows f[n, n2], plane frames
+    f[n, 4, 3]) per query row: computed once per distinct node (its rows share its frame), then gathered."""
+    from . import weighted as wt
+
+    h = solver.h
+    ue, first, inv = np.unique(np.asarray(e_rows, np.int64), return_index=True, return_inverse=True)
+    fr = frames[first]
+    Cu = wt.legendre_monomials_many(
+        solver.k, coef_rows[first], h.origin[ue], h.u[ue], h.v[ue], fr[:, 0], fr[:, 1], fr[:, 2]
+    )
+    return Cu[inv.ravel()]
 
 
 def _weighted_ratio(state, plain, w_vis, w_free):
@@ -979,9 +1073,14 @@ def _weighted_ratio(state, plain, w_vis, w_free):
 
 
 def _reference_weighted(solver, e: int, coef, x, nrm, poly3, cand):
-    """int_vis U G and int U G from the numpy reference at points x f[N, 3] (normal nrm f[3]) over poly3."""
+    """int_vis U G and int U G from the numpy reference at points x f[N, 3] (normal nrm f[3]) over poly3;
+    coef f[n2] (f[N] twice) or per channel f[n2, 3] (f[N, 3] twice)."""
     from . import weighted as wt
 
+    coef = np.asarray(coef)
+    if coef.ndim == 2:
+        out = [_reference_weighted(solver, e, coef[:, ch], x, nrm, poly3, cand) for ch in range(coef.shape[1])]
+        return np.stack([o[0] for o in out], axis=-1), np.stack([o[1] for o in out], axis=-1)
     C = _node_monomials(solver, e, coef, wt._frame(poly3))
     occ = _nondegenerate(cand)
     wv = np.array([wt.visible_weighted_integral(xi, nrm, poly3, occ, C) for xi in x])
@@ -989,9 +1088,25 @@ def _reference_weighted(solver, e: int, coef, x, nrm, poly3, cand):
     return wv, wf
 
 
-def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -> None:
+def _channel_ratio(state, grey, w_vis, w_free):
+    """One V per channel, V_c = int_vis U_c G / int U_c G f[..., 3], where that is a fraction; elsewhere the
+    summed weight's V, grey f[...] (counted, except channels with no light: int U_c G = 0 = int_vis U_c G)."""
+    pos = w_free > 0
+    r = w_vis / np.where(pos, w_free, 1.0)
+    good = pos & (r >= -1e-9) & (r <= 1.0 + 1e-9)
+    state.channel_points += grey.size
+    state.channel_grey += int(np.sum(~good & ~((w_free == 0.0) & (w_vis == 0.0))))
+    return np.where(good, np.clip(r, 0.0, 1.0), grey[..., None])
+
+
+def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos, channels: bool = False):
     """V[need] = exact visible fractions: F_visible / F_unoccluded per receiver point (0/1 for a point light);
-    for an emitter whose unshot radiosity U is not constant, int_vis U G / int U G (U summed over channels)."""
+    for an emitter whose unshot radiosity U is not constant, int_vis U G / int U G (U summed over channels).
+
+    ``channels``: also return one V per colour channel f[L, P, 3] (None when no link needs it): for emitters
+    whose channels of U differ in shape (not proportional), V_c = int_vis U_c G / int U_c G, and V[need] of
+    those links the summed weight's V; every other row is V repeated, and V itself is what it is without
+    ``channels`` for every other link, bit for bit."""
     h = solver.h
     state = solver.vis_state
     dt = np.float64 if solver.dtype == np.float64 else np.float32
@@ -1000,6 +1115,8 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
     small = need[counts[need] <= MAX_OCCLUDERS]
     width = np.array([bucket(int(c), 2) for c in counts[small]], np.int64)
     P = x.shape[1]
+    channels = channels and light_pos is None
+    vc_links, vc_vals = [], []  # links with one V per channel, and those V f[n, P, 3]
     for C in np.unique(width):
         links = small[width == C]
         tris, tv = _padded_candidates(solver, links, per_link, counts, int(C))
@@ -1025,30 +1142,42 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
         for kk in np.unique(nE):  # pieces of equal vertex count in one assignment
             sel = np.nonzero(nE == kk)[0]
             E[sel, :kk] = np.stack([polys[q] for q in sel])
-        coef, varying = _unshot_coefficients(solver, e_idx[links])
-        wrow = varying[rows]
+        if channels:
+            coef, varying, coef_c, coloured = _unshot_coefficients(solver, e_idx[links], True)
+        else:
+            coef, varying = _unshot_coefficients(solver, e_idx[links])
+            coef_c, coloured = None, np.zeros(len(links), bool)
+        wrow, crow = varying[rows], coloured[rows]
         t0 = time.perf_counter()
-        if not wrow.any():
+        if not wrow.any() and not crow.any():
             F_vis, F_free, ok = _run_kernel(x[links[rows]], nrm[links[rows]], frames, E, nE, tris[rows], tv[rows], dt)
         else:  # emitters with non-constant unshot radiosity: the weighted kernel on their rows
-            F_vis, F_free, ok = np.zeros((len(rows), P)), np.zeros((len(rows), P)), np.ones((len(rows), P), bool)
-            W_vis, W_free = np.zeros((len(rows), P)), np.zeros((len(rows), P))
-            ic, iw = np.nonzero(~wrow)[0], np.nonzero(wrow)[0]
-            if len(ic):
-                lr = links[rows[ic]]
-                F_vis[ic], F_free[ic], ok[ic] = _run_kernel(
-                    x[lr], nrm[lr], frames[ic], E[ic], nE[ic], tris[rows[ic]], tv[rows[ic]], dt
+            nr = len(rows)
+            F_vis, F_free, ok = np.zeros((nr, P)), np.zeros((nr, P)), np.ones((nr, P), bool)
+            W_vis, W_free = np.zeros((nr, P)), np.zeros((nr, P))
+            ip, iw, ic = np.nonzero(~wrow & ~crow)[0], np.nonzero(wrow)[0], np.nonzero(crow)[0]
+            if len(ip):
+                lr = links[rows[ip]]
+                F_vis[ip], F_free[ip], ok[ip] = _run_kernel(
+                    x[lr], nrm[lr], frames[ip], E[ip], nE[ip], tris[rows[ip]], tv[rows[ip]], dt
                 )
-            Cw = {}
-            for q in iw:  # once per distinct emitter node: its rows share its frame
-                e = int(e_idx[links[rows[q]]])
-                if e not in Cw:
-                    Cw[e] = _node_monomials(solver, e, coef[rows[q]], frames[q])
-            Cq = np.stack([Cw[int(e_idx[links[rows[q]]])] for q in iw])
-            lr = links[rows[iw]]
-            F_vis[iw], F_free[iw], W_vis[iw], W_free[iw], ok[iw] = _run_kernel(
-                x[lr], nrm[lr], frames[iw], E[iw], nE[iw], tris[rows[iw]], tv[rows[iw]], dt, Cw=Cq
-            )
+            if len(iw):
+                Cq = _row_monomials(solver, e_idx[links[rows[iw]]], coef[rows[iw]], frames[iw])
+                lr = links[rows[iw]]
+                F_vis[iw], F_free[iw], W_vis[iw], W_free[iw], ok[iw] = _run_kernel(
+                    x[lr], nrm[lr], frames[iw], E[iw], nE[iw], tris[rows[iw]], tv[rows[iw]], dt, Cw=Cq
+                )
+            if len(ic):  # one weight per channel, one pass: f[n, 3, D+1, D+1]
+                nch = coef_c.shape[-1]
+                cc = np.moveaxis(coef_c[rows[ic]], -1, 1).reshape(len(ic) * nch, -1)
+                Cq = _row_monomials(
+                    solver, np.repeat(e_idx[links[rows[ic]]], nch), cc, np.repeat(frames[ic], nch, axis=0)
+                )
+                Cq = Cq.reshape((len(ic), nch) + Cq.shape[1:])
+                lr = links[rows[ic]]
+                F_vis[ic], F_free[ic], Wc_vis, Wc_free, ok[ic] = _run_kernel(
+                    x[lr], nrm[lr], frames[ic], E[ic], nE[ic], tris[rows[ic]], tv[rows[ic]], dt, Cw=Cq
+                )
         state.kernel_seconds += time.perf_counter() - t0
         for q, pi in zip(*np.nonzero(~ok), strict=True):  # degenerate clips: the reference at those points
             li = links[rows[q]]
@@ -1058,6 +1187,9 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
             area2 = abs(float(np.sum(pq[:, 0] * np.roll(pq[:, 1], -1) - np.roll(pq[:, 0], -1) * pq[:, 1])))
             if area2 <= 1e-14 * span2 or span2 == 0.0:  # a piece of zero area sends nothing
                 F_vis[q, pi], F_free[q, pi] = 0.0, 0.0
+                if crow[q]:
+                    j = np.searchsorted(ic, q)
+                    Wc_vis[j, pi], Wc_free[j, pi] = 0.0, 0.0
                 state.fallback_points += 1
                 continue
             poly3 = fq[0] + pq[:, :1] * fq[1] + pq[:, 1:] * fq[2]
@@ -1069,6 +1201,12 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
                     solver, int(e_idx[li]), coef[rows[q]], x[li, pi : pi + 1], nrm[li], poly3, cand
                 )
                 W_vis[q, pi], W_free[q, pi] = wv[0], wf[0]
+            if crow[q]:
+                wv, wf = _reference_weighted(
+                    solver, int(e_idx[li]), coef_c[rows[q]], x[li, pi : pi + 1], nrm[li], poly3, cand
+                )
+                j = np.searchsorted(ic, q)
+                Wc_vis[j, pi], Wc_free[j, pi] = wv[0], wf[0]
             state.fallback_points += 1
         vis = np.zeros((len(links), P))
         free = np.zeros((len(links), P))
@@ -1082,6 +1220,13 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
             np.add.at(wvis, rows, W_vis)
             np.add.at(wfree, rows, W_free)
             V[links[wl]] = _weighted_ratio(state, V[links[wl]], wvis[wl], wfree[wl])
+        if crow.any():
+            cl = np.nonzero(coloured)[0]
+            wvis = np.zeros((len(links), P, nch))
+            wfree = np.zeros((len(links), P, nch))
+            np.add.at(wvis, rows[ic], Wc_vis)
+            np.add.at(wfree, rows[ic], Wc_free)
+            _channel_links(state, V, links[cl], coef[cl], wvis[cl], wfree[cl], vc_links, vc_vals)
     for li in big:  # more candidates than the kernel takes: the shapely reference, exact and slow
         state.fallback_links += 1
         cand = solver.tris[per_link[li]]
@@ -1091,20 +1236,44 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -
             V[li] = ref.point_visibility(x[li], light_pos, _nondegenerate(cand))
             continue
         frame, pieces = _node_frame(solver, int(e_idx[li]))
-        coef, varying = _unshot_coefficients(solver, e_idx[li : li + 1])
+        if channels:
+            coef, varying, coef_c, coloured = _unshot_coefficients(solver, e_idx[li : li + 1], True)
+        else:
+            coef, varying = _unshot_coefficients(solver, e_idx[li : li + 1])
+            coloured = np.zeros(1, bool)
         vis = np.zeros(P)
         free = np.zeros(P)
-        wvis = np.zeros(P)
-        wfree = np.zeros(P)
+        wvis = np.zeros(P) if not coloured[0] else np.zeros((P, 3))
+        wfree = np.zeros_like(wvis)
         for p in pieces:
             poly3 = frame[0] + p[:, :1] * frame[1] + p[:, 1:] * frame[2]
             a, b = reference_form_factors(x[li], np.broadcast_to(nrm[li], (P, 3)), poly3, cand)
             vis += a
             free += b
-            if varying[0]:
-                wv, wf = _reference_weighted(solver, int(e_idx[li]), coef[0], x[li], nrm[li], poly3, cand)
+            if varying[0] or coloured[0]:
+                cf = coef_c[0] if coloured[0] else coef[0]
+                wv, wf = _reference_weighted(solver, int(e_idx[li]), cf, x[li], nrm[li], poly3, cand)
                 wvis += wv
                 wfree += wf
         V[li] = _ratio(vis, free)
         if varying[0]:
             V[li] = _weighted_ratio(state, V[li], wvis, wfree)
+        if coloured[0]:
+            _channel_links(state, V, np.array([li]), coef, wvis[None], wfree[None], vc_links, vc_vals)
+    if not vc_links:
+        return None
+    Vc = np.repeat(V[..., None], 3, axis=-1)
+    Vc[np.concatenate(vc_links)] = np.concatenate(vc_vals)
+    return Vc
+
+
+def _channel_links(state, V, links, coef, w_vis, w_free, out_links, out_vals) -> None:
+    """Links whose channels need their own V (w_vis, w_free f[n, P, 3] per channel): V[links] the summed
+    weight's V (the plain one where the summed U is constant), and their V per channel appended to out_vals."""
+    grey = V[links]
+    vs = np.any(coef[:, 1:] != 0.0, axis=1)  # the summed U is not constant: weighted by it
+    if vs.any():
+        grey[vs] = _weighted_ratio(state, grey[vs], w_vis[vs].sum(axis=-1), w_free[vs].sum(axis=-1))
+    V[links] = grey
+    out_links.append(links)
+    out_vals.append(_channel_ratio(state, grey, w_vis, w_free))

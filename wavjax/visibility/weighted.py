@@ -30,6 +30,7 @@ from ..basis import legendre
 __all__ = [
     "radial_moments",
     "legendre_monomials",
+    "legendre_monomials_many",
     "shift_monomials",
     "weighted_integral",
     "visible_weighted_integral",
@@ -71,51 +72,69 @@ def radial_moments(T, kmax: int, xp=np):
 
 
 def _pmul(a, b):
-    out = np.zeros((a.shape[0] + b.shape[0] - 1, a.shape[1] + b.shape[1] - 1))
-    for i, j in zip(*np.nonzero(a), strict=True):
-        out[i : i + b.shape[0], j : j + b.shape[1]] += a[i, j] * b
+    """Product of bivariate polynomials a f[N, ra, ca], b f[N, rb, cb] (coefficient grids, batched over N)."""
+    N = a.shape[0]
+    out = np.zeros((N, a.shape[1] + b.shape[1] - 1, a.shape[2] + b.shape[2] - 1))
+    for i in range(a.shape[1]):  # the grid's fixed size (at most D + 1 = 5), not the batch
+        for j in range(a.shape[2]):
+            out[:, i : i + b.shape[1], j : j + b.shape[2]] += a[:, i, j, None, None] * b
     return out
 
 
 def _fit(C, D: int):
-    out = np.zeros((D + 1, D + 1))
-    n0, n1 = min(C.shape[0], D + 1), min(C.shape[1], D + 1)
-    out[:n0, :n1] = C[:n0, :n1]
+    out = np.zeros((C.shape[0], D + 1, D + 1))
+    n0, n1 = min(C.shape[1], D + 1), min(C.shape[2], D + 1)
+    out[:, :n0, :n1] = C[:, :n0, :n1]
     return out
 
 
 def legendre_monomials(k: int, coef, origin, u, v, c, e1, e2):
     """Monomial coefficients f[D+1, D+1] (D = 2(k-1)) of f(y) = sum_ab coef[a*k+b] L_a(s) L_b(t) / sqrt(A)
     (y = origin + s u + t v) as a polynomial in (U, V) = ((y - c).e1, (y - c).e2), the frame coordinates."""
+    one = lambda a: np.asarray(a, np.float64)[None]  # noqa: E731
+    return legendre_monomials_many(k, one(coef), one(origin), one(u), one(v), one(c), one(e1), one(e2))[0]
+
+
+def legendre_monomials_many(k: int, coef, origin, u, v, c, e1, e2):
+    """``legendre_monomials`` of N nodes at once: coef f[N, k*k], origin, u, v (the node parallelograms)
+    and c, e1, e2 (their plane frames) f[N, 3] -> f[N, D+1, D+1]. Array work over N; the loops run over
+    the polynomial degrees only."""
     D = 2 * (k - 1)
-    Mst = np.array([[u @ e1, v @ e1], [u @ e2, v @ e2]])
-    inv = np.linalg.inv(Mst)
-    d0 = np.array([(origin - c) @ e1, (origin - c) @ e2])
+    coef = np.asarray(coef, np.float64).reshape(-1, k, k)
+    N = len(coef)
+    dot = lambda a, b: np.einsum("ni,ni->n", a, b)  # noqa: E731
+    Mst = np.stack([np.stack([dot(u, e1), dot(v, e1)], -1), np.stack([dot(u, e2), dot(v, e2)], -1)], 1)
+    inv = np.linalg.inv(Mst)  # f[N, 2, 2]
+    d0 = np.stack([dot(origin - c, e1), dot(origin - c, e2)], -1)
     # s = s0 + s_U U + s_V V (and t), from U = d0 + Mst (s, t)
-    s_aff = np.array([[-(inv[0] @ d0), inv[0, 1]], [inv[0, 0], 0.0]])
-    t_aff = np.array([[-(inv[1] @ d0), inv[1, 1]], [inv[1, 0], 0.0]])
+    zero = np.zeros(N)
+
+    def affine(row):
+        return np.stack(
+            [np.stack([-np.einsum("ni,ni->n", row, d0), row[:, 1]], -1), np.stack([row[:, 0], zero], -1)], 1
+        )
+
+    s_aff, t_aff = affine(inv[:, 0]), affine(inv[:, 1])
     # 1D Legendre in power basis: solve on k nodes (exact for degree < k)
     xs = np.linspace(0.0, 1.0, k) if k > 1 else np.zeros(1)
     P1 = np.linalg.solve(np.vander(xs, k, increasing=True), legendre(k, xs))  # [power, a]
 
     def compose(aff, a):
-        out = np.zeros((1, 1))
-        powk = np.ones((1, 1))
+        out = np.zeros((N, 1, 1))
+        powk = np.ones((N, 1, 1))
         for p in range(k):
             out = _fit(out, D) + _fit(P1[p, a] * powk, D)
             powk = _pmul(powk, aff)
         return out
 
-    area = np.linalg.norm(np.cross(u, v))
-    C = np.zeros((D + 1, D + 1))
-    coef = np.asarray(coef, np.float64).reshape(k, k)
+    area = np.linalg.norm(np.cross(u, v), axis=1)
+    C = np.zeros((N, D + 1, D + 1))
     Ls = [compose(s_aff, a) for a in range(k)]
     Lt = [compose(t_aff, b) for b in range(k)]
     for a in range(k):
         for b in range(k):
-            if coef[a, b] != 0.0:
-                C += coef[a, b] * _fit(_pmul(Ls[a], Lt[b]), D)
-    return C / np.sqrt(area)
+            C += coef[:, a, b, None, None] * _fit(_pmul(Ls[a], Lt[b]), D)
+    return C / np.sqrt(area)[:, None, None]
 
 
 def shift_monomials(C, fu, fv, xp=np):
