@@ -3,10 +3,12 @@
 1. The weighted kernel (``exact._vff_flat_w``) with its live free pieces gathered into ``exact.WCAP`` slots
    per point against every piece slot (``wcap=None``, the code before the compaction): ms per weighted
    point, how many points overflowed the slots (status 3, done again uncompacted in a solve), and the
-   largest difference of the weighted integrals relative to int_E f G.
+   largest difference of the weighted integrals relative to int_E f G; and three weights at once (one per
+   colour channel, ``exact.CHANNEL_V``), ms per point.
 2. The emitter monomials of the weighted query rows (``exact.solver_fill``): one ``legendre_monomials``
    per distinct node and a dict look-up per row (before) against ``legendre_monomials_many`` and a
    gather (``exact._row_monomials``, after).
+3. Whole figure2_area solves (M3, exact) with the compacted weighted pass and with every slot, interleaved.
 
 Scene: the square light of figure2_area, a bi-quadratic weight (M3), floor points under it, 2 to 12
 candidate triangles (figure2's turned occluder and small random triangles), padded to 16 candidates as
@@ -66,7 +68,7 @@ def run(args, wcap, active=ex.ACTIVE):
     return [np.asarray(o) for o in out]
 
 
-def bench_kernel(N, reps, caps=(None, ex.WCAP), configs=(0, 4, 10)):
+def bench_kernel(N, reps, caps=(None, ex.WCAP), configs=(0, 4, 10), channels=True):
     rng = np.random.default_rng(3)
     print(f"1. weighted kernel, {N} floor points per call, 16 candidate slots, active {ex.ACTIVE}, median of {reps}")
     print(f"{'tris':>5s} {'wcap':>6s} {'ms/point':>9s} {'overflow':>9s} {'max |dW| / W_free':>18s}")
@@ -90,6 +92,21 @@ def bench_kernel(N, reps, caps=(None, ex.WCAP), configs=(0, 4, 10)):
             d = max(np.max(np.abs(new[2] - ref[2])[ok] / scale[ok]), np.max(np.abs(new[3] - ref[3])[ok] / scale[ok]))
             over = int(np.sum(new[4] == 3))
             print(f"{len(tris):5d} {str(wcap):>6s} {1e3 * np.median(ts[wcap]) / N:9.4f} {over:9d} {d:18.2e}")
+        if channels:  # one weight per colour channel (the first the same weight): one pass, f[B, 3]
+            Cw = args[-1]
+            args3 = args[:-1] + (np.stack([Cw, 0.5 * Cw + 1.0, Cw[:, ::-1]], axis=1),)
+            run(args3, ex.WCAP)
+            t3 = []
+            for _ in range(reps):
+                t0 = time.perf_counter()
+                r3 = run(args3, ex.WCAP)
+                t3.append(time.perf_counter() - t0)
+            ok = (r3[4] == 0) & (res[ex.WCAP][4] == 0)
+            d = np.max(np.abs(r3[2][:, 0] - res[ex.WCAP][2])[ok] / scale[ok])
+            print(
+                f"{len(tris):5d} {str(ex.WCAP) + ' x3':>6s} {1e3 * np.median(t3) / N:9.4f} {'':>9s} {d:18.2e}"
+                "  (3 channels; difference: channel 0 against the single weight)"
+            )
 
 
 def bench_monomials(rows, nodes, reps=5):
@@ -131,11 +148,44 @@ def bench_monomials(rows, nodes, reps=5):
     print(f"max relative difference {diff:.1e}")
 
 
+def bench_solve(eps, reps):
+    """figure2_area (its occluder's reflection reaches the floor: weighted points), M3, exact, min_area 1e-5:
+    the compacted weighted pass against every slot (WCAP None) in one process, interleaved, after a
+    compiling solve of each."""
+    import wavjax as wj
+    from wavjax.scenes import figure2_area
+
+    sc = figure2_area()
+    cfg = wj.SolverConfig(basis="M3", eps=eps, min_area=1e-5, visibility="exact", dtype="float64")
+    caps = (None, ex.WCAP)
+    out = {c: [] for c in caps}
+    for rep in range(reps + 1):
+        for cap in caps:
+            ex.WCAP = cap
+            sol = wj.solve(sc, cfg)
+            if rep:
+                out[cap].append(sol)
+    ex.WCAP = caps[-1]
+    pts = out[None][0].surface_points("floor", n=64)
+    B0 = out[None][0].radiosity(pts, "floor")
+    print(f"\n3. figure2_area, M3, exact, eps {eps:g}, min_area 1e-5: solves after a compiling one, interleaved")
+    print(f"{'wcap':>6s} {'solve s':>8s} {'vis s':>7s} {'weighted pts':>12s} {'patches':>8s} {'max |dB| / max B':>17s}")
+    for cap in caps:
+        for sol in out[cap]:
+            v = sol.stats["visibility"]
+            dB = np.max(np.abs(sol.radiosity(pts, "floor") - B0)) / np.max(np.abs(B0))
+            print(
+                f"{str(cap):>6s} {sol.stats['solve_seconds']:8.2f} {v['exact_kernel_seconds']:7.2f} "
+                f"{v['exact_weighted_points']:12d} {sol.stats['patches']:8d} {dB:17.2e}"
+            )
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--points", type=int, default=2048)
     ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--part", default="all", choices=("kernel", "monomials", "all"))
+    ap.add_argument("--part", default="all", choices=("kernel", "monomials", "solve", "all"))
+    ap.add_argument("--eps", type=float, default=1e-5, help="the solve part's eps")
     ap.add_argument("--wcaps", default=f"None,{ex.WCAP}", help="slot counts to compare (None: every slot, first)")
     ap.add_argument("--tris", default="2,6,12", help="candidate triangles per point (2 + random ones)")
     a = ap.parse_args()
@@ -144,6 +194,8 @@ def main():
     if a.part in ("kernel", "all"):
         caps = tuple(None if c == "None" else int(c) for c in a.wcaps.split(","))
         bench_kernel(a.points, a.reps, caps, tuple(int(t) - 2 for t in a.tris.split(",")))
+    if a.part in ("solve", "all"):
+        bench_solve(a.eps, a.reps)
 
 
 if __name__ == "__main__":
