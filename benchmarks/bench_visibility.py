@@ -12,7 +12,9 @@ coloured area lights whose cube faces are black (rho = 0: the floor's light is t
 so the exact direct light is the reference). Each setting is solved twice, the second time with
 every kernel compiled; its solve seconds, the first solve's compile seconds, the seconds spent in
 the exact backend's kernel calls (``vis s``, packing and read-back included) and the memory
-(hierarchy bytes) are printed, then the first setting of each method that reaches 1 %, 0.5 %,
+(hierarchy bytes), the weighted points (``wpts``: points of emitters with non-constant unshot radiosity)
+and the process CPU seconds of the second solve (``cpu s``; on a shared machine closer to what an idle
+one's wall time would be) are printed, then the first setting of each method that reaches 1 %, 0.5 %,
 0.1 % and 0.01 %, and the memory of M3 + DM over that of M3 at each error reached by both.
 Prints figures, asserts nothing.
 
@@ -113,7 +115,7 @@ def bench_solves(scenes, eps_list, min_area, samples, time_limit, backends=("exa
         reached = {}
         print(f"\n{name}")
         head = f"{'method':>14s} {'eps':>8s} {'solve s':>8s} {'compile':>8s} {'vis s':>7s} {'patches':>8s} {'KB':>8s}"
-        print(head + f" {'L2 err':>9s} {'wpts':>6s}")
+        print(head + f" {'L2 err':>9s} {'wpts':>6s} {'cpu s':>7s}")
         for vis in backends:
             for dm in dms:
                 label = f"{vis}{'+DM' if dm else ''}"
@@ -123,7 +125,9 @@ def bench_solves(scenes, eps_list, min_area, samples, time_limit, backends=("exa
                         discontinuities=dm, dtype="float64",
                     )  # fmt: skip
                     compile_s = wj.solve(scene, cfg).stats["compile_seconds"]
+                    cpu0 = time.process_time()
                     sol = wj.solve(scene, cfg)
+                    cpu_s = time.process_time() - cpu0  # on a shared machine closer to an idle one's wall time
                     if pts is None:
                         pts = sol.surface_points("floor", n=64)
                         ref = exact_direct_radiosity(scene, "floor", pts)
@@ -135,7 +139,7 @@ def bench_solves(scenes, eps_list, min_area, samples, time_limit, backends=("exa
                     wpts = s["visibility"].get("exact_weighted_points", 0)  # points of non-constant emitters
                     print(
                         f"{label:>14s} {eps:8.1e} {s['solve_seconds']:8.2f} {compile_s:8.2f} {vis_s:7.2f} "
-                        f"{s['patches']:8d} {kb:8.1f} {err:9.2e} {wpts:6d}",
+                        f"{s['patches']:8d} {kb:8.1f} {err:9.2e} {wpts:6d} {cpu_s:7.2f}",
                         flush=True,
                     )
                     for tgt in TARGETS:

@@ -162,20 +162,24 @@ def bench_solve(eps, reps):
     for rep in range(reps + 1):
         for cap in caps:
             ex.WCAP = cap
+            cpu0 = time.process_time()
             sol = wj.solve(sc, cfg)
+            sol.stats["cpu_seconds"] = time.process_time() - cpu0
             if rep:
                 out[cap].append(sol)
     ex.WCAP = caps[-1]
     pts = out[None][0].surface_points("floor", n=64)
     B0 = out[None][0].radiosity(pts, "floor")
     print(f"\n3. figure2_area, M3, exact, eps {eps:g}, min_area 1e-5: solves after a compiling one, interleaved")
-    print(f"{'wcap':>6s} {'solve s':>8s} {'vis s':>7s} {'weighted pts':>12s} {'patches':>8s} {'max |dB| / max B':>17s}")
+    head = f"{'wcap':>6s} {'solve s':>8s} {'cpu s':>7s} {'vis s':>7s} {'weighted pts':>12s} {'patches':>8s}"
+    print(head + f" {'max |dB| / max B':>17s}")
     for cap in caps:
         for sol in out[cap]:
             v = sol.stats["visibility"]
             dB = np.max(np.abs(sol.radiosity(pts, "floor") - B0)) / np.max(np.abs(B0))
             print(
-                f"{str(cap):>6s} {sol.stats['solve_seconds']:8.2f} {v['exact_kernel_seconds']:7.2f} "
+                f"{str(cap):>6s} {sol.stats['solve_seconds']:8.2f} {sol.stats['cpu_seconds']:7.2f} "
+                f"{v['exact_kernel_seconds']:7.2f} "
                 f"{v['exact_weighted_points']:12d} {sol.stats['patches']:8d} {dB:17.2e}"
             )
 
