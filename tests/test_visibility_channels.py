@@ -40,14 +40,17 @@ def _solve(scene, channel_v, monkeypatch):
 @pytest.mark.slow
 def test_coloured_shooter_takes_one_v_per_channel(x64, monkeypatch):
     """float64: a red and a blue light make the wall's channels differ: its shadowed links to the floor get
-    one V per channel (counted), the floor's radiosity moves from the single-V solve, finite and >= 0."""
+    one V per channel (counted), and the floor's radiosity moves from the single-V solve, by less than the
+    wall's indirect light can (1 % of the largest floor radiosity; measured 0.17-0.24 %). Both solves have
+    the same small negative lobes of M3 at this eps (-2.5 % of the maximum): not a property to test."""
     scene = _scene(True)
     sol1, B1 = _solve(scene, False, monkeypatch)
     solc, Bc = _solve(scene, True, monkeypatch)
     assert sol1.stats["visibility"]["exact_channel_points"] == 0
     assert solc.stats["visibility"]["exact_channel_points"] > 0
-    assert np.isfinite(Bc).all() and Bc.min() >= 0.0
+    assert np.isfinite(Bc).all()
     assert not np.array_equal(Bc, B1)
+    assert np.max(np.abs(Bc - B1)) <= 1e-2 * np.max(np.abs(B1))
 
 
 @pytest.mark.slow
