@@ -84,7 +84,7 @@ def bench_kernel(N, reps, caps=(None, ex.WCAP), configs=(0, 4, 10), channels=Tru
                 t0 = time.perf_counter()
                 res[wcap] = run(args, wcap)
                 ts[wcap].append(time.perf_counter() - t0)
-        ref = res[None]
+        ref = res[caps[0]]  # the first listed (None: every slot)
         scale = np.abs(ref[3]) + 1e-300
         for wcap in caps:
             new = res[wcap]
