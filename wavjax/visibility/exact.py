@@ -916,7 +916,9 @@ def _run_kernel(x, n, frame, E, nE, tris, tv, dt, compiled=None, Cw=None):
     """The kernel on Q queries of P points each: (F_vis, F_free) f[Q, P], ok b[Q, P] (False: degenerate
     clip, the caller asks the reference). Points whose box more than ACTIVE shadows reach are done
     again with every candidate. ``compiled``: the solver's ahead-of-time cache (compile time apart).
-    With emitter weights Cw f[Q, D+1, D+1]: (F_vis, F_free, W_vis, W_free, ok)."""
+    With emitter weights Cw f[Q, D+1, D+1]: (F_vis, F_free, W_vis, W_free, ok); with one weight per
+    channel, Cw f[Q, nch, D+1, D+1], W_vis and W_free are f[Q, P, nch]. Weighted points whose live pieces
+    overflow WCAP slots (status 3) are done again over every slot."""
     Q, P = x.shape[:2]
     C = tris.shape[1]
     xf = x.reshape(Q * P, 3)
