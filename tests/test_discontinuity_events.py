@@ -594,3 +594,32 @@ def test_umbra_memo_is_bounded(monkeypatch):
     plain = shadow_regions(RECEIVER, light, occs, eec_tol=4e-3)
     assert with_memo.umbra_refined and Memo.cleared > 0
     assert shapely.symmetric_difference(with_memo.umbra, plain.umbra).area == 0.0
+
+
+def test_umbra_at_area_decisions_equal_the_overlay_reference():
+    # float64, seeded: umbra_at (projections clipped to the convex light, decided by their areas where that is
+    # certain, GEOS's union only for the rest) against _umbra_at_overlay (union and difference for every
+    # point) at points in and around the EEE bands of random occluders, where the light is hidden jointly by
+    # several pieces: the same answer at every point; and a non-convex (L-shaped) light takes the overlay.
+    from wavjax.discontinuity import events
+
+    rng = np.random.default_rng(17)
+    light = light_square(2.0, 2.0, 2.0, 0.25)
+    hidden = seen = 0
+    for _ in range(6):
+        occs = [square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)]
+        rough = shadow_regions(RECEIVER, light, occs, refine_eee=False)
+        pieces = [events._convex_pieces(o, "o")[0] for o in occs]
+        st = rng.random((3000, 2))
+        near = shapely.dwithin(shapely.buffer(rough.eee_region, 0.0), shapely.points(st), 0.02)
+        st = np.concatenate([st[near], st[~near][:200]])
+        x = RECEIVER.point(st[:, 0], st[:, 1])
+        new, ref = umbra_at(x, light, pieces), events._umbra_at_overlay(x, light, pieces)
+        np.testing.assert_array_equal(new, ref)
+        hidden, seen = hidden + int(new.sum()), seen + int((~new).sum())
+    assert hidden > 100 and seen > 100
+    ell = np.array([[1.7, 2.3, 2.0], [2.3, 2.3, 2.0], [2.3, 2.0, 2.0], [2.0, 2.0, 2.0], [2.0, 1.7, 2.0], [1.7, 1.7, 2.0]])
+    occs = [square(2.1, 2.1, 1.0, 0.3), square(1.8, 1.8, 0.8, 0.25)]
+    st = rng.random((400, 2))
+    x = RECEIVER.point(st[:, 0], st[:, 1])
+    np.testing.assert_array_equal(umbra_at(x, ell, occs), events._umbra_at_overlay(x, ell, occs))

@@ -416,6 +416,92 @@ def umbra_at(x: np.ndarray, light: np.ndarray, occluder_pieces: list[np.ndarray]
     f[k, 3] pieces. Projects each piece from x onto the light's plane (the part
     strictly between x and that plane) and checks whether the projections cover
     the light polygon up to rtol of its area. Points behind the light see nothing
+    of it and count as hidden. Vectorised over (piece, point) pairs.
+
+    For a convex light the projections are clipped to the light itself (numpy, all pairs at once), so that
+    their areas decide most points without an overlay: a point whose parts' areas sum to less than the light's
+    (less 2 rtol) sees some of it, one with a single part covering all but rtol / 2 of it sees none, and only
+    the others take GEOS's union of their parts (whose area is then the covered area). The same answers as the
+    overlay of ``_umbra_at_overlay`` up to rounding (margins of rtol / 2 on either side of the decision); a
+    non-convex light takes that overlay.
+    """
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    nl = _newell(light)
+    nl = nl / np.linalg.norm(nl)
+    e1, e2 = _frame(nl)
+    c0 = light.mean(axis=0)
+    to2 = lambda p: np.stack([(p - c0) @ e1, (p - c0) @ e2], axis=-1)  # noqa: E731
+    ring_l = to2(light)
+    light2 = Polygon(ring_l)
+    A_L = light2.area
+    if not (A_L > 0 and light2.is_valid and light2.convex_hull.area - A_L <= 1e-12 * A_L):
+        return _umbra_at_overlay(x, light, occluder_pieces, rtol=rtol)
+    gx = (x - c0) @ nl  # f[N]
+    front = gx > 0
+    hidden = ~front
+    fi = np.flatnonzero(front)
+    if not (len(occluder_pieces) and len(fi)):
+        return hidden
+    level = gx * (1 - 1e-12)  # f[N]: of each piece, keep the part nearer the light plane than x
+    if np.sum(ring_l[:, 0] * np.roll(ring_l[:, 1], -1) - np.roll(ring_l[:, 0], -1) * ring_l[:, 1]) < 0:
+        ring_l = ring_l[::-1]  # counter-clockwise: the light lies left of each edge
+    edge_a, edge_d = ring_l, np.roll(ring_l, -1, axis=0) - ring_l
+    # the light's box, padded by half its size: a part reaching x's level projects to ~1e12 light sizes, so
+    # pieces are first cut to what projects there (in 3D, linear in P), as the overlay does
+    lo, hi = ring_l.min(axis=0), ring_l.max(axis=0)
+    pad = 0.5 * float(np.max(hi - lo))
+    sides = [(e1, hi[0] + pad, 1.0), (e1, lo[0] - pad, -1.0), (e2, hi[1] + pad, 1.0), (e2, lo[1] - pad, -1.0)]
+    kmax = max(len(pc) for pc in occluder_pieces)
+    rings = np.stack([np.concatenate([pc, np.repeat(pc[-1:], kmax - len(pc), axis=0)]) for pc in occluder_pieces])
+    g = (rings - c0) @ nl  # f[n_pieces, kmax]
+    pp, ii = np.nonzero(g.min(axis=1)[:, None] < level[fi][None, :])  # (piece, point) pairs with some piece
+    idx = fi[ii]  # between the point and the light's plane
+    xs, gs = x[idx], gx[idx]
+    ring, count = _clip_rings(rings[pp], level[idx, None] - g[pp])
+    for e, bound, sign in sides:
+        gP = (ring - c0) @ nl
+        sx = (xs - c0) @ e
+        d = sign * ((bound - sx)[:, None] * (gs[:, None] - gP) - gs[:, None] * ((ring - xs[:, None]) @ e))
+        ring, count = _clip_rings(ring, d)
+    ok = count >= 3
+    pp, idx, ring, xs, gs = pp[ok], idx[ok], ring[ok], xs[ok], gs[ok]
+    if not len(idx):
+        return hidden
+    gP = (ring - c0) @ nl
+    proj = to2(xs[:, None] + (ring - xs[:, None]) * (gs[:, None] / (gs[:, None] - gP))[..., None])
+    for a, dv in zip(edge_a, edge_d, strict=True):  # the projections clipped to the convex light
+        proj, count = _clip_rings(proj, dv[0] * (proj[..., 1] - a[1]) - dv[1] * (proj[..., 0] - a[0]))
+    ok = count >= 3
+    pp, idx, proj = pp[ok], idx[ok], proj[ok]
+    if not len(idx):
+        return hidden
+    # areas of the clipped parts (padding repeats the last vertex: its edges add nothing)
+    area = 0.5 * np.abs(np.sum(proj[..., 0] * np.roll(proj[..., 1], -1, axis=1)
+                               - np.roll(proj[..., 0], -1, axis=1) * proj[..., 1], axis=1))  # fmt: skip
+    total = np.bincount(idx, area, minlength=len(x))
+    largest = np.zeros(len(x))
+    np.maximum.at(largest, idx, area)
+    hidden |= front & (largest >= (1 - 0.5 * rtol) * A_L)
+    open_ = front & ~hidden & (total >= (1 - 2 * rtol) * A_L)  # neither decided by the areas alone
+    if open_.any():
+        sel = np.nonzero(open_[idx])[0]
+        pts, inv = np.unique(idx[sel], return_inverse=True)
+        parts = np.full((len(occluder_pieces), len(pts)), None, dtype=object)
+        parts[pp[sel], inv.ravel()] = shapely.make_valid(shapely.polygons(proj[sel]))
+        covered = shapely.area(shapely.union_all(parts, axis=0))
+        hidden[pts] = A_L - covered <= rtol * A_L
+    return hidden
+
+
+def _umbra_at_overlay(
+    x: np.ndarray, light: np.ndarray, occluder_pieces: list[np.ndarray], *, rtol: float = 1e-9
+) -> np.ndarray:
+    """The overlay reference of ``umbra_at`` (kept for tests): the same exact test: is the whole area light hidden from each receiver point? bool[N].
+
+    x: f[N, 3] points; light: f[m, 3] planar polygon; occluder_pieces: convex
+    f[k, 3] pieces. Projects each piece from x onto the light's plane (the part
+    strictly between x and that plane) and checks whether the projections cover
+    the light polygon up to rtol of its area. Points behind the light see nothing
     of it and count as hidden. Vectorised over points with shapely's array API.
     """
     x = np.atleast_2d(np.asarray(x, dtype=np.float64))
