@@ -496,7 +496,7 @@ def umbra_at(x: np.ndarray, light: np.ndarray, occluder_pieces: list[np.ndarray]
 def _umbra_at_overlay(
     x: np.ndarray, light: np.ndarray, occluder_pieces: list[np.ndarray], *, rtol: float = 1e-9
 ) -> np.ndarray:
-    """The overlay reference of ``umbra_at`` (kept for tests): the same exact test: is the whole area light hidden from each receiver point? bool[N].
+    """The overlay reference of ``umbra_at`` (kept for tests and non-convex lights): bool[N], hidden or not.
 
     x: f[N, 3] points; light: f[m, 3] planar polygon; occluder_pieces: convex
     f[k, 3] pieces. Projects each piece from x onto the light's plane (the part
@@ -559,20 +559,39 @@ def _closed_convex_groups(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float,
     the solid crosses one of the pieces. Groups of one piece are left out (a convex piece is its own case)."""
     if len(pieces) < 2:
         return []
-    quant = lambda p: tuple(np.round(np.asarray(p) / tol).astype(np.int64))  # noqa: E731
+    # every vertex's key at once (the end points of an edge, equal within tol)
+    keys = np.round(np.concatenate(pieces) / tol).astype(np.int64).tolist()
     edge_owner: dict = {}
+    start = 0
     for j, pc in enumerate(pieces):
-        for a, b in zip(pc, np.roll(pc, -1, axis=0), strict=True):
-            ka, kb = quant(a), quant(b)
+        kj = [tuple(k) for k in keys[start : start + len(pc)]]
+        start += len(pc)
+        for i in range(len(pc)):
+            ka, kb = kj[i], kj[(i + 1) % len(pc)]
             if ka != kb:
-                edge_owner.setdefault(frozenset((ka, kb)), []).append((j, a, b))
+                edge_owner.setdefault(frozenset((ka, kb)), []).append((j, i))
     labels = edge_connected_groups(pieces, tol)
     groups: dict = {}
     for j, label in enumerate(labels):
         groups.setdefault(int(label), []).append(j)
+    # per group, whether it is closed: every edge owned by one of its pieces lies on the receiver plane, none is
+    # owned by more than two (one pass over the edges, each edge's owners counted per group)
+    open_: set = set()
+    for owners in edge_owner.values():
+        per: dict = {}
+        for o in owners:
+            per.setdefault(int(labels[o[0]]), []).append(o)
+        for label, mine in per.items():
+            if len(mine) == 1:
+                j, i = mine[0]
+                a, b = pieces[j][i], pieces[j][(i + 1) % len(pieces[j])]
+                if abs(a @ n_r - d_r) > tol or abs(b @ n_r - d_r) > tol:
+                    open_.add(label)
+            elif len(mine) > 2:
+                open_.add(label)
     out = []
-    for members in groups.values():
-        if len(members) < 2:
+    for label, members in groups.items():
+        if len(members) < 2 or label in open_:
             continue
         verts = np.concatenate([pieces[j] for j in members])
         convex = True
@@ -583,21 +602,7 @@ def _closed_convex_groups(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float,
             if g.max() > tol and g.min() < -tol:
                 convex = False
                 break
-        if not convex:
-            continue
-        member = set(members)
-        closed = True
-        for owners in edge_owner.values():
-            mine = [o for o in owners if o[0] in member]
-            if len(mine) == 1:
-                _, a, b = mine[0]
-                if abs(a @ n_r - d_r) > tol or abs(b @ n_r - d_r) > tol:
-                    closed = False
-                    break
-            elif len(mine) > 2:
-                closed = False
-                break
-        if closed:
+        if convex:
             out.append(members)
     return out
 
