@@ -6,6 +6,10 @@ runs after a warm-up round (the three interleaved, so that load changes hit them
 leaves, and whether the old and new DM meshes and B are the same to the bit. Prints, asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_dm_ab.py --old /work/main [--scenes figure2,cube] [--repeat 3]
+
+The Cabin living room (all 2,619 polygons, Figure 12's settings: eps 0.02, min_area 0.01, the three lights' shots):
+``--scenes cabin_point`` / ``cabin_area``; ``--variants "old DM,new DM"`` leaves the regular solve out, ``--warmup 0``
+times the first round (kernels from the persistent compilation cache, ``--jax-cache``).
 """
 
 from __future__ import annotations
@@ -25,7 +29,17 @@ import wavjax as wj  # noqa: E402
 import wavjax.discontinuity.driver as new  # noqa: E402
 import wavjax.solver as solver_mod  # noqa: E402
 
-SCENES = {"figure2": "configs/scenes/figure2_area.toml", "cube": "configs/scenes/cube_rgb_area.toml"}
+SCENES = {
+    "figure2": "configs/scenes/figure2_area.toml",
+    "cube": "configs/scenes/cube_rgb_area.toml",
+    "cabin_point": "configs/scenes/cabin_living_point.toml",
+    "cabin_area": "configs/scenes/cabin_living_area.toml",
+}
+# per scene: solver settings other than bench's eps / min_area (the Cabin: configs/paper/figure12.toml's)
+SETTINGS = {
+    "cabin_point": dict(eps=0.02, min_area=0.01, max_shots=3),
+    "cabin_area": dict(eps=0.02, min_area=0.01, max_shots=3),
+}
 FIELDS = ("origin", "u", "v", "m_q", "m_t", "moment", "B")
 
 
@@ -46,9 +60,20 @@ def main():
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--eps", type=float, default=1e-3)
     ap.add_argument("--dtype", default="float32")
+    ap.add_argument("--variants", default="regular,old DM,new DM")
+    ap.add_argument("--warmup", type=int, default=1, help="untimed rounds first (0: time the first)")
+    ap.add_argument("--jax-cache", default=None, help="persistent compilation cache folder")
     args = ap.parse_args()
-    drivers = {"regular": new.DiscontinuityDriver, "old DM": _old_driver(args.old), "new DM": new.DiscontinuityDriver}
-    print(f"M3, eps {args.eps:g}, min_area 2e-3, {args.dtype}, ray visibility; median of {args.repeat} after a warm-up")
+    if args.jax_cache:
+        from wavjax.runtime import enable_compilation_cache
+
+        enable_compilation_cache(args.jax_cache)
+    every = {"regular": new.DiscontinuityDriver, "old DM": _old_driver(args.old), "new DM": new.DiscontinuityDriver}
+    drivers = {v: every[v] for v in args.variants.split(",")}
+    print(
+        f"M3, eps {args.eps:g}, min_area 2e-3 (Cabin: {SETTINGS['cabin_point']}), {args.dtype}, ray visibility; "
+        f"median of {args.repeat} after {args.warmup} warm-up round(s), interleaved"
+    )
     print("| scene | variant | points | culled | known | queried | rays | leaves | DM splits | CPU s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name in args.scenes.split(","):
@@ -56,20 +81,16 @@ def main():
             raise ValueError(f"--scenes: unknown scene {name!r} ({', '.join(SCENES)})")
         scene = wj.load_scene(ROOT / SCENES[name])
         cpu, sols = {v: [] for v in drivers}, {}
-        for it in range(args.repeat + 1):
+        for it in range(args.repeat + args.warmup):
             for variant, drv in drivers.items():
                 solver_mod.DiscontinuityDriver = drv
+                kw = dict(eps=args.eps, min_area=2e-3) | SETTINGS.get(name, {})
                 cfg = wj.SolverConfig(
-                    basis="M3",
-                    eps=args.eps,
-                    min_area=2e-3,
-                    dtype=args.dtype,
-                    discontinuities=variant != "regular",
-                    visibility="ray",
+                    basis="M3", dtype=args.dtype, discontinuities=variant != "regular", visibility="ray", **kw
                 )
                 c0 = time.process_time()
                 sol = wj.solve(scene, cfg)
-                if it:
+                if it >= args.warmup:
                     cpu[variant].append(time.process_time() - c0 - sol.stats["compile_seconds"])
                 sols[variant] = sol
         solver_mod.DiscontinuityDriver = new.DiscontinuityDriver
@@ -82,11 +103,30 @@ def main():
                 f"{np.median(cpu[variant]):.2f} |",
                 flush=True,
             )
+        if "old DM" not in sols or "new DM" not in sols:
+            continue
         ho, hn = sols["old DM"].hierarchy, sols["new DM"].hierarchy
         same = ho.size == hn.size and all(
             np.array_equal(getattr(ho, f)[: ho.size], getattr(hn, f)[: hn.size]) for f in FIELDS
         )
-        print(f"\n{name}: old and new DM meshes and B {'the same to the bit' if same else 'differ'}\n")
+        print(f"\n{name}: old and new DM meshes and B {'the same to the bit' if same else 'differ'}")
+        if not same:  # how far: the radiosity at the same points of every surface
+            pts, dB = _compare_points(sols["old DM"], sols["new DM"])
+            print(f"{name}: patches {ho.size} / {hn.size}; max |dB| / max B at {pts} points: {dB:.3g}")
+        print()
+
+
+def _compare_points(a, b, n: int = 5):
+    """Radiosity of two solutions at n x n points of every surface (``surface_points``): (points, max |dB| /
+    max B)."""
+    Ba, Bb = [], []
+    for i in range(len(a.scene.surfaces)):
+        x = a.surface_points(i, n)
+        if len(x):
+            Ba.append(a.radiosity(x, i, clamp=True))
+            Bb.append(b.radiosity(x, i, clamp=True))
+    Ba, Bb = np.concatenate(Ba), np.concatenate(Bb)
+    return len(Ba), float(np.max(np.abs(Ba - Bb)) / max(float(np.max(np.abs(Ba))), 1e-300))
 
 
 if __name__ == "__main__":
