@@ -63,7 +63,11 @@ class DiscontinuityDriver:
             return None  # the links just found unknown, asked again for their query: still unknown
         self._unknown_last = None
         if self.cfg.discontinuities:
-            self.shadows_of_shot(shooter, is_light, np.unique(h.surface[r_idx]))
+            # only surfaces this shot has refined below their root: a root link is queried (as cheap as the
+            # surface's shadow, and most surfaces of a furnished room stop at their root), and a surface
+            # whose root was refused asks for its shadow with its children's links
+            deeper = np.asarray(r_idx) != h.roots[h.surface[r_idx]]
+            self.shadows_of_shot(shooter, is_light, np.unique(h.surface[r_idx][deeper]))
         mine = {k: v for k, v in self._regions_memo.items() if k[0] == key and isinstance(v, ShadowRegions)}
         if not h.known and not mine:
             return None
