@@ -618,7 +618,9 @@ def test_umbra_at_area_decisions_equal_the_overlay_reference():
         np.testing.assert_array_equal(new, ref)
         hidden, seen = hidden + int(new.sum()), seen + int((~new).sum())
     assert hidden > 100 and seen > 100
-    ell = np.array([[1.7, 2.3, 2.0], [2.3, 2.3, 2.0], [2.3, 2.0, 2.0], [2.0, 2.0, 2.0], [2.0, 1.7, 2.0], [1.7, 1.7, 2.0]])
+    ell = np.array(
+        [[1.7, 2.3, 2.0], [2.3, 2.3, 2.0], [2.3, 2.0, 2.0], [2.0, 2.0, 2.0], [2.0, 1.7, 2.0], [1.7, 1.7, 2.0]]
+    )
     occs = [square(2.1, 2.1, 1.0, 0.3), square(1.8, 1.8, 0.8, 0.25)]
     st = rng.random((400, 2))
     x = RECEIVER.point(st[:, 0], st[:, 1])
