@@ -59,6 +59,7 @@ __all__ = [
     "pair_rows",
     "area_rows",
     "cached_power_rows",
+    "cache_hits",
     "from_oracle",
     "apply",
     "power_rows",
@@ -138,21 +139,33 @@ def pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
     cached on the hierarchy (``PairRows``): a pair that shooting asks again, or the Galerkin mode's next pass,
     finds them made. Rounding depends on the batch a row was made in (1 ulp), so ``power_rows`` computes its
     own."""
+    return _cached_rows(h, "_pair_rows", _pair_rows, supports, src, rec, rule, q)
+
+
+def _cached_rows(h, attr: str, make, supports, src, rec, rule, q: int) -> np.ndarray:
+    """Rows of (src, rec, rule) from the hierarchy's ``PairRows`` cache h.<attr>, the missing ones made once
+    per distinct pair by make(h, supports, src, rec, rule, q) and kept."""
     src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
     rule = np.asarray(rule, np.uint8)
-    cache = getattr(h, "_pair_rows", None)
+    cache = getattr(h, attr, None)
     if cache is None or cache.q != q or cache.k != h.k:
-        cache = h._pair_rows = PairRows(h.k, q)
+        cache = PairRows(h.k, q)
+        setattr(h, attr, cache)
     keys = _pair_keys(src, rec, rule)
     out, hit = cache.get(keys)
     miss = np.nonzero(~hit)[0]
     if len(miss):
         uk, first, inv = np.unique(keys[miss], return_index=True, return_inverse=True)
         m = miss[first]  # each distinct missing pair once
-        rows = _pair_rows(h, supports, src[m], rec[m], rule[m], q)
+        rows = make(h, supports, src[m], rec[m], rule[m], q)
         cache.put(uk, rows)
         out[miss] = rows[inv.ravel()]
     return out
+
+
+def cache_hits(h) -> int:
+    """Rows found made in the hierarchy's caches of ``pair_rows`` and ``area_rows`` so far."""
+    return sum(getattr(getattr(h, a, None), "hits", 0) for a in ("_pair_rows", "_area_rows"))
 
 
 def _pair_keys(src, rec, rule) -> np.ndarray:
@@ -205,21 +218,7 @@ def area_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
     Cached on the hierarchy (``PairRows``, apart from ``pair_rows``' cache): the oracle's checks of the next
     Galerkin pass, which sees the same links with a new B, find them made. Rounding depends on the batch a
     row was made in (1 ulp of the power)."""
-    src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
-    rule = np.asarray(rule, np.uint8)
-    cache = getattr(h, "_area_rows", None)
-    if cache is None or cache.q != q or cache.k != h.k:
-        cache = h._area_rows = PairRows(h.k, q)
-    keys = _pair_keys(src, rec, rule)
-    out, hit = cache.get(keys)
-    miss = np.nonzero(~hit)[0]
-    if len(miss):
-        uk, first, inv = np.unique(keys[miss], return_index=True, return_inverse=True)
-        m = miss[first]  # each distinct missing pair once
-        rows = _area_rows(h, supports, src[m], rec[m], rule[m], q)
-        cache.put(uk, rows)
-        out[miss] = rows[inv.ravel()]
-    return out
+    return _cached_rows(h, "_area_rows", _area_rows, supports, src, rec, rule, q)
 
 
 def _area_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:

@@ -506,10 +506,9 @@ class BlockCache:
             uk, first, inv = np.unique(keys[miss], return_index=True, return_inverse=True)
             m = miss[first]  # each distinct new power link once
             if self.reuse_oracle:  # the oracle's checks made many (``exact_power.cached_power_rows``)
-                hits = lambda: sum(getattr(getattr(h, a, None), "hits", 0) for a in ("_area_rows", "_pair_rows"))  # noqa: E731
-                before = hits()
+                before = exact_power.cache_hits(h)
                 new = exact_power.cached_power_rows(h, self._supports_of(h), src[m], rec[m], rule[m], q)
-                self.oracle_rows += hits() - before
+                self.oracle_rows += exact_power.cache_hits(h) - before
             else:
                 new = exact_power.power_rows(h, src[m], rec[m], rule[m], k, q)
             rows[miss] = new[inv.ravel()]

@@ -409,6 +409,38 @@ def _clip_rings(rings: np.ndarray, d: np.ndarray, count: np.ndarray | None = Non
     return np.take_along_axis(verts, pick[..., None], axis=1), new
 
 
+def _projected_parts(x, gx, fi, occluder_pieces, c0, nl, e1, e2, ring_l):
+    """Each occluder piece's part strictly between a front point x[fi] and the light's plane (normal nl through
+    c0, gx the points' heights over it), projected from the point onto that plane in its (e1, e2) frame:
+    (piece i[P], point i[P], ring f[P, K, 2]) for the parts with three vertices or more. Parts are first cut
+    in 3D (linear in P) to what projects into the box of the light's ring ring_l f[m, 2], padded by half its
+    size: a part reaching the point's level projects to ~1e12 light sizes, where GEOS's overlay loses the
+    light's precision. All (piece, point) pairs at once: pieces padded to one vertex count by repeating their
+    last vertex (the convention of _clip_rings)."""
+    level = gx * (1 - 1e-12)  # of each piece, keep the part nearer the light plane than x
+    lo, hi = ring_l.min(axis=0), ring_l.max(axis=0)
+    pad = 0.5 * float(np.max(hi - lo))
+    sides = [(e1, hi[0] + pad, 1.0), (e1, lo[0] - pad, -1.0), (e2, hi[1] + pad, 1.0), (e2, lo[1] - pad, -1.0)]
+    kmax = max(len(pc) for pc in occluder_pieces)
+    rings = np.stack([np.concatenate([pc, np.repeat(pc[-1:], kmax - len(pc), axis=0)]) for pc in occluder_pieces])
+    g = (rings - c0) @ nl  # f[n_pieces, kmax]
+    pp, ii = np.nonzero(g.min(axis=1)[:, None] < level[fi][None, :])  # (piece, point) pairs with some piece
+    idx = fi[ii]  # between the point and the light's plane
+    xs, gs = x[idx], gx[idx]
+    ring, count = _clip_rings(rings[pp], level[idx, None] - g[pp])
+    for e, bound, sign in sides:
+        # s(projection of P) <= bound (sign +1) or >= bound (-1), times gx - g_P > 0: linear in P
+        gP = (ring - c0) @ nl
+        sx = (xs - c0) @ e
+        d = sign * ((bound - sx)[:, None] * (gs[:, None] - gP) - gs[:, None] * ((ring - xs[:, None]) @ e))
+        ring, count = _clip_rings(ring, d)
+    ok = count >= 3
+    pp, idx, ring, xs, gs = pp[ok], idx[ok], ring[ok], xs[ok], gs[ok]
+    gP = (ring - c0) @ nl
+    P = xs[:, None] + (ring - xs[:, None]) * (gs[:, None] / (gs[:, None] - gP))[..., None]
+    return pp, idx, np.stack([(P - c0) @ e1, (P - c0) @ e2], axis=-1)
+
+
 def umbra_at(x: np.ndarray, light: np.ndarray, occluder_pieces: list[np.ndarray], *, rtol: float = 1e-9) -> np.ndarray:
     """Exact test: is the whole area light hidden from each receiver point? bool[N].
 
@@ -442,33 +474,12 @@ def umbra_at(x: np.ndarray, light: np.ndarray, occluder_pieces: list[np.ndarray]
     fi = np.flatnonzero(front)
     if not (len(occluder_pieces) and len(fi)):
         return hidden
-    level = gx * (1 - 1e-12)  # f[N]: of each piece, keep the part nearer the light plane than x
     if np.sum(ring_l[:, 0] * np.roll(ring_l[:, 1], -1) - np.roll(ring_l[:, 0], -1) * ring_l[:, 1]) < 0:
         ring_l = ring_l[::-1]  # counter-clockwise: the light lies left of each edge
     edge_a, edge_d = ring_l, np.roll(ring_l, -1, axis=0) - ring_l
-    # the light's box, padded by half its size: a part reaching x's level projects to ~1e12 light sizes, so
-    # pieces are first cut to what projects there (in 3D, linear in P), as the overlay does
-    lo, hi = ring_l.min(axis=0), ring_l.max(axis=0)
-    pad = 0.5 * float(np.max(hi - lo))
-    sides = [(e1, hi[0] + pad, 1.0), (e1, lo[0] - pad, -1.0), (e2, hi[1] + pad, 1.0), (e2, lo[1] - pad, -1.0)]
-    kmax = max(len(pc) for pc in occluder_pieces)
-    rings = np.stack([np.concatenate([pc, np.repeat(pc[-1:], kmax - len(pc), axis=0)]) for pc in occluder_pieces])
-    g = (rings - c0) @ nl  # f[n_pieces, kmax]
-    pp, ii = np.nonzero(g.min(axis=1)[:, None] < level[fi][None, :])  # (piece, point) pairs with some piece
-    idx = fi[ii]  # between the point and the light's plane
-    xs, gs = x[idx], gx[idx]
-    ring, count = _clip_rings(rings[pp], level[idx, None] - g[pp])
-    for e, bound, sign in sides:
-        gP = (ring - c0) @ nl
-        sx = (xs - c0) @ e
-        d = sign * ((bound - sx)[:, None] * (gs[:, None] - gP) - gs[:, None] * ((ring - xs[:, None]) @ e))
-        ring, count = _clip_rings(ring, d)
-    ok = count >= 3
-    pp, idx, ring, xs, gs = pp[ok], idx[ok], ring[ok], xs[ok], gs[ok]
+    pp, idx, proj = _projected_parts(x, gx, fi, occluder_pieces, c0, nl, e1, e2, ring_l)
     if not len(idx):
         return hidden
-    gP = (ring - c0) @ nl
-    proj = to2(xs[:, None] + (ring - xs[:, None]) * (gs[:, None] / (gs[:, None] - gP))[..., None])
     for a, dv in zip(edge_a, edge_d, strict=True):  # the projections clipped to the convex light
         proj, count = _clip_rings(proj, dv[0] * (proj[..., 1] - a[1]) - dv[1] * (proj[..., 0] - a[0]))
     ok = count >= 3
@@ -510,39 +521,15 @@ def _umbra_at_overlay(
     e1, e2 = _frame(nl)
     c0 = light.mean(axis=0)
     to2 = lambda p: np.stack([(p - c0) @ e1, (p - c0) @ e2], axis=-1)  # noqa: E731
-    light2 = Polygon(to2(light))
-    light_lo, light_hi = np.asarray(light2.bounds[:2]), np.asarray(light2.bounds[2:])
+    ring_l = to2(light)
+    light2 = Polygon(ring_l)
     gx = (x - c0) @ nl  # f[N]
     front = gx > 0
     parts = np.full((len(occluder_pieces), len(x)), None, dtype=object)  # projections; None: nothing
-    level = gx * (1 - 1e-12)  # f[N]: of each piece, keep the part nearer the light plane than x
-    # ... and the part that projects into a box around the light: a part reaching x's level projects to
-    # ~1e12 light sizes, where GEOS's overlay loses the light's precision (unions then left holes)
-    pad = 0.5 * float(np.max(light_hi - light_lo))
-    sides = [(e1, light_hi[0] + pad, 1.0), (e1, light_lo[0] - pad, -1.0), (e2, light_hi[1] + pad, 1.0),
-             (e2, light_lo[1] - pad, -1.0)]  # fmt: skip
     fi = np.flatnonzero(front)
     if len(occluder_pieces) and len(fi):
-        # every (piece, point) pair at once: pieces padded to one vertex count by repeating their last vertex
-        # (the convention of _clip_rings)
-        kmax = max(len(pc) for pc in occluder_pieces)
-        rings = np.stack([np.concatenate([pc, np.repeat(pc[-1:], kmax - len(pc), axis=0)]) for pc in occluder_pieces])
-        g = (rings - c0) @ nl  # f[n_pieces, kmax]
-        pp, ii = np.nonzero(g.min(axis=1)[:, None] < level[fi][None, :])  # points in front of which some of
-        idx = fi[ii]  # the piece lies
-        xs, gs = x[idx], gx[idx]
-        ring, count = _clip_rings(rings[pp], level[idx, None] - g[pp])
-        for e, bound, sign in sides:
-            # s(projection of P) <= bound (sign +1) or >= bound (-1), times gx - g_P > 0: linear in P
-            gP = (ring - c0) @ nl
-            sx = (xs - c0) @ e
-            d = sign * ((bound - sx)[:, None] * (gs[:, None] - gP) - gs[:, None] * ((ring - xs[:, None]) @ e))
-            ring, count = _clip_rings(ring, d)
-        ok = count >= 3
-        if ok.any():
-            pp, idx, ring, xs, gs = pp[ok], idx[ok], ring[ok], xs[ok], gs[ok]
-            gP = (ring - c0) @ nl
-            proj = to2(xs[:, None] + (ring - xs[:, None]) * (gs[:, None] / (gs[:, None] - gP))[..., None])
+        pp, idx, proj = _projected_parts(x, gx, fi, occluder_pieces, c0, nl, e1, e2, ring_l)
+        if len(idx):
             parts[pp, idx] = shapely.make_valid(shapely.polygons(proj))
     # one cascaded union per point (GEOS UnaryUnion) instead of one union per piece
     covered = shapely.union_all(parts, axis=0) if len(occluder_pieces) else np.full(len(x), Polygon(), dtype=object)

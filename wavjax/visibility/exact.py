@@ -574,6 +574,16 @@ def visible_form_factor(points, normal, polygon, occluders) -> np.ndarray:
     return F_vis
 
 
+def _frame_pieces(poly, c, e1, e2, m):
+    """An emitter polygon f[n, 3] in its frame (centre c, axes e1, e2, normal m) as convex pieces padded to one
+    vertex count: (E f[pieces, K, 2], vertex counts nE i[pieces], frame f[4, 3])."""
+    pieces = convex_pieces(np.stack([(poly - c) @ e1, (poly - c) @ e2], axis=1))
+    E = np.zeros((len(pieces), bucket(max(len(p) for p in pieces), 4), 2))
+    for i, p in enumerate(pieces):  # a loop over the polygon's convex pieces
+        E[i, : len(p)] = p
+    return E, np.array([len(p) for p in pieces]), np.stack([c, e1, e2, m])
+
+
 def weighted_integrals(points, normal, polygon, occluders, C):
     """int_vis f G and int f G (G = cos_x cos_y / r^2, front of x's tangent plane) from points f[N, 3]
     (normals f[N, 3] or f[3]) over a planar polygon f[k, 3] through occluder triangles f[T, 3, 3], the
@@ -587,13 +597,7 @@ def weighted_integrals(points, normal, polygon, occluders, C):
     poly = np.asarray(polygon, np.float64)
     tris = np.asarray(occluders, np.float64).reshape(-1, 3, 3)
     c, e1, e2, m = wt._frame(poly)
-    pieces = convex_pieces(np.stack([(poly - c) @ e1, (poly - c) @ e2], axis=1))
-    K = bucket(max(len(p) for p in pieces), 4)
-    E = np.zeros((len(pieces), K, 2))
-    for i, p in enumerate(pieces):
-        E[i, : len(p)] = p
-    nE = np.array([len(p) for p in pieces])
-    frame = np.stack([c, e1, e2, m])
+    E, nE, frame = _frame_pieces(poly, c, e1, e2, m)
     dt = _dtype()
     N, Pc = len(x), len(E)
     T = bucket(max(1, len(tris)), _MIN_CAND)
@@ -641,13 +645,7 @@ def _polygon_queries(points, normal, polygon, occluders):
     m = nn / np.linalg.norm(nn)
     c = poly.mean(axis=0)
     e1, e2 = plane_frame(m)
-    pieces = convex_pieces(np.stack([(poly - c) @ e1, (poly - c) @ e2], axis=1))
-    K = bucket(max(len(p) for p in pieces), 4)
-    E = np.zeros((len(pieces), K, 2))
-    for i, p in enumerate(pieces):
-        E[i, : len(p)] = p
-    nE = np.array([len(p) for p in pieces])
-    frame = np.stack([c, e1, e2, m])
+    E, nE, frame = _frame_pieces(poly, c, e1, e2, m)
     F_vis, F_free, ok = _query_points(x, nrm, frame, E, nE, tris)
     if not ok.all():
         F_vis[~ok], F_free[~ok] = reference_form_factors(x[~ok], nrm[~ok], poly, tris)
