@@ -20,7 +20,7 @@ __all__ = ["Oracle", "MAX_LEAF_PAIRS", "CACHE_ROWS", "reach_area"]
 # Link x leaf pairs per call of the emitter's power check (Oracle._emitter_power_error).
 MAX_LEAF_PAIRS = 200_000
 # Galerkin solves keep each checked pair's power rows between passes (``Oracle.cache_rows``); False: the
-# power of U computed anew at every check, as before (benchmarks/bench_power_cache_ab.py switches it)
+# power of U computed anew at every check (benchmarks/bench_power_cache_ab.py switches it)
 CACHE_ROWS = True
 
 

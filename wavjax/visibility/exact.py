@@ -837,7 +837,7 @@ CALL_POINTS = (2048, 256)
 # its compile time.)
 ACTIVE = 4
 # Live free pieces per point the weighted pass gathers (``_weighted``); points with more are done again
-# with every piece slot (status 3). None: no compaction (the A/B runs' "before").
+# with every piece slot (status 3). None: no compaction (every slot; the reference of the A/B runs).
 WCAP = 32
 # Weigh V by the emitter's unshot radiosity where it is not constant (False: the plain fraction, for A/B runs).
 WEIGHT_UNSHOT = True
