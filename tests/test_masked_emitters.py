@@ -388,3 +388,45 @@ def test_cornell_box_generator_is_closed_and_oriented():
         assert (centre - c) @ s.normal > 0, s.name
     with pytest.raises(ValueError, match="scale"):
         cornell_box(scale=-1.0)
+
+
+def test_visibility_points_of_masked_nodes_lie_inside_their_support_and_match_the_per_node_rule_float64():
+    """``Solver._inside_st`` (vectorised over nodes, kept by node) gives every masked node's visibility
+    sample positions exactly as the per-node rule it replaced: points inside the real support kept, points
+    outside moved to the nearest point of the support shrunk by 1e-4 of its size; float64, to 1e-15 (the
+    same GEOS calls)."""
+    from wavjax.solver import Solver
+
+    s = Solver(_triangle_box("bottom_b"), wj.SolverConfig(basis="M2", dtype="float64", visibility="none"))
+    h = s.h
+    roots = h.roots.copy()
+    h.split_regular_many(roots)
+    h.split_regular_many(np.setdiff1d(np.arange(h.size), roots)[::3])
+    masked = np.array([i for i in range(h.size) if h.support[i] is not None and not h.support[i].is_empty])
+    assert len(masked) > 20
+    st = np.concatenate([s.st_q, 0.5 + (s.st_t - 0.5) * (1.0 - 2e-4)])
+
+    def per_node(i):
+        sup = h.support[i]
+        out = st.copy()
+        outside = ~shapely.intersects_xy(sup, st[:, 0], st[:, 1])
+        if outside.any():
+            inner = shapely.buffer(sup, -1e-4 * np.sqrt(max(sup.area, 1e-300)))
+            target = inner if not inner.is_empty else sup
+            out[outside] = shapely.get_coordinates(shapely.shortest_line(target, shapely.points(st[outside])))[0::2]
+        return out
+
+    empty = [i for i in range(h.size) if h.support[i] is not None and h.support[i].is_empty]
+    assert len(empty)  # children wholly outside their triangle: their positions stay as they are
+    np.testing.assert_array_equal(s._inside_st(np.array(empty), st), np.broadcast_to(st, (len(empty),) + st.shape))
+    first = masked[::2][::-1]  # out of order, then everything with repeats (half already made)
+    got_first = s._inside_st(first, st)
+    got = s._inside_st(np.concatenate([masked, masked[:5]]), st)
+    want = np.stack([per_node(int(i)) for i in masked])
+    np.testing.assert_allclose(got[: len(masked)], want, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(got[len(masked) :], want[:5])
+    np.testing.assert_array_equal(got_first, np.stack([per_node(int(i)) for i in first]))
+    moved = np.any(want != st[None], axis=2)
+    assert moved.any() and (~moved).any()  # both kinds of point occur
+    for i, pts in zip(masked, want, strict=True):
+        assert np.all(shapely.intersects_xy(h.support[i], pts[:, 0], pts[:, 1]))

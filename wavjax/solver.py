@@ -97,7 +97,8 @@ class Solver:
         self.st_t = test_points(N_TEST)
         self.st_f, _ = fine_square(self.q)
         self._sample_mask_cache: dict[int, np.ndarray] = {}
-        self._inside_cache: dict[int, np.ndarray] = {}
+        self._inside_pts: np.ndarray | None = None  # f[nodes, P, 2], see _inside_st
+        self._inside_done: np.ndarray | None = None
         self.support_edges = SupportEdges(self.h)  # emitters' real supports for the exact (Lambert) term
         self.history: list[dict] = []
         self.oracle = Oracle(self)  # link errors, power checks, what to refine
@@ -166,22 +167,39 @@ class Solver:
             m = self._sample_mask_cache[i] = support_samples(sup, self.st_samples)
         return m
 
-    def _inside_st(self, i: int, st: np.ndarray) -> np.ndarray:
-        """Visibility sample positions of a node whose real support is a polygon: points outside it are
-        moved to the nearest point inside, so the received function is extended from the node's own side
-        (a lit piece is not darkened by the umbra its parallelogram overlaps) [HA04 3.2.3]."""
-        out = self._inside_cache.get(i)
-        if out is None:
-            sup = self.h.support[i]
-            out = st.copy()
-            outside = ~shapely.intersects_xy(sup, st[:, 0], st[:, 1])
-            if outside.any():
-                inner = shapely.buffer(sup, -1e-4 * np.sqrt(max(sup.area, 1e-300)))
-                target = inner if not inner.is_empty else sup
-                lines = shapely.shortest_line(target, shapely.points(st[outside]))
-                out[outside] = shapely.get_coordinates(lines)[0::2]
-            self._inside_cache[i] = out
-        return out
+    def _inside_st(self, idx: np.ndarray, st: np.ndarray) -> np.ndarray:
+        """Visibility sample positions of nodes whose real support is a polygon: f[len(idx), P, 2]. Points
+        outside a node's support are moved to the nearest point inside, so the received function is extended
+        from the node's own side (a lit piece is not darkened by the umbra its parallelogram overlaps)
+        [HA04 3.2.3]. ``st`` is always the solver's quadrature + testing points; each node's positions are
+        made once (a few vectorised GEOS calls per batch of new nodes) and kept in an array by node."""
+        n = len(self.h.support)
+        if self._inside_pts is None or len(self._inside_pts) < n:
+            grow = max(n, 2 * (0 if self._inside_pts is None else len(self._inside_pts)))
+            pts = np.zeros((grow, len(st), 2))
+            done = np.zeros(grow, dtype=bool)
+            if self._inside_pts is not None:
+                pts[: len(self._inside_pts)] = self._inside_pts
+                done[: len(self._inside_done)] = self._inside_done
+            self._inside_pts, self._inside_done = pts, done
+        new = np.unique(idx[~self._inside_done[idx]])
+        if len(new):
+            sup = np.empty(len(new), dtype=object)
+            sup[:] = [self.h.support[i] for i in new]
+            out = np.broadcast_to(st, (len(new),) + st.shape).copy()
+            outside = ~shapely.intersects_xy(sup[:, None], st[None, :, 0], st[None, :, 1])
+            outside &= ~shapely.is_empty(sup)[:, None]  # an empty support (no area, no links) keeps st
+            rows, cols = np.nonzero(outside)
+            if len(rows):
+                urows, at = np.unique(rows, return_inverse=True)
+                polys = sup[urows]
+                inner = shapely.buffer(polys, -1e-4 * np.sqrt(np.maximum(shapely.area(polys), 1e-300)))
+                target = np.where(shapely.is_empty(inner), polys, inner)
+                lines = shapely.shortest_line(target[at], shapely.points(st[cols]))
+                out[rows, cols] = shapely.get_coordinates(lines)[0::2]
+            self._inside_pts[new] = out
+            self._inside_done[new] = True
+        return self._inside_pts[idx]
 
     # -- visibility ------------------------------------------------------------------------------------------
     def _points(self, idx: np.ndarray, st: np.ndarray) -> np.ndarray:
@@ -222,8 +240,11 @@ class Solver:
             self.c.vis_culled_points += L * P
             return (V, None) if channels else V
         x = self._points(r_idx, st)  # [L, P, 3]
-        for li in np.nonzero(refine.has_support(h, r_idx))[0]:
-            x[li] = self._points(r_idx[li : li + 1], self._inside_st(int(r_idx[li]), st))[0]
+        sel = np.nonzero(refine.has_support(h, r_idx))[0]
+        if len(sel):
+            i = r_idx[sel]
+            st_in = self._inside_st(i, st)  # [m, P, 2]
+            x[sel] = h.origin[i, None] + st_in[..., :1] * h.u[i, None] + st_in[..., 1:] * h.v[i, None]
         if extra_st is not None:
             xe = h.origin[r_idx] + extra_st[:, :1] * h.u[r_idx] + extra_st[:, 1:] * h.v[r_idx]
             x = np.concatenate([x, xe[:, None, :]], axis=1)
