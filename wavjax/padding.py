@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["SMALL_ROWS", "bucket", "link_rows"]
+import numpy as np
+
+__all__ = ["SMALL_ROWS", "bucket", "buckets", "link_rows"]
 
 # The power kernels' smallest padded batch: with powers of four, 256 rows or one block (two shapes).
 SMALL_ROWS = 256
@@ -11,6 +13,14 @@ SMALL_ROWS = 256
 def bucket(n: int, minimum: int = 16) -> int:
     """Padded batch size: the next power of two (so a run compiles each kernel a few times)."""
     return max(minimum, 1 << max(0, int(n - 1).bit_length()))
+
+
+def buckets(n: np.ndarray, minimum: int = 16) -> np.ndarray:
+    """``bucket`` of every entry of an integer array: i[len(n)]."""
+    n = np.asarray(n, np.int64)
+    bits = np.where(n > 0, np.ceil(np.log2(np.maximum(n, 1))), 1).astype(np.int64)  # int(n - 1).bit_length()
+    width = np.left_shift(1, bits)
+    return np.maximum(minimum, width)
 
 
 def link_rows(n: int, block: int, minimum: int = 16) -> int:

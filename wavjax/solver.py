@@ -33,6 +33,7 @@ from .stats import Counters, SolveStats
 from .supports import SupportEdges
 from .visibility import culling
 from .visibility.backends import get_backend as visibility_backend
+from .visibility.candidates import LinkCandidates
 from .visibility.ray import emitter_samples
 from .visibility.support_samples import support_samples
 
@@ -257,8 +258,8 @@ class Solver:
         allp = np.concatenate([ey, xr], axis=1)
         lo, hi = allp.min(axis=1), allp.max(axis=1)
         # per group of links sharing a receiver surface: box test of each link against the pair's candidates,
-        # vectorised; per_link[li] lists the candidates of link li, sorted (valid first)
-        per_link: list = [np.zeros(0, np.int64)] * L
+        # vectorised; per_link[li] lists the candidates of link li (visibility.candidates), in the pair's order
+        link_of, tri_of = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
         for r, cand in groups.items():
             if len(cand) == 0:
                 continue
@@ -267,9 +268,11 @@ class Solver:
                 (self.tri_hi[cand][None] >= lo[links][:, None]) & (self.tri_lo[cand][None] <= hi[links][:, None]),
                 axis=-1,
             )
-            for j, li in enumerate(links):
-                per_link[li] = cand[ok[j]]
-        counts = np.array([len(c) for c in per_link])
+            j, c = np.nonzero(ok)  # row-major: each link's candidates keep the pair's order
+            link_of.append(links[j])
+            tri_of.append(cand[c])
+        per_link = LinkCandidates.from_pairs(L, np.concatenate(link_of), np.concatenate(tri_of))
+        counts = per_link.counts
         need = np.nonzero(counts > 0)[0]
         self.c.vis_culled_points += (L - len(need)) * P
         if len(need) == 0:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..padding import bucket
+from ..padding import bucket, buckets
 
 __all__ = ["VisibilityBackend", "register", "get_backend", "names"]
 
@@ -31,9 +31,10 @@ def _no_stats(solver) -> dict:
 class VisibilityBackend:
     """name; ``queries``: False for a backend that never occludes (V = 1, no culling work);
     ``fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos)`` writes V[need]
-    (x f[L, P, 3] receiver points, per_link[li] candidate triangle indices into solver.tris,
-    counts i[L], light_pos f[3] or None for area emitters e_idx); ``prepare(solver)`` runs once
-    per solve and may set state on it; ``stats(solver)`` adds keys to stats["visibility"].
+    (x f[L, P, 3] receiver points; per_link a ``visibility.candidates.LinkCandidates``: per_link[li] the
+    candidate triangle indices of link li into solver.tris, ``padded`` / ``union`` for many links at once;
+    counts i[L]; light_pos f[3] or None for area emitters e_idx); ``prepare(solver)`` runs once per solve
+    and may set state on it; ``stats(solver)`` adds keys to stats["visibility"].
     ``per_channel``: fill also takes ``channels=True`` and then returns one V per colour channel f[L, P, 3]
     (None where no link needs it; the rows it does not fill are V repeated); other backends return None."""
 
@@ -76,7 +77,7 @@ def get_backend(name: str) -> VisibilityBackend:
 def _ray_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -> None:
     # links grouped by candidate count (powers of two): one link with 1000 candidates must not pad
     # every other link of the batch to 1000 (in the Cabin, batches were 1.6 % real triangle tests)
-    width = np.array([bucket(int(c), 8) for c in counts[need]])
+    width = buckets(counts[need], 8)
     for C in np.unique(width):
         _ray_width(solver, V, x, e_idx, r_idx, need[width == C], per_link, counts, int(C), light_pos)
 
@@ -89,12 +90,7 @@ def _ray_width(solver, V, x, e_idx, r_idx, need, per_link, counts, C: int, light
     P = x.shape[1]
     rsurf = h.surface[r_idx]
     Ln = bucket(len(need), 8)
-    idx = np.zeros((Ln, C), np.int64)
-    tv = np.arange(C)[None, :] < np.concatenate([counts[need], np.zeros(Ln - len(need), np.int64)])[:, None]
-    flat = np.concatenate([per_link[li] for li in need])
-    rows = np.repeat(np.arange(len(need)), counts[need])
-    cols = np.arange(len(flat)) - np.repeat(np.cumsum(counts[need]) - counts[need], counts[need])
-    idx[rows, cols] = flat
+    idx, tv = per_link.padded(need, C, rows=Ln)
     tris = np.where(tv[..., None], solver.tris[idx].reshape(Ln, C, 9), 0.0)
     xx = np.zeros((Ln, P, 3))
     xx[: len(need)] = x[need]
@@ -131,12 +127,10 @@ def _gl_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -> N
     each call costs about 0.5 ms of fixed PyOpenGL overhead, so per-link calls would dominate."""
     h = solver.h
     P = x.shape[1]
-    groups: dict[int, list[int]] = {}
-    for li in need:
-        groups.setdefault(int(h.surface[r_idx[li]]), []).append(int(li))
-    for links in groups.values():
-        links = np.array(links)
-        occ = solver.tris[np.unique(np.concatenate([per_link[li] for li in links]))]
+    rsurf = h.surface[r_idx[need]]
+    for r in np.unique(rsurf):  # one call per receiver surface
+        links = need[rsurf == r]
+        occ = solver.tris[per_link.union(links)]
         pts = x[links].reshape(-1, 3)
         if light_pos is None:
             em = np.repeat(h.geom(e_idx[links]), P, axis=0)

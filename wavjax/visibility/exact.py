@@ -34,7 +34,7 @@ import numpy as np
 import shapely
 
 from .. import sharding
-from ..padding import bucket
+from ..padding import bucket, buckets
 from ..scene import plane_frame
 
 __all__ = [
@@ -1003,13 +1003,7 @@ def _queries(solver, e_nodes):
 
 def _padded_candidates(solver, links, per_link, counts, C: int):
     """Candidate triangles of each link padded to C: f[n, C, 3, 3], b[n, C]."""
-    n = len(links)
-    idx = np.zeros((n, C), np.int64)
-    tv = np.arange(C)[None, :] < counts[links][:, None]
-    flat = np.concatenate([per_link[li] for li in links])
-    rows = np.repeat(np.arange(n), counts[links])
-    cols = np.arange(len(flat)) - np.repeat(np.cumsum(counts[links]) - counts[links], counts[links])
-    idx[rows, cols] = flat
+    idx, tv = per_link.padded(links, C)
     return np.where(tv[..., None, None], solver.tris[idx], 0.0), tv
 
 
@@ -1113,7 +1107,7 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos, c
     nrm = solver.normals[h.surface[r_idx]]
     big = need[counts[need] > MAX_OCCLUDERS]
     small = need[counts[need] <= MAX_OCCLUDERS]
-    width = np.array([bucket(int(c), 2) for c in counts[small]], np.int64)
+    width = buckets(counts[small], 2)
     P = x.shape[1]
     channels = channels and light_pos is None
     vc_links, vc_vals = [], []  # links with one V per channel, and those V f[n, P, 3]
