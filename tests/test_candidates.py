@@ -42,6 +42,14 @@ def test_link_candidates_equal_the_per_link_lists(rng):
     np.testing.assert_array_equal(tri_g, idx[rows, cols])
 
 
+def test_a_list_of_index_arrays_is_taken_as_it_was(rng):
+    lists, _, _ = _random(rng)
+    c = LinkCandidates.of(lists)
+    assert LinkCandidates.of(c) is c
+    for li, want in enumerate(lists):
+        np.testing.assert_array_equal(c[li], want)
+
+
 def test_buckets_equal_bucket_per_entry():
     n = np.arange(0, 5000)
     for minimum in (1, 2, 8, 16):

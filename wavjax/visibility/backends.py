@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..padding import bucket, buckets
+from .candidates import LinkCandidates
 
 __all__ = ["VisibilityBackend", "register", "get_backend", "names"]
 
@@ -33,8 +34,9 @@ class VisibilityBackend:
     ``fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos)`` writes V[need]
     (x f[L, P, 3] receiver points; per_link a ``visibility.candidates.LinkCandidates``: per_link[li] the
     candidate triangle indices of link li into solver.tris, ``padded`` / ``union`` for many links at once;
-    counts i[L]; light_pos f[3] or None for area emitters e_idx); ``prepare(solver)`` runs once per solve
-    and may set state on it; ``stats(solver)`` adds keys to stats["visibility"].
+    the built-in fills also take a list of index arrays; counts i[L]; light_pos f[3] or None for area
+    emitters e_idx); ``prepare(solver)`` runs once per solve and may set state on it; ``stats(solver)`` adds
+    keys to stats["visibility"].
     ``per_channel``: fill also takes ``channels=True`` and then returns one V per colour channel f[L, P, 3]
     (None where no link needs it; the rows it does not fill are V repeated); other backends return None."""
 
@@ -75,6 +77,7 @@ def get_backend(name: str) -> VisibilityBackend:
 
 
 def _ray_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -> None:
+    per_link = LinkCandidates.of(per_link)
     # links grouped by candidate count (powers of two): one link with 1000 candidates must not pad
     # every other link of the batch to 1000 (in the Cabin, batches were 1.6 % real triangle tests)
     width = buckets(counts[need], 8)
@@ -125,6 +128,7 @@ def _gl_prepare(solver) -> None:
 def _gl_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos) -> None:
     """One GL call per group of links sharing an occluder set (the union of their candidates):
     each call costs about 0.5 ms of fixed PyOpenGL overhead, so per-link calls would dominate."""
+    per_link = LinkCandidates.of(per_link)
     h = solver.h
     P = x.shape[1]
     rsurf = h.surface[r_idx[need]]

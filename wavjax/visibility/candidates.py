@@ -30,6 +30,16 @@ class LinkCandidates:
         counts = np.bincount(link, minlength=L).astype(np.int64)
         return cls(np.asarray(tri, np.int64)[order], np.cumsum(counts) - counts, counts)
 
+    @classmethod
+    def of(cls, per_link) -> LinkCandidates:
+        """``per_link`` itself, or a list of per-link index arrays (the older form) made into one."""
+        if isinstance(per_link, cls):
+            return per_link
+        lists = [np.asarray(c, np.int64).ravel() for c in per_link]
+        counts = np.array([len(c) for c in lists], np.int64)
+        flat = np.concatenate(lists) if lists else np.zeros(0, np.int64)
+        return cls(flat, np.cumsum(counts) - counts, counts)
+
     def __len__(self) -> int:
         return len(self.counts)
 

@@ -36,6 +36,7 @@ import shapely
 from .. import sharding
 from ..padding import bucket, buckets
 from ..scene import plane_frame
+from .candidates import LinkCandidates
 
 __all__ = [
     "visible_form_factors",
@@ -1101,6 +1102,7 @@ def solver_fill(solver, V, x, e_idx, r_idx, need, per_link, counts, light_pos, c
     whose channels of U differ in shape (not proportional), V_c = int_vis U_c G / int U_c G, and V[need] of
     those links the summed weight's V; every other row is V repeated, and V itself is what it is without
     ``channels`` for every other link, bit for bit."""
+    per_link = LinkCandidates.of(per_link)
     h = solver.h
     state = solver.vis_state
     dt = np.float64 if solver.dtype == np.float64 else np.float32
