@@ -37,7 +37,7 @@ from .runtime import CompileClock
 from .solver import METHODS, Solver
 from .transport import LINEAR_SOLVERS, BlockCache, FrozenTransport, Operator
 
-__all__ = ["GalerkinSolver", "MAX_PASSES", "GALERKIN_LINEAR"]
+__all__ = ["GalerkinSolver", "MAX_PASSES", "GALERKIN_LINEAR", "BATCH_VISIBILITY"]
 
 MAX_PASSES = 16  # refine / solve passes before the solve stops unconverged
 # relative residual (max norm) below which the linear solve counts as converged, by dtype
@@ -45,6 +45,9 @@ LINEAR_OK = {"float64": 1e-8, "float32": 1e-4}
 _FACING_CHUNK = 256  # emitter rows per block of the pairwise orientation test
 GS_GROUPS = 8  # link groups of a Gauss-Seidel sweep (each sees the groups updated before it)
 GALERKIN_LINEAR = LINEAR_SOLVERS + ("gauss_seidel",)
+# a batch's new links of every emitter surface in one visibility query (``GalerkinSolver._visibility``);
+# False: one query per emitter surface (benchmarks/bench_galerkin_vis_ab.py switches it)
+BATCH_VISIBILITY = True
 
 
 @partial(jax.jit, static_argnums=(0, 5, 6, 7))
@@ -194,6 +197,11 @@ class GalerkinSolver(Solver):
             V[need] = super()._visibility(None, r_idx[need], shooter, light_pos, extra_st[need])
             return V
         es = self.h.surface[e_idx]
+        if BATCH_VISIBILITY and not self.cfg.discontinuities and not self.h.known:
+            # no link's side is known (``dm.known_sides`` needs discontinuity meshing): the links of every emitter
+            # surface in one query (candidates per surface pair), the same numbers as one call per surface
+            V[need] = self.query_visibility(e_idx[need], r_idx[need], es[need])
+            return V
         for s in np.unique(es[need]):  # the pair candidates are cached per (emitter surface, receiver surface)
             sel = need & (es == s)
             V[sel] = super()._visibility(e_idx[sel], r_idx[sel], int(s))

@@ -37,6 +37,7 @@ __all__ = [
     "POLY_DEPTH",
     "MAX_WORK",
     "node_rule",
+    "whole_rule",
     "leaf_rule",
     "clipped_rule",
     "clipped_rules",
@@ -148,14 +149,28 @@ def _triangulate_many(pieces) -> tuple[np.ndarray, np.ndarray]:
     return xy, own[sub].astype(np.int64)
 
 
+_WHOLE_RULES: dict = {}  # (q, depth) -> the rule of a whole node (every whole node's is the same)
+
+
+def whole_rule(q: int, depth: int = POLY_DEPTH) -> tuple[np.ndarray, np.ndarray]:
+    """``_support_rule`` of the whole unit square (a node whose support is its parallelogram), made once per
+    (q, depth) and shared, read-only: the same numbers as the shapely path on the unit box."""
+    r = _WHOLE_RULES.get((int(q), int(depth)))
+    if r is None:
+        st, w = _support_rule(shapely.box(0.0, 0.0, 1.0, 1.0), q, depth)
+        st.flags.writeable = w.flags.writeable = False
+        r = _WHOLE_RULES[(int(q), int(depth))] = (st, w)
+    return r
+
+
 def node_rule(h, i: int, q: int) -> tuple[np.ndarray, np.ndarray]:
     """The rule of node i over its real support: (st f[N, 2], w f[N]), weights summing to the support's area
-    in the node's (s, t) (1 for a whole node), ``_support_rule``. Cached on the hierarchy."""
+    in the node's (s, t) (1 for a whole node: ``whole_rule``), ``_support_rule``. Cached on the hierarchy."""
     cache = _rule_cache(h, q)
     r = cache.get(int(i))
     if r is None:
         sup = h.support[int(i)]
-        r = cache[int(i)] = _support_rule(shapely.box(0.0, 0.0, 1.0, 1.0) if sup is None else sup, q)
+        r = cache[int(i)] = whole_rule(q) if sup is None else _support_rule(sup, q)
     return r
 
 
@@ -173,9 +188,11 @@ def _node_rules(h, idx, q: int) -> None:
     miss = [int(i) for i in idx if int(i) not in cache]
     if not miss:
         return
-    unit = shapely.box(0.0, 0.0, 1.0, 1.0)
-    got = _support_rules([unit if h.support[i] is None else h.support[i] for i in miss], q)
-    cache.update(zip(miss, got, strict=True))
+    whole = [i for i in miss if h.support[i] is None]  # the shared rule of a whole node, no shapely work
+    cache.update((i, whole_rule(q)) for i in whole)
+    masked = [i for i in miss if h.support[i] is not None]
+    if masked:
+        cache.update(zip(masked, _support_rules([h.support[i] for i in masked], q), strict=True))
 
 
 def _front_part(h, i: int, r: int):

@@ -130,17 +130,6 @@ def _tiles(st, w, size: int):
     return s.reshape(L, nT, size, 2), ww.reshape(L, nT, size), -(-used // size)
 
 
-def _padded(n: int, *arrays):
-    """Arrays with zero rows up to ``rows(n)`` and the valid mask."""
-    R = rows(n)
-    out = []
-    for a in arrays:
-        p = np.zeros((R,) + np.shape(a)[1:], np.asarray(a).dtype)
-        p[:n] = a
-        out.append(p)
-    return out, np.arange(R) < n
-
-
 def _sum_rows(vals, link, L: int) -> np.ndarray:
     """Rows vals f[R, n2] summed per link (link i[R] ascending): f[L, n2]."""
     out = np.zeros((L, vals.shape[1]))
@@ -179,35 +168,55 @@ def basis_power(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st,
 
 def _lambert(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_w, k, big):
     """The Lambert rows of every link, summed: over the emitter's nodes (to the receiver's polygon), or where
-    ``big`` over the receiver's (to the emitter's polygon, phi at the nearest point): f[L, n2]."""
+    ``big`` over the receiver's (to the emitter's polygon, phi at the nearest point): f[L, n2].
+
+    Rows in link order, each link's tiles in order; every row's inputs gathered once, straight into the
+    padded arrays of its edge-count group (the same arrays, bit for bit, as gathering per side, concatenating
+    and sorting by link)."""
     L, n2 = len(r_geom), k * k
+    out = np.zeros((L, n2))
+    if L == 0:
+        return out
     # the polygon each side sees: the receiver's from the emitter's nodes, the emitter's from the receiver's
     ea, ra = _edges3(r_geom, r_edges, r_eok), _edges3(e_geom, e_edges, e_eok)
     E = max(ea[0].shape[1], ra[0].shape[1])
-    side = []
-    for over_r in (False, True):
-        sel = np.nonzero(big == over_r)[0]
-        st, w = (r_st, r_w) if over_r else (e_st, e_w)
-        s, ww, nt = _tiles(st[sel], w[sel], TILE)
-        li, ti = np.nonzero(np.arange(s.shape[1])[None, :] < nt[:, None])  # link-major: ascending links
-        a, b = (r_geom, e_geom) if over_r else (e_geom, r_geom)
-        (poly, ok) = ra if over_r else ea
-        ed, eo = np.zeros((len(sel), E, 6)), np.zeros((len(sel), E), bool)
-        ed[:, : poly.shape[1]], eo[:, : ok.shape[1]] = poly[sel], ok[sel]
-        side.append((sel[li], a[sel][li], b[sel][li], s[li, ti], ww[li, ti], ed[li], eo[li], np.full(len(li), over_r)))
-    link, a, b, s, ww, ed, eo, near = (np.concatenate(c) for c in zip(*side, strict=True))
-    out = np.zeros((L, n2))
+    side = big.astype(np.int64)  # 0: over the emitter, 1: over the receiver
+    geom = np.stack([e_geom, r_geom])  # [side, link]: the patch whose nodes a row holds; 1 - side: the other
+    poly = np.zeros((2, L, E, 6))
+    p_ok = np.zeros((2, L, E), bool)
+    poly[0, :, : ea[0].shape[1]], p_ok[0, :, : ea[1].shape[1]] = ea
+    poly[1, :, : ra[0].shape[1]], p_ok[1, :, : ra[1].shape[1]] = ra
+    # tiles of both sides' rules, padded to one tile count: [side, link, tile]
+    t_e, t_r = _tiles(e_st, e_w, TILE), _tiles(r_st, r_w, TILE)
+    nT = max(t_e[0].shape[1], t_r[0].shape[1])
+    ts = np.full((2, L, nT, TILE, 2), 0.5)
+    tw = np.zeros((2, L, nT, TILE))
+    for j, (s_, w_, _) in enumerate((t_e, t_r)):
+        ts[j, :, : s_.shape[1]], tw[j, :, : w_.shape[1]] = s_, w_
+    nt = np.where(big, t_r[2], t_e[2])
+    link = np.repeat(np.arange(L), nt)  # link-major, ascending
+    tile = np.arange(len(link)) - np.repeat(np.cumsum(nt) - nt, nt)
     if len(link) == 0:
         return out
-    order = np.argsort(link, kind="stable")
-    link, a, b, s, ww, ed, eo, near = (x[order] for x in (link, a, b, s, ww, ed, eo, near))
-    n_e = np.where(eo.any(axis=1), E - np.argmax(eo[:, ::-1], axis=1), 1)  # each row's polygon's edges
+    sd = side[link]
+    ok_rows = p_ok[sd, link]
+    n_e = np.where(ok_rows.any(axis=1), E - np.argmax(ok_rows[:, ::-1], axis=1), 1)  # each row's polygon's edges
     bucket = np.array([edge_rows(n) for n in range(E + 1)])[n_e]
     vals = np.zeros((len(link), n2))
     for Eg in np.unique(bucket):  # rows by their own edge count: one or two calls
         g = np.nonzero(bucket == Eg)[0]
-        args, valid = _padded(len(g), a[g], b[g], s[g], ww[g], ed[g, :Eg], eo[g, :Eg], near[g])
-        vals[g] = np.asarray(sharding.call(_lambert_tiles, *args, valid, k=int(k)), np.float64)[: len(g)]
+        lg, sg, tg = link[g], sd[g], tile[g]
+        R = rows(len(g))
+        a, b = np.zeros((R, 3, 3)), np.zeros((R, 3, 3))
+        st, w = np.zeros((R, TILE, 2)), np.zeros((R, TILE))
+        ed, eo, near = np.zeros((R, int(Eg), 6)), np.zeros((R, int(Eg)), bool), np.zeros(R, bool)
+        a[: len(g)], b[: len(g)] = geom[sg, lg], geom[1 - sg, lg]
+        st[: len(g)], w[: len(g)] = ts[sg, lg, tg], tw[sg, lg, tg]
+        ed[: len(g)], eo[: len(g)], near[: len(g)] = poly[sg, lg, : int(Eg)], ok_rows[g, : int(Eg)], sg == 1
+        valid = np.arange(R) < len(g)
+        vals[g] = np.asarray(sharding.call(_lambert_tiles, a, b, st, w, ed, eo, near, valid, k=int(k)), np.float64)[
+            : len(g)
+        ]
     return _sum_rows(vals, link, L)
 
 
@@ -231,10 +240,14 @@ def _remainder(r_geom, r_st, r_w, e_geom, e_st, e_w, k, sel):
         )
         li, xi, yi = np.nonzero(m)
         li = c[li]
-        if len(li):
-            args, valid = _padded(
-                len(li), r_geom[sel[li]], e_geom[sel[li]], xs[li, xi], xw[li, xi], ys[li, yi], yw[li, yi]
-            )
+        if len(li):  # gathered straight into the padded arrays (``_padded``'s, bit for bit)
+            n, R = len(li), rows(len(li))
+            args = [np.zeros((R,) + a.shape[1:]) for a in (r_geom[:1], e_geom[:1], xs[0, :1], xw[0, :1], ys[0, :1])]
+            args.append(np.zeros((R,) + yw.shape[2:]))
+            g = sel[li]
+            args[0][:n], args[1][:n], args[2][:n] = r_geom[g], e_geom[g], xs[li, xi]
+            args[3][:n], args[4][:n], args[5][:n] = xw[li, xi], ys[li, yi], yw[li, yi]
+            valid = np.arange(R) < n
             vals = sharding.call(_remainder_tiles, *args, valid, k=int(k))
             out[sel] += _sum_rows(np.asarray(vals, np.float64)[: len(li)], li, len(sel))
         a = b

@@ -196,6 +196,13 @@ class Solver:
         known = self.dm.known_sides(e_idx, r_idx, shooter, light_pos is not None)
         if known is not None:  # pieces wholly lit or wholly in the umbra need no query [HA04 4.3]
             return self._visibility_known(known, e_idx, r_idx, shooter, light_pos, extra_st, channels)
+        return self.query_visibility(e_idx, r_idx, shooter, light_pos, extra_st, channels)
+
+    def query_visibility(self, e_idx, r_idx, shooter, light_pos=None, extra_st=None, channels: bool = False):
+        """``_visibility`` by the backend's queries, no link's side known: ``shooter`` is the emitter surface
+        (int) or, for area links of several emitter surfaces at once, each link's i[L] (the Galerkin passes:
+        one backend call per batch, not one per emitter surface; each link's numbers are those of its own
+        surface's call)."""
         h = self.h
         L = len(r_idx)
         # Testing points on the patch boundary are moved a hair inside, so that a shadow boundary
@@ -205,25 +212,33 @@ class Solver:
         if not self.vis.queries or L == 0:
             return (V, None) if channels else V
         rsurf = h.surface[r_idx]
+        n_surf = len(self.scene.surfaces)
+        # links grouped by (emitter surface, receiver surface): one shaft's candidates per pair
+        ssurf = np.zeros(L, np.int64) if light_pos is not None else np.broadcast_to(np.asarray(shooter, np.int64), (L,))
+        pair = ssurf * n_surf + rsurf
         groups = {}
-        for r in np.unique(rsurf):
+        for p in np.unique(pair):  # a loop over surface pairs
+            s, r = divmod(int(p), n_surf)
             if light_pos is None:
-                key = (shooter, int(r))
                 cand = self._pair_candidates(
-                    key, self.scene.surfaces[shooter].vertices, self.scene.surfaces[r].vertices, [shooter, r]
+                    (s, r), self.scene.surfaces[s].vertices, self.scene.surfaces[r].vertices, [s, r]
                 )
             else:
-                key = ("light", shooter, int(r))
+                key = ("light", shooter, r)
                 cand = self._pair_candidates(key, light_pos[None], self.scene.surfaces[r].vertices, [r])
-            groups[int(r)] = cand
+            groups[int(p)] = cand
         P = V.shape[1]
         self.c.vis_points += L * P
         if not any(len(c) for c in groups.values()):  # nothing can come between any pair: no visibility work
             self.c.vis_culled_points += L * P
             return (V, None) if channels else V
         x = self._points(r_idx, st)  # [L, P, 3]
-        for li in np.nonzero(refine.has_support(h, r_idx))[0]:
-            x[li] = self._points(r_idx[li : li + 1], self._inside_st(int(r_idx[li]), st))[0]
+        masked = np.nonzero(refine.has_support(h, r_idx))[0]
+        if len(masked):  # points of masked receivers moved inside their supports, once per distinct node
+            u, inv = np.unique(r_idx[masked], return_inverse=True)
+            st_in = np.stack([self._inside_st(int(i), st) for i in u])[inv.ravel()]  # f[M, P, 2]
+            r = r_idx[masked]
+            x[masked] = h.origin[r, None] + st_in[..., :1] * h.u[r, None] + st_in[..., 1:] * h.v[r, None]
         if extra_st is not None:
             xe = h.origin[r_idx] + extra_st[:, :1] * h.u[r_idx] + extra_st[:, 1:] * h.v[r_idx]
             x = np.concatenate([x, xe[:, None, :]], axis=1)
@@ -238,10 +253,10 @@ class Solver:
         # per group of links sharing a receiver surface: box test of each link against the pair's candidates,
         # vectorised; per_link[li] lists the candidates of link li, sorted (valid first)
         per_link: list = [np.zeros(0, np.int64)] * L
-        for r, cand in groups.items():
+        for p, cand in groups.items():
             if len(cand) == 0:
                 continue
-            links = np.nonzero(rsurf == r)[0]
+            links = np.nonzero(pair == p)[0]
             ok = np.all(
                 (self.tri_hi[cand][None] >= lo[links][:, None]) & (self.tri_lo[cand][None] <= hi[links][:, None]),
                 axis=-1,
