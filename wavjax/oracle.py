@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import convergence, energy, exact_power
+from . import convergence, energy, exact_power, refine
 from .basis import legendre_2d
 from .quadrature import fine_square
 
@@ -209,16 +209,19 @@ class Oracle:
         if len(sel) == 0:
             return out, ()
         cache = self._leaf_cache
-        leaves = []
-        for e in e_b[sel]:
-            lv = cache.get(int(e))
-            if lv is None:
-                nodes = np.concatenate(h.descendants_by_level(np.array([e])))
-                lv = cache[int(e)] = nodes[(h.n_children[nodes] == 0) & ~h.empty[nodes]]
-            leaves.append(lv)
-        counts = np.array([len(lv) for lv in leaves])
+        u, inv = np.unique(e_b[sel], return_inverse=True)
+        inv = inv.ravel()
+        miss = np.array([e for e in u.tolist() if e not in cache], np.int64)  # a loop over distinct emitters
+        if len(miss):  # their leaves found together, in ``descendants_by_level`` order
+            n_m, under = refine.leaves_under(h, miss)
+            cache.update(zip(miss.tolist(), np.split(under, np.cumsum(n_m)[:-1]), strict=True))
+        per_u = [cache[e] for e in u.tolist()]
+        n_u = np.array([len(lv) for lv in per_u], np.int64)
+        flat = np.concatenate(per_u) if per_u else np.zeros(0, np.int64)
+        counts = n_u[inv]  # each link's emitter's leaves, link after link
         rep = np.repeat(sel, counts)
-        lf = np.concatenate(leaves)
+        first = np.repeat((np.cumsum(n_u) - n_u)[inv] - np.cumsum(counts) + counts, counts)
+        lf = flat[first + np.arange(int(counts.sum()))]
         # leaves are small next to the link: their own q x q rule (and quadrature masks) is enough
         st_q, w_q = self.solver.st_q, self.solver.w_q
         P_leaf = np.zeros((len(lf), 3))
