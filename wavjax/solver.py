@@ -215,6 +215,13 @@ class Solver:
         known = self.dm.known_sides(e_idx, r_idx, shooter, light_pos is not None)
         if known is not None:  # pieces wholly lit or wholly in the umbra need no query [HA04 4.3]
             return self._visibility_known(known, e_idx, r_idx, shooter, light_pos, extra_st, channels)
+        return self.query_visibility(e_idx, r_idx, shooter, light_pos, extra_st, channels)
+
+    def query_visibility(self, e_idx, r_idx, shooter, light_pos=None, extra_st=None, channels: bool = False):
+        """``_visibility`` by the backend's queries, no link's side known: ``shooter`` is the emitter surface
+        (int) or, for area links of several emitter surfaces at once, each link's i[L] (the Galerkin passes:
+        one backend call per batch, not one per emitter surface; each link's numbers are those of its own
+        surface's call)."""
         h = self.h
         L = len(r_idx)
         # Testing points on the patch boundary are moved a hair inside, so that a shadow boundary
@@ -224,17 +231,21 @@ class Solver:
         if not self.vis.queries or L == 0:
             return (V, None) if channels else V
         rsurf = h.surface[r_idx]
+        n_surf = len(self.scene.surfaces)
+        # links grouped by (emitter surface, receiver surface): one shaft's candidates per pair
+        ssurf = np.zeros(L, np.int64) if light_pos is not None else np.broadcast_to(np.asarray(shooter, np.int64), (L,))
+        pair = ssurf * n_surf + rsurf
         groups = {}
-        for r in np.unique(rsurf):
+        for p in np.unique(pair):  # a loop over surface pairs
+            s, r = divmod(int(p), n_surf)
             if light_pos is None:
-                key = (shooter, int(r))
                 cand = self._pair_candidates(
-                    key, self.scene.surfaces[shooter].vertices, self.scene.surfaces[r].vertices, [shooter, r]
+                    (s, r), self.scene.surfaces[s].vertices, self.scene.surfaces[r].vertices, [s, r]
                 )
             else:
-                key = ("light", shooter, int(r))
+                key = ("light", shooter, r)
                 cand = self._pair_candidates(key, light_pos[None], self.scene.surfaces[r].vertices, [r])
-            groups[int(r)] = cand
+            groups[int(p)] = cand
         P = V.shape[1]
         self.c.vis_points += L * P
         if not any(len(c) for c in groups.values()):  # nothing can come between any pair: no visibility work
@@ -242,7 +253,7 @@ class Solver:
             return (V, None) if channels else V
         x = self._points(r_idx, st)  # [L, P, 3]
         sel = np.nonzero(refine.has_support(h, r_idx))[0]
-        if len(sel):
+        if len(sel):  # points of masked receivers moved inside their supports (made once per node)
             i = r_idx[sel]
             st_in = self._inside_st(i, st)  # [m, P, 2]
             x[sel] = h.origin[i, None] + st_in[..., :1] * h.u[i, None] + st_in[..., 1:] * h.v[i, None]
@@ -257,13 +268,13 @@ class Solver:
         xr = self._points(r_idx, np.array([[0, 0], [1, 0], [0, 1], [1, 1]], float))
         allp = np.concatenate([ey, xr], axis=1)
         lo, hi = allp.min(axis=1), allp.max(axis=1)
-        # per group of links sharing a receiver surface: box test of each link against the pair's candidates,
+        # per group of links sharing a surface pair: box test of each link against the pair's candidates,
         # vectorised; per_link[li] lists the candidates of link li (visibility.candidates), in the pair's order
         link_of, tri_of = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
-        for r, cand in groups.items():
+        for p, cand in groups.items():
             if len(cand) == 0:
                 continue
-            links = np.nonzero(rsurf == r)[0]
+            links = np.nonzero(pair == p)[0]
             ok = np.all(
                 (self.tri_hi[cand][None] >= lo[links][:, None]) & (self.tri_lo[cand][None] <= hi[links][:, None]),
                 axis=-1,
