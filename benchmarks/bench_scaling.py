@@ -12,7 +12,8 @@ separate process (peak RSS is per process); the solve is repeated in it so that 
 compilation. ``--cache DIR`` turns JAX's persistent compilation cache on in every run (a folder of your
 own, e.g. under /tmp): the runs for larger k then load most kernels that k = 1 compiled, which saves
 minutes of wall time on a loaded machine and changes no solve-s figure (those are second solves). Prints
-figures, asserts nothing.
+figures, asserts nothing. Galerkin rows also print the solve's split: ``oracle`` (the refinement passes, visibility
+included) and ``linear`` (operator builds and linear solves), seconds of the second solve.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_scaling.py [--room small] [--ks 1,2,4,8,16] [--runs galerkin]
         [--cache /tmp/$USER/jax_cache]
@@ -89,6 +90,9 @@ def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: s
         links=s["links"],
         links_per_room=s["links"] / k,
         blocked=((s.get("galerkin") or {}).get("clustering") or {}).get("blocked", 0),
+        # galerkin's split of the solve: oracle passes (visibility included) and operator builds + linear solves
+        oracle_seconds=(s.get("galerkin") or {}).get("oracle_seconds", float("nan")),
+        linear_seconds=(s.get("galerkin") or {}).get("solve_seconds", float("nan")),
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     )
 
@@ -110,8 +114,9 @@ def main():
         print(json.dumps(r))
         return
     print(f"room {args.room}, M3, eps {args.eps:g}, min_area {args.min_area:g}, float32, oracle {args.oracle_area}")
-    head = ("run", "k", "polys", "solve s", "compile", "patches", "links", "RSS MB", "blocked", "links/room")
-    widths = ("11", ">3", ">6", ">8", ">8", ">8", ">9", ">7", ">8", ">10")
+    head = ("run", "k", "polys", "solve s", "compile", "patches", "links", "RSS MB", "blocked", "links/room", "oracle",
+            "linear")  # fmt: skip
+    widths = ("11", ">3", ">6", ">8", ">8", ">8", ">9", ">7", ">8", ">10", ">8", ">8")
     print(" ".join(f"{h:{w}s}" for h, w in zip(head, widths, strict=True)))
     for run in args.runs.split(","):
         rows = []
@@ -132,7 +137,7 @@ def main():
             print(
                 f"{run:11s} {k:3d} {r['polygons']:6d} {r['solve_seconds']:8.2f} {r['compile_seconds']:8.2f} "
                 f"{r['patches']:8d} {r['links']:9d} {r['peak_rss_mb']:7.0f} {r['blocked']:8d} "
-                f"{r['links_per_room']:10.0f}",
+                f"{r['links_per_room']:10.0f} {r['oracle_seconds']:8.1f} {r['linear_seconds']:8.1f}",
                 flush=True,
             )
         if len(rows) >= 2:
