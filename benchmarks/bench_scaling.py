@@ -16,7 +16,7 @@ figures, asserts nothing. Galerkin rows also print the solve's split: ``oracle``
 included) and ``linear`` (operator builds and linear solves), seconds of the second solve.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_scaling.py [--room small] [--ks 1,2,4,8,16] [--runs galerkin]
-        [--cache /tmp/$USER/jax_cache]
+        [--cache /tmp/$USER/jax_cache] [--profile /tmp/$USER/prof]
 """
 
 from __future__ import annotations
@@ -63,7 +63,8 @@ def rooms(kind: str, k: int) -> wj.Scene:
     return wj.Scene(out, name=f"{kind}_x{k}")
 
 
-def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: str = "reach", cache=None) -> dict:
+def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: str = "reach", cache=None,
+        profile=None) -> dict:  # fmt: skip
     if cache:
         wj.enable_compilation_cache(cache)
     scene = rooms(kind, k)
@@ -80,7 +81,15 @@ def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: s
     t0 = time.perf_counter()
     first = wj.solve(scene, cfg).stats
     t1 = time.perf_counter()
-    s = wj.solve(scene, cfg).stats
+    if profile:  # cProfile of the second (timed) solve, to profile/<room>_<run>_k<k>.pstats
+        import cProfile
+
+        Path(profile).mkdir(parents=True, exist_ok=True)
+        prof = cProfile.Profile()
+        s = prof.runcall(wj.solve, scene, cfg).stats
+        prof.dump_stats(str(Path(profile) / f"{kind}_{run}_k{k}.pstats"))
+    else:
+        s = wj.solve(scene, cfg).stats
     return dict(
         polygons=len(scene.surfaces),
         first_seconds=t1 - t0,
@@ -107,10 +116,12 @@ def main():
     ap.add_argument("--oracle-area", default="reach", choices=("reach", "scene"), help="SolverConfig.oracle_area")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per run before it is reported as not done")
     ap.add_argument("--cache", default=None, help="JAX persistent compilation cache folder for every run")
+    ap.add_argument("--profile", default=None, help="folder: cProfile each run's second solve into a .pstats file")
     ap.add_argument("--one", nargs=2, metavar=("K", "RUN"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        r = one(args.room, int(args.one[0]), args.one[1], args.eps, args.min_area, args.oracle_area, args.cache)
+        r = one(args.room, int(args.one[0]), args.one[1], args.eps, args.min_area, args.oracle_area, args.cache,
+                args.profile)  # fmt: skip
         print(json.dumps(r))
         return
     print(f"room {args.room}, M3, eps {args.eps:g}, min_area {args.min_area:g}, float32, oracle {args.oracle_area}")
@@ -124,6 +135,7 @@ def main():
             cmd = [sys.executable, __file__, "--room", args.room, "--eps", str(args.eps), "--min-area",
                    str(args.min_area), "--oracle-area", args.oracle_area, "--one", str(k), run]  # fmt: skip
             cmd += ["--cache", args.cache] if args.cache else []
+            cmd += ["--profile", args.profile] if args.profile else []
             try:
                 out = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout, check=True)
             except subprocess.TimeoutExpired:
