@@ -106,6 +106,11 @@ def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: s
     )
 
 
+def _secs(x: float) -> str:
+    """Seconds in an 8-wide column, '-' where the run has no such part (shooting rows have no galerkin split)."""
+    return f"{x:8.1f}" if np.isfinite(x) else f"{'-':>8s}"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--room", default="small", choices=("small", "office"))
@@ -149,7 +154,7 @@ def main():
             print(
                 f"{run:11s} {k:3d} {r['polygons']:6d} {r['solve_seconds']:8.2f} {r['compile_seconds']:8.2f} "
                 f"{r['patches']:8d} {r['links']:9d} {r['peak_rss_mb']:7.0f} {r['blocked']:8d} "
-                f"{r['links_per_room']:10.0f} {r['oracle_seconds']:8.1f} {r['linear_seconds']:8.1f}",
+                f"{r['links_per_room']:10.0f} {_secs(r['oracle_seconds'])} {_secs(r['linear_seconds'])}",
                 flush=True,
             )
         if len(rows) >= 2:
