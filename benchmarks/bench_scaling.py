@@ -12,10 +12,11 @@ separate process (peak RSS is per process); the solve is repeated in it so that 
 compilation. ``--cache DIR`` turns JAX's persistent compilation cache on in every run (a folder of your
 own, e.g. under /tmp): the runs for larger k then load most kernels that k = 1 compiled, which saves
 minutes of wall time on a loaded machine and changes no solve-s figure (those are second solves). Prints
-figures, asserts nothing.
+figures, asserts nothing. Galerkin rows also print the solve's split: ``oracle`` (the refinement passes, visibility
+included) and ``linear`` (operator builds and linear solves), seconds of the second solve.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_scaling.py [--room small] [--ks 1,2,4,8,16] [--runs galerkin]
-        [--cache /tmp/$USER/jax_cache]
+        [--cache /tmp/$USER/jax_cache] [--profile /tmp/$USER/prof]
 """
 
 from __future__ import annotations
@@ -62,7 +63,8 @@ def rooms(kind: str, k: int) -> wj.Scene:
     return wj.Scene(out, name=f"{kind}_x{k}")
 
 
-def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: str = "reach", cache=None) -> dict:
+def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: str = "reach", cache=None,
+        profile=None) -> dict:  # fmt: skip
     if cache:
         wj.enable_compilation_cache(cache)
     scene = rooms(kind, k)
@@ -79,7 +81,15 @@ def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: s
     t0 = time.perf_counter()
     first = wj.solve(scene, cfg).stats
     t1 = time.perf_counter()
-    s = wj.solve(scene, cfg).stats
+    if profile:  # cProfile of the second (timed) solve, to profile/<room>_<run>_k<k>.pstats
+        import cProfile
+
+        Path(profile).mkdir(parents=True, exist_ok=True)
+        prof = cProfile.Profile()
+        s = prof.runcall(wj.solve, scene, cfg).stats
+        prof.dump_stats(str(Path(profile) / f"{kind}_{run}_k{k}.pstats"))
+    else:
+        s = wj.solve(scene, cfg).stats
     return dict(
         polygons=len(scene.surfaces),
         first_seconds=t1 - t0,
@@ -89,8 +99,16 @@ def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: s
         links=s["links"],
         links_per_room=s["links"] / k,
         blocked=((s.get("galerkin") or {}).get("clustering") or {}).get("blocked", 0),
+        # galerkin's split of the solve: oracle passes (visibility included) and operator builds + linear solves
+        oracle_seconds=(s.get("galerkin") or {}).get("oracle_seconds", float("nan")),
+        linear_seconds=(s.get("galerkin") or {}).get("solve_seconds", float("nan")),
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     )
+
+
+def _secs(x: float) -> str:
+    """Seconds in an 8-wide column, '-' where the run has no such part (shooting rows have no galerkin split)."""
+    return f"{x:8.1f}" if np.isfinite(x) else f"{'-':>8s}"
 
 
 def main():
@@ -103,15 +121,18 @@ def main():
     ap.add_argument("--oracle-area", default="reach", choices=("reach", "scene"), help="SolverConfig.oracle_area")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per run before it is reported as not done")
     ap.add_argument("--cache", default=None, help="JAX persistent compilation cache folder for every run")
+    ap.add_argument("--profile", default=None, help="folder: cProfile each run's second solve into a .pstats file")
     ap.add_argument("--one", nargs=2, metavar=("K", "RUN"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        r = one(args.room, int(args.one[0]), args.one[1], args.eps, args.min_area, args.oracle_area, args.cache)
+        r = one(args.room, int(args.one[0]), args.one[1], args.eps, args.min_area, args.oracle_area, args.cache,
+                args.profile)  # fmt: skip
         print(json.dumps(r))
         return
     print(f"room {args.room}, M3, eps {args.eps:g}, min_area {args.min_area:g}, float32, oracle {args.oracle_area}")
-    head = ("run", "k", "polys", "solve s", "compile", "patches", "links", "RSS MB", "blocked", "links/room")
-    widths = ("11", ">3", ">6", ">8", ">8", ">8", ">9", ">7", ">8", ">10")
+    head = ("run", "k", "polys", "solve s", "compile", "patches", "links", "RSS MB", "blocked", "links/room", "oracle",
+            "linear")  # fmt: skip
+    widths = ("11", ">3", ">6", ">8", ">8", ">8", ">9", ">7", ">8", ">10", ">8", ">8")
     print(" ".join(f"{h:{w}s}" for h, w in zip(head, widths, strict=True)))
     for run in args.runs.split(","):
         rows = []
@@ -119,6 +140,7 @@ def main():
             cmd = [sys.executable, __file__, "--room", args.room, "--eps", str(args.eps), "--min-area",
                    str(args.min_area), "--oracle-area", args.oracle_area, "--one", str(k), run]  # fmt: skip
             cmd += ["--cache", args.cache] if args.cache else []
+            cmd += ["--profile", args.profile] if args.profile else []
             try:
                 out = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout, check=True)
             except subprocess.TimeoutExpired:
@@ -132,7 +154,7 @@ def main():
             print(
                 f"{run:11s} {k:3d} {r['polygons']:6d} {r['solve_seconds']:8.2f} {r['compile_seconds']:8.2f} "
                 f"{r['patches']:8d} {r['links']:9d} {r['peak_rss_mb']:7.0f} {r['blocked']:8d} "
-                f"{r['links_per_room']:10.0f}",
+                f"{r['links_per_room']:10.0f} {_secs(r['oracle_seconds'])} {_secs(r['linear_seconds'])}",
                 flush=True,
             )
         if len(rows) >= 2:
