@@ -1,9 +1,13 @@
 """Discontinuity meshing before/after in one process: another checkout's ``discontinuity/driver.py`` against
 this one's, interleaved with the regular solve, on the area-light scenes of bench_dm_visibility.py.
 
-Per scene and variant (regular, old DM, new DM): median CPU s of the solve less compilation over ``--repeat``
-runs after a warm-up round (the three interleaved, so that load changes hit them alike), visibility counts,
-leaves, and whether the old and new DM meshes and B are the same to the bit. Prints, asserts nothing.
+Per scene and variant (regular, old DM, new DM): median process CPU s of the solve over ``--repeat`` warm runs
+after ``--warmup`` rounds (the variants interleaved, so that load changes hit them alike), measured around
+``wj.solve`` alone and not corrected: a warm solve should compile nothing, and the compile column says what it
+did compile (JAX's own events, wall seconds: summed over the timed runs of that variant, and apart, the first
+round's), so a timed run that compiled shows it instead of being silently corrected by a wall-clock figure.
+Also visibility counts, leaves, and whether the old and new DM meshes and B are the same to the bit. Prints,
+asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_dm_ab.py --old /work/main [--scenes figure2,cube] [--repeat 3]
 
@@ -72,15 +76,20 @@ def main():
     drivers = {v: every[v] for v in args.variants.split(",")}
     print(
         f"M3, eps {args.eps:g}, min_area 2e-3 (Cabin: {SETTINGS['cabin_point']}), {args.dtype}, ray visibility; "
-        f"median of {args.repeat} after {args.warmup} warm-up round(s), interleaved"
+        f"median of {args.repeat} after {args.warmup} warm-up round(s), interleaved; CPU s: process CPU around "
+        f"the solve, nothing subtracted; compile s: JAX's compile events (wall)"
     )
-    print("| scene | variant | points | culled | known | queried | rays | leaves | DM splits | CPU s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(
+        "| scene | variant | points | culled | known | queried | rays | leaves | DM splits | CPU s (warm) | "
+        "compile s, timed runs | compile s, first round |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.scenes.split(","):
         if name not in SCENES:
             raise ValueError(f"--scenes: unknown scene {name!r} ({', '.join(SCENES)})")
         scene = wj.load_scene(ROOT / SCENES[name])
         cpu, sols = {v: [] for v in drivers}, {}
+        comp_first, comp_timed = dict.fromkeys(drivers, 0.0), dict.fromkeys(drivers, 0.0)
         for it in range(args.repeat + args.warmup):
             for variant, drv in drivers.items():
                 solver_mod.DiscontinuityDriver = drv
@@ -90,8 +99,12 @@ def main():
                 )
                 c0 = time.process_time()
                 sol = wj.solve(scene, cfg)
+                c1 = time.process_time()
+                if it == 0:
+                    comp_first[variant] = sol.stats["compile_seconds"]
                 if it >= args.warmup:
-                    cpu[variant].append(time.process_time() - c0 - sol.stats["compile_seconds"])
+                    cpu[variant].append(c1 - c0)  # raw process CPU of this solve, nothing subtracted
+                    comp_timed[variant] += sol.stats["compile_seconds"]
                 sols[variant] = sol
         solver_mod.DiscontinuityDriver = new.DiscontinuityDriver
         for variant in drivers:
@@ -100,7 +113,7 @@ def main():
             print(
                 f"| {name} | {variant} | {v['points']} | {v['culled_points']} | {v.get('known_points', 0)} | "
                 f"{v['queried_points']} | {v['rays']} | {st['leaves']} | {d['introduced']} | "
-                f"{np.median(cpu[variant]):.2f} |",
+                f"{np.median(cpu[variant]):.2f} | {comp_timed[variant]:.2f} | {comp_first[variant]:.2f} |",
                 flush=True,
             )
         if "old DM" not in sols or "new DM" not in sols:

@@ -3,11 +3,14 @@
 With discontinuity meshing a piece wholly in the umbra or wholly lit needs no visibility query: the
 solver records which side of the shooter's shadow each piece lies on and answers V = 0 / V = 1 there
 (``stats["visibility"]["known_points"]``). Per scene and method: visibility points asked, points
-answered by shaft culling, by a known side, and queried (ray or GL); rays cast; CPU seconds of the
-solve less compilation (median of ``--repeat`` runs after a warm-up run); leaves. Prints a markdown
-table, asserts nothing.
+answered by shaft culling, by a known side, and queried (ray or GL); rays cast; process CPU seconds of
+the solve, measured around ``wj.solve`` alone and nothing subtracted (median of ``--repeat`` runs after a
+warm-up run, the runs with and without DM interleaved); the compile seconds (JAX's own events, wall) of the
+timed runs, which a warm solve should not have, and of the first run; leaves. Prints a markdown table,
+asserts nothing.
 
     .venv/bin/python benchmarks/bench_dm_visibility.py [--eps 1e-3] [--repeat 3] [--scenes figure2,cube,cabin]
+        [--jax-cache DIR]
 """
 
 from __future__ import annotations
@@ -47,8 +50,7 @@ def _scenes(names):
 def _run(scene, cfg):
     cpu0 = time.process_time()
     sol = wj.solve(scene, cfg)
-    cpu = time.process_time() - cpu0 - sol.stats["compile_seconds"]
-    return sol.stats, cpu
+    return sol.stats, time.process_time() - cpu0  # raw process CPU: compile time is reported apart
 
 
 def main():
@@ -59,17 +61,26 @@ def main():
     ap.add_argument("--dtype", default="float32")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--scenes", default="figure2,cube,cabin")
-    ap.add_argument("--no-warmup", action="store_true", help="time the first solve (compilation still excluded)")
+    ap.add_argument("--no-warmup", action="store_true", help="time the first solve (its compile time included)")
+    ap.add_argument("--jax-cache", default=None, help="persistent compilation cache folder")
     args = ap.parse_args()
+    if args.jax_cache:
+        from wavjax.runtime import enable_compilation_cache
+
+        enable_compilation_cache(args.jax_cache)
     print(f"{args.basis}, eps {args.eps:g}, min_area {args.min_area:g}, {args.dtype}, ray visibility, ")
     warm = "" if args.no_warmup else " after a warm-up run"
-    print(f"CPU s: median of {args.repeat} runs{warm}, compilation excluded\n")
-    cols = "| scene | DM | points | culled | known | queried | rays | leaves | DM splits | CPU s |"
+    print(f"CPU s: median of {args.repeat} runs{warm}, with and without DM interleaved, process CPU around the solve")
+    print("compile s: JAX's compile events (wall), summed over the timed runs / of the first run\n")
+    cols = (
+        "| scene | DM | points | culled | known | queried | rays | leaves | DM splits | CPU s | "
+        "compile s, timed | compile s, first |"
+    )
     print(cols)
     print("|" + "---|" * (cols.count("|") - 1))
     for name, (scene, extra) in _scenes(args.scenes.split(",")).items():
-        for dm in (False, True):
-            cfg = wj.SolverConfig(
+        cfgs = {
+            dm: wj.SolverConfig(
                 basis=args.basis,
                 eps=args.eps,
                 min_area=args.min_area,
@@ -78,16 +89,25 @@ def main():
                 visibility="ray",
                 **extra,
             )
-            if not args.no_warmup:
-                _run(scene, cfg)  # warm-up: compiles every kernel shape this solve needs
-            runs = [_run(scene, cfg) for _ in range(args.repeat)]
-            stats, _ = runs[-1]
-            cpu = float(np.median([c for _, c in runs]))
+            for dm in (False, True)
+        }
+        runs = {dm: [] for dm in cfgs}
+        first = {}
+        for it in range(args.repeat + (0 if args.no_warmup else 1)):
+            for dm, cfg in cfgs.items():  # interleaved, so that load changes hit both alike
+                stats, cpu = _run(scene, cfg)
+                first.setdefault(dm, stats["compile_seconds"])
+                if it > 0 or args.no_warmup:
+                    runs[dm].append((stats, cpu))
+        for dm in cfgs:
+            stats = runs[dm][-1][0]
+            cpu = float(np.median([c for _, c in runs[dm]]))
+            comp = sum(st["compile_seconds"] for st, _ in runs[dm])
             v, d = stats["visibility"], stats["discontinuities"]
             print(
                 f"| {name} | {'yes' if dm else 'no'} | {v['points']} | {v['culled_points']} | "
                 f"{v.get('known_points', 0)} | {v['queried_points']} | {v['rays']} | {stats['leaves']} | "
-                f"{d['introduced']} | {cpu:.2f} |",
+                f"{d['introduced']} | {cpu:.2f} | {comp:.2f} | {first[dm]:.2f} |",
                 flush=True,
             )
 
