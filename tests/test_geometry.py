@@ -88,6 +88,51 @@ def test_enclosing_parallelogram_is_minimal_vs_brute_force_float64(rng):
         assert area <= brute.min() * (1 + 1e-9)
 
 
+def _enclosing_by_pairs(pts, least_sheared):
+    """The enclosing parallelogram by one numpy evaluation per pair of hull directions (the loop that
+    ``enclosing_parallelogram_2d`` replaced): the same selection, pair by pair."""
+    hull = shapely.convex_hull(shapely.MultiPoint(pts))
+    ring = np.asarray(hull.exterior.coords)[:-1]
+    edges = np.roll(ring, -1, axis=0) - ring
+    dirs = edges / np.linalg.norm(edges, axis=1, keepdims=True)
+    normals = np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
+    sin = lambda n1, n2: abs(n1[0] * n2[1] - n1[1] * n2[0])  # noqa: E731
+    best = (np.inf, None)
+    for i in range(len(normals)):
+        for j in range(i + 1, len(normals)):
+            p1, p2 = ring @ normals[i], ring @ normals[j]
+            s = sin(normals[i], normals[j])
+            area = np.inf if s < 1e-12 else (p1.max() - p1.min()) * (p2.max() - p2.min()) / s
+            ext = (p1.min(), p1.max(), p2.min(), p2.max())
+            if area < best[0] - 1e-12 * max(1.0, abs(area)):
+                best = (area, (normals[i], normals[j], ext))
+            elif least_sheared and area <= best[0] + 1e-9 * max(1.0, abs(area)):
+                if s > sin(*best[1][:2]) + 1e-12:
+                    best = (min(area, best[0]), (normals[i], normals[j], ext))
+    n1, n2, (a0, a1, b0, b1) = best[1]
+    m = np.stack([n1, n2])
+    origin = np.linalg.solve(m, [a0, b0])
+    u = np.linalg.solve(m, [a1, b0]) - origin
+    v = np.linalg.solve(m, [a0, b1]) - origin
+    return (origin, v, u) if u[0] * v[1] - u[1] * v[0] < 0 else (origin, u, v)
+
+
+@pytest.mark.parametrize("least_sheared", [False, True])
+def test_enclosing_parallelogram_equals_the_pair_by_pair_search_float64(rng, least_sheared):
+    """The vectorised pair areas choose the same parallelogram, to the bit, as evaluating pair by pair: random
+    point sets of 3-11 points and scales 0.01-10, and shapes with tied minima (rectangle, right triangles)."""
+    sets = [rng.random((n, 2)) * rng.uniform(0.01, 10) for n in range(3, 12) for _ in range(40)]
+    sets += [
+        np.array(p, float)
+        for p in ([[0, 0], [3, 0], [3, 1], [0, 1]], [[0, 0], [2, 0], [0, 1]], [[0, 0], [1, 0], [0.5, 1]])
+    ]
+    for pts in sets:
+        got = enclosing_parallelogram_2d(pts, least_sheared=least_sheared)
+        ref = _enclosing_by_pairs(pts, least_sheared)
+        for a, b in zip(got, ref, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_collinear_points_raise():
     with pytest.raises(ValueError, match="collinear"):
         enclosing_parallelogram_2d(np.array([[0, 0], [1, 1], [2, 2]], float))

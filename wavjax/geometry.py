@@ -64,15 +64,6 @@ class Parallelogram:
         return Parallelogram(self.origin + s0 * self.u + t0 * self.v, (s1 - s0) * self.u, (t1 - t0) * self.v)
 
 
-def _parallelogram_area(n1: np.ndarray, n2: np.ndarray, pts: np.ndarray) -> tuple[float, tuple]:
-    p1, p2 = pts @ n1, pts @ n2
-    w1, w2 = p1.max() - p1.min(), p2.max() - p2.min()
-    sin = abs(n1[0] * n2[1] - n1[1] * n2[0])
-    if sin < 1e-12:
-        return np.inf, ()
-    return w1 * w2 / sin, (p1.min(), p1.max(), p2.min(), p2.max())
-
-
 def enclosing_parallelogram_2d(
     points: np.ndarray, least_sheared: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -95,16 +86,24 @@ def enclosing_parallelogram_2d(
     edges = np.roll(ring, -1, axis=0) - ring
     dirs = edges / np.linalg.norm(edges, axis=1, keepdims=True)
     normals = np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
-    best = (np.inf, None)
-    for i in range(len(normals)):
-        for j in range(i + 1, len(normals)):
-            area, ext = _parallelogram_area(normals[i], normals[j], ring)
-            if area < best[0] - 1e-12 * max(1.0, abs(area)):
-                best = (area, (normals[i], normals[j], ext))
-            elif least_sheared and area <= best[0] + 1e-9 * max(1.0, abs(area)):
-                sin = lambda n1, n2: abs(n1[0] * n2[1] - n1[1] * n2[0])  # noqa: E731
-                if sin(normals[i], normals[j]) > sin(*best[1][:2]) + 1e-12:
-                    best = (min(area, best[0]), (normals[i], normals[j], ext))
+    # every pair's area w_i w_j / |n_i x n_j| from each direction's extent (computed once per direction, not
+    # per pair); the pairs then visited in order, as one loop over scalars (the first smallest wins)
+    proj = np.stack([ring @ n for n in normals])  # [E, V]: the same products as ``pts @ n1`` per pair
+    lo, hi = proj.min(axis=1), proj.max(axis=1)
+    width = hi - lo
+    iu, ju = np.triu_indices(len(normals), k=1)
+    sins = np.abs(normals[iu, 0] * normals[ju, 1] - normals[iu, 1] * normals[ju, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        areas = np.where(sins < 1e-12, np.inf, width[iu] * width[ju] / sins)
+    best_a, best_k = np.inf, -1
+    for k, area in enumerate(areas.tolist()):
+        if area < best_a - 1e-12 * max(1.0, abs(area)):
+            best_a, best_k = area, k
+        elif least_sheared and area <= best_a + 1e-9 * max(1.0, abs(area)):
+            if sins[k] > sins[best_k] + 1e-12:
+                best_a, best_k = min(area, best_a), k
+    i, j = int(iu[best_k]), int(ju[best_k])
+    best = (best_a, (normals[i], normals[j], (lo[i], hi[i], lo[j], hi[j])))
     n1, n2, (a0, a1, b0, b1) = best[1]
     # Corner where n1.x = a0 and n2.x = b0; sides run along the strips' directions.
     m = np.stack([n1, n2])
