@@ -12,7 +12,8 @@ asserts nothing.
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_dm_ab.py --old /work/main [--scenes figure2,cube] [--repeat 3]
 
 The Cabin living room (all 2,619 polygons, Figure 12's settings: eps 0.02, min_area 0.01, the three lights' shots):
-``--scenes cabin_point`` / ``cabin_area``; ``--variants "old DM,new DM"`` leaves the regular solve out, ``--warmup 0``
+``--scenes cabin_point`` / ``cabin_area``; ``cabin_detail``: the Figure 7 crop (area lights) at ``--eps``;
+``--variants "old DM,new DM"`` leaves the regular solve out, ``--warmup 0``
 times the first round (kernels from the persistent compilation cache, ``--jax-cache``).
 """
 
@@ -38,12 +39,29 @@ SCENES = {
     "cube": "configs/scenes/cube_rgb_area.toml",
     "cabin_point": "configs/scenes/cabin_living_point.toml",
     "cabin_area": "configs/scenes/cabin_living_area.toml",
+    "cabin_detail": "configs/scenes/cabin_living_area.toml",  # cropped to Figure 7's box (_scene)
 }
 # per scene: solver settings other than bench's eps / min_area (the Cabin: configs/paper/figure12.toml's)
 SETTINGS = {
     "cabin_point": dict(eps=0.02, min_area=0.01, max_shots=3),
     "cabin_area": dict(eps=0.02, min_area=0.01, max_shots=3),
 }
+
+
+def _scene(name: str):
+    """The scene of --scenes name; ``cabin_detail``: the Figure 7 crop (406 polygons, three area lights, its
+    max_shots), as bench_dm_visibility.py solves it, at this script's eps / min_area."""
+    scene = wj.load_scene(ROOT / SCENES[name])
+    if name == "cabin_detail":
+        from paper_repro.common import crop_scene, load_experiment
+
+        exp = load_experiment("figure7")
+        crop = exp.get("crop")
+        SETTINGS["cabin_detail"] = dict(max_shots=int(exp.get("max_shots")))
+        scene = crop_scene(scene, crop["lo"], crop["hi"])
+    return scene
+
+
 FIELDS = ("origin", "u", "v", "m_q", "m_t", "moment", "B")
 
 
@@ -80,14 +98,14 @@ def main():
         f"the solve, nothing subtracted; compile s: JAX's compile events (wall)"
     )
     print(
-        "| scene | variant | points | culled | known | queried | rays | leaves | DM splits | CPU s (warm) | "
-        "compile s, timed runs | compile s, first round |"
+        "| scene | variant | points | culled | known | queried | rays | leaves | DM splits (regions computed) | "
+        "CPU s (warm) | compile s, timed runs | compile s, first round |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.scenes.split(","):
         if name not in SCENES:
             raise ValueError(f"--scenes: unknown scene {name!r} ({', '.join(SCENES)})")
-        scene = wj.load_scene(ROOT / SCENES[name])
+        scene = _scene(name)
         cpu, sols = {v: [] for v in drivers}, {}
         comp_first, comp_timed = dict.fromkeys(drivers, 0.0), dict.fromkeys(drivers, 0.0)
         for it in range(args.repeat + args.warmup):
@@ -112,7 +130,7 @@ def main():
             v, d = st["visibility"], st["discontinuities"]
             print(
                 f"| {name} | {variant} | {v['points']} | {v['culled_points']} | {v.get('known_points', 0)} | "
-                f"{v['queried_points']} | {v['rays']} | {st['leaves']} | {d['introduced']} | "
+                f"{v['queried_points']} | {v['rays']} | {st['leaves']} | {d['introduced']} ({d['computed']}) | "
                 f"{np.median(cpu[variant]):.2f} | {comp_timed[variant]:.2f} | {comp_first[variant]:.2f} |",
                 flush=True,
             )

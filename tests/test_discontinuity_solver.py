@@ -230,3 +230,39 @@ def test_point_light_pieces_are_known_lit_or_umbra(figure2_runs):
     assert all(any(k == ("light", 0) and s in (0.0, 1.0) for k, _, s in side) for side in sides), sides
     assert {s for side in sides for _, _, s in side} == {0.0, 1.0}
     assert disc.stats["visibility"]["queried_points"] < plain.stats["visibility"]["queried_points"]
+
+
+def test_patches_wholly_in_the_penumbra_of_an_eee_band_skip_their_own_regions(monkeypatch):
+    """float64, one area light over two separate occluders at different heights (an EEE band on the floor):
+    a split candidate lying wholly outside the shadow, or inside it and clear of U_sup, is discarded without
+    the patch's own (EEE-refined) regions, and the mesh and B are the same to the bit as with those regions."""
+    from wavjax.discontinuity import shadow_regions
+    from wavjax.discontinuity.driver import DiscontinuityDriver
+    from wavjax.geometry import surface_parallelogram
+    from wavjax.scenes import rectangle
+
+    c, s = np.cos(np.pi / 5), np.sin(np.pi / 5)
+    floor = rectangle((2, 2, 0), (2, 0, 0), (0, 2, 0), reflectance=0.5, name="floor")
+    low = rectangle((1.8, 2.0, 1.0), (0.45, 0, 0), (0, 0.45, 0), reflectance=0.5, name="low")
+    high = rectangle((2.4, 2.3, 1.6), (0.35 * c, 0.35 * s, 0), (-0.35 * s, 0.35 * c, 0), reflectance=0.5, name="high")
+    light = rectangle((2.1, 2.1, 3.0), (0, 0.3, 0), (0.3, 0, 0), reflectance=0.0, emission=(50, 50, 50), name="light")
+    scene = wj.Scene([floor, low, high, light])
+    band = shadow_regions(
+        surface_parallelogram(floor)[0], light.vertices, [low.vertices, high.vertices], refine_eee=False
+    )
+    assert band.n_eee >= 1  # the scene has what the shortcut is for
+    cfg = wj.SolverConfig(basis="M3", dtype="float64", discontinuities=True, visibility="ray", eps=2e-3, min_area=5e-3)
+    fired = []
+    check = DiscontinuityDriver._wholly_penumbra_or_lit
+    monkeypatch.setattr(
+        DiscontinuityDriver, "_wholly_penumbra_or_lit", lambda self, *a: fired.append(check(self, *a)) or fired[-1]
+    )
+    new = wj.solve(scene, cfg)
+    monkeypatch.setattr(DiscontinuityDriver, "_wholly_penumbra_or_lit", lambda self, *a: False)
+    old = wj.solve(scene, cfg)
+    assert any(fired) and new.stats["discontinuities"]["computed"] < old.stats["discontinuities"]["computed"]
+    assert new.stats["discontinuities"]["introduced"] == old.stats["discontinuities"]["introduced"] > 0
+    ho, hn = old.hierarchy, new.hierarchy
+    assert ho.size == hn.size
+    for f in ("origin", "u", "v", "m_q", "m_t", "moment", "B"):
+        np.testing.assert_array_equal(getattr(hn, f)[: hn.size], getattr(ho, f)[: ho.size])

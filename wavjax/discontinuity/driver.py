@@ -363,6 +363,18 @@ class DiscontinuityDriver:
                 return True
         return False
 
+    def _wholly_penumbra_or_lit(self, shooter, e: int, r: int, light, patch) -> bool:
+        """On a surface whose shadow holds an EEE band: whether patch r lies wholly outside the shadow, or wholly
+        inside it and clear of U_sup (the surface's unrefined umbra, which contains the exact one). The shadow is
+        exact without the refinement, so then neither the umbra's nor the shadow's boundary crosses the patch
+        and the patch's own regions (with the EEE refinement) could not split it."""
+        regions = self._surface_regions(shooter, False, e, int(self.h.surface[r]), light)
+        mapped, shadow = self._mapped(regions, r)
+        umbra_sup = mapped.umbra
+        if not shapely.intersects(shadow, patch):
+            return True
+        return shapely.contains(shadow, patch) and (umbra_sup.is_empty or not shapely.intersects(umbra_sup, patch))
+
     def _split_along_shadow(self, shooter, is_light, e: int, r: int):
         h, cfg = self.h, self.cfg
         light = self._light_polygon(shooter, is_light, e)
@@ -371,6 +383,9 @@ class DiscontinuityDriver:
             found = self._regions_on(shooter, is_light, e, r, light, mapped=True)
             if found and not self._crosses(patch, *found):
                 self.c.disc_discarded += 1  # the patch lies wholly in the penumbra (or lit): nothing to split
+                return None
+            if found is False and not is_light and self._wholly_penumbra_or_lit(shooter, e, r, light, patch):
+                self.c.disc_discarded += 1  # the same answer, without the patch's own EEE refinement
                 return None
             # an EEE band on the surface: the patch's own regions; a point light's too (cheap, and its
             # pieces' parallelograms touch the hard shadow, where rounding decides the known sides)
