@@ -1,14 +1,19 @@
 """Discontinuity meshing before/after in one process: another checkout's ``discontinuity/driver.py`` against
 this one's, interleaved with the regular solve, on the area-light scenes of bench_dm_visibility.py.
 
-Per scene and variant (regular, old DM, new DM): median CPU s of the solve less compilation over ``--repeat``
-runs after a warm-up round (the three interleaved, so that load changes hit them alike), visibility counts,
-leaves, and whether the old and new DM meshes and B are the same to the bit. Prints, asserts nothing.
+Per scene and variant (regular, old DM, new DM): median process CPU s of the solve over ``--repeat`` warm runs
+after ``--warmup`` rounds (the variants interleaved, so that load changes hit them alike), measured around
+``wj.solve`` alone and not corrected: a warm solve should compile nothing, and the compile column says what it
+did compile (JAX's own events, wall seconds: summed over the timed runs of that variant, and apart, the first
+round's), so a timed run that compiled shows it instead of being silently corrected by a wall-clock figure.
+Also visibility counts, leaves, and whether the old and new DM meshes and B are the same to the bit. Prints,
+asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_dm_ab.py --old /work/main [--scenes figure2,cube] [--repeat 3]
 
 The Cabin living room (all 2,619 polygons, Figure 12's settings: eps 0.02, min_area 0.01, the three lights' shots):
-``--scenes cabin_point`` / ``cabin_area``; ``--variants "old DM,new DM"`` leaves the regular solve out, ``--warmup 0``
+``--scenes cabin_point`` / ``cabin_area``; ``cabin_detail``: the Figure 7 crop (area lights) at ``--eps``;
+``--variants "old DM,new DM"`` leaves the regular solve out, ``--warmup 0``
 times the first round (kernels from the persistent compilation cache, ``--jax-cache``).
 """
 
@@ -34,12 +39,29 @@ SCENES = {
     "cube": "configs/scenes/cube_rgb_area.toml",
     "cabin_point": "configs/scenes/cabin_living_point.toml",
     "cabin_area": "configs/scenes/cabin_living_area.toml",
+    "cabin_detail": "configs/scenes/cabin_living_area.toml",  # cropped to Figure 7's box (_scene)
 }
 # per scene: solver settings other than bench's eps / min_area (the Cabin: configs/paper/figure12.toml's)
 SETTINGS = {
     "cabin_point": dict(eps=0.02, min_area=0.01, max_shots=3),
     "cabin_area": dict(eps=0.02, min_area=0.01, max_shots=3),
 }
+
+
+def _scene(name: str):
+    """The scene of --scenes name; ``cabin_detail``: the Figure 7 crop (406 polygons, three area lights, its
+    max_shots), as bench_dm_visibility.py solves it, at this script's eps / min_area."""
+    scene = wj.load_scene(ROOT / SCENES[name])
+    if name == "cabin_detail":
+        from paper_repro.common import crop_scene, load_experiment
+
+        exp = load_experiment("figure7")
+        crop = exp.get("crop")
+        SETTINGS["cabin_detail"] = dict(max_shots=int(exp.get("max_shots")))
+        scene = crop_scene(scene, crop["lo"], crop["hi"])
+    return scene
+
+
 FIELDS = ("origin", "u", "v", "m_q", "m_t", "moment", "B")
 
 
@@ -72,15 +94,20 @@ def main():
     drivers = {v: every[v] for v in args.variants.split(",")}
     print(
         f"M3, eps {args.eps:g}, min_area 2e-3 (Cabin: {SETTINGS['cabin_point']}), {args.dtype}, ray visibility; "
-        f"median of {args.repeat} after {args.warmup} warm-up round(s), interleaved"
+        f"median of {args.repeat} after {args.warmup} warm-up round(s), interleaved; CPU s: process CPU around "
+        f"the solve, nothing subtracted; compile s: JAX's compile events (wall)"
     )
-    print("| scene | variant | points | culled | known | queried | rays | leaves | DM splits | CPU s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(
+        "| scene | variant | points | culled | known | queried | rays | leaves | DM splits (regions computed) | "
+        "CPU s (warm) | compile s, timed runs | compile s, first round |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.scenes.split(","):
         if name not in SCENES:
             raise ValueError(f"--scenes: unknown scene {name!r} ({', '.join(SCENES)})")
-        scene = wj.load_scene(ROOT / SCENES[name])
+        scene = _scene(name)
         cpu, sols = {v: [] for v in drivers}, {}
+        comp_first, comp_timed = dict.fromkeys(drivers, 0.0), dict.fromkeys(drivers, 0.0)
         for it in range(args.repeat + args.warmup):
             for variant, drv in drivers.items():
                 solver_mod.DiscontinuityDriver = drv
@@ -90,8 +117,12 @@ def main():
                 )
                 c0 = time.process_time()
                 sol = wj.solve(scene, cfg)
+                c1 = time.process_time()
+                if it == 0:
+                    comp_first[variant] = sol.stats["compile_seconds"]
                 if it >= args.warmup:
-                    cpu[variant].append(time.process_time() - c0 - sol.stats["compile_seconds"])
+                    cpu[variant].append(c1 - c0)  # raw process CPU of this solve, nothing subtracted
+                    comp_timed[variant] += sol.stats["compile_seconds"]
                 sols[variant] = sol
         solver_mod.DiscontinuityDriver = new.DiscontinuityDriver
         for variant in drivers:
@@ -99,8 +130,8 @@ def main():
             v, d = st["visibility"], st["discontinuities"]
             print(
                 f"| {name} | {variant} | {v['points']} | {v['culled_points']} | {v.get('known_points', 0)} | "
-                f"{v['queried_points']} | {v['rays']} | {st['leaves']} | {d['introduced']} | "
-                f"{np.median(cpu[variant]):.2f} |",
+                f"{v['queried_points']} | {v['rays']} | {st['leaves']} | {d['introduced']} ({d['computed']}) | "
+                f"{np.median(cpu[variant]):.2f} | {comp_timed[variant]:.2f} | {comp_first[variant]:.2f} |",
                 flush=True,
             )
         if "old DM" not in sols or "new DM" not in sols:
