@@ -194,11 +194,17 @@ def test_check_unperturbed_is_quiet_float64():
 
 # -- contact shadows ----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("vis", ["ray", "gl"])
-@pytest.mark.parametrize("gap", [0.0, 1e-6, 1e-4, 1e-2])
-def test_plate_on_floor_casts_contact_shadow_float64(gap, vis):
-    """A black plate lying on the floor (gap 0 ... 1e-2): the floor under it gets no direct light (ray, gl)."""
+@pytest.mark.parametrize(
+    "gap,facing", [(0.0, "down"), (1e-6, "up"), (1e-6, "down"), (1e-4, "up"), (1e-2, "up"), (1e-2, "down")]
+)
+def test_plate_on_floor_casts_contact_shadow_float64(gap, facing, vis):
+    """A black plate lying on the floor (gap 0 ... 1e-2): the floor under it gets no direct light (ray, gl).
+    At gap 0 the plate faces the floor (its underside lies on it); one facing up at gap 0 is a coincident
+    surface, not an occluder (next test)."""
     floor = rectangle((0, 0, 0), (2, 0, 0), (0, 2, 0), reflectance=(0.5,) * 3, name="floor")
-    plate = rectangle((0.3, 0.2, gap), (0.5, 0, 0), (0, 0.4, 0), reflectance=(0,) * 3, name="plate")
+    u, v = ((0.5, 0, 0), (0, 0.4, 0)) if facing == "up" else ((0, 0.4, 0), (0.5, 0, 0))
+    plate = rectangle((0.3, 0.2, gap), u, v, reflectance=(0,) * 3, name="plate")
+    assert plate.normal[2] == (1.0 if facing == "up" else -1.0)
     scene = Scene([floor, plate], [PointLight((0.2, 0.1, 2.0), (10.0,) * 3, name="light")])
     sol = _solve(scene, basis="M2", visibility=vis, dtype="float64")
     s, t = np.meshgrid(np.linspace(0.0, 0.6, 7), np.linspace(0.0, 0.4, 5))
@@ -206,3 +212,21 @@ def test_plate_on_floor_casts_contact_shadow_float64(gap, vis):
     B = sol.radiosity(pts, "floor")[:, 0]
     B_lit = 0.5 * 10.0 * 2.0 / (0.05 + 4.0) ** 1.5  # rho I h / r^3 under the light
     assert np.max(B) <= 1e-3 * B_lit
+
+
+@pytest.mark.parametrize("vis", ["ray", "gl"])
+def test_plate_facing_up_at_gap_0_is_no_occluder_float64(vis):
+    """A grey plate lying in the floor's plane and facing up (gap 0) shades neither the floor nor itself: the
+    segment to the light only touches its plane at the end, as the exact reference says (reference.exact) and
+    the exact backend solves; the contact rule used to darken both (B = 0 on the plate too)."""
+    floor = rectangle((0, 0, 0), (2, 0, 0), (0, 2, 0), reflectance=(0.5,) * 3, name="floor")
+    plate = rectangle((0.3, 0.2, 0.0), (0.5, 0, 0), (0, 0.4, 0), reflectance=(0.5,) * 3, name="plate")
+    scene = Scene([floor, plate], [PointLight((0.2, 0.1, 2.0), (10.0,) * 3, name="light")])
+    s, t = np.meshgrid(np.linspace(0.35, 0.75, 5), np.linspace(0.25, 0.55, 4))
+    pts = np.c_[s.ravel(), t.ravel(), np.zeros(s.size)]
+    got = _solve(scene, basis="M2", visibility=vis, dtype="float64", max_shots=1)
+    want = _solve(scene, basis="M2", visibility="exact", dtype="float64", max_shots=1)
+    for name in ("floor", "plate"):
+        b, b_ex = got.radiosity(pts, name)[:, 0], want.radiosity(pts, name)[:, 0]
+        assert np.min(b_ex) > 0.5  # lit: rho I h / r^3 is about 1.2 there
+        np.testing.assert_allclose(b, b_ex, rtol=1e-6, err_msg=name)

@@ -48,17 +48,33 @@ def shaft_candidates(verts_a: np.ndarray, verts_b: np.ndarray, tris: np.ndarray,
     normals, offsets = hull.equations[:, :3], hull.equations[:, 3]
     d = np.einsum("fc,tvc->tfv", normals, tris[idx]) + offsets[None, :, None]  # signed distance, outside > 0
     on_or_out = np.all(d >= -tol, axis=2)  # f[T, faces]
-    # a triangle lying in the receiver's plane on the receiver (a plate on the floor, gap 0) touches every
-    # segment's receiver end: a contact occluder, kept (the ray test counts hits down to t = 0)
+    # a triangle lying in the receiver's plane on the receiver and facing it (the underside of a plate lying
+    # on the floor, gap 0) touches every segment's receiver end: a contact occluder, kept (the ray test counts
+    # hits down to t = 0). One facing the receiver's way is a coincident surface, not an occluder (window
+    # muntins crossing in one plane; a decal): the exact shadow (reference.exact, the exact backend, the DM
+    # shadow regions) lets a segment touching a polygon's plane at its end through, and kept, each such
+    # surface darkened the other over their overlap (the Cabin's 1 cm window-frame strips: 17-23 % of the
+    # testing points of their root links blocked against wholly lit)
     vb = np.atleast_2d(verts_b)
     if len(vb) >= 3:
         rec_face = np.all(np.abs(vb @ normals.T + offsets[None]) <= tol, axis=0)  # hull faces in b's plane
-        in_plane = np.all(np.abs(d) <= tol, axis=2) & rec_face[None]
+        facing = _tri_normals(tris[idx]) @ _newell_normal(vb) < 0  # the triangle's front looks at b's front
+        in_plane = np.all(np.abs(d) <= tol, axis=2) & rec_face[None] & facing[:, None]
         touch = np.nonzero(np.any(in_plane, axis=1))[0]
         if len(touch):
             on_or_out[touch[_overlaps_in_plane(tris[idx[touch]], vb)]] &= ~rec_face[None]
     outside = np.any(on_or_out, axis=1)
     return tri_ids[idx[~outside]]
+
+
+def _tri_normals(tris: np.ndarray) -> np.ndarray:
+    """Front normals (not unit) of triangles f[T,3,3], counter-clockwise seen from the front: f[T,3]."""
+    return np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+
+
+def _newell_normal(poly: np.ndarray) -> np.ndarray:
+    """Front normal (not unit) of a planar polygon f[V,3] by Newell's formula (convex or not)."""
+    return 0.5 * np.sum(np.cross(poly, np.roll(poly, -1, axis=0)), axis=0)
 
 
 def _overlaps_in_plane(tris: np.ndarray, poly: np.ndarray) -> np.ndarray:

@@ -19,8 +19,10 @@ from ..padding import bucket
 __all__ = ["area_fraction", "point_fraction", "segments_blocked", "link_fractions", "emitter_samples"]
 
 # Segment parameter margins, relative to the segment's length (coordinates are taken relative to each link,
-# so float32 rounding is ~1e-7 of it): an occluder touching the receiver point (a plate lying on the floor,
-# gap 0) blocks, down to t = -T_NEAR; hits within T_FAR of the emitter end are the emitter's own plane.
+# so float32 rounding is ~1e-7 of it): an occluder touching the receiver point (the underside of a plate lying on
+# the floor, gap 0) blocks, down to t = -T_NEAR; hits within T_FAR of the emitter end are the emitter's own plane.
+# Which triangles in the receiver's plane count as such contact occluders is culling.shaft_candidates' choice:
+# only those facing the receiver (a coincident surface facing its way is not one).
 T_NEAR = 1e-6
 T_FAR = 1e-6
 T_EPS = T_FAR  # kept for callers that read it
