@@ -36,7 +36,10 @@ def shaft_candidates(verts_a: np.ndarray, verts_b: np.ndarray, tris: np.ndarray,
     scale = float(np.max(np.ptp(pts, axis=0))) + 1e-300
     tol = 1e-7 * scale
     lo, hi = pts.min(axis=0) - tol, pts.max(axis=0) + tol
-    tlo, thi = tris.min(axis=1), tris.max(axis=1)
+    # elementwise over the three vertices, not a reduction over the middle axis (this runs once per pair:
+    # 5,000 pairs of the Cabin's receivers per surface shooter, hundreds of triangles each)
+    tlo = np.minimum(np.minimum(tris[:, 0], tris[:, 1]), tris[:, 2])
+    thi = np.maximum(np.maximum(tris[:, 0], tris[:, 1]), tris[:, 2])
     keep = np.all((thi >= lo) & (tlo <= hi), axis=1)
     idx = np.nonzero(keep)[0]
     if len(idx) == 0:
@@ -46,8 +49,11 @@ def shaft_candidates(verts_a: np.ndarray, verts_b: np.ndarray, tris: np.ndarray,
     except (QhullError, ValueError):
         return tri_ids[idx]  # flat shaft: keep the box test only (conservative)
     normals, offsets = hull.equations[:, :3], hull.equations[:, 3]
-    d = np.einsum("fc,tvc->tfv", normals, tris[idx]) + offsets[None, :, None]  # signed distance, outside > 0
-    on_or_out = np.all(d >= -tol, axis=2)  # f[T, faces]
+    t = tris[idx]
+    # signed distance of every vertex to every face plane (outside > 0), one matrix product: f[T, 3, faces]
+    d = (t.reshape(-1, 3) @ normals.T + offsets).reshape(len(idx), 3, len(offsets))
+    dmin = np.minimum(np.minimum(d[:, 0], d[:, 1]), d[:, 2])
+    on_or_out = dmin >= -tol  # f[T, faces]: the whole triangle on or outside that face's plane
     # a triangle lying in the receiver's plane on the receiver and facing it (the underside of a plate lying
     # on the floor, gap 0) touches every segment's receiver end: a contact occluder, kept (the ray test counts
     # hits down to t = 0). One facing the receiver's way is a coincident surface, not an occluder (window
@@ -58,11 +64,14 @@ def shaft_candidates(verts_a: np.ndarray, verts_b: np.ndarray, tris: np.ndarray,
     vb = np.atleast_2d(verts_b)
     if len(vb) >= 3:
         rec_face = np.all(np.abs(vb @ normals.T + offsets[None]) <= tol, axis=0)  # hull faces in b's plane
-        facing = _tri_normals(tris[idx]) @ _newell_normal(vb) < 0  # the triangle's front looks at b's front
-        in_plane = np.all(np.abs(d) <= tol, axis=2) & rec_face[None] & facing[:, None]
-        touch = np.nonzero(np.any(in_plane, axis=1))[0]
-        if len(touch):
-            on_or_out[touch[_overlaps_in_plane(tris[idx[touch]], vb)]] &= ~rec_face[None]
+        if rec_face.any():
+            dr = d[:, :, rec_face]
+            dmax = np.maximum(np.maximum(dr[:, 0], dr[:, 1]), dr[:, 2])
+            touch = np.nonzero(np.any((dmax <= tol) & (dmin[:, rec_face] >= -tol), axis=1))[0]  # in b's plane
+            if len(touch):
+                touch = touch[_tri_normals(t[touch]) @ _newell_normal(vb) < 0]  # front looking at b's front
+            if len(touch):
+                on_or_out[touch[_overlaps_in_plane(t[touch], vb)]] &= ~rec_face[None]
     outside = np.any(on_or_out, axis=1)
     return tri_ids[idx[~outside]]
 
