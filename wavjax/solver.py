@@ -16,7 +16,7 @@ import time
 import numpy as np
 import shapely
 
-from . import clustering, convergence, energy, exact_power, refine, sharding
+from . import clustering, convergence, energy, exact_power, leaf_light, refine, sharding
 from .checks import check_dtype_range
 from .config import SolverConfig
 from .discontinuity.driver import DiscontinuityDriver
@@ -296,6 +296,8 @@ class Solver:
         else:
             V = self._visibility(e_idx, r_idx, shooter)
         Vk = V if Vc is None else Vc  # what the transport multiplies H by (the oracle and DM read V)
+        if shooter >= 0 and not force_visible and not self.cfg.record_links:
+            Vk = self._leaf_light(e_idx, r_idx, V, Vk)
         Q = self.q * self.q
         full = self.support_edges.is_full(e_idx).astype(float)
         m_fine = self.support_edges.fine_masks(e_idx)  # every new emitter node's quarter masks at once
@@ -339,6 +341,24 @@ class Solver:
         dH, err_r, err_e, P_inc = out
         dR = self.rho[h.surface[r_idx]][:, None, :] * dH
         return LinkResult(dR, dH, err_r, err_e, P_inc, V, m_fine)
+
+    def _leaf_light(self, e_idx: np.ndarray, r_idx: np.ndarray, V: np.ndarray, Vk: np.ndarray) -> np.ndarray:
+        """Vk times the leaves' light over the node's (``leaf_light.leaf_ratio``) on the partly occluded links
+        from inner emitter nodes, which get no exact power: f[L, P, 3] where some link has it, else Vk.
+        Not with ``record_links``: the frozen transport's blocks are linear in the node's coefficients and
+        replay one V_q per link, so a recorded solve keeps V H_node and its freeze stays the solve."""
+        h = self.h
+        part = np.any(V < 1.0, axis=1) & np.any(V > 0.0, axis=1) & (h.n_children[e_idx] > 0)
+        if not part.any():
+            return Vk
+        sel = np.nonzero(part)[0]
+        x = self._points(r_idx[sel], np.concatenate([self.st_q, self.st_t]))
+        rho = leaf_light.leaf_ratio(
+            h, e_idx[sel], x, self.normals[h.surface[r_idx[sel]]], self.normals[h.surface[e_idx[sel]]]
+        )
+        out = np.repeat(Vk[..., None], 3, axis=-1) if Vk.ndim == 2 else Vk.copy()
+        out[sel] *= rho
+        return out
 
     def _point_batch(self, j: int, r_idx: np.ndarray, force_visible: bool = False):
         h = self.h

@@ -1,0 +1,87 @@
+"""The light of an inner emitter node as its leaves send it, for links that visibility leaves partly occluded.
+
+Hierarchical transport from an emitter node uses the node's own coefficients: the average of the unshot
+radiosity of the leaves under it. Where that light is correlated with the kernel (a wall lit from above sends
+more from its top, which far receivers see less foreshortened), the node's function delivers less than its
+leaves would. Unoccluded links get their exact power from the leaves (``exact_power``); a partly occluded link
+gets none and keeps V(x) H_node(x), with V(x) the visible fraction of the leaves' light (the ray backend
+weights its samples by U at the leaves, ``visibility.unshot_weights``). Measured on the triangle Cornell box
+(M1, float64, the back wall's first shot, 296 partly occluded links, 239 of them from the wall's root): 3.4 %
+of the shot lost on those links against a float64 brute force, 2.8 % of it this level mismatch.
+
+``leaf_ratio`` gives, at the receiver's points, the ratio of the irradiance from the leaves' light to that from
+the node's function, both summed over the same points of the leaves' real supports:
+rho(x) = sum_j w_j G(x, y_j) U_leaf(y_j) / sum_j w_j G(x, y_j) U_node(y_j), per channel. The transport then
+multiplies H_node(x) by V(x) rho(x) = V(x) H_leaf(x) / H_node(x), whose quadrature error is that of a ratio of
+two integrals with one rule (smooth where G is). Leaf emitters have rho = 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .basis import legendre_2d
+from .quadrature import gauss_square, triangle_rule, triangulate
+
+__all__ = ["POINT_ORDER", "leaf_points", "leaf_ratio"]
+
+_CHUNK = 1_000_000  # link points x leaf points per numpy pass
+POINT_ORDER = 4  # Gauss points per axis on each leaf (a collapsed rule per triangle on masked leaves)
+
+
+def _st(p, o, u, v):
+    """(s, t) of the points p f[M,3] in the parallelogram (o, u, v f[3]): f[M,2]."""
+    d = p - o
+    uu, uv, vv = u @ u, u @ v, v @ v
+    du, dv = d @ u, d @ v
+    det = uu * vv - uv * uv
+    return np.stack([(vv * du - uv * dv) / det, (uu * dv - uv * du) / det], axis=1)
+
+
+def leaf_points(h, node: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points y f[N,3] on the real supports of the non-empty leaves under ``node``, their weights w f[N] (area
+    element) and the leaves' unshot radiosity there U_leaf f[N,3]."""
+    nodes = np.concatenate(h.descendants_by_level(np.array([node], np.int64)))
+    leaves = nodes[(h.n_children[nodes] == 0) & ~h.empty[nodes]]
+    st_g, w_g = gauss_square(POINT_ORDER)
+    ys, ws, us = [], [], []
+    for n in leaves:
+        sup = h.support[int(n)]
+        st, w = (st_g, w_g) if sup is None else triangle_rule(triangulate(sup), POINT_ORDER)
+        if len(w) == 0:
+            continue
+        ys.append(h.origin[n] + st[:, :1] * h.u[n] + st[:, 1:] * h.v[n])
+        ws.append(w * h.area[n])
+        us.append(legendre_2d(h.k, st[:, 0], st[:, 1]) @ h.U[n] / np.sqrt(h.area[n]))
+    if not ys:
+        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
+    return np.concatenate(ys), np.concatenate(ws), np.concatenate(us)
+
+
+def leaf_ratio(h, e_idx: np.ndarray, x: np.ndarray, n_r: np.ndarray, n_e: np.ndarray) -> np.ndarray:
+    """rho f[L, P, 3] (module docstring) for links from the emitter nodes e_idx i[L] to receiver points x
+    f[L, P, 3] with receiver / emitter normals n_r, n_e f[L, 3]. 1 for leaf emitters, and where the node's
+    function sends nothing to x (no ratio to take)."""
+    e_idx = np.asarray(e_idx, np.int64)
+    L, P = x.shape[:2]
+    out = np.ones((L, P, 3))
+    for e in np.unique(e_idx[h.n_children[e_idx] > 0]):  # once per distinct inner emitter node
+        y, w, u_leaf = leaf_points(h, int(e))
+        if len(w) == 0:
+            continue
+        st = _st(y, h.origin[e], h.u[e], h.v[e])
+        u_node = legendre_2d(h.k, st[:, 0], st[:, 1]) @ h.U[e] / np.sqrt(h.area[e])
+        all_links = np.nonzero(e_idx == e)[0]
+        step = max(1, _CHUNK // (P * len(w)))
+        for a in range(0, len(all_links), step):  # bounded temporaries: chunks of links
+            links = all_links[a : a + step]
+            d = y[None, None] - x[links][:, :, None]  # f[l, P, N, 3]
+            r2 = np.einsum("lpnc,lpnc->lpn", d, d)
+            cx = np.maximum(np.einsum("lpnc,lc->lpn", d, n_r[links]), 0.0)
+            cy = np.maximum(-np.einsum("lpnc,lc->lpn", d, n_e[links]), 0.0)
+            g = w * cx * cy / np.where(r2 > 0, r2 * r2, np.inf)
+            num = np.einsum("lpn,nc->lpc", g, u_leaf)
+            den = np.einsum("lpn,nc->lpc", g, u_node)
+            ok = den > 1e-12 * np.maximum(np.abs(num), 1e-300)
+            out[links] = np.where(ok & (num >= 0), num / np.where(ok, den, 1.0), 1.0)
+    return out
