@@ -20,10 +20,11 @@ from wavjax.scene import Scene, Surface
 from wavjax.scenes import cornell_box
 from wavjax.solver import Solver
 
-# the ratio's relative error with 4 x 4 Gauss points per leaf (leaves 0.5 wide) of a unit emitter, at distance 1
-# and at distance >= 0.5 (measured 8e-6 at 0.5: the rule's error on the near kernel, which the ratio keeps)
-LEAF_RATIO_FAR = 1e-6
-LEAF_RATIO_NEAR = 2e-5
+# the ratio's relative error with leaf_light's 3 x 3 Gauss points per leaf (leaves 0.5 wide, a unit emitter), at
+# distance 1 and at distance >= 0.5: measured 1.9e-5 and 1.6e-4 (the rule's error on the kernel, which the ratio
+# keeps; 4 x 4 points gave 1e-6 and 8e-6 at 1.8x the cost)
+LEAF_RATIO_FAR = 5e-5
+LEAF_RATIO_NEAR = 5e-4
 SHOT_DELIVERY_SHADOWED = tol("float64", "shot_delivery_shadowed")
 
 

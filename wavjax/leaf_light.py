@@ -26,7 +26,8 @@ from .quadrature import gauss_square, triangle_rule, triangulate
 __all__ = ["POINT_ORDER", "leaf_points", "leaf_ratio"]
 
 _CHUNK = 1_000_000  # link points x leaf points per numpy pass
-POINT_ORDER = 4  # Gauss points per axis on each leaf (a collapsed rule per triangle on masked leaves)
+POINT_ORDER = 3  # Gauss points per axis on each leaf (a collapsed rule per triangle on masked leaves): rho to ~2e-5 at
+# a distance of twice the leaf's size (tests/test_leaf_light.py)
 
 
 def _st(p, o, u, v):
@@ -75,13 +76,15 @@ def leaf_ratio(h, e_idx: np.ndarray, x: np.ndarray, n_r: np.ndarray, n_e: np.nda
         step = max(1, _CHUNK // (P * len(w)))
         for a in range(0, len(all_links), step):  # bounded temporaries: chunks of links
             links = all_links[a : a + step]
-            d = y[None, None] - x[links][:, :, None]  # f[l, P, N, 3]
-            r2 = np.einsum("lpnc,lpnc->lpn", d, d)
-            cx = np.maximum(np.einsum("lpnc,lc->lpn", d, n_r[links]), 0.0)
-            cy = np.maximum(-np.einsum("lpnc,lc->lpn", d, n_e[links]), 0.0)
-            g = w * cx * cy / np.where(r2 > 0, r2 * r2, np.inf)
-            num = np.einsum("lpn,nc->lpc", g, u_leaf)
-            den = np.einsum("lpn,nc->lpc", g, u_node)
+            xl = x[links]  # f[l, P, 3]; per component, not einsums over a length-3 axis (7x slower here)
+            d = [y[None, None, :, c] - xl[:, :, None, c] for c in range(3)]  # f[l, P, N] each
+            r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+            nr, ne = n_r[links][:, None, None, :], n_e[links][:, None, None, :]
+            cx = np.maximum(d[0] * nr[..., 0] + d[1] * nr[..., 1] + d[2] * nr[..., 2], 0.0)
+            cy = np.maximum(-(d[0] * ne[..., 0] + d[1] * ne[..., 1] + d[2] * ne[..., 2]), 0.0)
+            g = (w * cx * cy / np.where(r2 > 0, r2 * r2, np.inf)).reshape(-1, len(w))
+            num = (g @ u_leaf).reshape(len(links), P, 3)
+            den = (g @ u_node).reshape(len(links), P, 3)
             ok = den > 1e-12 * np.maximum(np.abs(num), 1e-300)
             out[links] = np.where(ok & (num >= 0), num / np.where(ok, den, 1.0), 1.0)
     return out
