@@ -3,8 +3,8 @@
 float64. The ratio against Lambert's exact point-to-polygon form factor per leaf (constant M1 leaves, so the
 leaves' irradiance at x is sum_i u_i F(x -> leaf_i) exactly), on a square and on a triangle emitter (masked
 leaves, one child empty); leaf emitters give exactly 1. The slow test: the triangle Cornell box's first wall
-shot (back_b, ray visibility, blocks casting shadows) is delivered within the shadowed-shot tolerance, where it
-lost 5.0 % before (the partly occluded links from the wall's root carried the root's average light).
+shot (back_b, ray visibility with 64 samples, blocks casting shadows) is delivered within the shadowed-shot
+tolerance, where it lost 5.0 % before (the partly occluded links from the wall's root carried the root's average light).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import pytest
 from conftest import tol
 
 import wavjax as wj
+from wavjax.convergence import ConvergenceWarning
 from wavjax.energy import lambert_form_factor
 from wavjax.leaf_light import leaf_ratio
 from wavjax.scene import Scene, Surface
@@ -83,13 +84,18 @@ def test_leaf_ratio_of_leaf_emitters_is_one(x64):
     np.testing.assert_array_equal(got, np.ones((1, 2, 3)))
 
 
-@pytest.mark.slow  # three shots of the Cornell box with ray visibility: 2-3 min on a shared 2-core machine
+@pytest.mark.slow  # three shots of the Cornell box with ray visibility, 64 samples: 5-10 min on a shared 2-core machine
 def test_cornell_box_of_triangles_delivers_the_back_walls_shot_float64():
-    """Triangle Cornell box, M1, float64, default eps and min_area, ray visibility: the first three shots (the
-    light's two triangles, then the back wall's back_b, lit unevenly and shadowed by both blocks) each deliver
-    their power within SHOT_DELIVERY_SHADOWED; the room is closed, so the Monte Carlo reference of each shot
-    (wavjax.energy_occluded) lands all of it and the power shot is the reference."""
-    sol = wj.solve(cornell_box(True), wj.SolverConfig(basis="M1", dtype="float64", max_shots=3))
+    """Triangle Cornell box, M1, float64, default eps and min_area, ray visibility with 64 samples per query:
+    the first three shots (the light's two triangles, then the back wall's back_b, lit unevenly and shadowed by
+    both blocks) each deliver their power within SHOT_DELIVERY_SHADOWED. The room is closed, so the Monte Carlo
+    reference of each shot (wavjax.energy_occluded) lands all of it: the power shot is the reference. Measured
+    0.006 %, 0.10 %, 0.13 % lost; back_b lost 5.04 % before leaf_light (its partly occluded links from the
+    wall's root carried the root's average light). At the default 16 samples back_b loses 0.85 %: the visible
+    fraction's sampling error on the triangle wall (0.56 % of the shot against a brute-force V), not pinned here."""
+    cfg = wj.SolverConfig(basis="M1", dtype="float64", max_shots=3, samples=64)
+    with pytest.warns(ConvergenceWarning, match="max_shots"):
+        sol = wj.solve(cornell_box(True), cfg)
     assert [s["shooter"] for s in sol.history] == ["light_a", "light_b", "back_b"]
     for s in sol.history:
         P, D = np.array(s["shot_power"]), np.array(s["delivered"])
