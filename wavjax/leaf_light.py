@@ -45,18 +45,22 @@ def leaf_points(h, node: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     nodes = np.concatenate(h.descendants_by_level(np.array([node], np.int64)))
     leaves = nodes[(h.n_children[nodes] == 0) & ~h.empty[nodes]]
     st_g, w_g = gauss_square(POINT_ORDER)
-    ys, ws, us = [], [], []
-    for n in leaves:
-        sup = h.support[int(n)]
-        st, w = (st_g, w_g) if sup is None else triangle_rule(triangulate(sup), POINT_ORDER)
-        if len(w) == 0:
-            continue
-        ys.append(h.origin[n] + st[:, :1] * h.u[n] + st[:, 1:] * h.v[n])
-        ws.append(w * h.area[n])
-        us.append(legendre_2d(h.k, st[:, 0], st[:, 1]) @ h.U[n] / np.sqrt(h.area[n]))
-    if not ys:
+    masked = np.array([h.support[int(n)] is not None for n in leaves], bool)
+    whole = leaves[~masked]  # whole parallelograms: one rule for all, as arrays
+    own = [np.repeat(whole, len(w_g))]
+    st_all, w_all = [np.tile(st_g, (len(whole), 1))], [np.tile(w_g, len(whole))]
+    for n in leaves[masked]:  # masked leaves: an exact triangulation of each support (as energy_occluded)
+        st, w = triangle_rule(triangulate(h.support[int(n)]), POINT_ORDER)
+        own.append(np.full(len(w), n))
+        st_all.append(st)
+        w_all.append(w)
+    own, st, w = np.concatenate(own).astype(np.int64), np.concatenate(st_all), np.concatenate(w_all)
+    if len(w) == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
-    return np.concatenate(ys), np.concatenate(ws), np.concatenate(us)
+    y = h.origin[own] + st[:, :1] * h.u[own] + st[:, 1:] * h.v[own]
+    Lq = legendre_2d(h.k, st[:, 0], st[:, 1])  # f[N, n2]
+    u = np.einsum("qa,qac->qc", Lq, h.U[own]) / np.sqrt(h.area[own])[:, None]
+    return y, w * h.area[own], u
 
 
 def leaf_ratio(h, e_idx: np.ndarray, x: np.ndarray, n_r: np.ndarray, n_e: np.ndarray) -> np.ndarray:
