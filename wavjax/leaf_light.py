@@ -19,9 +19,11 @@ two integrals with one rule (smooth where G is). Leaf emitters have rho = 1.
 from __future__ import annotations
 
 import numpy as np
+import shapely
 
 from .basis import legendre_2d
-from .quadrature import gauss_square, triangle_rule, triangulate
+from .quadrature import gauss_square, triangle_rule
+from .refine import has_support
 
 __all__ = ["POINT_ORDER", "leaf_points", "leaf_ratio"]
 
@@ -45,13 +47,19 @@ def leaf_points(h, node: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     nodes = np.concatenate(h.descendants_by_level(np.array([node], np.int64)))
     leaves = nodes[(h.n_children[nodes] == 0) & ~h.empty[nodes]]
     st_g, w_g = gauss_square(POINT_ORDER)
-    masked = np.array([h.support[int(n)] is not None for n in leaves], bool)
+    masked = has_support(h, leaves)
     whole = leaves[~masked]  # whole parallelograms: one rule for all, as arrays
     own = [np.repeat(whole, len(w_g))]
     st_all, w_all = [np.tile(st_g, (len(whole), 1))], [np.tile(w_g, len(whole))]
-    for n in leaves[masked]:  # masked leaves: an exact triangulation of each support (as energy_occluded)
-        st, w = triangle_rule(triangulate(h.support[int(n)]), POINT_ORDER)
-        own.append(np.full(len(w), n))
+    if masked.any():  # masked leaves: an exact triangulation of each support (``quadrature.triangulate``'s)
+        ml = leaves[masked]
+        geoms = np.empty(len(ml), dtype=object)
+        geoms[:] = [h.support[int(n)] for n in ml]
+        parts, of = shapely.get_parts(geoms, return_index=True)
+        keep = (shapely.get_type_id(parts) == 3) & (shapely.area(parts) > 0)  # polygons with area
+        tris, j = shapely.get_parts(shapely.constrained_delaunay_triangles(parts[keep]), return_index=True)
+        st, w = triangle_rule(shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3], POINT_ORDER)
+        own.append(np.repeat(ml[of[keep][j]], POINT_ORDER * POINT_ORDER))
         st_all.append(st)
         w_all.append(w)
     own, st, w = np.concatenate(own).astype(np.int64), np.concatenate(st_all), np.concatenate(w_all)
