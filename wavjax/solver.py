@@ -39,6 +39,10 @@ from .visibility.support_samples import support_samples
 
 __all__ = ["solve", "Solver", "ShotLinks"]
 
+# a visibility query over at least this many uncached surface pairs fills their shaft candidates in one array
+# pass (``Solver.fill_pair_candidates``), fewer go pair by pair (the batch's fixed cost is a few ms)
+PAIR_BATCH_MIN = 16
+
 
 def _foot_st(p: np.ndarray, o: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """(s, t) of the orthogonal projection of point p on each parallelogram (o, u, v): f[L, 2] (unclamped)."""
@@ -81,6 +85,7 @@ class Solver:
             [np.concatenate([s.vertices, s.vertices[-1:].repeat(vmax - len(s.vertices), 0)]) for s in surfs]
         )
         self._pair_cache: dict = {}
+        self._shaft_batch = None  # culling.ShaftBatch of the scene (see fill_pair_candidates)
         self._tri_sorted = None  # triangles sorted along the scene's longest axis (see _pair_candidates)
         emitted_surf = np.array([s.emission for s in surfs]) * self.h.real_area[:, None]  # footprints emit nothing
         emitted_light = np.array([4 * np.pi * p.intensity for p in scene.point_lights]).reshape(-1, 3)
@@ -135,6 +140,28 @@ class Solver:
         else:
             self.c.pairs_without_occluders += 1
         return cand
+
+    def fill_pair_candidates(self, s: np.ndarray, r: np.ndarray) -> int:
+        """``_pair_candidates`` of many surface pairs (s[P], r[P]) at once into the pair cache
+        (``culling.ShaftBatch``: array operations, the same candidates); pairs already cached are skipped.
+        Returns how many pairs went through the per-pair path inside it."""
+        s, r = np.asarray(s, np.int64), np.asarray(r, np.int64)
+        new = np.array([(a, b) not in self._pair_cache for a, b in zip(s.tolist(), r.tolist())], bool)
+        s, r = s[new], r[new]
+        if not len(s):
+            return 0
+        if self._shaft_batch is None:
+            nv = np.array([len(x.vertices) for x in self.scene.surfaces])
+            self._shaft_batch = culling.ShaftBatch(self.vert_pad, nv, self.tris, self.tri_owner)
+        flat, start, counts, fb = self._shaft_batch.candidates(s, r)
+        for a, b, i, n in zip(s.tolist(), r.tolist(), start.tolist(), counts.tolist()):
+            self._pair_cache[(a, b)] = flat[i : i + n]
+        nz = int(np.count_nonzero(counts))
+        self.c.pairs_with_occluders += nz
+        self.c.pairs_without_occluders += len(s) - nz
+        self.c.pairs_batched += len(s)
+        self.c.pairs_batch_fallbacks += fb
+        return fb
 
     def _unblocked(self, shooter: int, blockers: bool = False):
         """b[n]: the surfaces no cluster shell separates from the shooter (``clustering.shooter_receivers``);
@@ -236,6 +263,11 @@ class Solver:
         ssurf = np.zeros(L, np.int64) if light_pos is not None else np.broadcast_to(np.asarray(shooter, np.int64), (L,))
         pair = ssurf * n_surf + rsurf
         groups = {}
+        if light_pos is None and len(self.tris):
+            up = np.unique(pair)
+            up = up[[(p // n_surf, p % n_surf) not in self._pair_cache for p in up.tolist()]]
+            if len(up) >= PAIR_BATCH_MIN:  # many new surface pairs: their shaft candidates in one array pass
+                self.fill_pair_candidates(up // n_surf, up % n_surf)
         for p in np.unique(pair):  # a loop over surface pairs
             s, r = divmod(int(p), n_surf)
             if light_pos is None:

@@ -26,6 +26,8 @@ class Counters:
     near_links: int = 0  # ... and with the singularity subtraction
     pairs_without_occluders: int = 0
     pairs_with_occluders: int = 0
+    pairs_batched: int = 0  # surface pairs whose shaft candidates came from culling.ShaftBatch
+    pairs_batch_fallbacks: int = 0  # ... of them, done by shaft_candidates inside it (non-convex, flat shafts)
     skipped_receivers: int = 0
     disc_two_oracle: int = 0  # links whose refinement was tested without visibility
     disc_computed: int = 0  # shadow regions computed (one interaction each)
@@ -90,6 +92,8 @@ class SolveStats:
                 "rays": c.vis_rays,
                 "pairs_with_occluders": c.pairs_with_occluders,
                 "pairs_without_occluders": c.pairs_without_occluders,
+                "pairs_batched": c.pairs_batched,
+                "pairs_batch_fallbacks": c.pairs_batch_fallbacks,
                 **self.visibility_backend,
             },
             "skipped_receivers": c.skipped_receivers,

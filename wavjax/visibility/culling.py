@@ -11,7 +11,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-__all__ = ["faces_each_other", "faces_point", "shaft_candidates", "boxes_overlap"]
+__all__ = [
+    "faces_each_other",
+    "faces_point",
+    "shaft_candidates",
+    "shaft_candidates_many",
+    "ShaftBatch",
+    "boxes_overlap",
+]
 
 
 def faces_each_other(verts_a: np.ndarray, n_a: np.ndarray, verts_b: np.ndarray, n_b: np.ndarray, tol: float) -> bool:
@@ -109,3 +116,231 @@ def _overlaps_in_plane(tris: np.ndarray, poly: np.ndarray) -> np.ndarray:
 def boxes_overlap(lo: np.ndarray, hi: np.ndarray, tlo: np.ndarray, thi: np.ndarray) -> np.ndarray:
     """Box overlap of L query boxes with T boxes: b[L, T]."""
     return np.all((thi[None] >= lo[:, None]) & (tlo[None] <= hi[:, None]), axis=-1)
+
+
+# -- many pairs at once -----------------------------------------------------------------------------------------
+# The hull of two planar convex polygons A and B: every face contains an edge of one polygon and a vertex of the
+# other, or is one polygon's own plane (a face meeting A and B in a vertex each would be a segment). So the faces
+# are found among those candidate planes, each kept iff every vertex of the pair lies on one side of it (a
+# supporting plane through three non-collinear points of the set is a face plane). Triples that are nearly
+# collinear give a plane of uncertain direction, and shafts that are nearly flat are where Qhull itself
+# decides (it fails on a flat one, and the box test is all): those pairs go to ``shaft_candidates``.
+_FLAT = 1e-6  # a shaft thinner than this (relative to its extent) goes to the per-pair path
+_SIN_SKIP = 1e-12  # a triple this collinear (sine of its angle) has no plane (padding, shared corner lines)
+_SIN_SURE = 1e-5  # between the two: an uncertain plane, the pair goes to the per-pair path
+_SIDE = 1e-10  # a vertex this far (relative) on the wrong side still counts as on the plane's side
+
+
+class ShaftBatch:
+    """``shaft_candidates`` of many polygon pairs in array operations, the same candidates pair by pair.
+
+    verts f[S, V, 3]: the polygons' vertices, padded by repeating the last one; nverts i[S]; tris f[T, 3, 3] with
+    tri_owner i[T]: the triangles owned by a pair's two polygons are not its candidates (the solver's
+    ``exclude``). What depends on the scene only (normals, convexity, the sorted triangles) is made once here;
+    ``candidates(a, b)`` does the pairs.
+    """
+
+    def __init__(self, verts: np.ndarray, nverts: np.ndarray, tris: np.ndarray, tri_owner: np.ndarray,
+                 max_entries: int = 1 << 19):  # fmt: skip
+        self.verts = verts = np.asarray(verts, float)
+        self.nverts = nverts = np.asarray(nverts, np.int64)
+        if verts.ndim != 3 or verts.shape[-1] != 3 or len(nverts) != len(verts):
+            raise ValueError("ShaftBatch: verts must be f[S, V, 3] and nverts i[S]")
+        if np.any(nverts < 3) or np.any(nverts > verts.shape[1]):
+            raise ValueError("ShaftBatch: polygons need 3 <= nverts <= verts.shape[1]")
+        self.tris = tris = np.asarray(tris, float).reshape(-1, 3, 3)
+        self.tri_owner = np.asarray(tri_owner, np.int64)
+        if len(self.tri_owner) != len(tris):
+            raise ValueError("ShaftBatch: tri_owner must give one owner per triangle")
+        self.max_entries = int(max_entries)
+        self.tri_lo = np.minimum(np.minimum(tris[:, 0], tris[:, 1]), tris[:, 2])
+        self.tri_hi = np.maximum(np.maximum(tris[:, 0], tris[:, 1]), tris[:, 2])
+        self.tri_n = _tri_normals(tris)
+        self.newell = np.stack([_newell_normal(verts[s, : nverts[s]]) for s in range(len(verts))])
+        self.convex = _convex(verts, nverts, self.newell)
+        # triangles sorted along the longest axis, in classes of their extent along it (a floor's long triangles
+        # would widen every pair's sorted range to the room): a pair meets each class's triangles in one range
+        self.classes = []
+        if len(tris):
+            self.ax = ax = int(np.argmax(np.ptp(self.tri_lo, axis=0)))
+            ext = self.tri_hi[:, ax] - self.tri_lo[:, ax]
+            cls = np.searchsorted(np.unique(np.quantile(ext, [0.5, 0.9, 0.99])), ext, side="left")
+            for c in np.unique(cls):
+                mine = np.nonzero(cls == c)[0]
+                o = mine[np.argsort(self.tri_lo[mine, ax], kind="stable")]
+                self.classes.append((o, self.tri_lo[o, ax], float(ext[mine].max())))
+
+    def candidates(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """Pairs (a[P], b[P]) of polygon indices, b the receiver: (flat, start, counts, fallbacks); pair p's
+        candidates, ascending as ``shaft_candidates`` gives them, are ``flat[start[p]:start[p] + counts[p]]``
+        (``candidates.LinkCandidates`` layout); fallbacks: how many pairs went through ``shaft_candidates``
+        itself (non-convex polygons, nearly flat shafts, nearly collinear plane triples, tiny receivers)."""
+        verts, nverts = self.verts, self.nverts
+        a, b = np.asarray(a, np.int64).ravel(), np.asarray(b, np.int64).ravel()
+        S, P = len(verts), len(a)
+        if len(b) != P or (P and (min(a.min(), b.min()) < 0 or max(a.max(), b.max()) >= S)):
+            raise ValueError(f"ShaftBatch.candidates: pair indices out of range 0..{S - 1} or of different lengths")
+        counts = np.zeros(P, np.int64)
+        if P == 0 or not len(self.tris):
+            return np.zeros(0, np.int64), np.zeros(P, np.int64), counts, 0
+        # the pairs' boxes, with shaft_candidates' own arithmetic
+        pts = np.concatenate([verts[a], verts[b]], axis=1)  # f[P, 2V, 3] (padding repeats a real vertex)
+        scale = np.max(pts.max(axis=1) - pts.min(axis=1), axis=1) + 1e-300
+        tol = 1e-7 * scale
+        lo, hi = pts.min(axis=1) - tol[:, None], pts.max(axis=1) + tol[:, None]
+        ranges = []
+        for o, ls, reach in self.classes:
+            r0 = np.searchsorted(ls, lo[:, self.ax] - reach, side="left")
+            r1 = np.searchsorted(ls, hi[:, self.ax], side="right")
+            ranges.append((o, r0, np.maximum(r1 - r0, 0)))
+        width = sum(w for _, _, w in ranges)
+        out_flat, fallbacks, p0 = [], 0, 0
+        while p0 < P:  # chunks of pairs with at most max_entries sorted-range entries (one pair at least)
+            cum = np.cumsum(width[p0:])
+            p1 = p0 + max(1, int(np.searchsorted(cum, self.max_entries, side="right")))
+            rows = np.arange(p0, p1)
+            pe, te = [], []
+            for o, r0, w in ranges:
+                wr = w[rows]
+                pe.append(np.repeat(rows - p0, wr))
+                te.append(o[np.repeat(r0[rows], wr) + np.arange(int(wr.sum())) - np.repeat(np.cumsum(wr) - wr, wr)])
+            fallbacks += _many_chunk(
+                rows, np.concatenate(pe), np.concatenate(te), a, b, verts, nverts, pts, scale, tol, lo, hi,
+                self.tris, self.tri_lo, self.tri_hi, self.tri_n, self.tri_owner, self.newell, self.convex, out_flat,
+                counts,
+            )  # fmt: skip
+            p0 = p1
+        flat = np.concatenate(out_flat) if out_flat else np.zeros(0, np.int64)
+        return flat, np.cumsum(counts) - counts, counts, fallbacks
+
+
+def shaft_candidates_many(verts, nverts, a, b, tris, tri_owner) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """``ShaftBatch(verts, nverts, tris, tri_owner).candidates(a, b)``: one batch, nothing kept."""
+    return ShaftBatch(verts, nverts, tris, tri_owner).candidates(a, b)
+
+
+def _convex(verts: np.ndarray, nverts: np.ndarray, newell: np.ndarray) -> np.ndarray:
+    """b[S]: each polygon convex (collinear vertices allowed), by its turns against its Newell normal."""
+    e = np.roll(verts, -1, axis=1) - verts  # padded edges: zero, or the closing edge last
+    turn = np.einsum("svk,sk->sv", np.cross(e, np.roll(e, -1, axis=1)), newell)  # |e|^2 |N| sin(turn)
+    size = np.max(np.linalg.norm(e, axis=-1), axis=1)
+    return np.all(turn >= -1e-9 * (size**2 * np.linalg.norm(newell, axis=1))[:, None], axis=1)
+
+
+def _pair_planes(va: np.ndarray, vb: np.ndarray, pts: np.ndarray, scale: np.ndarray):
+    """The face planes of the shafts of pairs (va f[P, V, 3], vb f[P, V, 3]): unit normals f[P, C, 3] and
+    offsets f[P, C] pointing out (padding: zero normal, offset -inf), and b[P] the pairs to do per pair."""
+    P, V, _ = va.shape
+    planes_n, planes_p, sins = [], [], []
+    for x in (vb, va):  # the polygons' own planes (Newell) first: they cull the most
+        n = 0.5 * np.sum(np.cross(x, np.roll(x, -1, axis=1)), axis=1)
+        planes_n.append(n[:, None])
+        planes_p.append(x[:, :1])
+        sins.append(np.ones((P, 1)))
+    for x, y in ((va, vb), (vb, va)):  # edge of x, vertex of y
+        e = np.roll(x, -1, axis=1) - x  # f[P, V, 3]
+        w = y[:, None, :, :] - x[:, :, None, :]  # f[P, V(edge), V(vertex), 3]
+        n = np.cross(e[:, :, None, :], w)
+        sins.append(
+            np.linalg.norm(n, axis=-1) / (np.linalg.norm(e, axis=-1)[:, :, None] * np.linalg.norm(w, axis=-1) + 1e-300)
+        )
+        planes_n.append(n.reshape(P, V * V, 3))
+        planes_p.append(np.broadcast_to(x[:, :, None, :], (P, V, V, 3)).reshape(P, V * V, 3))
+        sins[-1] = sins[-1].reshape(P, V * V)
+    n = np.concatenate(planes_n, axis=1)
+    p = np.concatenate(planes_p, axis=1)
+    sin = np.concatenate(sins, axis=1)
+    has = sin > _SIN_SKIP
+    unit = n / np.where(has, np.linalg.norm(n, axis=-1), 1.0)[..., None]
+    off = -np.einsum("pck,pck->pc", unit, p)
+    d = np.einsum("pvk,pck->pcv", pts, unit) + off[..., None]  # f[P, C, 2V]
+    eps = _SIDE * scale[:, None]
+    below = np.all(d <= eps[..., None], axis=-1)
+    above = np.all(d >= -eps[..., None], axis=-1)
+    valid = has & (below | above)
+    flip = has & above & ~below
+    unit = np.where(flip[..., None], -unit, unit)
+    off = np.where(flip, -off, off)
+    # per pair: nearly flat (a polygon's own plane with every vertex within _FLAT), an uncertain triple
+    thick = np.max(np.abs(d[:, :2]), axis=-1).min(axis=1)
+    per_pair = (thick <= _FLAT * scale) | np.any(has & (sin < _SIN_SURE) & valid, axis=1) | ~np.any(valid, axis=1)
+    unit = np.where(valid[..., None], unit, 0.0)
+    off = np.where(valid, off, -np.inf)
+    # valid planes first, then cut to the widest pair's count
+    o = np.argsort(~valid, axis=1, kind="stable")
+    K = max(1, int(valid.sum(axis=1).max()))
+    o = o[:, :K]
+    return np.take_along_axis(unit, o[..., None], axis=1), np.take_along_axis(off, o, axis=1), per_pair
+
+
+def _many_chunk(rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi, tris, tri_lo, tri_hi, tri_n, tri_owner,
+                newell, convex, out_flat, counts) -> int:  # fmt: skip
+    """``shaft_candidates_many`` for the pairs ``rows`` with their sorted-range entries (pe: local pair, te:
+    triangle): appends their candidates to out_flat, sets counts; returns how many went per pair."""
+    ga, gb = a[rows], b[rows]
+    keep = np.all((tri_hi[te] >= lo[rows][pe]) & (tri_lo[te] <= hi[rows][pe]), axis=1)
+    own = tri_owner[te]
+    keep &= (own != ga[pe]) & (own != gb[pe])
+    pe, te = pe[keep], te[keep]
+    s = np.lexsort((te, pe))
+    pe, te = pe[s], te[s]
+    un, ub, per_pair = _pair_planes(verts[ga], verts[gb], pts[rows], scale[rows])
+    per_pair |= ~convex[ga] | ~convex[gb]
+    t = tris[te]
+    tl = tol[rows][pe]
+    # entries near b's plane (a generous superset of those the contact rule can keep): every plane at once, the
+    # rule of shaft_candidates as it is written
+    nb = newell[gb] / np.linalg.norm(newell[gb], axis=1)[:, None]
+    size_b = np.max(np.ptp(verts[gb], axis=1), axis=1)
+    per_pair |= size_b < 1e-3 * scale[rows]  # a tiny receiver in a long shaft: the margin below would not hold
+    db = np.einsum("evk,ek->ev", t - verts[gb][pe, :1], nb[pe])
+    near = np.all(np.abs(db) <= 1e-3 * scale[rows][pe, None], axis=1)
+    inside = np.zeros(len(pe), bool)
+    ne = np.nonzero(near)[0]
+    if len(ne):
+        d = np.matmul(t[ne], un.transpose(0, 2, 1)[pe[ne]]) + ub[pe[ne]][:, None, :]  # f[n, 3, K]
+        dmin, dmax = d.min(axis=1), d.max(axis=1)
+        on_or_out = dmin >= -tl[ne, None]
+        vb = verts[gb]
+        rec_face = np.all(
+            np.abs(np.einsum("pvk,pjk->pvj", vb, un) + ub[:, None, :]) <= tol[rows][:, None, None], axis=1
+        )
+        rf = rec_face[pe[ne]]
+        touch = np.any(rf & (dmax <= tl[ne, None]) & (dmin >= -tl[ne, None]), axis=1)
+        cand = np.nonzero(touch)[0]
+        cand = cand[np.einsum("ek,ek->e", tri_n[te[ne[cand]]], newell[gb[pe[ne[cand]]]]) < 0]
+        for q in np.unique(pe[ne[cand]]):  # the rare pairs with a triangle lying on b facing it: GEOS per pair
+            if per_pair[q]:
+                continue
+            ent = cand[pe[ne[cand]] == q]
+            hit = ent[_overlaps_in_plane(tris[te[ne[ent]]], verts[gb[q], : nverts[gb[q]]])]
+            on_or_out[hit] &= ~rf[hit]
+        inside[ne] = ~np.any(on_or_out, axis=1)
+    # the others: plane by plane (the polygons' own planes first), each step only on the entries still inside
+    idx = np.nonzero(~near)[0]
+    ti, pi, li = t[idx], pe[idx], tl[idx]
+    for k in range(un.shape[1]):
+        if not len(idx):
+            break
+        n, c = un[pi, k], ub[pi, k]
+        dmin = None
+        for v in range(3):
+            dv = ti[:, v, 0] * n[:, 0] + ti[:, v, 1] * n[:, 1] + ti[:, v, 2] * n[:, 2] + c
+            dmin = dv if dmin is None else np.minimum(dmin, dv)
+        stay = dmin < -li
+        idx, ti, pi, li = idx[stay], ti[stay], pi[stay], li[stay]
+    inside[idx] = True
+    # per-pair path for the pairs the batch does not handle
+    fb = np.nonzero(per_pair)[0]
+    bounds = np.searchsorted(pe, np.arange(len(rows) + 1))
+    for q in fb:
+        i, j = bounds[q], bounds[q + 1]
+        if i == j:
+            continue
+        ids = te[i:j]
+        res = shaft_candidates(verts[ga[q], : nverts[ga[q]]], verts[gb[q], : nverts[gb[q]]], tris[ids], ids)
+        inside[i:j] = np.isin(ids, res)
+    sel = inside
+    out_flat.append(te[sel])
+    counts[rows] = np.bincount(pe[sel], minlength=len(rows))
+    return int(np.count_nonzero(per_pair))
