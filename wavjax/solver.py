@@ -146,7 +146,7 @@ class Solver:
         (``culling.ShaftBatch``: array operations, the same candidates); pairs already cached are skipped.
         Returns how many pairs went through the per-pair path inside it."""
         s, r = np.asarray(s, np.int64), np.asarray(r, np.int64)
-        new = np.array([(a, b) not in self._pair_cache for a, b in zip(s.tolist(), r.tolist())], bool)
+        new = np.array([(a, b) not in self._pair_cache for a, b in zip(s.tolist(), r.tolist(), strict=True)], bool)
         s, r = s[new], r[new]
         if not len(s):
             return 0
@@ -154,7 +154,7 @@ class Solver:
             nv = np.array([len(x.vertices) for x in self.scene.surfaces])
             self._shaft_batch = culling.ShaftBatch(self.vert_pad, nv, self.tris, self.tri_owner)
         flat, start, counts, fb = self._shaft_batch.candidates(s, r)
-        for a, b, i, n in zip(s.tolist(), r.tolist(), start.tolist(), counts.tolist()):
+        for a, b, i, n in zip(s.tolist(), r.tolist(), start.tolist(), counts.tolist(), strict=True):
             self._pair_cache[(a, b)] = flat[i : i + n]
         nz = int(np.count_nonzero(counts))
         self.c.pairs_with_occluders += nz
