@@ -264,6 +264,15 @@ def _pair_planes(va: np.ndarray, vb: np.ndarray, pts: np.ndarray, scale: np.ndar
     # per pair: nearly flat (a polygon's own plane with every vertex within _FLAT), an uncertain triple
     thick = np.max(np.abs(d[:, :2]), axis=-1).min(axis=1)
     per_pair = (thick <= _FLAT * scale) | np.any(has & (sin < _SIN_SURE) & valid, axis=1) | ~np.any(valid, axis=1)
+    # one plane per face: a valid plane the same as an earlier valid one of its pair (a face through several
+    # triples) is dropped
+    near = np.matmul(unit, unit.transpose(0, 2, 1)) >= 1 - 1e-12  # a cheap superset of the same normals
+    near &= valid[:, :, None] & valid[:, None, :] & np.tri(unit.shape[1], k=-1, dtype=bool)[None]  # c' < c
+    p, c, c2 = np.nonzero(near)
+    same = np.all(np.abs(unit[p, c] - unit[p, c2]) <= 1e-9, axis=-1) & (
+        np.abs(off[p, c] - off[p, c2]) <= 1e-9 * scale[p]
+    )
+    valid[p[same], c[same]] = False
     unit = np.where(valid[..., None], unit, 0.0)
     off = np.where(valid, off, -np.inf)
     # valid planes first, then cut to the widest pair's count
@@ -293,8 +302,11 @@ def _many_chunk(rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi, tris
     nb = newell[gb] / np.linalg.norm(newell[gb], axis=1)[:, None]
     size_b = np.max(np.ptp(verts[gb], axis=1), axis=1)
     per_pair |= size_b < 1e-3 * scale[rows]  # a tiny receiver in a long shaft: the margin below would not hold
-    db = np.einsum("evk,ek->ev", t - verts[gb][pe, :1], nb[pe])
-    near = np.all(np.abs(db) <= 1e-3 * scale[rows][pe, None], axis=1)
+    cb = np.einsum("pk,pk->p", verts[gb][:, 0], nb)
+    nbe, lim = nb[pe], 1e-3 * scale[rows][pe]
+    near = np.ones(len(pe), bool)
+    for v in range(3):
+        near &= np.abs(t[:, v, 0] * nbe[:, 0] + t[:, v, 1] * nbe[:, 1] + t[:, v, 2] * nbe[:, 2] - cb[pe]) <= lim
     inside = np.zeros(len(pe), bool)
     ne = np.nonzero(near)[0]
     if len(ne):
@@ -318,17 +330,20 @@ def _many_chunk(rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi, tris
         inside[ne] = ~np.any(on_or_out, axis=1)
     # the others: plane by plane (the polygons' own planes first), each step only on the entries still inside
     idx = np.nonzero(~near)[0]
-    ti, pi, li = t[idx], pe[idx], tl[idx]
+    # contiguous columns (a masked copy of each per step is cheap): the nine coordinates, the pair, its tolerance
+    cols = [np.ascontiguousarray(t[idx, v, k]) for v in range(3) for k in range(3)]
+    pi, li = pe[idx], -tl[idx]
     for k in range(un.shape[1]):
         if not len(idx):
             break
-        n, c = un[pi, k], ub[pi, k]
-        dmin = None
-        for v in range(3):
-            dv = ti[:, v, 0] * n[:, 0] + ti[:, v, 1] * n[:, 1] + ti[:, v, 2] * n[:, 2] + c
-            dmin = dv if dmin is None else np.minimum(dmin, dv)
-        stay = dmin < -li
-        idx, ti, pi, li = idx[stay], ti[stay], pi[stay], li[stay]
+        nx, ny, nz, c = (np.ascontiguousarray(x[:, k]) for x in (un[..., 0], un[..., 1], un[..., 2], ub))
+        nx, ny, nz, c = nx[pi], ny[pi], nz[pi], c[pi]
+        dmin = cols[0] * nx + cols[1] * ny + cols[2] * nz
+        dmin = np.minimum(dmin, cols[3] * nx + cols[4] * ny + cols[5] * nz)
+        dmin = np.minimum(dmin, cols[6] * nx + cols[7] * ny + cols[8] * nz)
+        stay = dmin + c < li
+        idx, pi, li = idx[stay], pi[stay], li[stay]
+        cols = [x[stay] for x in cols]
     inside[idx] = True
     # per-pair path for the pairs the batch does not handle
     fb = np.nonzero(per_pair)[0]
