@@ -64,8 +64,11 @@ def test_office_facing_pairs_same_candidates_float64(office):
     rng = np.random.default_rng(1)
     n = len(polys)
     a, b = rng.integers(0, n, 6000), rng.integers(0, n, 6000)
+
     # some vertex of b in front of a's plane and of a in front of b's (galerkin's first links)
-    front = lambda x, y: np.array([np.max((polys[j] - centres[i]) @ normals[i]) > 1e-9 for i, j in zip(x, y)])  # noqa: E731
+    def front(x, y):
+        return np.array([np.max((polys[j] - centres[i]) @ normals[i]) > 1e-9 for i, j in zip(x, y, strict=True)])
+
     keep = (a != b) & front(a, b) & front(b, a)
     a, b = a[keep][:400], b[keep][:400]
     assert len(a) == 400
