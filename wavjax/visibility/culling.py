@@ -263,7 +263,8 @@ def _pair_planes(va: np.ndarray, vb: np.ndarray, pts: np.ndarray, scale: np.ndar
     off = np.where(flip, -off, off)
     # per pair: nearly flat (a polygon's own plane with every vertex within _FLAT), an uncertain triple
     thick = np.max(np.abs(d[:, :2]), axis=-1).min(axis=1)
-    per_pair = (thick <= _FLAT * scale) | np.any(has & (sin < _SIN_SURE) & valid, axis=1) | ~np.any(valid, axis=1)
+    per_pair = (thick <= _FLAT * scale) | ~np.isfinite(thick)  # ... or a polygon with no area (no plane)
+    per_pair |= np.any(has & (sin < _SIN_SURE) & valid, axis=1) | ~np.any(valid, axis=1)
     # one plane per face: a valid plane the same as an earlier valid one of its pair (a face through several
     # triples) is dropped
     near = np.matmul(unit, unit.transpose(0, 2, 1)) >= 1 - 1e-12  # a cheap superset of the same normals
@@ -284,7 +285,7 @@ def _pair_planes(va: np.ndarray, vb: np.ndarray, pts: np.ndarray, scale: np.ndar
 
 def _many_chunk(rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi, tris, tri_lo, tri_hi, tri_n, tri_owner,
                 newell, convex, out_flat, counts) -> int:  # fmt: skip
-    """``shaft_candidates_many`` for the pairs ``rows`` with their sorted-range entries (pe: local pair, te:
+    """``ShaftBatch.candidates`` for the pairs ``rows`` with their sorted-range entries (pe: local pair, te:
     triangle): appends their candidates to out_flat, sets counts; returns how many went per pair."""
     ga, gb = a[rows], b[rows]
     keep = np.all((tri_hi[te] >= lo[rows][pe]) & (tri_lo[te] <= hi[rows][pe]), axis=1)
@@ -355,7 +356,6 @@ def _many_chunk(rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi, tris
         ids = te[i:j]
         res = shaft_candidates(verts[ga[q], : nverts[ga[q]]], verts[gb[q], : nverts[gb[q]]], tris[ids], ids)
         inside[i:j] = np.isin(ids, res)
-    sel = inside
-    out_flat.append(te[sel])
-    counts[rows] = np.bincount(pe[sel], minlength=len(rows))
-    return int(np.count_nonzero(per_pair))
+    out_flat.append(te[inside])
+    counts[rows] = np.bincount(pe[inside], minlength=len(rows))
+    return int(np.count_nonzero(bounds[fb + 1] > bounds[fb]))  # the pairs shaft_candidates did (with entries)
