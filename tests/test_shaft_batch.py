@@ -178,3 +178,27 @@ def test_bad_input_is_a_value_error():
     sb = culling.ShaftBatch(verts, nv, np.zeros((1, 3, 3)) + 0.5, np.zeros(1))
     with pytest.raises(ValueError, match="out of range"):
         sb.candidates(np.array([0]), np.array([2]))
+
+
+def test_solver_fill_pair_candidates_matches_pair_candidates_float64():
+    """Solver.fill_pair_candidates fills the pair cache with _pair_candidates' own arrays and counters."""
+    import wavjax as wj
+    from wavjax.solver import Solver
+
+    surfs = list(office_room().surfaces)[:120]
+    scene = wj.Scene(surfs, [wj.PointLight((1.0, 1.0, 2.5), (10.0,) * 3, name="light")])
+    sol = Solver(scene, wj.SolverConfig(eps=0.1, min_area=0.1))
+    rng = np.random.default_rng(3)
+    s, r = rng.integers(0, len(surfs), 200), rng.integers(0, len(surfs), 200)
+    s, r = s[s != r], r[s != r]
+    fb = sol.fill_pair_candidates(s, r)
+    got, counters = dict(sol._pair_cache), (sol.c.pairs_with_occluders, sol.c.pairs_without_occluders)
+    assert (
+        sol.c.pairs_batched == len(set(zip(s.tolist(), r.tolist(), strict=True))) and sol.c.pairs_batch_fallbacks == fb
+    )
+    sol._pair_cache, sol.c.pairs_with_occluders, sol.c.pairs_without_occluders = {}, 0, 0
+    for a, b in zip(s.tolist(), r.tolist(), strict=True):
+        sol._pair_candidates((a, b), surfs[a].vertices, surfs[b].vertices, [a, b])
+    assert got.keys() == sol._pair_cache.keys()
+    assert all(np.array_equal(got[k], sol._pair_cache[k]) for k in got)
+    assert counters == (sol.c.pairs_with_occluders, sol.c.pairs_without_occluders) and counters[0] > 20

@@ -145,7 +145,9 @@ class Solver:
         """``_pair_candidates`` of many surface pairs (s[P], r[P]) at once into the pair cache
         (``culling.ShaftBatch``: array operations, the same candidates); pairs already cached are skipped.
         Returns how many pairs went through the per-pair path inside it."""
-        s, r = np.asarray(s, np.int64), np.asarray(r, np.int64)
+        n_surf = len(self.scene.surfaces)
+        u = np.unique(np.asarray(s, np.int64) * n_surf + np.asarray(r, np.int64))  # each pair once
+        s, r = u // n_surf, u % n_surf
         new = np.array([(a, b) not in self._pair_cache for a, b in zip(s.tolist(), r.tolist(), strict=True)], bool)
         s, r = s[new], r[new]
         if not len(s):
