@@ -218,7 +218,7 @@ def test_plate_on_floor_casts_contact_shadow_float64(gap, facing, vis):
 def test_plate_facing_up_at_gap_0_is_no_occluder_float64(vis):
     """A grey plate lying in the floor's plane and facing up (gap 0) shades neither the floor nor itself: the
     segment to the light only touches its plane at the end, as the exact reference says (reference.exact) and
-    the exact backend solves; the contact rule used to darken both (B = 0 on the plate too)."""
+    the exact backend solves (a coincident surface is not a contact occluder)."""
     floor = rectangle((0, 0, 0), (2, 0, 0), (0, 2, 0), reflectance=(0.5,) * 3, name="floor")
     plate = rectangle((0.3, 0.2, 0.0), (0.5, 0, 0), (0, 0.4, 0), reflectance=(0.5,) * 3, name="plate")
     scene = Scene([floor, plate], [PointLight((0.2, 0.1, 2.0), (10.0,) * 3, name="light")])

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_culling import random_quad
 
 from wavjax.geometry import triangulate_surface
 from wavjax.scenes.office import office_room
@@ -93,12 +94,6 @@ def test_office_arbitrary_pairs_same_candidates_float64(office):
     assert len(co) >= 20
     a, b = np.concatenate([a[a != b], co[:, 0]]), np.concatenate([b[a != b], co[:, 1]])
     check_same(polys, tris, owner, a, b)
-
-
-def random_quad(rng, centre):  # as tests/test_culling.py
-    e1, e2 = rng.normal(size=3), rng.normal(size=3)
-    c = np.asarray(centre, float)
-    return np.stack([c - e1 - e2, c + e1 - e2, c + e1 + e2, c - e1 + e2]) * 0.5 + 0.5 * c
 
 
 @pytest.mark.parametrize("seed", range(6))

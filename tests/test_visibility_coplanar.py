@@ -1,12 +1,12 @@
 """Coplanar surfaces are not each other's occluders: thin strips crossing in one plane (float32 and float64).
 
-The Cabin's window frames are 1 cm strips (muntins) that cross in one plane, all facing the room. The ray
-backend used to keep every triangle lying in the receiver's plane and overlapping it as a contact occluder, so
-each strip shaded the other over their overlap: 17-23 % of the testing points of 43 root links blocked where
-the exact shadow (``reference.exact``, the exact backend, discontinuity meshing's shadow regions) says wholly
-lit. The reference for each testing point is ``reference.exact.point_visibility`` (a point light: 0 or 1, so
-ray's sampling error is nil and the answers must be equal); the underside of a plate lying on the receiver
-(facing it, gap 0) still blocks (see tests/test_energy.py).
+The Cabin's window frames are 1 cm strips (muntins) that cross in one plane, all facing the room: a triangle
+lying in the receiver's plane and facing its way is a coincident surface, not a contact occluder, or each strip
+would shade the other over their overlap where the exact shadow (``reference.exact``, the exact backend,
+discontinuity meshing's shadow regions) says wholly lit. The reference for each testing point is
+``reference.exact.point_visibility`` (a point light: 0 or 1, so ray's sampling error is nil and the answers must
+be equal); the underside of a plate lying on the receiver (facing it, gap 0) still blocks (see
+tests/test_energy.py).
 """
 
 from __future__ import annotations
