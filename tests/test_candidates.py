@@ -4,6 +4,7 @@ list-of-arrays form it replaced, on random links: per-link runs, padding, unions
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from wavjax.padding import bucket, buckets
 from wavjax.visibility.candidates import LinkCandidates
@@ -54,3 +55,37 @@ def test_buckets_equal_bucket_per_entry():
     n = np.arange(0, 5000)
     for minimum in (1, 2, 8, 16):
         np.testing.assert_array_equal(buckets(n, minimum), [bucket(int(i), minimum) for i in n])
+
+
+def test_of_groups_and_select_equal_per_link_lists(rng):
+    """of_groups gives each link its group's whole run; select keeps the chosen entries in each link's order."""
+    groups_lists, _, _ = _random(rng, L=11)
+    groups = LinkCandidates.of(groups_lists)
+    group = rng.integers(0, 11, 40)
+    c = LinkCandidates.of_groups(group, groups)
+    for li, g in enumerate(group.tolist()):
+        np.testing.assert_array_equal(c[li], groups_lists[g])
+    np.testing.assert_array_equal(c.start, np.cumsum(c.counts) - c.counts)  # flat in link order
+    keep = rng.random(len(c.flat)) < 0.5
+    s = c.select(keep)
+    for li in range(len(group)):
+        run = slice(c.start[li], c.start[li] + c.counts[li])
+        np.testing.assert_array_equal(s[li], c.flat[run][keep[run]])
+    assert len(LinkCandidates.of_groups(np.zeros(0, np.int64), groups)) == 0
+
+
+def test_row_pieces_sum_to_n_in_power_of_two_pieces():
+    """row_pieces: the pieces add up to n, all but the last are powers of two, and the padded rows are at most
+    (1 + waste) n or the minimum bucket (exact integers)."""
+    from wavjax.padding import row_pieces
+
+    for n in list(range(0, 70)) + [100, 600, 605, 1000, 1025, 1100, 3000, 4096, 5000]:
+        p = row_pieces(n, 8)
+        assert sum(p) == n and all(x > 0 for x in p)
+        assert all(x & (x - 1) == 0 for x in p[:-1])
+        padded = sum(bucket(x, 8) for x in p)
+        assert padded <= max(8, 1.125 * n + 8), (n, p)
+        assert padded <= bucket(n, 8) if n else padded == 0
+    assert row_pieces(600, 8) == [512, 64, 16, 8]
+    with pytest.raises(ValueError, match="n must be"):
+        row_pieces(-1)

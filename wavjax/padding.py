@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SMALL_ROWS", "bucket", "buckets", "link_rows"]
+__all__ = ["SMALL_ROWS", "bucket", "buckets", "link_rows", "row_pieces"]
 
 # The power kernels' smallest padded batch: with powers of four, 256 rows or one block (two shapes).
 SMALL_ROWS = 256
@@ -21,6 +21,24 @@ def buckets(n: np.ndarray, minimum: int = 16) -> np.ndarray:
     bits = np.where(n > 0, np.ceil(np.log2(np.maximum(n, 1))), 1).astype(np.int64)  # int(n - 1).bit_length()
     width = np.left_shift(1, bits)
     return np.maximum(minimum, width)
+
+
+def row_pieces(n: int, minimum: int = 16, waste: float = 0.125) -> list[int]:
+    """n rows split into pieces, each padded to ``bucket(piece, minimum)`` rows: halves of the bucket while
+    padding the rest would add more than ``waste`` of it (so n = 600 is 512 + 64 + 16 + 8 rows, not 1024),
+    so a batch pads to at most about 1 + waste times its rows in the same power-of-two shapes."""
+    n = int(n)
+    if n < 0:
+        raise ValueError(f"row_pieces: n must be >= 0, got {n}")
+    out = []
+    while n > 0:
+        b = bucket(n, minimum)
+        if b == minimum or b - n <= waste * n:
+            out.append(n)
+            break
+        out.append(b // 2)
+        n -= b // 2
+    return out
 
 
 def link_rows(n: int, block: int, minimum: int = 16) -> int:

@@ -42,6 +42,8 @@ __all__ = ["solve", "Solver", "ShotLinks"]
 # a visibility query over at least this many uncached surface pairs fills their shaft candidates in one array
 # pass (``Solver.fill_pair_candidates``), fewer go pair by pair (the batch's fixed cost is a few ms)
 PAIR_BATCH_MIN = 16
+# (link, candidate) entries per array step of ``Solver.link_candidates`` (bounds its temporaries to ~100 MB)
+LINK_ENTRY_CHUNK = 1 << 20
 
 
 def _foot_st(p: np.ndarray, o: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -264,25 +266,31 @@ class Solver:
         # links grouped by (emitter surface, receiver surface): one shaft's candidates per pair
         ssurf = np.zeros(L, np.int64) if light_pos is not None else np.broadcast_to(np.asarray(shooter, np.int64), (L,))
         pair = ssurf * n_surf + rsurf
-        groups = {}
-        if light_pos is None and len(self.tris):
-            up = np.unique(pair)
-            up = up[[(p // n_surf, p % n_surf) not in self._pair_cache for p in up.tolist()]]
-            if len(up) >= PAIR_BATCH_MIN:  # many new surface pairs: their shaft candidates in one array pass
-                self.fill_pair_candidates(up // n_surf, up % n_surf)
-        for p in np.unique(pair):  # a loop over surface pairs
-            s, r = divmod(int(p), n_surf)
+        up, inv = np.unique(pair, return_inverse=True)  # the query's surface pairs, each link's pair
+        inv = inv.ravel()
+        if light_pos is None:
+            keys = list(zip((up // n_surf).tolist(), (up % n_surf).tolist(), strict=True))
+        else:
+            keys = [("light", shooter, r) for r in (up % n_surf).tolist()]
+        cache = self._pair_cache
+        miss = np.nonzero(~np.fromiter(map(cache.__contains__, keys), bool, len(keys)))[0]
+        if light_pos is None and len(self.tris) and len(miss) >= PAIR_BATCH_MIN:
+            # many new surface pairs: their shaft candidates in one array pass
+            self.fill_pair_candidates(up[miss] // n_surf, up[miss] % n_surf)  # fills every pair it is given
+            miss = miss[:0]
+        for i in miss.tolist():  # the few pairs left (fewer than PAIR_BATCH_MIN, or a point light's)
+            s, r = divmod(int(up[i]), n_surf)
             if light_pos is None:
-                cand = self._pair_candidates(
-                    (s, r), self.scene.surfaces[s].vertices, self.scene.surfaces[r].vertices, [s, r]
-                )
+                self._pair_candidates(keys[i], self.scene.surfaces[s].vertices, self.scene.surfaces[r].vertices, [s, r])
             else:
-                key = ("light", shooter, r)
-                cand = self._pair_candidates(key, light_pos[None], self.scene.surfaces[r].vertices, [r])
-            groups[int(p)] = cand
+                self._pair_candidates(keys[i], light_pos[None], self.scene.surfaces[r].vertices, [r])
+        got = list(map(cache.__getitem__, keys))
+        counts = np.fromiter(map(len, got), np.int64, len(got))
+        flat = np.concatenate(got).astype(np.int64) if counts.sum() else np.zeros(0, np.int64)
+        pair_cands = LinkCandidates(flat, np.cumsum(counts) - counts, counts)  # one row per surface pair
         P = V.shape[1]
         self.c.vis_points += L * P
-        if not any(len(c) for c in groups.values()):  # nothing can come between any pair: no visibility work
+        if not len(pair_cands.flat):  # nothing can come between any pair: no visibility work
             self.c.vis_culled_points += L * P
             return (V, None) if channels else V
         x = self._points(r_idx, st)  # [L, P, 3]
@@ -302,21 +310,7 @@ class Solver:
         xr = self._points(r_idx, np.array([[0, 0], [1, 0], [0, 1], [1, 1]], float))
         allp = np.concatenate([ey, xr], axis=1)
         lo, hi = allp.min(axis=1), allp.max(axis=1)
-        # per group of links sharing a surface pair: box test of each link against the pair's candidates,
-        # vectorised; per_link[li] lists the candidates of link li (visibility.candidates), in the pair's order
-        link_of, tri_of = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
-        for p, cand in groups.items():
-            if len(cand) == 0:
-                continue
-            links = np.nonzero(pair == p)[0]
-            ok = np.all(
-                (self.tri_hi[cand][None] >= lo[links][:, None]) & (self.tri_lo[cand][None] <= hi[links][:, None]),
-                axis=-1,
-            )
-            j, c = np.nonzero(ok)  # row-major: each link's candidates keep the pair's order
-            link_of.append(links[j])
-            tri_of.append(cand[c])
-        per_link = LinkCandidates.from_pairs(L, np.concatenate(link_of), np.concatenate(tri_of))
+        per_link = self.link_candidates(inv, pair_cands, lo, hi)
         counts = per_link.counts
         need = np.nonzero(counts > 0)[0]
         self.c.vis_culled_points += (L - len(need)) * P
@@ -327,6 +321,27 @@ class Solver:
             return V, Vc
         self.vis.fill(self, V, x, e_idx, r_idx, need, per_link, counts, light_pos)  # visibility.backends
         return (V, None) if channels else V
+
+    def link_candidates(self, pair_of, pair_cands: LinkCandidates, lo: np.ndarray, hi: np.ndarray) -> LinkCandidates:
+        """Each link's candidate occluders: those of its surface pair (row ``pair_of[l]`` of ``pair_cands``)
+        whose boxes meet the link's box (lo, hi f[L, 3]), in the pair's order; one array pass over the
+        (link, candidate) entries, in chunks of about ``LINK_ENTRY_CHUNK`` entries (a loop over chunks)."""
+        pair_of = np.asarray(pair_of, np.int64)
+        L = len(pair_of)
+        n = pair_cands.counts[pair_of]
+        ends = np.cumsum(n)
+        cuts = np.searchsorted(ends, np.arange(LINK_ENTRY_CHUNK, int(ends[-1]) if L else 0, LINK_ENTRY_CHUNK), "left")
+        bounds = np.unique(np.concatenate([[0], cuts + 1, [L]]).clip(0, L))
+        parts, kept = [], []
+        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):  # a loop over entry chunks
+            c = LinkCandidates.of_groups(pair_of[a:b], pair_cands)
+            rows = np.repeat(np.arange(a, b), c.counts)
+            keep = culling.boxes_overlap_rows(lo[rows], hi[rows], self.tri_lo[c.flat], self.tri_hi[c.flat])
+            parts.append(c.flat[keep])
+            kept.append(np.bincount(rows[keep] - a, minlength=b - a))
+        flat = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+        counts = np.concatenate(kept).astype(np.int64) if kept else np.zeros(0, np.int64)
+        return LinkCandidates(flat, np.cumsum(counts) - counts, counts)
 
     def _visibility_known(self, known, e_idx, r_idx, shooter, light_pos, extra_st, channels: bool = False):
         """``_visibility`` with the links of known receivers answered without a query (``dm.known_sides``)."""

@@ -40,6 +40,23 @@ class LinkCandidates:
         flat = np.concatenate(lists) if lists else np.zeros(0, np.int64)
         return cls(flat, np.cumsum(counts) - counts, counts)
 
+    @classmethod
+    def of_groups(cls, group: np.ndarray, groups: LinkCandidates) -> LinkCandidates:
+        """Each link l gets the whole candidate run of its group ``group[l]`` (a row of ``groups``: the links
+        of one surface pair share the pair's shaft candidates), in the group's order; flat in link order."""
+        group = np.asarray(group, np.int64)
+        tri = groups.gather(group)[0]
+        counts = groups.counts[group]
+        return cls(tri, np.cumsum(counts) - counts, counts)
+
+    def select(self, keep: np.ndarray) -> LinkCandidates:
+        """The entries of ``flat`` where keep b[len(flat)], each link's kept entries in their order (``flat``
+        must be in link order, start = cumsum(counts) - counts, as ``of_groups`` and ``from_pairs`` make it)."""
+        keep = np.asarray(keep, bool)
+        rows = np.repeat(np.arange(len(self.counts)), self.counts)
+        counts = np.bincount(rows[keep], minlength=len(self.counts)).astype(np.int64)
+        return LinkCandidates(self.flat[keep], np.cumsum(counts) - counts, counts)
+
     def __len__(self) -> int:
         return len(self.counts)
 

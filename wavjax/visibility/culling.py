@@ -18,6 +18,7 @@ __all__ = [
     "shaft_candidates_many",
     "ShaftBatch",
     "boxes_overlap",
+    "boxes_overlap_rows",
 ]
 
 
@@ -116,6 +117,11 @@ def _overlaps_in_plane(tris: np.ndarray, poly: np.ndarray) -> np.ndarray:
 def boxes_overlap(lo: np.ndarray, hi: np.ndarray, tlo: np.ndarray, thi: np.ndarray) -> np.ndarray:
     """Box overlap of L query boxes with T boxes: b[L, T]."""
     return np.all((thi[None] >= lo[:, None]) & (tlo[None] <= hi[:, None]), axis=-1)
+
+
+def boxes_overlap_rows(lo: np.ndarray, hi: np.ndarray, tlo: np.ndarray, thi: np.ndarray) -> np.ndarray:
+    """``boxes_overlap`` of row i against row i only (N box pairs, f[N, 3] each): b[N]."""
+    return np.all((thi >= lo) & (tlo <= hi), axis=-1)
 
 
 # -- many pairs at once -----------------------------------------------------------------------------------------
