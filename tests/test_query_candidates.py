@@ -83,13 +83,13 @@ def test_query_candidates_equal_the_per_pair_loop_float64(setup, monkeypatch, ch
     try:
         sol._pair_cache = {}  # the query fills its pairs itself (fill_pair_candidates: >= 16 new pairs)
         sol.query_visibility(e, r, s)
-        (need, per_link), = cap.got
+        ((need, per_link),) = cap.got
         np.testing.assert_array_equal(need, np.nonzero([len(c) for c in ref])[0])
         for li in range(len(s)):
             np.testing.assert_array_equal(per_link[li], ref[li])
         cap.got.clear()
         sol.query_visibility(e[:5], r[:5], s[:5])  # few pairs: per pair (cached now)
-        (need5, per5), = cap.got
+        ((need5, per5),) = cap.got
         for li in range(5):
             np.testing.assert_array_equal(per5[li], ref[li])
     finally:
