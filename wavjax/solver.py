@@ -150,7 +150,8 @@ class Solver:
         n_surf = len(self.scene.surfaces)
         u = np.unique(np.asarray(s, np.int64) * n_surf + np.asarray(r, np.int64))  # each pair once
         s, r = u // n_surf, u % n_surf
-        new = np.array([(a, b) not in self._pair_cache for a, b in zip(s.tolist(), r.tolist(), strict=True)], bool)
+        keys = list(zip(s.tolist(), r.tolist(), strict=True))
+        new = ~np.fromiter(map(self._pair_cache.__contains__, keys), bool, len(keys))
         s, r = s[new], r[new]
         if not len(s):
             return 0
@@ -158,8 +159,8 @@ class Solver:
             nv = np.array([len(x.vertices) for x in self.scene.surfaces])
             self._shaft_batch = culling.ShaftBatch(self.vert_pad, nv, self.tris, self.tri_owner)
         flat, start, counts, fb = self._shaft_batch.candidates(s, r)
-        for a, b, i, n in zip(s.tolist(), r.tolist(), start.tolist(), counts.tolist(), strict=True):
-            self._pair_cache[(a, b)] = flat[i : i + n]
+        runs = map(slice, start.tolist(), (start + counts).tolist())  # each pair's run of flat, no Python loop
+        self._pair_cache.update(zip(zip(s.tolist(), r.tolist(), strict=True), map(flat.__getitem__, runs), strict=True))
         nz = int(np.count_nonzero(counts))
         self.c.pairs_with_occluders += nz
         self.c.pairs_without_occluders += len(s) - nz
