@@ -197,3 +197,37 @@ def test_solver_fill_pair_candidates_matches_pair_candidates_float64():
     assert got.keys() == sol._pair_cache.keys()
     assert all(np.array_equal(got[k], sol._pair_cache[k]) for k in got)
     assert counters == (sol.c.pairs_with_occluders, sol.c.pairs_without_occluders) and counters[0] > 20
+
+
+def test_overlaps_in_plane_many_equals_per_polygon_float64():
+    """culling._overlaps_in_plane_many (the contact rule's GEOS test for many receivers at once) equals
+    _overlaps_in_plane polygon by polygon: triangles in the planes of tilted quads and a pentagon, some
+    overlapping, some sharing an edge only, some apart (numpy float64, exact booleans)."""
+    rng = np.random.default_rng(11)
+    polys = []
+    for k in range(6):
+        q = SQ * np.array([1 + 0.1 * k, 0.6 + 0.2 * k, 0]) + 0.2 * k  # rectangles of several shapes
+        rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        polys.append(q @ rot.T + rng.normal(size=3))
+    pent = np.array([[0, 0, 0], [1, 0, 0], [1.3, 0.8, 0], [0.5, 1.3, 0], [-0.3, 0.8, 0]], float)
+    polys.append(pent)
+    verts, nv = pad(polys)
+    tris, which = [], []
+    for j, p in enumerate(polys):
+        o, u, v = p[0], p[1] - p[0], p[-1] - p[0]
+        for _ in range(12):  # random triangles in the plane, inside, across and outside the polygon
+            st = rng.uniform(-0.8, 1.8, size=(3, 2))
+            tris.append(o + st[:, :1] * u + st[:, 1:] * v)
+            which.append(j)
+        tris.append(np.stack([p[1], p[0], p[0] - v]))  # sharing the edge p0-p1 only: no overlap
+        which.append(j)
+    tris, which = np.array(tris), np.array(which)
+    order = rng.permutation(len(which))
+    tris, which = tris[order], which[order]
+    got = culling._overlaps_in_plane_many(tris, verts, nv, which)
+    want = np.zeros(len(which), bool)
+    for j in range(len(polys)):
+        sel = which == j
+        want[sel] = culling._overlaps_in_plane(tris[sel], polys[j])
+    np.testing.assert_array_equal(got, want)
+    assert 10 < want.sum() < len(want) - 10

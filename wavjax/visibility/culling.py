@@ -99,6 +99,32 @@ def _overlaps_in_plane(tris: np.ndarray, poly: np.ndarray) -> np.ndarray:
     area, not just an edge): b[T]."""
     import shapely
 
+    o, u, v, base = _plane_frame(poly)
+    flat = lambda p: np.stack([(p - o) @ u, (p - o) @ v], axis=-1)  # noqa: E731
+    tri = shapely.polygons(flat(tris))
+    return shapely.area(shapely.intersection(tri, base)) > 1e-9 * max(base.area, 1e-300)
+
+
+def _overlaps_in_plane_many(tris: np.ndarray, verts: np.ndarray, nverts: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """``_overlaps_in_plane`` of triangle i (f[T,3,3]) with polygon which[i] (verts f[S,V,3] padded, nverts
+    i[S]), many polygons at once: b[T] (each polygon's frame and GEOS polygon made once)."""
+    import shapely
+
+    u_of, inv = np.unique(np.asarray(which, np.int64), return_inverse=True)
+    frames = [_plane_frame(verts[j, : nverts[j]]) for j in u_of.tolist()]  # a loop over distinct polygons
+    o, u, v = (np.stack([f[k] for f in frames])[inv] for k in range(3))
+    base = np.array([f[3] for f in frames], dtype=object)
+    d = tris - o[:, None, :]
+    flat = np.stack([np.matmul(d, u[:, :, None])[..., 0], np.matmul(d, v[:, :, None])[..., 0]], axis=-1)
+    tri = shapely.polygons(flat)
+    area = shapely.area(base)
+    return shapely.area(shapely.intersection(tri, base[inv])) > 1e-9 * np.maximum(area, 1e-300)[inv]
+
+
+def _plane_frame(poly: np.ndarray):
+    """Origin, in-plane unit axes u, v (f[3] each) of a planar polygon f[V,3] and its GEOS polygon in them."""
+    import shapely
+
     o = poly[0]
     u = poly[1] - o
     u = u / np.linalg.norm(u)
@@ -108,10 +134,7 @@ def _overlaps_in_plane(tris: np.ndarray, poly: np.ndarray) -> np.ndarray:
             break
         n = np.cross(u, poly[j % len(poly)] - o)
     v = np.cross(n / np.linalg.norm(n), u)
-    flat = lambda p: np.stack([(p - o) @ u, (p - o) @ v], axis=-1)  # noqa: E731
-    base = shapely.Polygon(flat(poly)).buffer(0)
-    tri = shapely.polygons(flat(tris))
-    return shapely.area(shapely.intersection(tri, base)) > 1e-9 * max(base.area, 1e-300)
+    return o, u, v, shapely.Polygon(np.stack([(poly - o) @ u, (poly - o) @ v], axis=-1)).buffer(0)
 
 
 def boxes_overlap(lo: np.ndarray, hi: np.ndarray, tlo: np.ndarray, thi: np.ndarray) -> np.ndarray:
@@ -328,11 +351,10 @@ def _many_chunk(rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi, tris
         touch = np.any(rf & (dmax <= tl[ne, None]) & (dmin >= -tl[ne, None]), axis=1)
         cand = np.nonzero(touch)[0]
         cand = cand[np.einsum("ek,ek->e", tri_n[te[ne[cand]]], newell[gb[pe[ne[cand]]]]) < 0]
-        for q in np.unique(pe[ne[cand]]):  # the rare pairs with a triangle lying on b facing it: GEOS per pair
-            if per_pair[q]:
-                continue
-            ent = cand[pe[ne[cand]] == q]
-            hit = ent[_overlaps_in_plane(tris[te[ne[ent]]], verts[gb[q], : nverts[gb[q]]])]
+        ent = cand[~per_pair[pe[ne[cand]]]]  # the pairs with a triangle lying on b facing it: GEOS, all at once
+        if len(ent):
+            q = pe[ne[ent]]
+            hit = ent[_overlaps_in_plane_many(tris[te[ne[ent]]], verts, nverts, gb[q])]
             on_or_out[hit] &= ~rf[hit]
         inside[ne] = ~np.any(on_or_out, axis=1)
     # the others: plane by plane (the polygons' own planes first), each step only on the entries still inside
