@@ -95,6 +95,9 @@ def test_query_candidates_equal_the_per_pair_loop_float64(setup, monkeypatch, ch
     finally:
         sol.vis = real
     assert sum(len(c) for c in ref) > 1000 and sum(len(c) == 0 for c in ref) > 10
+    rs = sol.h.surface[r].tolist()
+    pair_total = sum(len(sol._pair_cache[(si, ri)]) for si, ri in zip(s.tolist(), rs, strict=True))
+    assert sum(len(c) for c in ref) < 0.9 * pair_total  # the links' boxes cull: the box test is exercised
 
 
 def test_link_candidates_empty_and_all_culled_float64(setup):
