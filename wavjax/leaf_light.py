@@ -25,11 +25,13 @@ from .basis import legendre_2d
 from .quadrature import gauss_square, triangle_rule
 from .refine import has_support
 
-__all__ = ["POINT_ORDER", "leaf_points", "leaf_ratio"]
+__all__ = ["POINT_ORDER", "MAX_STRATA", "leaf_points", "leaf_ratio", "leaf_strata", "visible_leaf_light"]
 
 _CHUNK = 1_000_000  # link points x leaf points per numpy pass
 POINT_ORDER = 3  # Gauss points per axis on each leaf (a collapsed rule per triangle on masked leaves): rho to ~2e-5 at
 # a distance of twice the leaf's size (tests/test_leaf_light.py)
+MAX_STRATA = 256  # visibility samples per emitter node in visible_leaf_light: one per leaf up to this many, else one
+# per subtree at the deepest cut of the node's tree that has at most this many
 
 
 def _st(p, o, u, v):
@@ -44,6 +46,11 @@ def _st(p, o, u, v):
 def leaf_points(h, node: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Points y f[N,3] on the real supports of the non-empty leaves under ``node``, their weights w f[N] (area
     element) and the leaves' unshot radiosity there U_leaf f[N,3]."""
+    return _leaf_rule(h, node)[:3]
+
+
+def _leaf_rule(h, node: int):
+    """``leaf_points`` and the leaf each point lies on i[N] (each leaf's points one run)."""
     nodes = np.concatenate(h.descendants_by_level(np.array([node], np.int64)))
     leaves = nodes[(h.n_children[nodes] == 0) & ~h.empty[nodes]]
     st_g, w_g = gauss_square(POINT_ORDER)
@@ -64,11 +71,48 @@ def leaf_points(h, node: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         w_all.append(w)
     own, st, w = np.concatenate(own).astype(np.int64), np.concatenate(st_all), np.concatenate(w_all)
     if len(w) == 0:
-        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
+        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), own
     y = h.origin[own] + st[:, :1] * h.u[own] + st[:, 1:] * h.v[own]
     Lq = legendre_2d(h.k, st[:, 0], st[:, 1])  # f[N, n2]
     u = np.einsum("qa,qac->qc", Lq, h.U[own]) / np.sqrt(h.area[own])[:, None]
-    return y, w * h.area[own], u
+    return y, w * h.area[own], u, own
+
+
+def leaf_strata(h, node: int, max_strata: int = MAX_STRATA):
+    """The leaf rule of ``node`` (``leaf_points``: y f[N,3], w f[N], U_leaf f[N,3]) grouped into strata for
+    visibility: the stratum of each point i[N] (0 .. S-1, each stratum's points one run, starting at
+    starts i[S]) and one sample point per stratum c f[S,3], the stratum's rule point nearest its centroid
+    (so inside its real support). A stratum is a leaf, or where the node has more than ``max_strata`` leaves,
+    the subtree at the deepest cut of the node's tree that has at most that many (leaves above the cut stay
+    strata of their own). Returns (c, starts, stratum, y, w, U_leaf)."""
+    if max_strata < 1:
+        raise ValueError(f"leaf_strata: max_strata must be >= 1, got {max_strata}")
+    y, w, u, own = _leaf_rule(h, node)
+    if len(w) == 0:
+        return np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64), y, w, u
+    depth = h.level[own] - h.level[node]
+    key = own.copy()
+    for cut in range(int(depth.max()), -1, -1):  # the tree's depth under the node, not the links
+        anc = own.copy()
+        for _ in range(int(depth.max()) - cut):  # each point's ancestor at depth min(depth, cut)
+            up = h.level[anc] - h.level[node] > cut
+            anc = np.where(up, h.parent[anc], anc)
+        key = anc
+        if len(np.unique(anc)) <= max_strata:
+            break
+    order = np.argsort(key, kind="stable")  # strata as runs (a leaf's points already are one)
+    y, w, u, key = y[order], w[order], u[order], key[order]
+    new = np.r_[True, key[1:] != key[:-1]]
+    starts = np.nonzero(new)[0]
+    stratum = np.cumsum(new) - 1
+    area = np.add.reduceat(w, starts)
+    cen = np.add.reduceat(w[:, None] * y, starts, axis=0) / area[:, None]
+    d2 = np.sum((y - cen[stratum]) ** 2, axis=1)
+    best = np.minimum.reduceat(d2, starts)
+    pick = np.nonzero(d2 <= best[stratum])[0]
+    first = np.full(len(starts), -1, np.int64)
+    first[stratum[pick[::-1]]] = pick[::-1]  # the first point of each stratum at its least distance
+    return y[first], starts, stratum, y, w, u
 
 
 def leaf_ratio(h, e_idx: np.ndarray, x: np.ndarray, n_r: np.ndarray, n_e: np.ndarray) -> np.ndarray:
@@ -88,15 +132,63 @@ def leaf_ratio(h, e_idx: np.ndarray, x: np.ndarray, n_r: np.ndarray, n_e: np.nda
         step = max(1, _CHUNK // (P * len(w)))
         for a in range(0, len(all_links), step):  # bounded temporaries: chunks of links
             links = all_links[a : a + step]
-            xl = x[links]  # f[l, P, 3]; per component, not einsums over a length-3 axis (7x slower here)
-            d = [y[None, None, :, c] - xl[:, :, None, c] for c in range(3)]  # f[l, P, N] each
-            r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-            nr, ne = n_r[links][:, None, None, :], n_e[links][:, None, None, :]
-            cx = np.maximum(d[0] * nr[..., 0] + d[1] * nr[..., 1] + d[2] * nr[..., 2], 0.0)
-            cy = np.maximum(-(d[0] * ne[..., 0] + d[1] * ne[..., 1] + d[2] * ne[..., 2]), 0.0)
-            g = (w * cx * cy / np.where(r2 > 0, r2 * r2, np.inf)).reshape(-1, len(w))
-            num = (g @ u_leaf).reshape(len(links), P, 3)
-            den = (g @ u_node).reshape(len(links), P, 3)
-            ok = den > 1e-12 * np.maximum(np.abs(num), 1e-300)
-            out[links] = np.where(ok & (num >= 0), num / np.where(ok, den, 1.0), 1.0)
+            g = _kernel(y, w, x[links], n_r[links], n_e[links]).reshape(-1, len(w))
+            out[links] = _ratio((g @ u_leaf).reshape(len(links), P, 3), (g @ u_node).reshape(len(links), P, 3))
+    return out
+
+
+def _kernel(y, w, xl, n_r, n_e) -> np.ndarray:
+    """w_j cos_x cos_y / r^4 (times r^2 in the numerators: G's point-to-point kernel) from the points y f[N,3]
+    (weights w f[N]) to xl f[l,P,3] with normals n_r, n_e f[l,3]: f[l, P, N]. Per component, not einsums over
+    a length-3 axis (7x slower here)."""
+    d = [y[None, None, :, c] - xl[:, :, None, c] for c in range(3)]  # f[l, P, N] each
+    r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    nr, ne = n_r[:, None, None, :], n_e[:, None, None, :]
+    cx = np.maximum(d[0] * nr[..., 0] + d[1] * nr[..., 1] + d[2] * nr[..., 2], 0.0)
+    cy = np.maximum(-(d[0] * ne[..., 0] + d[1] * ne[..., 1] + d[2] * ne[..., 2]), 0.0)
+    return w * cx * cy / np.where(r2 > 0, r2 * r2, np.inf)
+
+
+def _ratio(num, den):
+    """num / den where den carries light (1 elsewhere: no ratio to take) and num >= 0."""
+    ok = den > 1e-12 * np.maximum(np.abs(num), 1e-300)
+    return np.where(ok & (num >= 0), num / np.where(ok, den, 1.0), 1.0)
+
+
+def visible_leaf_light(h, e_idx, x, xv, n_r, n_e, V, blocked, max_strata: int = MAX_STRATA) -> np.ndarray:
+    """V(x) rho(x) with V sampled where the leaves' light is: f[L, P, 3] for links from the inner emitter
+    nodes e_idx i[L] (a leaf emitter's link keeps V) to receiver points x f[L,P,3], whose visibility rays
+    start at xv f[L,P,3] (the backend's points: moved inside masked supports, testing points off the edges).
+
+    One visibility sample per stratum of the node's leaves (``leaf_strata``), weighted by the light that
+    stratum sends to xv: I_s(xv) = sum over its leaf-rule points of w_j G(xv, y_j) U_leaf(y_j), per channel,
+    clipped at zero. V_leaf = sum_s seen_s I_s / sum_s I_s, and the result is V_leaf times ``leaf_ratio``'s
+    rho (at x, the points where the transport takes H). So V and rho come from the same leaves and the
+    same light; the backend's 16-sample grid on the node's square weighted by point values of U (a root whose
+    triangle holds 6-10 of them: +4.3 % of a floor shot in the triangle Cornell box) is not used here.
+    V f[L,P] or f[L,P,3]: the backend's fraction, kept where the strata send x no light.
+    blocked(links i[l], c f[S,3]) -> b[l,P,S]: whether the ray from xv[links] to each sample is blocked."""
+    e_idx = np.asarray(e_idx, np.int64)
+    L, P = x.shape[:2]
+    out = np.array(np.broadcast_to(V[..., None] if V.ndim == 2 else V, (L, P, 3)), np.float64)
+    for e in np.unique(e_idx[h.n_children[e_idx] > 0]):  # once per distinct inner emitter node
+        c, starts, stratum, y, w, u_leaf = leaf_strata(h, int(e), max_strata)
+        if len(w) == 0:
+            continue
+        st = _st(y, h.origin[e], h.u[e], h.v[e])
+        u_node = legendre_2d(h.k, st[:, 0], st[:, 1]) @ h.U[e] / np.sqrt(h.area[e])
+        all_links = np.nonzero(e_idx == e)[0]
+        seen = ~np.asarray(blocked(all_links, c), bool)  # b[l, P, S], one backend call per node
+        step = max(1, _CHUNK // (P * len(w)))
+        for a in range(0, len(all_links), step):  # bounded temporaries: chunks of links
+            sl = slice(a, a + step)
+            links = all_links[sl]
+            g = _kernel(y, w, x[links], n_r[links], n_e[links]).reshape(-1, len(w))
+            rho = _ratio((g @ u_leaf).reshape(len(links), P, 3), (g @ u_node).reshape(len(links), P, 3))
+            gv = _kernel(y, w, xv[links], n_r[links], n_e[links])
+            I = np.maximum(np.add.reduceat(gv[..., None] * u_leaf, starts, axis=2), 0.0)  # f[l, P, S, 3]
+            tot = I.sum(axis=2)
+            vis = np.einsum("lpsc,lps->lpc", I, seen[sl].astype(np.float64))
+            Vl = np.where(tot > 0, vis / np.where(tot > 0, tot, 1.0), out[links])
+            out[links] = Vl * rho
     return out

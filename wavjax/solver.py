@@ -25,6 +25,7 @@ from .hierarchy import Hierarchy
 from .kernels import N_TEST, area_link_kernel, far_field, point_link_kernel
 from .linkbatch import LinkBatch, LinkResult
 from .oracle import Oracle, reach_area
+from .padding import bucket, buckets
 from .quadrature import fine_square, gauss_square, point_mask, test_points
 from .runtime import CompileClock, require_x64
 from .scene import Scene
@@ -34,7 +35,7 @@ from .supports import SupportEdges
 from .visibility import culling
 from .visibility.backends import get_backend as visibility_backend
 from .visibility.candidates import LinkCandidates
-from .visibility.ray import emitter_samples
+from .visibility.ray import emitter_samples, link_hits
 from .visibility.support_samples import support_samples
 
 __all__ = ["solve", "Solver", "ShotLinks"]
@@ -422,11 +423,76 @@ class Solver:
             return Vk
         sel = np.nonzero(part)[0]
         x = self._points(r_idx[sel], np.concatenate([self.st_q, self.st_t]))
-        rho = leaf_light.leaf_ratio(
-            h, e_idx[sel], x, self.normals[h.surface[r_idx[sel]]], self.normals[h.surface[e_idx[sel]]]
-        )
+        n_r, n_e = self.normals[h.surface[r_idx[sel]]], self.normals[h.surface[e_idx[sel]]]
         out = np.repeat(Vk[..., None], 3, axis=-1) if Vk.ndim == 2 else Vk.copy()
-        out[sel] *= rho
+        if self.vis.name == "ray":  # V resampled on the leaves, with the leaves' light as weights
+            es, rs = e_idx[sel], r_idx[sel]
+            xv = self._vis_points(rs)
+            out[sel] = leaf_light.visible_leaf_light(
+                h, es, x, xv, n_r, n_e, out[sel], lambda li, c: self._leaf_blocked(es[li], rs[li], xv[li], c)
+            )
+            return out
+        out[sel] *= leaf_light.leaf_ratio(h, e_idx[sel], x, n_r, n_e)
+        return out
+
+    def _vis_points(self, r_idx: np.ndarray) -> np.ndarray:
+        """The points ``query_visibility`` casts its rays from, f[L, Q + T, 3]: testing points a hair inside
+        the patch, points of masked receivers moved inside their supports."""
+        h = self.h
+        st = np.concatenate([self.st_q, 0.5 + (self.st_t - 0.5) * (1.0 - 2e-4)])
+        x = self._points(r_idx, st)
+        sel = np.nonzero(refine.has_support(h, r_idx))[0]
+        if len(sel):
+            i = r_idx[sel]
+            st_in = self._inside_st(i, st)
+            x[sel] = h.origin[i, None] + st_in[..., :1] * h.u[i, None] + st_in[..., 1:] * h.v[i, None]
+        return x
+
+    def _leaf_blocked(self, e_idx: np.ndarray, r_idx: np.ndarray, xv: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """b[L, P, S]: whether the ray backend finds the segment from xv[l, p] to the emitter sample c[s]
+        blocked, for area links e_idx -> r_idx (i[L]) whose samples c f[S, 3] lie on the emitter node. The
+        candidates are the surface pair's shaft candidates whose boxes meet the link's (points and samples)."""
+        h = self.h
+        L, P, S = len(r_idx), xv.shape[1], len(c)
+        out = np.zeros((L, P, S), bool)
+        if L == 0 or S == 0 or not len(self.tris):
+            return out
+        se, sr = h.surface[e_idx], h.surface[r_idx]
+        lo = np.minimum(xv.min(axis=1), c.min(axis=0))
+        hi = np.maximum(xv.max(axis=1), c.max(axis=0))
+        link_of, tri_of = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+        surf = self.scene.surfaces
+        for a, b in {(int(p), int(q)) for p, q in zip(se, sr, strict=True)}:  # a loop over surface pairs
+            cand = self._pair_candidates((a, b), surf[a].vertices, surf[b].vertices, [a, b])
+            links = np.nonzero((se == a) & (sr == b))[0]
+            if len(cand) == 0:
+                continue
+            ok = np.all(
+                (self.tri_hi[cand][None] >= lo[links][:, None]) & (self.tri_lo[cand][None] <= hi[links][:, None]),
+                axis=-1,
+            )
+            j, k = np.nonzero(ok)
+            link_of.append(links[j])
+            tri_of.append(cand[k])
+        per_link = LinkCandidates.from_pairs(L, np.concatenate(link_of), np.concatenate(tri_of))
+        need = np.nonzero(per_link.counts > 0)[0]
+        if len(need) == 0:
+            return out
+        Sp = bucket(S, 8)
+        width = buckets(per_link.counts[need], 8)
+        for C in np.unique(width):  # links grouped by candidate count, as the ray backend's fill
+            li = need[width == C]
+            Ln = bucket(len(li), 8)
+            idx, tv = per_link.padded(li, int(C), rows=Ln)
+            tris = np.where(tv[..., None], self.tris[idx].reshape(Ln, int(C), 9), 0.0)
+            xx = np.zeros((Ln, P, 3))
+            xx[: len(li)] = xv[li]
+            yy = np.zeros((Ln, Sp, 3))
+            yy[: len(li)] = np.concatenate([c, np.repeat(c[:1], Sp - S, axis=0)])
+            ny = np.zeros((Ln, 3))
+            ny[: len(li)] = self.normals[se[li]]
+            out[li] = link_hits(xx, yy, tris, tv, ny)[: len(li), :, :S]
+        self.c.vis_rays += len(need) * P * S
         return out
 
     def _point_batch(self, j: int, r_idx: np.ndarray, force_visible: bool = False):

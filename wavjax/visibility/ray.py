@@ -16,7 +16,7 @@ import numpy as np
 from .. import sharding
 from ..padding import bucket
 
-__all__ = ["area_fraction", "point_fraction", "segments_blocked", "link_fractions", "emitter_samples"]
+__all__ = ["area_fraction", "point_fraction", "segments_blocked", "link_fractions", "link_hits", "emitter_samples"]
 
 # Segment parameter margins, relative to the segment's length (coordinates are taken relative to each link,
 # so float32 rounding is ~1e-7 of it): an occluder touching the receiver point (the underside of a plate lying on
@@ -204,15 +204,35 @@ def link_fractions(x, y, w_y, tris, tri_valid, nx=None, ny=None) -> np.ndarray:
     """Per-link visible fractions with per-link candidate occluders (padded arrays, see _link_fractions).
 
     With receiver and emitter normals (nx, ny f[L,3]) the samples are kernel-weighted."""
+    L = x.shape[0]
+    chunk = _chunk(x, y, tris)
+    x, y, tris, tri_valid = _link_frame(x, y, tris, tri_valid, ny)
+    nx = np.zeros((L, 3)) if nx is None else nx
+    ny = np.zeros((L, 3)) if ny is None else ny
+    args = (_f32(x), _f32(y), _f32(w_y), _f32(nx), _f32(ny), _f32(tris), tri_valid)
+    return np.asarray(sharding.call(_link_fractions, *args, chunk=chunk))
+
+
+def _f32(a):
+    return np.asarray(a, np.float32)
+
+
+def _chunk(x, y, tris) -> int:
+    """Links per ``lax.map`` step: a chunk's working set around a few MB, dividing the sharding block."""
     L, P = x.shape[:2]
     S, C = y.shape[1], tris.shape[1]
-    # keep a chunk's working set around a few MB
     chunk = int(max(1, min(64, 2 ** int(np.log2(max(1, 400_000 // max(1, P * S * C)))))))
     B = sharding.block_rows(L)  # rows of one block (whatever the device count): the chunk must divide it
     chunk = min(chunk, B)
     while B % chunk:
         chunk //= 2
-    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    return chunk
+
+
+def _link_frame(x, y, tris, tri_valid, ny):
+    """Receiver points, emitter samples and candidates of each link in its own O(1) float64 frame, and the
+    candidates that can block (``_behind_emitter`` left out): (x, y, tris, tri_valid)."""
+    L = x.shape[0]
     # coordinates relative to each link's first receiver point: float32 rounding scales with the link, so a
     # contact gap of 1e-6 of a 4 m scene is still resolved
     o = np.asarray(x, np.float64)[:, :1, :]
@@ -224,8 +244,33 @@ def link_fractions(x, y, w_y, tris, tri_valid, nx=None, ny=None) -> np.ndarray:
     tris = np.where(
         np.asarray(tri_valid)[..., None], (np.asarray(tris, np.float64) - np.tile(o, (1, 1, 3))) / size, 0.0
     )
-    nx = np.zeros((L, 3)) if nx is None else nx
     ny = np.zeros((L, 3)) if ny is None else ny
-    tri_valid = np.asarray(tri_valid) & ~_behind_emitter(x, y, tris, ny)
-    args = (f32(x), f32(y), f32(w_y), f32(nx), f32(ny), f32(tris), tri_valid)
-    return np.asarray(sharding.call(_link_fractions, *args, chunk=chunk))
+    return x, y, tris, np.asarray(tri_valid) & ~_behind_emitter(x, y, tris, ny)
+
+
+@partial(jax.jit, static_argnames=("chunk",))
+def _link_hits(x, y, tris, tri_valid, chunk: int):
+    """x f[L,P,3], y f[L,S,3], tris f[L,C,9] per-link candidates -> b[L,P,S]: segment x_p -> y_s blocked."""
+
+    def one(args):
+        xc, yc, tc, vc = args
+        o = tuple(xc[:, :, None, None, i] for i in range(3))
+        d = tuple(yc[:, None, :, None, i] - xc[:, :, None, None, i] for i in range(3))
+        v0, e1, e2 = _tri_components(tc[:, None, None, :, :])
+        return jnp.any(_hits(o, d, v0, e1, e2, vc[:, None, None, :]), axis=-1)
+
+    L = x.shape[0]
+    split = lambda a: a.reshape((L // chunk, chunk) + a.shape[1:])  # noqa: E731
+    out = jax.lax.map(one, tuple(split(a) for a in (x, y, tris, tri_valid)))
+    return out.reshape((L,) + out.shape[2:])
+
+
+def link_hits(x, y, tris, tri_valid, ny=None) -> np.ndarray:
+    """Whether each segment from a receiver point to an emitter sample is blocked, per link: b[L, P, S].
+
+    x f[L,P,3], y f[L,S,3], tris f[L,C,9] and tri_valid b[L,C] as in ``link_fractions`` (the same per-link
+    frames and margins, so a sample's answer is the one ``link_fractions`` weighs); ny f[L,3] the emitter
+    normals (None: no candidate is dropped as lying behind the emitter)."""
+    chunk = _chunk(x, y, tris)
+    x, y, tris, tri_valid = _link_frame(x, y, tris, tri_valid, ny)
+    return np.asarray(sharding.call(_link_hits, _f32(x), _f32(y), _f32(tris), tri_valid, chunk=chunk))
