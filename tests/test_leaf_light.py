@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import shapely
 from conftest import tol
 
 import wavjax as wj
 from wavjax.convergence import ConvergenceWarning
 from wavjax.energy import lambert_form_factor
-from wavjax.leaf_light import leaf_ratio
+from wavjax.leaf_light import leaf_ratio, leaf_strata
+from wavjax.quadrature import triangle_rule, triangulate
 from wavjax.scene import Scene, Surface
 from wavjax.scenes import cornell_box
 from wavjax.solver import Solver
@@ -27,6 +29,15 @@ from wavjax.solver import Solver
 LEAF_RATIO_FAR = 5e-5
 LEAF_RATIO_NEAR = 5e-4
 SHOT_DELIVERY_SHADOWED = tol("float64", "shot_delivery_shadowed")
+# the leaf-sampled V rho (one ray per leaf, weighted by the leaf's light) against the brute-force visible
+# irradiance, |error| / H_leaf at the receiver points of partly occluded links, a triangle emitter split 4 times
+# (136 leaves) behind a strip: measured max 0.068, mean 0.015 (10 leaves: 0.25 / 0.048; 36: 0.16 / 0.033). The
+# backend's V (16 samples on the node's square, 6-10 of them in the triangle) times rho: max 0.35, mean 0.084 at
+# every depth (it does not see the leaves)
+LEAF_V_MAX = 0.1
+LEAF_V_MEAN = 0.025
+LEAF_V_MAX_COARSE = 0.3  # the same at depth 2 (10 leaves): measured 0.25 / 0.048
+LEAF_V_MEAN_COARSE = 0.075
 
 
 def _pair(triangle: bool) -> Solver:
@@ -82,6 +93,120 @@ def test_leaf_ratio_of_leaf_emitters_is_one(x64):
     x = np.array([[[0.3, 0.4, 1.0], [0.9, 0.1, 1.0]]])
     got = leaf_ratio(h, h.roots[:1], x, np.array([[0.0, 0.0, -1.0]]), np.array([[0.0, 0.0, 1.0]]))
     np.testing.assert_array_equal(got, np.ones((1, 2, 3)))
+
+
+def _occluded_pair(depth: int):
+    """A unit triangle emitter (z = 0, facing up) split ``depth`` times, a strip at z = 0.45 across it and a
+    receiver square at z = 1 (facing down) split twice; ray visibility, 16 samples. The leaves hold light
+    rising across the triangle (different per channel), the root their area-weighted mean (M1's pull).
+    Returns (solver, root, leaves, their light u f[N, 3], the root's u_node f[3])."""
+    em = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
+    rec = [[-0.5, -0.5, 1.0], [-0.5, 1.5, 1.0], [1.5, 1.5, 1.0], [1.5, -0.5, 1.0]]
+    occ = [[0.25, -1.0, 0.45], [0.25, 2.0, 0.45], [0.55, 2.0, 0.45], [0.55, -1.0, 0.45]]
+    scene = Scene(
+        [
+            Surface(np.array(em, float), emission=np.ones(3), name="emitter"),
+            Surface(np.array(rec, float), name="receiver"),
+            Surface(np.array(occ, float), name="strip"),
+        ]
+    )
+    sv = Solver(scene, wj.SolverConfig(basis="M1", dtype="float64", visibility="ray", samples=16))
+    h = sv.h
+    root = int(h.roots[0])
+    leaves = np.array([root])
+    for _ in range(depth):  # a loop over levels
+        kids = np.concatenate([h.split_regular(int(n)) for n in leaves])
+        leaves = kids[~h.empty[kids]]
+    c = h.origin[leaves] + 0.5 * h.u[leaves] + 0.5 * h.v[leaves]
+    u = np.stack([0.2 + 3 * c[:, 0], 0.2 + 3 * c[:, 1], np.ones(len(c))], axis=1)
+    h.U[leaves, 0] = u * np.sqrt(h.area[leaves])[:, None]  # M1: the basis function is 1 / sqrt(area)
+    areas = np.array([shapely.area(h.support[int(n)]) if h.support[int(n)] is not None else 1.0 for n in leaves])
+    areas = areas * h.area[leaves]
+    u_node = (areas[:, None] * u).sum(0) / areas.sum()
+    h.U[root, 0] = u_node * np.sqrt(h.area[root])
+    return sv, root, leaves, u, u_node
+
+
+def _visible_irradiance(sv, leaves, u, x, xv, order: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """Brute force, float64: sum over leaves of u_l int_leaf G(x, y) vis(xv, y) dA (order x order collapsed
+    Gauss per triangle of each leaf's real support, a float64 segment test against the strip) and the same
+    without vis: (E_vis, H_leaf) f[P, 3] at the points x f[P, 3] (rays from xv f[P, 3])."""
+    h = sv.h
+    ys, ws, us = [], [], []
+    for n, un in zip(leaves, u, strict=True):
+        sup = h.support[int(n)]
+        st, w = triangle_rule(triangulate(sup if sup is not None else shapely.box(0, 0, 1, 1)), order)
+        ys.append(h.origin[n] + st[:, :1] * h.u[n] + st[:, 1:] * h.v[n])
+        ws.append(w * h.area[n])
+        us.append(np.repeat(un[None], len(w), axis=0))
+    y, w, uy = np.concatenate(ys), np.concatenate(ws), np.concatenate(us)
+    occ = sv.tris[sv.tri_owner == 2].reshape(-1, 3, 3)
+    v0, e1, e2 = occ[:, 0], occ[:, 1] - occ[:, 0], occ[:, 2] - occ[:, 0]
+    E, H = np.zeros((len(x), 3)), np.zeros((len(x), 3))
+    for p in range(len(x)):  # a loop over the test's points
+        d = y - x[p]
+        r2 = (d * d).sum(1)
+        G = np.maximum(-d[:, 2], 0) ** 2 / (np.pi * r2 * r2) * w  # both planes horizontal, facing each other
+        dd = y - xv[p]
+        pp = np.cross(dd[:, None], e2[None])
+        inv = 1.0 / (pp * e1[None]).sum(-1)
+        tv = xv[p] - v0
+        a = (tv[None] * pp).sum(-1) * inv
+        q = np.cross(tv, e1)
+        b = (dd[:, None] * q[None]).sum(-1) * inv
+        t = (q[None] * e2[None]).sum(-1) * inv
+        hit = ((a >= 0) & (b >= 0) & (a + b <= 1) & (t > 1e-9) & (t < 1 - 1e-9)).any(1)
+        E[p], H[p] = (G * ~hit) @ uy, G @ uy
+    return E, H
+
+
+def test_leaf_strata_are_the_leaves_with_a_sample_inside_each(x64):
+    """One stratum per leaf (its rule points one run), each sample one of its own points; with a cap below
+    the leaf count the strata are the subtrees at a coarser cut, the rule's points and weights unchanged."""
+    sv, root, leaves, _, _ = _occluded_pair(2)
+    h = sv.h
+    c, starts, stratum, y, w, _ = leaf_strata(h, root)
+    assert len(c) == len(starts) == len(leaves)
+    np.testing.assert_array_equal(stratum, np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(y)])))
+    for s in range(len(c)):  # each sample is a point of its stratum
+        assert np.min(np.linalg.norm(y[stratum == s] - c[s], axis=1)) == 0.0
+    c4, starts4, stratum4, y4, w4, _ = leaf_strata(h, root, max_strata=4)
+    assert len(c4) == len(h.children(root)[~h.empty[h.children(root)]])
+    np.testing.assert_allclose(np.sort(w4), np.sort(w), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="max_strata"):
+        leaf_strata(h, root, max_strata=0)
+
+
+def test_leaf_sampled_visibility_against_the_brute_force_float64(x64):
+    """float64 (the ray test float32 in each link's frame): the solver's V rho on the partly occluded links
+    from the triangle emitter's root (``Solver._leaf_light``, the ray backend) times H_node = u_node F(x ->
+    triangle) (Lambert) is the visible irradiance of the leaves' light, against ``_visible_irradiance``:
+    |error| / H_leaf within LEAF_V_MAX at every point and LEAF_V_MEAN on average at depth 4 (136 leaves),
+    LEAF_V_*_COARSE at depth 2 (10 leaves), and the depth-4 mean at most half the depth-2 one (the estimator
+    converges with the leaves; the backend's 16 node samples times rho stay at mean 0.084 whatever the depth)."""
+    errs = {}
+    for d in (2, 4):
+        sv, root, leaves, u, u_node = _occluded_pair(d)
+        h = sv.h
+        r_idx = np.concatenate([h.split_regular(int(k)) for k in h.split_regular(int(h.roots[1]))])
+        e_idx = np.full(len(r_idx), root)
+        V = sv.query_visibility(e_idx, r_idx, 0)
+        part = np.nonzero(np.any(V < 1, 1) & np.any(V > 0, 1))[0]
+        assert len(part) >= 8  # the strip shades the receiver's middle
+        got = sv._leaf_light(e_idx, r_idx, V, V)[part]
+        x = sv._points(r_idx[part], np.concatenate([sv.st_q, sv.st_t]))
+        xv = sv._vis_points(r_idx[part])
+        tri = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
+        err = []
+        for li in range(len(part)):  # a loop over the test's links
+            Hn = lambert_form_factor(x[li], np.array([0.0, 0.0, -1.0]), tri)[:, None] * u_node
+            E, H = _visible_irradiance(sv, leaves, u, x[li], xv[li])
+            err.append(np.abs(got[li] * Hn - E) / H)
+        errs[d] = np.concatenate(err)
+    e2, e4 = errs[2], errs[4]
+    assert e4.max() <= LEAF_V_MAX and e4.mean() <= LEAF_V_MEAN, (e4.max(), e4.mean())
+    assert e2.max() <= LEAF_V_MAX_COARSE and e2.mean() <= LEAF_V_MEAN_COARSE, (e2.max(), e2.mean())
+    assert e4.mean() <= 0.5 * e2.mean(), (e4.mean(), e2.mean())
 
 
 @pytest.mark.slow  # three shots of the Cornell box with ray visibility, 64 samples: 5-10 min on a shared 2-core machine
