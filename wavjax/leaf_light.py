@@ -14,6 +14,13 @@ the node's function, both summed over the same points of the leaves' real suppor
 rho(x) = sum_j w_j G(x, y_j) U_leaf(y_j) / sum_j w_j G(x, y_j) U_node(y_j), per channel. The transport then
 multiplies H_node(x) by V(x) rho(x) = V(x) H_leaf(x) / H_node(x), whose quadrature error is that of a ratio of
 two integrals with one rule (smooth where G is). Leaf emitters have rho = 1.
+
+The V of those links is the ray backend's 16-sample grid on the node's square, each sample weighted by the
+leaves' U at its point: on a triangle's root only 6-10 of them fall inside, and the error (+4.3 % of the
+floor's shot in the triangle Cornell box, one sign for every link from the node) does not go away with more
+samples or rotated grids. ``visible_leaf_light`` samples V where the light is instead: one ray per leaf (per
+subtree above ``MAX_STRATA`` leaves), weighted by the light that leaf sends to the point on the same rule as
+rho, so V and rho come from the same leaves.
 """
 
 from __future__ import annotations

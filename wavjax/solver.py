@@ -414,7 +414,11 @@ class Solver:
 
     def _leaf_light(self, e_idx: np.ndarray, r_idx: np.ndarray, V: np.ndarray, Vk: np.ndarray) -> np.ndarray:
         """Vk times the leaves' light over the node's (``leaf_light.leaf_ratio``) on the partly occluded links
-        from inner emitter nodes, which get no exact power: f[L, P, 3] where some link has it, else Vk.
+        from inner emitter nodes, which get no exact power: f[L, P, 3] where some link has it, else Vk. With
+        the ray backend V itself is resampled there, one ray per leaf weighted by that leaf's light at the
+        point (``leaf_light.visible_leaf_light``): the backend's grid on the node's square weighs a few point
+        values of the leaves' light and does not converge on a triangle's root (issue 20). Other backends
+        keep their V. The oracle and DM read the backend's V.
         Not with ``record_links``: the frozen transport's blocks are linear in the node's coefficients and
         replay one V_q per link, so a recorded solve keeps V H_node and its freeze stays the solve."""
         h = self.h
