@@ -29,13 +29,16 @@ from wavjax.solver import Solver
 LEAF_RATIO_FAR = 5e-5
 LEAF_RATIO_NEAR = 5e-4
 SHOT_DELIVERY_SHADOWED = tol("float64", "shot_delivery_shadowed")
-# the leaf-sampled V rho against the brute-force visible irradiance, |error| / H_leaf at the receiver points of
-# partly occluded links, a triangle emitter behind a strip: split twice (10 leaves, 90 rule points: a ray to each)
-# measured max 0.11, mean 0.020; split 4 times (136 leaves: one ray per leaf) max 0.068, mean 0.015. The backend's
-# V (16 samples on the node's square, 6-10 of them in the triangle) times rho: max 0.35, mean 0.084 at both depths
-LEAF_V_MAX = 0.15
-LEAF_V_MEAN = 0.03
-LEAF_V_GAIN = 3.0  # the backend's mean error over the leaf-sampled one: measured 4.3 and 5.6
+# the leaf-sampled V rho (one ray per leaf, weighted by the leaf's light) against the brute-force visible
+# irradiance, |error| / H_leaf at the receiver points of partly occluded links, a triangle emitter behind a strip
+# split 4 times (136 leaves): measured max 0.068, mean 0.015; split twice (10 leaves) max 0.25, mean 0.048. The
+# backend's V (16 samples on the node's square, 6-10 of them in the triangle) times rho: max 0.35, mean 0.084 at
+# both depths (it does not see the leaves)
+LEAF_V_MAX = 0.1
+LEAF_V_MEAN = 0.025
+LEAF_V_MAX_COARSE = 0.3
+LEAF_V_MEAN_COARSE = 0.06
+LEAF_V_GAIN = 3.0  # the backend's mean error over the leaf-sampled one at 136 leaves: measured 5.6 (1.75 at 10)
 
 
 def _pair(triangle: bool) -> Solver:
@@ -159,16 +162,11 @@ def _visible_irradiance(sv, leaves, u, x, xv, order: int = 24) -> tuple[np.ndarr
 
 
 def test_leaf_strata_are_the_leaves_with_a_sample_inside_each(x64):
-    """Up to the cap every rule point is a stratum; below the rule's size one stratum per leaf (its rule points
-    one run), each sample one of its own points; below the leaf count the subtrees at a coarser cut, the
-    rule's points and weights unchanged."""
+    """One stratum per leaf (its rule points one run), each sample one of its own points; below the leaf
+    count the subtrees at a coarser cut, the rule's points and weights unchanged."""
     sv, root, leaves, _, _ = _occluded_pair(2)
     h = sv.h
     c, starts, stratum, y, w, _ = leaf_strata(h, root)
-    assert len(y) == 9 * len(leaves) <= 256  # 3 x 3 points per leaf (a collapsed rule on the cut ones)
-    np.testing.assert_array_equal(c, y)
-    np.testing.assert_array_equal(stratum, np.arange(len(y)))
-    c, starts, stratum, y, w, _ = leaf_strata(h, root, max_strata=len(leaves))
     assert len(c) == len(starts) == len(leaves)
     np.testing.assert_array_equal(stratum, np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(y)])))
     for s in range(len(c)):  # each sample is a point of its stratum
@@ -184,9 +182,11 @@ def test_leaf_sampled_visibility_against_the_brute_force_float64(x64):
     """float64 (the ray test float32 in each link's frame): the solver's V rho on the partly occluded links
     from the triangle emitter's root (``Solver._leaf_light``, the ray backend) times H_node = u_node F(x ->
     triangle) (Lambert) is the visible irradiance of the leaves' light, against ``_visible_irradiance``:
-    |error| / H_leaf within LEAF_V_MAX at every point and LEAF_V_MEAN on average, the emitter split twice (a
-    ray to each of the 90 rule points) and 4 times (136 leaves, one ray each); the backend's V (16 samples on
-    the node's square) times rho at least LEAF_V_GAIN times worse on average, at both depths."""
+    |error| / H_leaf within LEAF_V_MAX at every point and LEAF_V_MEAN on average with the emitter split 4 times
+    (136 leaves, one ray each), within LEAF_V_*_COARSE split twice (10 leaves), the finer mean at most half
+    the coarser (the estimator converges with the leaves), and the backend's V (16 samples on the node's
+    square) times rho at least LEAF_V_GAIN times worse on average at 136 leaves."""
+    errs = {}
     for d in (2, 4):
         sv, root, leaves, u, u_node = _occluded_pair(d)
         h = sv.h
@@ -210,8 +210,12 @@ def test_leaf_sampled_visibility_against_the_brute_force_float64(x64):
             err.append(np.abs(got[li] * Hn - E) / H)
             err_old.append(np.abs(old[li] * Hn - E) / H)
         err, err_old = np.concatenate(err), np.concatenate(err_old)
-        assert err.max() <= LEAF_V_MAX and err.mean() <= LEAF_V_MEAN, (d, err.max(), err.mean())
-        assert err_old.mean() >= LEAF_V_GAIN * err.mean(), (d, err_old.mean(), err.mean())
+        errs[d] = (err, err_old)
+    (e2, _), (e4, e4_old) = errs[2], errs[4]
+    assert e4.max() <= LEAF_V_MAX and e4.mean() <= LEAF_V_MEAN, (e4.max(), e4.mean())
+    assert e2.max() <= LEAF_V_MAX_COARSE and e2.mean() <= LEAF_V_MEAN_COARSE, (e2.max(), e2.mean())
+    assert e4.mean() <= 0.5 * e2.mean(), (e4.mean(), e2.mean())  # converges with the leaves
+    assert e4_old.mean() >= LEAF_V_GAIN * e4.mean(), (e4_old.mean(), e4.mean())
 
 
 @pytest.mark.slow  # three shots of the Cornell box with ray visibility, 64 samples: 5-10 min on a shared 2-core machine

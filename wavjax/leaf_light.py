@@ -18,10 +18,9 @@ two integrals with one rule (smooth where G is). Leaf emitters have rho = 1.
 The V of those links is the ray backend's 16-sample grid on the node's square, each sample weighted by the
 leaves' U at its point: on a triangle's root only 6-10 of them fall inside, and the error (+4.3 % of the
 floor's shot in the triangle Cornell box, one sign for every link from the node) does not go away with more
-samples or rotated grids. ``visible_leaf_light`` samples V where the light is instead: a ray to every point
-of the leaf rule (at most ``MAX_STRATA``), else one per leaf (per subtree above ``MAX_STRATA`` leaves),
-weighted by the light that point or leaf sends to the receiver point on the same rule as rho, so V and rho
-come from the same leaves.
+samples or rotated grids. ``visible_leaf_light`` samples V where the light is instead: one ray per leaf (per
+subtree above ``MAX_STRATA`` leaves), weighted by the light that leaf sends to the receiver point on the same
+rule as rho, so V and rho come from the same leaves.
 """
 
 from __future__ import annotations
@@ -38,8 +37,10 @@ __all__ = ["POINT_ORDER", "MAX_STRATA", "leaf_points", "leaf_ratio", "leaf_strat
 _CHUNK = 1_000_000  # link points x leaf points per numpy pass
 POINT_ORDER = 3  # Gauss points per axis on each leaf (a collapsed rule per triangle on masked leaves): rho to ~2e-5 at
 # a distance of twice the leaf's size (tests/test_leaf_light.py)
-MAX_STRATA = 256  # visibility samples per emitter node in visible_leaf_light: every point of the leaf rule up to this
-# many, else one per leaf up to this many leaves, else one per subtree at the deepest cut with at most this many
+MAX_STRATA = 256  # visibility samples per emitter node in visible_leaf_light: one per leaf up to this many, else one
+# per subtree at the deepest cut of the node's tree that has at most this many. (A ray to every rule point where
+# there are at most this many was tried: the 14 Cornell shots came out no closer to Monte Carlo, escaped 0.40 %
+# against 0.32 %, x1.2 the time; benchmarks/README.md)
 
 
 def _st(p, o, u, v):
@@ -90,18 +91,15 @@ def leaf_strata(h, node: int, max_strata: int | None = None):
     """The leaf rule of ``node`` (``leaf_points``: y f[N,3], w f[N], U_leaf f[N,3]) grouped into strata for
     visibility: the stratum of each point i[N] (0 .. S-1, each stratum's points one run, starting at
     starts i[S]) and one sample point per stratum c f[S,3], the stratum's rule point nearest its centroid
-    (so inside its real support). A stratum is each rule point where there are at most ``max_strata``
-    (default ``MAX_STRATA``), else a leaf, or where the node has more leaves than that, the subtree at the
-    deepest cut of the node's tree that has at most that many (leaves above the cut stay strata of their
-    own). Returns (c, starts, stratum, y, w, U_leaf)."""
+    (so inside its real support). A stratum is a leaf, or where the node has more than ``max_strata``
+    (default ``MAX_STRATA``) leaves, the subtree at the deepest cut of the node's tree that has at most that
+    many (leaves above the cut stay strata of their own). Returns (c, starts, stratum, y, w, U_leaf)."""
     max_strata = MAX_STRATA if max_strata is None else max_strata
     if max_strata < 1:
         raise ValueError(f"leaf_strata: max_strata must be >= 1, got {max_strata}")
     y, w, u, own = _leaf_rule(h, node)
     if len(w) == 0:
         return np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64), y, w, u
-    if len(w) <= max_strata:  # few leaves: a ray to every point of the rule
-        return y, np.arange(len(w)), np.arange(len(w)), y, w, u
     depth = h.level[own] - h.level[node]
     key = own.copy()
     for cut in range(int(depth.max()), -1, -1):  # the tree's depth under the node, not the links
@@ -172,8 +170,8 @@ def visible_leaf_light(h, e_idx, x, xv, n_r, n_e, V, blocked, max_strata: int | 
     nodes e_idx i[L] (a leaf emitter's link keeps V) to receiver points x f[L,P,3], whose visibility rays
     start at xv f[L,P,3] (the backend's points: moved inside masked supports, testing points off the edges).
 
-    One visibility sample per stratum of the node's leaf rule (``leaf_strata``: each point, each leaf or
-    each subtree, at most ``max_strata``, default ``MAX_STRATA``), weighted by the light that
+    One visibility sample per stratum of the node's leaves (``leaf_strata``: each leaf, or each subtree where
+    there are more than ``max_strata``, default ``MAX_STRATA``), weighted by the light that
     stratum sends to xv: I_s(xv) = sum over its leaf-rule points of w_j G(xv, y_j) U_leaf(y_j), per channel,
     clipped at zero. V_leaf = sum_s seen_s I_s / sum_s I_s, and the result is V_leaf times ``leaf_ratio``'s
     rho (at x, the points where the transport takes H). So V and rho come from the same leaves and the
