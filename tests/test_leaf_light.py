@@ -224,9 +224,11 @@ def test_cornell_box_of_triangles_delivers_the_back_walls_shot_float64():
     the first three shots (the light's two triangles, then the back wall's back_b, lit unevenly and shadowed by
     both blocks) each deliver their power within SHOT_DELIVERY_SHADOWED. The room is closed, so the Monte Carlo
     reference of each shot (wavjax.energy_occluded) lands all of it: the power shot is the reference. Measured
-    0.006 %, 0.10 %, 0.13 % lost; back_b lost 5.04 % before leaf_light (its partly occluded links from the
-    wall's root carried the root's average light). At the default 16 samples back_b loses 0.85 %: the visible
-    fraction's sampling error on the triangle wall (0.56 % of the shot against a brute-force V), not pinned here."""
+    0.010 %, 0.064 %, 0.26 % lost (V of the partly occluded links from inner nodes: a ray to every leaf-rule
+    point, samples > solver.PER_POINT_SAMPLES); back_b lost 5.04 % before leaf_light (its partly occluded links
+    from the wall's root carried the root's average light), 0.13 % with the 64-sample grid V x rho (closer on
+    this shot by cancellation: per link that grid was further from a brute-force V). At the default 16 samples
+    (one ray per leaf) back_b loses 0.31 %, not pinned here."""
     cfg = wj.SolverConfig(basis="M1", dtype="float64", max_shots=3, samples=64)
     with pytest.warns(ConvergenceWarning, match="max_shots"):
         sol = wj.solve(cornell_box(True), cfg)

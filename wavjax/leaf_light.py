@@ -87,19 +87,22 @@ def _leaf_rule(h, node: int):
     return y, w * h.area[own], u, own
 
 
-def leaf_strata(h, node: int, max_strata: int | None = None):
+def leaf_strata(h, node: int, max_strata: int | None = None, per_point: bool = False):
     """The leaf rule of ``node`` (``leaf_points``: y f[N,3], w f[N], U_leaf f[N,3]) grouped into strata for
     visibility: the stratum of each point i[N] (0 .. S-1, each stratum's points one run, starting at
     starts i[S]) and one sample point per stratum c f[S,3], the stratum's rule point nearest its centroid
     (so inside its real support). A stratum is a leaf, or where the node has more than ``max_strata``
     (default ``MAX_STRATA``) leaves, the subtree at the deepest cut of the node's tree that has at most that
-    many (leaves above the cut stay strata of their own). Returns (c, starts, stratum, y, w, U_leaf)."""
+    many (leaves above the cut stay strata of their own). With ``per_point`` each rule point is a stratum of its
+    own where the node has at most ``max_strata`` of them. Returns (c, starts, stratum, y, w, U_leaf)."""
     max_strata = MAX_STRATA if max_strata is None else max_strata
     if max_strata < 1:
         raise ValueError(f"leaf_strata: max_strata must be >= 1, got {max_strata}")
     y, w, u, own = _leaf_rule(h, node)
     if len(w) == 0:
         return np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64), y, w, u
+    if per_point and len(w) <= max_strata:  # a ray to every point of the rule
+        return y, np.arange(len(w)), np.arange(len(w)), y, w, u
     depth = h.level[own] - h.level[node]
     key = own.copy()
     for cut in range(int(depth.max()), -1, -1):  # the tree's depth under the node, not the links
@@ -165,13 +168,16 @@ def _ratio(num, den):
     return np.where(ok & (num >= 0), num / np.where(ok, den, 1.0), 1.0)
 
 
-def visible_leaf_light(h, e_idx, x, xv, n_r, n_e, V, blocked, max_strata: int | None = None) -> np.ndarray:
+def visible_leaf_light(
+    h, e_idx, x, xv, n_r, n_e, V, blocked, max_strata: int | None = None, per_point: bool = False
+) -> np.ndarray:
     """V(x) rho(x) with V sampled where the leaves' light is: f[L, P, 3] for links from the inner emitter
     nodes e_idx i[L] (a leaf emitter's link keeps V) to receiver points x f[L,P,3], whose visibility rays
     start at xv f[L,P,3] (the backend's points: moved inside masked supports, testing points off the edges).
 
     One visibility sample per stratum of the node's leaves (``leaf_strata``: each leaf, or each subtree where
-    there are more than ``max_strata``, default ``MAX_STRATA``), weighted by the light that
+    there are more than ``max_strata``, default ``MAX_STRATA``; with ``per_point`` each point of the leaf rule
+    where there are at most that many), weighted by the light that
     stratum sends to xv: I_s(xv) = sum over its leaf-rule points of w_j G(xv, y_j) U_leaf(y_j), per channel,
     clipped at zero. V_leaf = sum_s seen_s I_s / sum_s I_s, and the result is V_leaf times ``leaf_ratio``'s
     rho (at x, the points where the transport takes H). So V and rho come from the same leaves and the
@@ -183,7 +189,7 @@ def visible_leaf_light(h, e_idx, x, xv, n_r, n_e, V, blocked, max_strata: int | 
     L, P = x.shape[:2]
     out = np.array(np.broadcast_to(V[..., None] if V.ndim == 2 else V, (L, P, 3)), np.float64)
     for e in np.unique(e_idx[h.n_children[e_idx] > 0]):  # once per distinct inner emitter node
-        c, starts, stratum, y, w, u_leaf = leaf_strata(h, int(e), max_strata)
+        c, starts, stratum, y, w, u_leaf = leaf_strata(h, int(e), max_strata, per_point)
         if len(w) == 0:
             continue
         st = _st(y, h.origin[e], h.u[e], h.v[e])

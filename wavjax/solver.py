@@ -43,6 +43,10 @@ __all__ = ["solve", "Solver", "ShotLinks"]
 # a visibility query over at least this many uncached surface pairs fills their shaft candidates in one array
 # pass (``Solver.fill_pair_candidates``), fewer go pair by pair (the batch's fixed cost is a few ms)
 PAIR_BATCH_MIN = 16
+# with more visibility samples than this (SolverConfig.samples), the partly occluded links from inner emitter
+# nodes cast a ray to every point of the leaves' 3 x 3 rule, not one per leaf (``leaf_light.leaf_strata``):
+# ``samples`` stays the knob of the visibility's accuracy there too
+PER_POINT_SAMPLES = 16
 
 
 def _foot_st(p: np.ndarray, o: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -416,7 +420,8 @@ class Solver:
         """Vk times the leaves' light over the node's (``leaf_light.leaf_ratio``) on the partly occluded links
         from inner emitter nodes, which get no exact power: f[L, P, 3] where some link has it, else Vk. With
         the ray backend V itself is resampled there, one ray per leaf weighted by that leaf's light at the
-        point (``leaf_light.visible_leaf_light``): the backend's grid on the node's square weighs a few point
+        point, or where the user asks for more than ``PER_POINT_SAMPLES`` samples one ray per point of the
+        leaves' 3 x 3 rule (``leaf_light.visible_leaf_light``): the backend's grid on the node's square weighs a few point
         values of the leaves' light and does not converge on a triangle's root (issue 20). Other backends
         keep their V. The oracle and DM read the backend's V.
         Not with ``record_links``: the frozen transport's blocks are linear in the node's coefficients and
@@ -433,7 +438,15 @@ class Solver:
             es, rs = e_idx[sel], r_idx[sel]
             xv = self._vis_points(rs)
             out[sel] = leaf_light.visible_leaf_light(
-                h, es, x, xv, n_r, n_e, out[sel], lambda li, c: self._leaf_blocked(es[li], rs[li], xv[li], c)
+                h,
+                es,
+                x,
+                xv,
+                n_r,
+                n_e,
+                out[sel],
+                lambda li, c: self._leaf_blocked(es[li], rs[li], xv[li], c),
+                per_point=self.cfg.samples > PER_POINT_SAMPLES,
             )
             return out
         out[sel] *= leaf_light.leaf_ratio(h, e_idx[sel], x, n_r, n_e)
