@@ -232,12 +232,9 @@ def test_point_light_pieces_are_known_lit_or_umbra(figure2_runs):
     assert disc.stats["visibility"]["queried_points"] < plain.stats["visibility"]["queried_points"]
 
 
-def test_patches_wholly_in_the_penumbra_of_an_eee_band_skip_their_own_regions(monkeypatch):
-    """float64, one area light over two separate occluders at different heights (an EEE band on the floor):
-    a split candidate lying wholly outside the shadow, or inside it and clear of U_sup, is discarded without
-    the patch's own (EEE-refined) regions, and the mesh and B are the same to the bit as with those regions."""
+def _eee_band_scene():
+    """A floor, one area light, two separate occluders at different heights: the floor's shadow holds an EEE band."""
     from wavjax.discontinuity import shadow_regions
-    from wavjax.discontinuity.driver import DiscontinuityDriver
     from wavjax.geometry import surface_parallelogram
     from wavjax.scenes import rectangle
 
@@ -246,13 +243,24 @@ def test_patches_wholly_in_the_penumbra_of_an_eee_band_skip_their_own_regions(mo
     low = rectangle((1.8, 2.0, 1.0), (0.45, 0, 0), (0, 0.45, 0), reflectance=0.5, name="low")
     high = rectangle((2.4, 2.3, 1.6), (0.35 * c, 0.35 * s, 0), (-0.35 * s, 0.35 * c, 0), reflectance=0.5, name="high")
     light = rectangle((2.1, 2.1, 3.0), (0, 0.3, 0), (0.3, 0, 0), reflectance=0.0, emission=(50, 50, 50), name="light")
-    scene = wj.Scene([floor, low, high, light])
     band = shadow_regions(
         surface_parallelogram(floor)[0], light.vertices, [low.vertices, high.vertices], refine_eee=False
     )
-    assert band.n_eee >= 1  # the scene has what the shortcut is for
+    assert band.n_eee >= 1  # the scene has what the shortcuts are for
+    return wj.Scene([floor, low, high, light])
+
+
+def test_patches_wholly_in_the_penumbra_of_an_eee_band_skip_their_own_regions(monkeypatch):
+    """float64, one area light over two separate occluders at different heights (an EEE band on the floor):
+    a split candidate lying wholly outside the shadow, or inside it and clear of U_sup, is discarded without
+    the patch's own (EEE-refined) regions, and the mesh and B are the same to the bit as with those regions."""
+    from wavjax.discontinuity import driver
+    from wavjax.discontinuity.driver import DiscontinuityDriver
+
+    scene = _eee_band_scene()
     cfg = wj.SolverConfig(basis="M3", dtype="float64", discontinuities=True, visibility="ray", eps=2e-3, min_area=5e-3)
     fired = []
+    monkeypatch.setattr(driver, "SHADOW_ONLY", False)  # this shortcut alone (SHADOW_ONLY: the next test)
     check = DiscontinuityDriver._wholly_penumbra_or_lit
     monkeypatch.setattr(
         DiscontinuityDriver, "_wholly_penumbra_or_lit", lambda self, *a: fired.append(check(self, *a)) or fired[-1]
@@ -266,3 +274,66 @@ def test_patches_wholly_in_the_penumbra_of_an_eee_band_skip_their_own_regions(mo
     assert ho.size == hn.size
     for f in ("origin", "u", "v", "m_q", "m_t", "moment", "B"):
         np.testing.assert_array_equal(getattr(hn, f)[: hn.size], getattr(ho, f)[: ho.size])
+
+
+def test_patches_clear_of_an_eee_bands_umbra_split_along_the_surfaces_shadow(monkeypatch):
+    """float64, the EEE-band scene: a split candidate that crosses the shadow clear of U_sup is split along the
+    surface's mapped shadow (``driver.SHADOW_ONLY``), without the patch's own EEE-refined regions. At every such
+    candidate the split the own regions give (the old path, computed beside it) is the same: both split or
+    neither, the same pieces' sides, each piece within 1e-12 of the patch's area (rounding of the affine map);
+    fewer regions computed, the same splits introduced, the same node count, and B within 1e-12 of max B at 500
+    random points per surface (measured 5e-16: the pieces' parallelograms may start at another corner)."""
+    from shapely import symmetric_difference
+
+    from wavjax.discontinuity import driver
+    from wavjax.discontinuity.driver import DiscontinuityDriver
+    from wavjax.discontinuity.split import split_patch
+    from wavjax.geometry import surface_parallelogram
+
+    def split_of(found, patch, max_vertices):  # _split_along_shadow's choice of region and split
+        if found is None:
+            return None
+        regions, shadow = found
+        for region in [regions.umbra, shadow] if regions.umbra_exact else [shadow]:
+            if not region.is_empty:
+                split = split_patch(patch, region, max_vertices=max_vertices)
+                if split is not None and not any(len(p.interiors) for p in split.pieces):
+                    return region is regions.umbra, split
+        return None
+
+    compared = []
+    shortcut = DiscontinuityDriver._clear_of_umbra_sup
+
+    def checked(self, shooter, e, r, light, patch):
+        out = shortcut(self, shooter, e, r, light, patch)
+        if out is not None:
+            own = self._regions_on(shooter, False, e, r, light, mapped=False)
+            compared.append((split_of(own, patch, self.cfg.max_vertices), split_of(out, patch, self.cfg.max_vertices)))
+        return out
+
+    scene = _eee_band_scene()
+    cfg = wj.SolverConfig(basis="M3", dtype="float64", discontinuities=True, visibility="ray", eps=2e-3, min_area=5e-3)
+    monkeypatch.setattr(DiscontinuityDriver, "_clear_of_umbra_sup", checked)
+    new = wj.solve(scene, cfg)
+    monkeypatch.setattr(driver, "SHADOW_ONLY", False)
+    old = wj.solve(scene, cfg)
+    splits = [(a, b) for a, b in compared if a is not None or b is not None]
+    assert len(splits) >= 1  # the shortcut split something here
+    for a, b in compared:
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a[0] is b[0] is False  # along the shadow: the umbra cannot meet the patch
+            assert a[1].inside == b[1].inside and len(a[1].pieces) == len(b[1].pieces)
+            for p, q in zip(a[1].pieces, b[1].pieces, strict=True):
+                assert symmetric_difference(p, q).area <= 1e-12
+    dn, do = new.stats["discontinuities"], old.stats["discontinuities"]
+    # the check's own regions (computed beside the shortcut) are counted in the new solve's
+    assert dn["computed"] - len(compared) < do["computed"] and dn["introduced"] == do["introduced"] > 0
+    assert new.hierarchy.size == old.hierarchy.size
+    # random points: on a grid of 2^-n points, points on leaf borders pick either side's polynomial by rounding
+    rng = np.random.default_rng(0)
+    for i, surf in enumerate(scene.surfaces):
+        st = rng.uniform(0.01, 0.99, (500, 2))
+        x = surface_parallelogram(surf)[0].point(st[:, 0], st[:, 1])
+        Bo, Bn = old.radiosity(x, i, clamp=True), new.radiosity(x, i, clamp=True)
+        np.testing.assert_allclose(Bn, Bo, rtol=0, atol=1e-12 * float(np.abs(Bo).max()))

@@ -28,6 +28,9 @@ EEE_TOL = 1e-2
 # under its lit ceiling took 15 s in one call for an umbra no simple split could follow.
 MAX_UMBRA_WORK = 50_000
 _CLIP_MARGIN = 1e-3  # of the patch's side: the surface's regions clipped a little wider than the patch
+# a patch on an EEE-band surface that crosses the shadow clear of U_sup is split along the surface's mapped shadow,
+# without its own EEE-refined regions (``DiscontinuityDriver._clear_of_umbra_sup``); False: its own regions
+SHADOW_ONLY = True
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
@@ -375,6 +378,18 @@ class DiscontinuityDriver:
             return True
         return shapely.contains(shadow, patch) and (umbra_sup.is_empty or not shapely.intersects(umbra_sup, patch))
 
+    def _clear_of_umbra_sup(self, shooter, e: int, r: int, light, patch):
+        """On a surface whose shadow holds an EEE band: the surface's regions mapped to patch r and their shadow
+        (``_mapped``) where the patch lies clear of U_sup (the surface's unrefined umbra, which contains the exact
+        one), else None. The shadow is exact without the refinement and the umbra cannot meet the patch, so the
+        split the patch's own (EEE-refined) regions give is the one along this shadow: the same pieces up to the
+        rounding of the affine map (``SHADOW_ONLY``)."""
+        regions = self._surface_regions(shooter, False, e, int(self.h.surface[r]), light)
+        mapped, shadow = self._mapped(regions, r)
+        if mapped.umbra.is_empty or not shapely.intersects(mapped.umbra, patch):
+            return mapped, shadow
+        return None
+
     def _split_along_shadow(self, shooter, is_light, e: int, r: int):
         h, cfg = self.h, self.cfg
         light = self._light_polygon(shooter, is_light, e)
@@ -387,6 +402,8 @@ class DiscontinuityDriver:
             if found is False and not is_light and self._wholly_penumbra_or_lit(shooter, e, r, light, patch):
                 self.c.disc_discarded += 1  # the same answer, without the patch's own EEE refinement
                 return None
+            if found is False and not is_light and SHADOW_ONLY:  # only the shadow can cut it: the surface's
+                found = self._clear_of_umbra_sup(shooter, e, r, light, patch) or False
             # an EEE band on the surface: the patch's own regions; a point light's too (cheap, and its
             # pieces' parallelograms touch the hard shadow, where rounding decides the known sides)
             if found is False or (found and is_light):
