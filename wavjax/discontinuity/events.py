@@ -670,13 +670,19 @@ def _refine_umbra(
         work += len(uniq) * max(1, len(pieces))
         if max_work is not None and work > max_work:
             return None
-        r = _umbra_memo(receiver.point(uniq[:, 0], uniq[:, 1]), light, pieces, memo)[inv.ravel()].reshape(-1, 5)
         h = cells[:, 2]
-        agree = r.all(axis=1) | ~r.any(axis=1)
-        leaf = (h <= eec_tol) | (agree & (h <= 8 * eec_tol))
-        done = cells[leaf & r[:, 4]]
-        inside += list(shapely.box(done[:, 0], done[:, 1], done[:, 0] + done[:, 2], done[:, 1] + done[:, 2]))
-        split = cells[~leaf]
+        if np.all(h > 8 * eec_tol):
+            # no cell of this level can be a leaf, whatever its points' answers: all split, and the answers
+            # would only be remembered. Test nothing here (the corners come back as the children's corners), so
+            # that a refinement that max_work stops before its first possible leaf tests no point at all.
+            split = cells
+        else:
+            r = _umbra_memo(receiver.point(uniq[:, 0], uniq[:, 1]), light, pieces, memo)[inv.ravel()].reshape(-1, 5)
+            agree = r.all(axis=1) | ~r.any(axis=1)
+            leaf = (h <= eec_tol) | (agree & (h <= 8 * eec_tol))
+            done = cells[leaf & r[:, 4]]
+            inside += list(shapely.box(done[:, 0], done[:, 1], done[:, 0] + done[:, 2], done[:, 1] + done[:, 2]))
+            split = cells[~leaf]
         half = split[:, 2:] / 2
         cells = np.concatenate([np.c_[split[:, :2] + half * o, half] for o in offsets[:4]])
     found = shapely.intersection(shapely.union_all(inside), band) if inside else Polygon()
