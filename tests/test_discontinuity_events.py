@@ -625,3 +625,80 @@ def test_umbra_at_area_decisions_equal_the_overlay_reference():
     st = rng.random((400, 2))
     x = RECEIVER.point(st[:, 0], st[:, 1])
     np.testing.assert_array_equal(umbra_at(x, ell, occs), events._umbra_at_overlay(x, ell, occs))
+
+
+def _refine_umbra_every_level(band, u_inf, receiver, light, pieces, piece_shadows, eec_tol, ref_area, memo=None,
+                              max_work=None):  # fmt: skip
+    """The quadtree of events._refine_umbra before session 14, kept as the reference: it tests the corners and
+    centre of every level's cells, also at levels where no cell can be a leaf (h > 8 eec_tol)."""
+    from wavjax.discontinuity import events
+
+    if band.is_empty:
+        return u_inf
+    pieces = [pc for pc, sh in zip(pieces, piece_shadows, strict=True) if sh.intersects(band)]
+    x0, y0, x1, y1 = band.bounds
+    cells = np.array([[x0, y0, max(x1 - x0, y1 - y0)]])
+    offsets = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [0.5, 0.5]])
+    inside, work = [], 0
+    while len(cells):
+        boxes = shapely.box(cells[:, 0], cells[:, 1], cells[:, 0] + cells[:, 2], cells[:, 1] + cells[:, 2])
+        cells = cells[shapely.intersects(band, boxes)]
+        if not len(cells):
+            break
+        pts = (cells[:, None, :2] + cells[:, None, 2:] * offsets[None]).reshape(-1, 2)
+        uniq, inv = np.unique(np.round(pts, 13), axis=0, return_inverse=True)
+        work += len(uniq) * max(1, len(pieces))
+        if max_work is not None and work > max_work:
+            return None
+        r = events.umbra_at(receiver.point(uniq[:, 0], uniq[:, 1]), light, pieces)[inv.ravel()].reshape(-1, 5)
+        h = cells[:, 2]
+        agree = r.all(axis=1) | ~r.any(axis=1)
+        leaf = (h <= eec_tol) | (agree & (h <= 8 * eec_tol))
+        done = cells[leaf & r[:, 4]]
+        inside += list(shapely.box(done[:, 0], done[:, 1], done[:, 0] + done[:, 2], done[:, 1] + done[:, 2]))
+        split = cells[~leaf]
+        half = split[:, 2:] / 2
+        cells = np.concatenate([np.c_[split[:, :2] + half * o, half] for o in offsets[:4]])
+    found = shapely.intersection(shapely.union_all(inside), band) if inside else Polygon()
+    found = shapely.simplify(shapely.union(found, u_inf), 0.5 * eec_tol)
+    return events.clean_polygonal(found, ref_area)
+
+
+def test_refine_umbra_without_tests_at_levels_without_leaves_equals_every_level_reference(monkeypatch):
+    # float64, seeded: the EEE quadtree tests no point at levels where no cell can be a leaf (cells larger than
+    # 8 eec_tol split whatever their answers). Against the old loop that tested every level: the same umbra to
+    # the bit (WKB), the same flags, with and without a memo and with work bounds that stop the refinement at
+    # different levels; fewer points tested; a bound reached before the first possible leaf tests no point.
+    from wavjax.discontinuity import events
+
+    rng = np.random.default_rng(23)
+    light = light_square(2.0, 2.0, 2.0, 0.25)
+    scenes = [[square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)] for _ in range(3)]
+    a = square(1.55, 2.0, 1.0, 0.45)
+    b = (square(0, 0, 0, 0.45) @ _rotation([0, 0, 1], 0.4).T) + [2.5, 2.05, 1.3]
+    scenes.append([a, b])
+    tested = []
+    exact = events.umbra_at
+    monkeypatch.setattr(events, "umbra_at", lambda x, *a, **k: (tested.append(len(x)), exact(x, *a, **k))[1])
+    fast = events._refine_umbra
+    n_fast = n_ref = stopped_untested = refined = 0
+    for occs in scenes:
+        for eec_tol, max_work in [(4e-3, None), (4e-3, 400), (4e-3, 3000), (1e-2, None), (1e-2, 2000), (2e-2, 800)]:
+            out = {}
+            for tag, fn in (("fast", fast), ("ref", _refine_umbra_every_level)):
+                monkeypatch.setattr(events, "_refine_umbra", fn)
+                for with_memo in (False, True):
+                    tested.clear()
+                    kw = {"umbra_memo": {}} if with_memo else {}
+                    r = shadow_regions(RECEIVER, light, occs, eec_tol=eec_tol, max_umbra_work=max_work, **kw)
+                    out[tag, with_memo] = (shapely.to_wkb(r.umbra), shapely.to_wkb(r.penumbra), r.umbra_exact,
+                                           r.umbra_refined, r.n_eee, sum(tested))  # fmt: skip
+            for with_memo in (False, True):
+                f, ref = out["fast", with_memo], out["ref", with_memo]
+                assert f[:5] == ref[:5]
+                assert f[5] <= ref[5]
+                n_fast, n_ref = n_fast + f[5], n_ref + ref[5]
+            assert f[4] >= 1  # every scene has an EEE band
+            refined += f[3]
+            stopped_untested += (not f[2]) and f[5] == 0 and ref[5] > 0
+    assert refined > 0 and stopped_untested > 0 and n_fast < n_ref
