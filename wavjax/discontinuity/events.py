@@ -693,6 +693,25 @@ def _refine_umbra(
 # --------------------------------------------------------------------------- main entry
 
 
+_CLIPPED_CACHE: dict = {}  # (receiver and light planes, occluder bytes) -> its clipped pieces (read-only), heights
+_CLIPPED_CACHE_MAX = 100_000
+
+
+def _occluder_arrays(occluders: list) -> list[np.ndarray]:
+    """The occluders as float64 f[k, 3] arrays, checked as ``_polygon3`` checks them (ValueError naming the first
+    bad one). Arrays already of that form are taken as they are and checked for finite values all at once: the
+    solver passes hundreds of scene polygons per call."""
+    occ = [
+        p if type(p) is np.ndarray and p.dtype == np.float64 and p.ndim == 2 and p.shape[1] == 3 and len(p) >= 3
+        else _polygon3(p, f"occluders[{i}]")
+        for i, p in enumerate(occluders)
+    ]  # fmt: skip
+    if occ and not np.isfinite(np.concatenate(occ)).all():
+        for i, p in enumerate(occ):
+            _polygon3(p, f"occluders[{i}]")  # raises for the first one holding NaN or inf
+    return occ
+
+
 def _light_input(light) -> tuple[str, np.ndarray]:
     try:
         arr = np.asarray(light, dtype=np.float64)
@@ -746,7 +765,7 @@ def shadow_regions(
     if receiver.area <= 0 or not np.isfinite(receiver.area):
         raise ValueError("receiver: degenerate parallelogram (zero area)")
     kind, L = _light_input(light)
-    occ = [_polygon3(p, f"occluders[{i}]") for i, p in enumerate(occluders)]
+    occ = _occluder_arrays(occluders)
 
     n_r = receiver.normal
     d_r = float(n_r @ receiver.origin)
@@ -772,16 +791,27 @@ def shadow_regions(
         n_l = n_l / np.linalg.norm(n_l)
         d_l = float(n_l @ L[0])
 
-    # Occluders: the part in front of the receiver (and of a one-sided area light).
+    # Occluders: the part in front of the receiver (and of a one-sided area light), remembered per occluder and
+    # planes (the patches of one surface under one shooter ask for the same occluders again and again).
+    planes = (n_r.tobytes(), d_r) + ((n_l.tobytes(), d_l) if kind == "area" else ())
     pieces = []
     for i, p in enumerate(occ):
-        for pc in _convex_pieces(p, f"occluders[{i}]"):
-            pc = _clip3(pc, n_r, d_r)
-            if kind == "area":
-                pc = _clip3(pc, n_l, d_l)
-            # Lying on the receiver plane only touches the open segments' endpoints.
-            if len(pc) >= 3 and np.max(pc @ n_r - d_r) > height_tol:
-                pieces.append(pc)
+        key = (planes, p.shape, p.tobytes())
+        hit = _CLIPPED_CACHE.get(key)
+        if hit is None:
+            hit = []
+            for pc in _convex_pieces(p, f"occluders[{i}]"):
+                pc = _clip3(pc, n_r, d_r)
+                if kind == "area":
+                    pc = _clip3(pc, n_l, d_l)
+                if len(pc) >= 3:
+                    pc.setflags(write=False)
+                    hit.append((pc, float(np.max(pc @ n_r - d_r))))
+            if len(_CLIPPED_CACHE) >= _CLIPPED_CACHE_MAX:
+                _CLIPPED_CACHE.clear()
+            _CLIPPED_CACHE[key] = hit
+        # Lying on the receiver plane only touches the open segments' endpoints.
+        pieces.extend(pc for pc, height in hit if height > height_tol)
 
     counts: dict = {}
     empty = Polygon()
