@@ -16,7 +16,7 @@ from shapely.geometry import Polygon
 
 from wavjax.discontinuity.events import shadow_regions, umbra_at
 from wavjax.discontinuity.query import LIT, PENUMBRA, UMBRA, RegionQuery
-from wavjax.geometry import Parallelogram
+from wavjax.geometry import Parallelogram, edge_connected_groups, newell_normal
 
 SHADOW = tol("float64", "shadow_region")
 PROJ = tol("float64", "shadow_projection")
@@ -702,3 +702,96 @@ def test_refine_umbra_without_tests_at_levels_without_leaves_equals_every_level_
             refined += f[3]
             stopped_untested += (not f[2]) and f[5] == 0 and ref[5] > 0
     assert refined > 0 and stopped_untested > 0 and n_fast < n_ref
+
+
+def _closed_convex_groups_loop(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float, tol: float) -> list[list[int]]:
+    """events._closed_convex_groups before session 14 (dict loops over the edges), kept as the reference.
+
+    Pieces are grouped by shared edges (end points equal within tol). A group counts when every piece's plane
+    has all the group's vertices on one side (within tol) and every edge used by a single piece of the group
+    lies on the receiver plane (n_r . x = d_r within tol): then a segment from a receiver point that crosses
+    the solid crosses one of the pieces. Groups of one piece are left out (a convex piece is its own case)."""
+    if len(pieces) < 2:
+        return []
+    # every vertex's key at once (the end points of an edge, equal within tol)
+    keys = np.round(np.concatenate(pieces) / tol).astype(np.int64).tolist()
+    edge_owner: dict = {}
+    start = 0
+    for j, pc in enumerate(pieces):
+        kj = [tuple(k) for k in keys[start : start + len(pc)]]
+        start += len(pc)
+        for i in range(len(pc)):
+            ka, kb = kj[i], kj[(i + 1) % len(pc)]
+            if ka != kb:
+                edge_owner.setdefault(frozenset((ka, kb)), []).append((j, i))
+    labels = edge_connected_groups(pieces, tol)
+    groups: dict = {}
+    for j, label in enumerate(labels):
+        groups.setdefault(int(label), []).append(j)
+    # per group, whether it is closed: every edge owned by one of its pieces lies on the receiver plane, none is
+    # owned by more than two (one pass over the edges, each edge's owners counted per group)
+    open_: set = set()
+    for owners in edge_owner.values():
+        per: dict = {}
+        for o in owners:
+            per.setdefault(int(labels[o[0]]), []).append(o)
+        for label, mine in per.items():
+            if len(mine) == 1:
+                j, i = mine[0]
+                a, b = pieces[j][i], pieces[j][(i + 1) % len(pieces[j])]
+                if abs(a @ n_r - d_r) > tol or abs(b @ n_r - d_r) > tol:
+                    open_.add(label)
+            elif len(mine) > 2:
+                open_.add(label)
+    out = []
+    for label, members in groups.items():
+        if len(members) < 2 or label in open_:
+            continue
+        verts = np.concatenate([pieces[j] for j in members])
+        convex = True
+        for j in members:
+            n = newell_normal(pieces[j])
+            n = n / np.linalg.norm(n)
+            g = (verts - pieces[j][0]) @ n
+            if g.max() > tol and g.min() < -tol:
+                convex = False
+                break
+        if convex:
+            out.append(members)
+    return out
+
+
+def test_closed_convex_groups_equal_the_edge_loop_reference():
+    # float64, seeded: random scenes of boxes (standing on the receiver, floating, open at the top, with a
+    # face missing, touching each other along an edge), loose triangles and squares sharing edges with them:
+    # the array version gives the same groups, in the same order, as the dict loop over the edges.
+    from wavjax.discontinuity import events
+
+    rng = np.random.default_rng(31)
+    n_r, d_r, tol = np.array([0.0, 0.0, 1.0]), 0.0, 1e-9 * 4
+    found = 0
+    for trial in range(40):
+        pieces = []
+        for _ in range(rng.integers(1, 5)):
+            lo = np.r_[rng.uniform(0, 3, 2), rng.choice([0.0, rng.uniform(0.1, 1.0)])]
+            hi = lo + np.r_[rng.uniform(0.2, 1.0, 2), rng.uniform(0.2, 1.0)]
+            skip = [("bottom",), ("bottom", "top"), ("bottom", "east"), ()][rng.integers(0, 4)]
+            faces = _box_on_receiver(lo, hi, skip=skip)
+            if rng.random() < 0.3:  # one face cut into its two triangles
+                k = int(rng.integers(0, len(faces)))
+                f = faces.pop(k)
+                faces += [f[[0, 1, 2]], f[[0, 2, 3]]]
+            pieces += faces
+        for _ in range(rng.integers(0, 4)):
+            if pieces and rng.random() < 0.5:  # a triangle on an existing edge
+                f = pieces[int(rng.integers(0, len(pieces)))]
+                i = int(rng.integers(0, len(f)))
+                pieces.append(np.stack([f[i], f[(i + 1) % len(f)], rng.uniform(0, 3, 3)]))
+            else:
+                pieces.append(rng.uniform(0, 3, (3, 3)))
+        order = rng.permutation(len(pieces))
+        pieces = [np.asarray(pieces[i], dtype=np.float64) for i in order]
+        got = events._closed_convex_groups(pieces, n_r, d_r, tol)
+        assert got == _closed_convex_groups_loop(pieces, n_r, d_r, tol), trial
+        found += len(got)
+    assert found >= 10

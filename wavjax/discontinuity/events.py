@@ -51,11 +51,13 @@ from functools import cache
 
 import numpy as np
 import shapely
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from shapely.geometry import LineString, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from wavjax.checks import finite_array
-from wavjax.geometry import CLEAN_AREA_RTOL, Parallelogram, clean_polygonal, edge_connected_groups
+from wavjax.geometry import CLEAN_AREA_RTOL, Parallelogram, clean_polygonal
 from wavjax.geometry import newell_normal as _newell
 from wavjax.geometry import plane_frame as _frame
 
@@ -543,49 +545,54 @@ def _closed_convex_groups(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float,
     Pieces are grouped by shared edges (end points equal within tol). A group counts when every piece's plane
     has all the group's vertices on one side (within tol) and every edge used by a single piece of the group
     lies on the receiver plane (n_r . x = d_r within tol): then a segment from a receiver point that crosses
-    the solid crosses one of the pieces. Groups of one piece are left out (a convex piece is its own case)."""
+    the solid crosses one of the pieces. Groups of one piece are left out (a convex piece is its own case).
+    The edges, their owners and the groups as arrays (``geometry.edge_connected_groups``' rounding and
+    partition); only each candidate group's convexity is a loop."""
     if len(pieces) < 2:
         return []
-    # every vertex's key at once (the end points of an edge, equal within tol)
-    keys = np.round(np.concatenate(pieces) / tol).astype(np.int64).tolist()
-    edge_owner: dict = {}
-    start = 0
-    for j, pc in enumerate(pieces):
-        kj = [tuple(k) for k in keys[start : start + len(pc)]]
-        start += len(pc)
-        for i in range(len(pc)):
-            ka, kb = kj[i], kj[(i + 1) % len(pc)]
-            if ka != kb:
-                edge_owner.setdefault(frozenset((ka, kb)), []).append((j, i))
-    labels = edge_connected_groups(pieces, tol)
+    verts = np.concatenate(pieces)
+    keys = np.round(verts / tol).astype(np.int64)  # the end points of an edge, equal within tol
+    sizes = np.array([len(pc) for pc in pieces])
+    owner = np.repeat(np.arange(len(pieces)), sizes)
+    first = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    nxt = first + (np.arange(len(verts)) - first + 1) % sizes[owner]  # the next vertex of the same piece
+    vid = np.unique(keys, axis=0, return_inverse=True)[1].ravel()
+    real = vid != vid[nxt]  # an edge whose two ends coincide is no edge
+    occ_v, occ_j = np.flatnonzero(real), owner[real]  # each edge occurrence: its first vertex and its piece
+    ends = np.sort(np.stack([vid[occ_v], vid[nxt[occ_v]]], axis=1), axis=1)
+    eid = np.unique(ends, axis=0, return_inverse=True)[1].ravel() if len(ends) else np.zeros(0, np.int64)
+    # pieces joined by a shared edge; the same partition (and so the same labels) as edge_connected_groups
+    n = len(pieces)
+    lead = np.full(int(eid.max(initial=-1)) + 1, n)  # each edge's first piece
+    np.minimum.at(lead, eid, occ_j)
+    graph = coo_matrix((np.ones(len(eid)), (occ_j, lead[eid])), shape=(n, n))
+    labels = connected_components(graph, directed=False)[1].astype(np.int64)
     groups: dict = {}
-    for j, label in enumerate(labels):
-        groups.setdefault(int(label), []).append(j)
+    for j, label in enumerate(labels.tolist()):
+        groups.setdefault(label, []).append(j)
     # per group, whether it is closed: every edge owned by one of its pieces lies on the receiver plane, none is
-    # owned by more than two (one pass over the edges, each edge's owners counted per group)
-    open_: set = set()
-    for owners in edge_owner.values():
-        per: dict = {}
-        for o in owners:
-            per.setdefault(int(labels[o[0]]), []).append(o)
-        for label, mine in per.items():
-            if len(mine) == 1:
-                j, i = mine[0]
-                a, b = pieces[j][i], pieces[j][(i + 1) % len(pieces[j])]
-                if abs(a @ n_r - d_r) > tol or abs(b @ n_r - d_r) > tol:
-                    open_.add(label)
-            elif len(mine) > 2:
-                open_.add(label)
+    # owned by more than two
+    pair = eid * (int(labels.max()) + 1) + labels[occ_j]
+    _, at, count = np.unique(pair, return_index=True, return_counts=True)
+    open_ = set(labels[occ_j[at[count > 2]]].tolist())
+    single = occ_v[at[count == 1]]
+    if len(single):
+        off = np.abs(verts @ n_r - d_r)
+        near = np.abs(off - tol) <= 1e-4 * tol  # at the threshold: the scalar arithmetic of the loop it replaced
+        for k in np.flatnonzero(near):
+            off[k] = abs(verts[k] @ n_r - d_r)
+        far = (off[single] > tol) | (off[nxt[single]] > tol)
+        open_ |= set(labels[owner[single[far]]].tolist())
     out = []
     for label, members in groups.items():
         if len(members) < 2 or label in open_:
             continue
-        verts = np.concatenate([pieces[j] for j in members])
+        verts_g = np.concatenate([pieces[j] for j in members])
         convex = True
         for j in members:
-            n = _newell(pieces[j])
-            n = n / np.linalg.norm(n)
-            g = (verts - pieces[j][0]) @ n
+            nj = _newell(pieces[j])
+            nj = nj / np.linalg.norm(nj)
+            g = (verts_g - pieces[j][0]) @ nj
             if g.max() > tol and g.min() < -tol:
                 convex = False
                 break
