@@ -701,7 +701,7 @@ def _refine_umbra(
 
 
 _CLIPPED_CACHE: dict = {}  # (receiver and light planes, occluder bytes) -> its clipped pieces (read-only), heights
-_CLIPPED_CACHE_MAX = 100_000
+_CLIPPED_CACHE_MAX = 50_000  # entries of a few hundred bytes: tens of MB at most
 
 
 def _occluder_arrays(occluders: list) -> list[np.ndarray]:
