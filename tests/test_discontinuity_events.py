@@ -16,7 +16,7 @@ from shapely.geometry import Polygon
 
 from wavjax.discontinuity.events import shadow_regions, umbra_at
 from wavjax.discontinuity.query import LIT, PENUMBRA, UMBRA, RegionQuery
-from wavjax.geometry import Parallelogram
+from wavjax.geometry import Parallelogram, edge_connected_groups, newell_normal
 
 SHADOW = tol("float64", "shadow_region")
 PROJ = tol("float64", "shadow_projection")
@@ -625,3 +625,173 @@ def test_umbra_at_area_decisions_equal_the_overlay_reference():
     st = rng.random((400, 2))
     x = RECEIVER.point(st[:, 0], st[:, 1])
     np.testing.assert_array_equal(umbra_at(x, ell, occs), events._umbra_at_overlay(x, ell, occs))
+
+
+def _refine_umbra_every_level(band, u_inf, receiver, light, pieces, piece_shadows, eec_tol, ref_area, memo=None,
+                              max_work=None):  # fmt: skip
+    """The quadtree of events._refine_umbra before session 14, kept as the reference: it tests the corners and
+    centre of every level's cells, also at levels where no cell can be a leaf (h > 8 eec_tol)."""
+    from wavjax.discontinuity import events
+
+    if band.is_empty:
+        return u_inf
+    pieces = [pc for pc, sh in zip(pieces, piece_shadows, strict=True) if sh.intersects(band)]
+    x0, y0, x1, y1 = band.bounds
+    cells = np.array([[x0, y0, max(x1 - x0, y1 - y0)]])
+    offsets = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [0.5, 0.5]])
+    inside, work = [], 0
+    while len(cells):
+        boxes = shapely.box(cells[:, 0], cells[:, 1], cells[:, 0] + cells[:, 2], cells[:, 1] + cells[:, 2])
+        cells = cells[shapely.intersects(band, boxes)]
+        if not len(cells):
+            break
+        pts = (cells[:, None, :2] + cells[:, None, 2:] * offsets[None]).reshape(-1, 2)
+        uniq, inv = np.unique(np.round(pts, 13), axis=0, return_inverse=True)
+        work += len(uniq) * max(1, len(pieces))
+        if max_work is not None and work > max_work:
+            return None
+        r = events.umbra_at(receiver.point(uniq[:, 0], uniq[:, 1]), light, pieces)[inv.ravel()].reshape(-1, 5)
+        h = cells[:, 2]
+        agree = r.all(axis=1) | ~r.any(axis=1)
+        leaf = (h <= eec_tol) | (agree & (h <= 8 * eec_tol))
+        done = cells[leaf & r[:, 4]]
+        inside += list(shapely.box(done[:, 0], done[:, 1], done[:, 0] + done[:, 2], done[:, 1] + done[:, 2]))
+        split = cells[~leaf]
+        half = split[:, 2:] / 2
+        cells = np.concatenate([np.c_[split[:, :2] + half * o, half] for o in offsets[:4]])
+    found = shapely.intersection(shapely.union_all(inside), band) if inside else Polygon()
+    found = shapely.simplify(shapely.union(found, u_inf), 0.5 * eec_tol)
+    return events.clean_polygonal(found, ref_area)
+
+
+def test_refine_umbra_without_tests_at_levels_without_leaves_equals_every_level_reference(monkeypatch):
+    # float64, seeded: the EEE quadtree tests no point at levels where no cell can be a leaf (cells larger than
+    # 8 eec_tol split whatever their answers). Against the old loop that tested every level: the same umbra to
+    # the bit (WKB), the same flags, with and without a memo and with work bounds that stop the refinement at
+    # different levels; fewer points tested; a bound reached before the first possible leaf tests no point.
+    from wavjax.discontinuity import events
+
+    rng = np.random.default_rng(23)
+    light = light_square(2.0, 2.0, 2.0, 0.25)
+    scenes = [[square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)] for _ in range(3)]
+    a = square(1.55, 2.0, 1.0, 0.45)
+    b = (square(0, 0, 0, 0.45) @ _rotation([0, 0, 1], 0.4).T) + [2.5, 2.05, 1.3]
+    scenes.append([a, b])
+    tested = []
+    exact = events.umbra_at
+    monkeypatch.setattr(events, "umbra_at", lambda x, *a, **k: (tested.append(len(x)), exact(x, *a, **k))[1])
+    fast = events._refine_umbra
+    n_fast = n_ref = stopped_untested = refined = 0
+    for occs in scenes:
+        for eec_tol, max_work in [(4e-3, None), (4e-3, 400), (4e-3, 3000), (1e-2, None), (1e-2, 2000), (2e-2, 800)]:
+            out = {}
+            for tag, fn in (("fast", fast), ("ref", _refine_umbra_every_level)):
+                monkeypatch.setattr(events, "_refine_umbra", fn)
+                for with_memo in (False, True):
+                    tested.clear()
+                    kw = {"umbra_memo": {}} if with_memo else {}
+                    r = shadow_regions(RECEIVER, light, occs, eec_tol=eec_tol, max_umbra_work=max_work, **kw)
+                    out[tag, with_memo] = (shapely.to_wkb(r.umbra), shapely.to_wkb(r.penumbra), r.umbra_exact,
+                                           r.umbra_refined, r.n_eee, sum(tested))  # fmt: skip
+            for with_memo in (False, True):
+                f, ref = out["fast", with_memo], out["ref", with_memo]
+                assert f[:5] == ref[:5]
+                assert f[5] <= ref[5]
+                n_fast, n_ref = n_fast + f[5], n_ref + ref[5]
+            assert f[4] >= 1  # every scene has an EEE band
+            refined += f[3]
+            stopped_untested += (not f[2]) and f[5] == 0 and ref[5] > 0
+    assert refined > 0 and stopped_untested > 0 and n_fast < n_ref
+
+
+def _closed_convex_groups_loop(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float, tol: float) -> list[list[int]]:
+    """events._closed_convex_groups before session 14 (dict loops over the edges), kept as the reference.
+
+    Pieces are grouped by shared edges (end points equal within tol). A group counts when every piece's plane
+    has all the group's vertices on one side (within tol) and every edge used by a single piece of the group
+    lies on the receiver plane (n_r . x = d_r within tol): then a segment from a receiver point that crosses
+    the solid crosses one of the pieces. Groups of one piece are left out (a convex piece is its own case)."""
+    if len(pieces) < 2:
+        return []
+    # every vertex's key at once (the end points of an edge, equal within tol)
+    keys = np.round(np.concatenate(pieces) / tol).astype(np.int64).tolist()
+    edge_owner: dict = {}
+    start = 0
+    for j, pc in enumerate(pieces):
+        kj = [tuple(k) for k in keys[start : start + len(pc)]]
+        start += len(pc)
+        for i in range(len(pc)):
+            ka, kb = kj[i], kj[(i + 1) % len(pc)]
+            if ka != kb:
+                edge_owner.setdefault(frozenset((ka, kb)), []).append((j, i))
+    labels = edge_connected_groups(pieces, tol)
+    groups: dict = {}
+    for j, label in enumerate(labels):
+        groups.setdefault(int(label), []).append(j)
+    # per group, whether it is closed: every edge owned by one of its pieces lies on the receiver plane, none is
+    # owned by more than two (one pass over the edges, each edge's owners counted per group)
+    open_: set = set()
+    for owners in edge_owner.values():
+        per: dict = {}
+        for o in owners:
+            per.setdefault(int(labels[o[0]]), []).append(o)
+        for label, mine in per.items():
+            if len(mine) == 1:
+                j, i = mine[0]
+                a, b = pieces[j][i], pieces[j][(i + 1) % len(pieces[j])]
+                if abs(a @ n_r - d_r) > tol or abs(b @ n_r - d_r) > tol:
+                    open_.add(label)
+            elif len(mine) > 2:
+                open_.add(label)
+    out = []
+    for label, members in groups.items():
+        if len(members) < 2 or label in open_:
+            continue
+        verts = np.concatenate([pieces[j] for j in members])
+        convex = True
+        for j in members:
+            n = newell_normal(pieces[j])
+            n = n / np.linalg.norm(n)
+            g = (verts - pieces[j][0]) @ n
+            if g.max() > tol and g.min() < -tol:
+                convex = False
+                break
+        if convex:
+            out.append(members)
+    return out
+
+
+def test_closed_convex_groups_equal_the_edge_loop_reference():
+    # float64, seeded: random scenes of boxes (standing on the receiver, floating, open at the top, with a
+    # face missing, touching each other along an edge), loose triangles and squares sharing edges with them:
+    # the array version gives the same groups, in the same order, as the dict loop over the edges.
+    from wavjax.discontinuity import events
+
+    rng = np.random.default_rng(31)
+    n_r, d_r, tol = np.array([0.0, 0.0, 1.0]), 0.0, 1e-9 * 4
+    found = 0
+    for trial in range(40):
+        pieces = []
+        for _ in range(rng.integers(1, 5)):
+            lo = np.r_[rng.uniform(0, 3, 2), rng.choice([0.0, rng.uniform(0.1, 1.0)])]
+            hi = lo + np.r_[rng.uniform(0.2, 1.0, 2), rng.uniform(0.2, 1.0)]
+            skip = [("bottom",), ("bottom", "top"), ("bottom", "east"), ()][rng.integers(0, 4)]
+            faces = _box_on_receiver(lo, hi, skip=skip)
+            if rng.random() < 0.3:  # one face cut into its two triangles
+                k = int(rng.integers(0, len(faces)))
+                f = faces.pop(k)
+                faces += [f[[0, 1, 2]], f[[0, 2, 3]]]
+            pieces += faces
+        for _ in range(rng.integers(0, 4)):
+            if pieces and rng.random() < 0.5:  # a triangle on an existing edge
+                f = pieces[int(rng.integers(0, len(pieces)))]
+                i = int(rng.integers(0, len(f)))
+                pieces.append(np.stack([f[i], f[(i + 1) % len(f)], rng.uniform(0, 3, 3)]))
+            else:
+                pieces.append(rng.uniform(0, 3, (3, 3)))
+        order = rng.permutation(len(pieces))
+        pieces = [np.asarray(pieces[i], dtype=np.float64) for i in order]
+        got = events._closed_convex_groups(pieces, n_r, d_r, tol)
+        assert got == _closed_convex_groups_loop(pieces, n_r, d_r, tol), trial
+        found += len(got)
+    assert found >= 10

@@ -51,11 +51,13 @@ from functools import cache
 
 import numpy as np
 import shapely
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from shapely.geometry import LineString, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from wavjax.checks import finite_array
-from wavjax.geometry import CLEAN_AREA_RTOL, Parallelogram, clean_polygonal, edge_connected_groups
+from wavjax.geometry import CLEAN_AREA_RTOL, Parallelogram, clean_polygonal
 from wavjax.geometry import newell_normal as _newell
 from wavjax.geometry import plane_frame as _frame
 
@@ -543,49 +545,54 @@ def _closed_convex_groups(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float,
     Pieces are grouped by shared edges (end points equal within tol). A group counts when every piece's plane
     has all the group's vertices on one side (within tol) and every edge used by a single piece of the group
     lies on the receiver plane (n_r . x = d_r within tol): then a segment from a receiver point that crosses
-    the solid crosses one of the pieces. Groups of one piece are left out (a convex piece is its own case)."""
+    the solid crosses one of the pieces. Groups of one piece are left out (a convex piece is its own case).
+    The edges, their owners and the groups as arrays (``geometry.edge_connected_groups``' rounding and
+    partition); only each candidate group's convexity is a loop."""
     if len(pieces) < 2:
         return []
-    # every vertex's key at once (the end points of an edge, equal within tol)
-    keys = np.round(np.concatenate(pieces) / tol).astype(np.int64).tolist()
-    edge_owner: dict = {}
-    start = 0
-    for j, pc in enumerate(pieces):
-        kj = [tuple(k) for k in keys[start : start + len(pc)]]
-        start += len(pc)
-        for i in range(len(pc)):
-            ka, kb = kj[i], kj[(i + 1) % len(pc)]
-            if ka != kb:
-                edge_owner.setdefault(frozenset((ka, kb)), []).append((j, i))
-    labels = edge_connected_groups(pieces, tol)
+    verts = np.concatenate(pieces)
+    keys = np.round(verts / tol).astype(np.int64)  # the end points of an edge, equal within tol
+    sizes = np.array([len(pc) for pc in pieces])
+    owner = np.repeat(np.arange(len(pieces)), sizes)
+    first = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    nxt = first + (np.arange(len(verts)) - first + 1) % sizes[owner]  # the next vertex of the same piece
+    vid = np.unique(keys, axis=0, return_inverse=True)[1].ravel()
+    real = vid != vid[nxt]  # an edge whose two ends coincide is no edge
+    occ_v, occ_j = np.flatnonzero(real), owner[real]  # each edge occurrence: its first vertex and its piece
+    ends = np.sort(np.stack([vid[occ_v], vid[nxt[occ_v]]], axis=1), axis=1)
+    eid = np.unique(ends, axis=0, return_inverse=True)[1].ravel() if len(ends) else np.zeros(0, np.int64)
+    # pieces joined by a shared edge; the same partition (and so the same labels) as edge_connected_groups
+    n = len(pieces)
+    lead = np.full(int(eid.max(initial=-1)) + 1, n)  # each edge's first piece
+    np.minimum.at(lead, eid, occ_j)
+    graph = coo_matrix((np.ones(len(eid)), (occ_j, lead[eid])), shape=(n, n))
+    labels = connected_components(graph, directed=False)[1].astype(np.int64)
     groups: dict = {}
-    for j, label in enumerate(labels):
-        groups.setdefault(int(label), []).append(j)
+    for j, label in enumerate(labels.tolist()):
+        groups.setdefault(label, []).append(j)
     # per group, whether it is closed: every edge owned by one of its pieces lies on the receiver plane, none is
-    # owned by more than two (one pass over the edges, each edge's owners counted per group)
-    open_: set = set()
-    for owners in edge_owner.values():
-        per: dict = {}
-        for o in owners:
-            per.setdefault(int(labels[o[0]]), []).append(o)
-        for label, mine in per.items():
-            if len(mine) == 1:
-                j, i = mine[0]
-                a, b = pieces[j][i], pieces[j][(i + 1) % len(pieces[j])]
-                if abs(a @ n_r - d_r) > tol or abs(b @ n_r - d_r) > tol:
-                    open_.add(label)
-            elif len(mine) > 2:
-                open_.add(label)
+    # owned by more than two
+    pair = eid * (int(labels.max()) + 1) + labels[occ_j]
+    _, at, count = np.unique(pair, return_index=True, return_counts=True)
+    open_ = set(labels[occ_j[at[count > 2]]].tolist())
+    single = occ_v[at[count == 1]]
+    if len(single):
+        off = np.abs(verts @ n_r - d_r)
+        near = np.abs(off - tol) <= 1e-4 * tol  # at the threshold: the scalar arithmetic of the loop it replaced
+        for k in np.flatnonzero(near):
+            off[k] = abs(verts[k] @ n_r - d_r)
+        far = (off[single] > tol) | (off[nxt[single]] > tol)
+        open_ |= set(labels[owner[single[far]]].tolist())
     out = []
     for label, members in groups.items():
         if len(members) < 2 or label in open_:
             continue
-        verts = np.concatenate([pieces[j] for j in members])
+        verts_g = np.concatenate([pieces[j] for j in members])
         convex = True
         for j in members:
-            n = _newell(pieces[j])
-            n = n / np.linalg.norm(n)
-            g = (verts - pieces[j][0]) @ n
+            nj = _newell(pieces[j])
+            nj = nj / np.linalg.norm(nj)
+            g = (verts_g - pieces[j][0]) @ nj
             if g.max() > tol and g.min() < -tol:
                 convex = False
                 break
@@ -670,13 +677,19 @@ def _refine_umbra(
         work += len(uniq) * max(1, len(pieces))
         if max_work is not None and work > max_work:
             return None
-        r = _umbra_memo(receiver.point(uniq[:, 0], uniq[:, 1]), light, pieces, memo)[inv.ravel()].reshape(-1, 5)
         h = cells[:, 2]
-        agree = r.all(axis=1) | ~r.any(axis=1)
-        leaf = (h <= eec_tol) | (agree & (h <= 8 * eec_tol))
-        done = cells[leaf & r[:, 4]]
-        inside += list(shapely.box(done[:, 0], done[:, 1], done[:, 0] + done[:, 2], done[:, 1] + done[:, 2]))
-        split = cells[~leaf]
+        if np.all(h > 8 * eec_tol):
+            # no cell of this level can be a leaf, whatever its points' answers: all split, and the answers
+            # would only be remembered. Test nothing here (the corners come back as the children's corners), so
+            # that a refinement that max_work stops before its first possible leaf tests no point at all.
+            split = cells
+        else:
+            r = _umbra_memo(receiver.point(uniq[:, 0], uniq[:, 1]), light, pieces, memo)[inv.ravel()].reshape(-1, 5)
+            agree = r.all(axis=1) | ~r.any(axis=1)
+            leaf = (h <= eec_tol) | (agree & (h <= 8 * eec_tol))
+            done = cells[leaf & r[:, 4]]
+            inside += list(shapely.box(done[:, 0], done[:, 1], done[:, 0] + done[:, 2], done[:, 1] + done[:, 2]))
+            split = cells[~leaf]
         half = split[:, 2:] / 2
         cells = np.concatenate([np.c_[split[:, :2] + half * o, half] for o in offsets[:4]])
     found = shapely.intersection(shapely.union_all(inside), band) if inside else Polygon()
@@ -685,6 +698,25 @@ def _refine_umbra(
 
 
 # --------------------------------------------------------------------------- main entry
+
+
+_CLIPPED_CACHE: dict = {}  # (receiver and light planes, occluder bytes) -> its clipped pieces (read-only), heights
+_CLIPPED_CACHE_MAX = 50_000  # entries of a few hundred bytes: tens of MB at most
+
+
+def _occluder_arrays(occluders: list) -> list[np.ndarray]:
+    """The occluders as float64 f[k, 3] arrays, checked as ``_polygon3`` checks them (ValueError naming the first
+    bad one). Arrays already of that form are taken as they are and checked for finite values all at once: the
+    solver passes hundreds of scene polygons per call."""
+    occ = [
+        p if type(p) is np.ndarray and p.dtype == np.float64 and p.ndim == 2 and p.shape[1] == 3 and len(p) >= 3
+        else _polygon3(p, f"occluders[{i}]")
+        for i, p in enumerate(occluders)
+    ]  # fmt: skip
+    if occ and not np.isfinite(np.concatenate(occ)).all():
+        for i, p in enumerate(occ):
+            _polygon3(p, f"occluders[{i}]")  # raises for the first one holding NaN or inf
+    return occ
 
 
 def _light_input(light) -> tuple[str, np.ndarray]:
@@ -740,7 +772,7 @@ def shadow_regions(
     if receiver.area <= 0 or not np.isfinite(receiver.area):
         raise ValueError("receiver: degenerate parallelogram (zero area)")
     kind, L = _light_input(light)
-    occ = [_polygon3(p, f"occluders[{i}]") for i, p in enumerate(occluders)]
+    occ = _occluder_arrays(occluders)
 
     n_r = receiver.normal
     d_r = float(n_r @ receiver.origin)
@@ -766,16 +798,27 @@ def shadow_regions(
         n_l = n_l / np.linalg.norm(n_l)
         d_l = float(n_l @ L[0])
 
-    # Occluders: the part in front of the receiver (and of a one-sided area light).
+    # Occluders: the part in front of the receiver (and of a one-sided area light), remembered per occluder and
+    # planes (the patches of one surface under one shooter ask for the same occluders again and again).
+    planes = (n_r.tobytes(), d_r) + ((n_l.tobytes(), d_l) if kind == "area" else ())
     pieces = []
     for i, p in enumerate(occ):
-        for pc in _convex_pieces(p, f"occluders[{i}]"):
-            pc = _clip3(pc, n_r, d_r)
-            if kind == "area":
-                pc = _clip3(pc, n_l, d_l)
-            # Lying on the receiver plane only touches the open segments' endpoints.
-            if len(pc) >= 3 and np.max(pc @ n_r - d_r) > height_tol:
-                pieces.append(pc)
+        key = (planes, p.shape, p.tobytes())
+        hit = _CLIPPED_CACHE.get(key)
+        if hit is None:
+            hit = []
+            for pc in _convex_pieces(p, f"occluders[{i}]"):
+                pc = _clip3(pc, n_r, d_r)
+                if kind == "area":
+                    pc = _clip3(pc, n_l, d_l)
+                if len(pc) >= 3:
+                    pc.setflags(write=False)
+                    hit.append((pc, float(np.max(pc @ n_r - d_r))))
+            if len(_CLIPPED_CACHE) >= _CLIPPED_CACHE_MAX:
+                _CLIPPED_CACHE.clear()
+            _CLIPPED_CACHE[key] = hit
+        # Lying on the receiver plane only touches the open segments' endpoints.
+        pieces.extend(pc for pc, height in hit if height > height_tol)
 
     counts: dict = {}
     empty = Polygon()
