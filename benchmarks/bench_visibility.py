@@ -15,11 +15,13 @@ the exact backend's kernel calls (``vis s``, packing and read-back included) and
 (hierarchy bytes), the weighted points (``wpts``: points of emitters with non-constant unshot radiosity)
 and the process CPU seconds of the second solve (``cpu s``; on a shared machine closer to what an idle
 one's wall time would be) are printed, then the first setting of each method that reaches 1 %, 0.5 %,
-0.1 % and 0.01 %, and the memory of M3 + DM over that of M3 at each error reached by both.
+0.1 % and 0.01 %, and the memory of M3 + DM over that of M3 at each error reached by both. ``--dm events``
+(or ``all``: off, on and events) adds M3 + DM with the EV / VE event lines inside penumbrae
+(``SolverConfig.dm_event_lines``), labelled ``+DM+EV``.
 Prints figures, asserts nothing.
 
     .venv/bin/python benchmarks/bench_visibility.py [--part queries|solves|all] [--scenes ...] [--eps ...]
-        [--backends exact,ray] [--dm both|off|on]
+        [--backends exact,ray] [--dm both|off|on|events|all]
 """
 
 from __future__ import annotations
@@ -102,6 +104,7 @@ def cube_black(emission=100.0, light_size=0.3) -> Scene:
     return Scene(surfaces, name="cube_black_area")
 
 
+_DM_SUFFIX = {False: "", True: "+DM", "events": "+DM+EV"}  # "events": DM with EV / VE event lines
 SCENES = {"figure2_area": figure2_area, "figure2_point": figure2_point, "cube_area": cube_black}
 TARGETS = (1e-2, 5e-3, 1e-3, 1e-4)
 
@@ -118,11 +121,11 @@ def bench_solves(scenes, eps_list, min_area, samples, time_limit, backends=("exa
         print(head + f" {'L2 err':>9s} {'wpts':>6s} {'cpu s':>7s}")
         for vis in backends:
             for dm in dms:
-                label = f"{vis}{'+DM' if dm else ''}"
+                label = vis + _DM_SUFFIX[dm]
                 for eps in eps_list:
                     cfg = wj.SolverConfig(
                         basis="M3", eps=eps, min_area=min_area, visibility=vis, samples=samples,
-                        discontinuities=dm, dtype="float64",
+                        discontinuities=bool(dm), dtype="float64", dm_event_lines=dm == "events",
                     )  # fmt: skip
                     compile_s = wj.solve(scene, cfg).stats["compile_seconds"]
                     cpu0 = time.process_time()
@@ -148,7 +151,7 @@ def bench_solves(scenes, eps_list, min_area, samples, time_limit, backends=("exa
                     if s["solve_seconds"] > time_limit:
                         break  # smaller eps would only take longer
         print(f"\n{name}: first setting of the sweep reaching each error (solve seconds, KB, eps)")
-        labels = [f"{v}{'+DM' if dm else ''}" for v in backends for dm in dms]
+        labels = [v + _DM_SUFFIX[dm] for v in backends for dm in dms]
         for label in labels:
             cells = []
             for tgt in TARGETS:
@@ -157,13 +160,15 @@ def bench_solves(scenes, eps_list, min_area, samples, time_limit, backends=("exa
                 cells.append(f"{tgt:.2%}: {got}")
             print(f"{label:>9s}  " + " | ".join(cells))
         for vis in backends:
-            ratios = []
-            for tgt in TARGETS:
-                a, b = reached.get((vis, tgt)), reached.get((vis + "+DM", tgt))
-                if a is not None and b is not None:
-                    ratios.append(f"{tgt:.2%}: {b[1] / a[1]:.2f}")
-            if ratios:
-                print(f"{vis:>9s}  memory of M3 + DM / M3 at equal error: " + " | ".join(ratios))
+            for suffix in ("+DM", "+DM+EV"):
+                ratios = []
+                for tgt in TARGETS:
+                    a, b = reached.get((vis, tgt)), reached.get((vis + suffix, tgt))
+                    if a is not None and b is not None:
+                        ratios.append(f"{tgt:.2%}: {b[1] / a[1]:.2f}")
+                if ratios:
+                    what = suffix.replace("+", " + ")
+                    print(f"{vis:>9s}  memory of M3{what} / M3 at equal error: " + " | ".join(ratios))
 
 
 def main():
@@ -172,7 +177,7 @@ def main():
     ap.add_argument("--scenes", default="figure2_area,figure2_point,cube_area")
     ap.add_argument("--eps", default="1e-2,3e-3,1e-3,3e-4,1e-4,3e-5,1e-5,3e-6")
     ap.add_argument("--backends", default="exact,ray")
-    ap.add_argument("--dm", default="both", choices=("both", "off", "on"))
+    ap.add_argument("--dm", default="both", choices=("both", "off", "on", "events", "all"))
     ap.add_argument("--min-area", type=float, default=1e-5)
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--time-limit", type=float, default=120.0, help="stop a sweep after a solve this slow (s)")
@@ -181,7 +186,9 @@ def main():
         bench_queries()
     if args.part in ("solves", "all"):
         eps = [float(e) for e in args.eps.split(",")]
-        dms = {"both": (False, True), "off": (False,), "on": (True,)}[args.dm]
+        dms = {
+            "both": (False, True), "off": (False,), "on": (True,), "events": ("events",), "all": (False, True, "events")
+        }[args.dm]  # fmt: skip
         backends = tuple(args.backends.split(","))
         bench_solves(args.scenes.split(","), eps, args.min_area, args.samples, args.time_limit, backends, dms)
 

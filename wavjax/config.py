@@ -33,6 +33,7 @@ class SolverConfig:
     max_links: int = 10_000_000  # work budget: accepted links over the whole solve
     max_batch: int = 4096  # links per refinement batch (kernel call)
     max_vertices: int = 8  # discontinuity pieces with more vertices are not introduced
+    dm_event_lines: bool = False  # DM also splits penumbrae of area lights along their EV / VE event lines
     record_links: bool = False  # keep the accepted links of every shot (for freeze)
     dtype: str = "float32"  # kernel dtype: "float32" | "float64"
     progress: bool = False  # progress bar over shots
@@ -68,7 +69,15 @@ class SolverConfig:
                 raise ConfigError(f"{key}: must be an integer >= 1, got {val!r}")
         if self.quad_order > 8:
             raise ConfigError(f"quad_order: at most 8 Gauss points per axis, got {self.quad_order}")
-        for key in ("discontinuities", "record_links", "progress", "clustering", "positivity", "footprints"):
+        for key in (
+            "discontinuities",
+            "record_links",
+            "progress",
+            "clustering",
+            "positivity",
+            "footprints",
+            "dm_event_lines",
+        ):
             if not isinstance(getattr(self, key), bool):
                 raise ConfigError(f"{key}: must be true or false, got {getattr(self, key)!r}")
 

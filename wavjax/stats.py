@@ -32,6 +32,7 @@ class Counters:
     disc_two_oracle: int = 0  # links whose refinement was tested without visibility
     disc_computed: int = 0  # shadow regions computed (one interaction each)
     disc_introduced: int = 0  # discontinuity splits made
+    disc_event_splits: int = 0  # ... of them along an EV / VE event line inside a penumbra (dm_event_lines)
     disc_discarded: int = 0  # computed but not used (split not simple enough, or failed)
 
 
@@ -102,6 +103,7 @@ class SolveStats:
                 "two_oracle_tests": c.disc_two_oracle,
                 "computed": c.disc_computed,
                 "introduced": c.disc_introduced,
+                "event_splits": c.disc_event_splits,
                 "discarded": c.disc_discarded,
                 "special_bytes": int(self.special_bytes),
             },

@@ -7,6 +7,7 @@ parallelogram.
 Typical use for one shooter / receiver pair whose refinement is caused by visibility:
 
     regions = shadow_regions(receiver_par, light_vertices, occluder_polygons)
+    lines = event_lines(receiver_par, light_vertices, occluder_polygons, regions.penumbra)  # EV / VE inside it
     query = RegionQuery(regions)                      # classify / on_boundary of (s, t) points
     split = split_patch(patch_polygon_st, regions.umbra)   # or regions.shadow; None: refine regularly
     cover = extend_to_cover(split.parallelograms, parent_par_st, split.pieces)  # parent a cut piece
@@ -14,6 +15,8 @@ Typical use for one shooter / receiver pair whose refinement is caused by visibi
     mask = piece_mask_weights(piece, par, q)          # quadrature weights of a piece
 """
 
+from wavjax.discontinuity.event_lines import event_lines as event_lines
+from wavjax.discontinuity.event_lines import event_segments as event_segments
 from wavjax.discontinuity.events import ShadowRegions as ShadowRegions
 from wavjax.discontinuity.events import clean_polygonal as clean_polygonal
 from wavjax.discontinuity.events import shadow_regions as shadow_regions
@@ -37,6 +40,8 @@ __all__ = [
     "shadow_regions",
     "clean_polygonal",
     "umbra_at",
+    "event_lines",
+    "event_segments",
     "RegionQuery",
     "LIT",
     "PENUMBRA",

@@ -15,11 +15,12 @@ import shapely
 import shapely.affinity
 
 from ..geometry import edge_connected_groups
+from .event_lines import event_lines
 from .events import ShadowRegions, clean_polygonal, shadow_regions
 from .pushpull import special_push_pull
 from .split import extend_to_cover, split_patch
 
-__all__ = ["DiscontinuityDriver", "EEE_TOL", "MAX_UMBRA_WORK", "MAX_SOLID_FACES"]
+__all__ = ["DiscontinuityDriver", "EEE_TOL", "EVENT_CHORD", "MAX_UMBRA_WORK", "MAX_SOLID_FACES"]
 
 # Polyline tolerance of EEE (curved) shadow boundaries, in the receiver patch's (s, t) units: 1 % of its
 # side. 1e-3 made the three-lights cube 13x slower (87 s vs 6.5 s) for boundaries the mesh cannot follow.
@@ -28,6 +29,10 @@ EEE_TOL = 1e-2
 # under its lit ceiling took 15 s in one call for an umbra no simple split could follow.
 MAX_UMBRA_WORK = 50_000
 _CLIP_MARGIN = 1e-3  # of the patch's side: the surface's regions clipped a little wider than the patch
+# An event line is cut along (extended to the patch's border) when it runs along at least this share of its chord
+# through the patch: lines end at their junctions, and the extension costs nothing (both pieces are whole
+# parallelograms, see _event_cut). 0 / 0.3 / 0.6 / 1 made the same meshes to within 2 % on Figure 2(b).
+EVENT_CHORD = 0.5
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
@@ -41,6 +46,7 @@ class DiscontinuityDriver:
         self._umbra_memo: dict = {}  # exact umbra tests by (light, point), shared by the discontinuity splits
         self._regions_memo: dict = {}  # shadow regions per (shooter, emitter node, receiver surface): _regions_on
         self._prepared_memo: dict = {}  # their shadows and umbrae prepared for point-in-polygon tests
+        self._lines_memo: dict = {}  # EV / VE event lines per (shooter, emitter node, receiver surface): _lines_on
         self._regions_shot: tuple | None = None
         self._unknown_last: tuple | None = None  # (shooter key, e_idx, r_idx) of the links last found unknown
 
@@ -125,6 +131,7 @@ class DiscontinuityDriver:
         every patch wholly lit or wholly in the umbra is answered without a visibility query [HA04 4.3]."""
         if self._regions_shot != (shooter, is_light):  # regions are forgotten after the shot
             self._regions_shot, self._regions_memo, self._prepared_memo = (shooter, is_light), {}, {}
+            self._lines_memo = {}
         e = -1 if is_light else int(self.h.roots[shooter])
         light = None
         for rs in surfaces:
@@ -315,6 +322,92 @@ class DiscontinuityDriver:
         )
         return regions, regions.shadow
 
+    def _root_to_node(self, r: int):
+        """The affine map of root (s, t) to node r's (s, t) as shapely's [a, b, d, e, xoff, yoff], and node r's
+        square (with the clip margin) in the root's (s, t)."""
+        h = self.h
+        root = int(h.roots[int(h.surface[r])])
+        A = np.stack([h.u[root], h.v[root]], axis=1)
+        G = np.linalg.solve(A.T @ A, A.T)
+        M = G @ np.stack([h.u[r], h.v[r]], axis=1)
+        c = G @ (h.origin[r] - h.origin[root])
+        m = _CLIP_MARGIN
+        sq = np.array([[-m, -m], [1 + m, -m], [1 + m, 1 + m], [-m, 1 + m]])
+        Mi = np.linalg.inv(M)
+        ci = -Mi @ c
+        return [Mi[0, 0], Mi[0, 1], Mi[1, 0], Mi[1, 1], ci[0], ci[1]], shapely.polygons(sq @ M.T + c)
+
+    def _lines_on(self, shooter, e: int, r: int, light, regions):
+        """The EV / VE event lines inside the penumbra of emitter node e on patch r's surface (computed once per
+        shot, emitter and surface, in the root's (s, t)), clipped to patch r and mapped to its (s, t)."""
+        h = self.h
+        rs = int(h.surface[r])
+        memo_key = (self._shooter_key(shooter, False), e, rs)
+        lines = self._lines_memo.get(memo_key)
+        if lines is None:
+            owners = self._occluders_for(shooter, False, rs, None)
+            try:
+                lines = event_lines(
+                    h.par(int(h.roots[rs])), light, [self.scene.surfaces[o].vertices for o in owners], regions.penumbra
+                )
+            except ValueError:  # a light facing away, or behind the receiver: no lines
+                lines = []
+            lines = self._lines_memo[memo_key] = shapely.MultiLineString(lines) if lines else None
+        if lines is None:
+            return []
+        aff, clip = self._root_to_node(r)
+        if r != int(h.roots[rs]):
+            lines = shapely.intersection(lines, clip)
+            if lines.is_empty:
+                return []
+            lines = shapely.affinity.affine_transform(lines, aff)
+        return [g for g in shapely.get_parts(lines) if g.geom_type == "LineString" and not g.is_empty]
+
+    @staticmethod
+    def _event_cut(patch, lines, max_vertices: int):
+        """A split of the patch along one event line (the longest chord first) into pieces that each fill their
+        parallelogram, or None (then it is refined regularly). The line is extended to the patch's border where
+        it runs along at least EVENT_CHORD of its chord.
+
+        Why whole parallelograms only: a piece's coefficients are the projection over its whole parallelogram of
+        the received light, visibility included, so a piece's overhang beyond the line fits the other side's
+        branch again. Measured on Figure 2(b) (exact visibility, M3, eps 3e-5): with overhanging (masked) pieces
+        1,489 patches at 0.094 % against 875 at 0.073 % without event lines."""
+        x0, y0, x1, y1 = patch.bounds
+        size = max(x1 - x0, y1 - y0)
+        tol = 1e-3 * size
+        chords = []
+        for line in lines:
+            xy = np.asarray(line.coords)
+            a, b = xy[0], xy[-1]
+            d = b - a
+            nd = np.linalg.norm(d)
+            if nd <= tol:
+                continue
+            d = d / nd
+            far = shapely.LineString([a - 4 * size * d, b + 4 * size * d])
+            full = shapely.intersection(patch, far)
+            inner = shapely.intersection(patch, line)
+            if full.is_empty or full.length <= tol or inner.length < EVENT_CHORD * full.length - tol:
+                continue  # does not cross the patch (or ends inside it)
+            chords.append((inner.length, a, d))
+        for _, a, d in sorted(chords, key=lambda c: -c[0]):
+            nrm = np.array([-d[1], d[0]])
+            big = 8 * size
+            half = shapely.Polygon([a - big * d, a + big * d, a + big * d + big * nrm, a - big * d + big * nrm])
+            try:
+                split = split_patch(patch, half, max_vertices=max_vertices)
+            except (ValueError, shapely.errors.GEOSException):
+                split = None
+            if split is None or any(len(p.interiors) for p in split.pieces):
+                continue
+            # each piece must fill its parallelogram: a piece's coefficients are the projection over its whole
+            # parallelogram, so an overhang would reach across the line and fit both sides' branches again
+            areas = [abs(u[0] * v[1] - u[1] * v[0]) for _, u, v in split.parallelograms]
+            if all(p.area >= (1 - 1e-6) * a for p, a in zip(split.pieces, areas, strict=True)):
+                return split
+        return None
+
     def _mapped(self, regions, r: int):
         """The surface's EEE-free regions on patch r, in r's (s, t): clipped to r's square (with a margin,
         so that a region holding the whole patch still contains it after rounding), then mapped."""
@@ -382,6 +475,11 @@ class DiscontinuityDriver:
         try:
             found = self._regions_on(shooter, is_light, e, r, light, mapped=True)
             if found and not self._crosses(patch, *found):
+                if cfg.dm_event_lines and not is_light:  # wholly in the penumbra (or lit): its event lines
+                    regions = self._surface_regions(shooter, False, e, int(h.surface[r]), light)
+                    split = self._event_cut(patch, self._lines_on(shooter, e, r, light, regions), cfg.max_vertices)
+                    if split is not None:
+                        return self._introduce(r, split, None)
                 self.c.disc_discarded += 1  # the patch lies wholly in the penumbra (or lit): nothing to split
                 return None
             if found is False and not is_light and self._wholly_penumbra_or_lit(shooter, e, r, light, patch):
@@ -416,6 +514,12 @@ class DiscontinuityDriver:
         if split is None:
             self.c.disc_discarded += 1
             return None
+        return self._introduce(r, split, (shooter, is_light, e, region is regions.umbra, regions))
+
+    def _introduce(self, r: int, split, sides):
+        """Split node r into the split's pieces with their special push-pull; sides (shooter, is_light, e, umbra,
+        regions) records the pieces' known sides (None for an event-line split: both sides are penumbra)."""
+        h = self.h
         unit = (np.zeros(2), np.array([1.0, 0.0]), np.array([0.0, 1.0]))
         try:
             if h.support[r] is None:
@@ -429,7 +533,11 @@ class DiscontinuityDriver:
             return None
         kids = h.split_pieces(r, pars, split.pieces, pp.C, pp.D)
         self.c.disc_introduced += 1
-        self._record_sides(shooter, is_light, e, kids, split, umbra=region is regions.umbra, regions=regions)
+        if sides is None:
+            self.c.disc_event_splits += 1
+        else:
+            shooter, is_light, e, umbra, regions = sides
+            self._record_sides(shooter, is_light, e, kids, split, umbra=umbra, regions=regions)
         return kids[~h.empty[kids]]
 
     def _record_sides(self, shooter, is_light, e: int, kids, split, umbra: bool, regions) -> None:

@@ -1,0 +1,206 @@
+"""EV / VE event lines inside area-light penumbrae (discontinuity.event_lines), float64.
+
+The lines are checked against the exact irradiance (wavjax.reference.exact, clipping plus Lambert's formula) by
+finite differences: across a line a derivative of the irradiance jumps, along it (and across no line) nothing
+does. A solve that splits along them converges and conserves energy.
+"""
+
+import numpy as np
+import pytest
+import shapely
+from conftest import tol
+
+import wavjax as wj
+from wavjax.discontinuity import shadow_regions
+from wavjax.discontinuity.event_lines import event_lines, event_segments
+from wavjax.geometry import Parallelogram
+from wavjax.reference.exact import direct_irradiance_area, exact_direct_radiosity
+from wavjax.scenes import figure2_area
+
+H = 2e-3  # finite-difference step, m (the floor is 4 m wide: 5e-4 in (s, t))
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def _setup(angle):
+    floor, occ, light = figure2_area(angle=angle).surfaces
+    v = floor.vertices
+    par = Parallelogram(v[0], v[1] - v[0], v[3] - v[0])
+    regions = shadow_regions(par, light.vertices, [occ.vertices])
+    lines = event_lines(par, light.vertices, [occ.vertices], regions.penumbra)
+    return par, light.vertices, [occ.vertices], regions, lines
+
+
+def _one_sided(par, light, occ, x, d):
+    """First and second derivatives of the exact irradiance at x along unit d, from each side (a quadratic
+    through 4 points on each side): (g-, g+, c-, c+)."""
+    k = np.arange(-3, 4)
+    E = direct_irradiance_area(x + (k * H)[:, None] * d, UP, light, 40.0, occ)
+    lo = np.polyfit(k[:4] * H, E[:4], 2)
+    hi = np.polyfit(k[3:] * H, E[3:], 2)
+    return lo[1], hi[1], 2 * lo[0], 2 * hi[0]
+
+
+def _frame(par, line, f):
+    xy = np.asarray(line.coords)
+    a, b = par.point(*xy[0]), par.point(*xy[-1])
+    t = (b - a) / np.linalg.norm(b - a)
+    return a + f * (b - a), t, np.cross(UP, t)
+
+
+def _far_from(par, regions, lines, rng, n, gap=0.01):
+    pen = regions.penumbra
+    out = []
+    while len(out) < n:
+        st = rng.uniform(0.0, 1.0, 2)
+        p = shapely.Point(st)
+        if pen.contains(p) and pen.boundary.distance(p) > gap and min(line.distance(p) for line in lines) > gap:
+            out.append(par.point(*st))
+    return out
+
+
+def test_turned_occluder_lines_are_where_the_second_derivative_jumps_float64():
+    """Occluder turned 25 deg (no edge parallel to a light edge): the irradiance is C1 across each line, its
+    second derivative across jumps; along the line and across no line it is continuous (to O(H))."""
+    par, light, occ, regions, lines = _setup(25.0)
+    assert len(lines) >= 16
+    kinds = {k for k, _ in event_segments(par, light, occ)}
+    assert kinds == {"EV", "VE"}
+    jumps, along, grads, d1 = [], [], [], []
+    for line in lines:
+        x, t, n = _frame(par, line, 0.5)
+        g_lo, g_hi, c_lo, c_hi = _one_sided(par, light, occ, x, n)
+        jumps.append(abs(c_hi - c_lo))
+        d1.append(abs(g_hi - g_lo))
+        grads.append(max(abs(g_lo), abs(g_hi), 1e-3))
+        _, _, a_lo, a_hi = _one_sided(par, light, occ, x, t)
+        along.append(abs(a_hi - a_lo))
+    rng = np.random.default_rng(1)
+    control = []
+    for x in _far_from(par, regions, lines, rng, 12):
+        for d in (np.array([1.0, 0, 0]), np.array([0, 1.0, 0])):
+            _, _, c_lo, c_hi = _one_sided(par, light, occ, x, d)
+            control.append(abs(c_hi - c_lo))
+    jumps, along, control = np.array(jumps), np.array(along), np.array(control)
+    # measured: jumps 3.6 .. 6.4 (m^-2 in irradiance units), control and along <= 0.11, first derivative's
+    # jump <= 7e-5 of the gradient's scale 1e-2 .. 1 (C1: what is left is the O(H) error of the one-sided fits)
+    assert jumps.min() > 20 * max(control.max(), along.max()), (jumps.min(), control.max(), along.max())
+    assert np.all(np.array(d1) <= 1e-3 * np.maximum(np.array(grads), 1.0)), max(d1)
+
+
+def test_aligned_occluder_lines_are_where_the_gradient_jumps_float64():
+    """Occluder edges parallel to the light's (angle 0): the EV lines are where the gradient itself jumps."""
+    par, light, occ, regions, lines = _setup(0.0)
+    assert len(lines) >= 4
+    d1, control = [], []
+    for line in lines:
+        for f in (0.25, 0.5, 0.75):
+            x, t, n = _frame(par, line, f)
+            g_lo, g_hi, _, _ = _one_sided(par, light, occ, x, n)
+            d1.append(abs(g_hi - g_lo))
+    for x in _far_from(par, regions, lines, np.random.default_rng(2), 12):
+        for d in (np.array([1.0, 0, 0]), np.array([0, 1.0, 0])):
+            g_lo, g_hi, _, _ = _one_sided(par, light, occ, x, d)
+            control.append(abs(g_hi - g_lo))
+    # measured: gradient jumps 0.42 on every line, control <= 1e-6
+    assert min(d1) > 1e3 * max(control), (min(d1), max(control))
+
+
+def test_lines_lie_strictly_inside_the_penumbra_float64():
+    """Two occluders (the second a non-convex L, taken by its own edges): every line point is in the penumbra,
+    none in the umbra or outside the shadow, none along the penumbra's boundary."""
+    floor, occ, light = figure2_area().surfaces
+    v = floor.vertices
+    par = Parallelogram(v[0], v[1] - v[0], v[3] - v[0])
+    ell = np.array([[0.5, 0.5], [1.2, 0.5], [1.2, 0.8], [0.8, 0.8], [0.8, 1.3], [0.5, 1.3]])
+    ell = np.c_[ell, np.full(len(ell), 0.6)]
+    occs = [occ.vertices, ell]
+    regions = shadow_regions(par, light.vertices, occs)
+    lines = event_lines(par, light.vertices, occs, regions.penumbra)
+    assert len(lines) > 16
+    pts = np.concatenate([np.asarray(line.interpolate(np.linspace(0.02, 0.98, 9), normalized=True)) for line in lines])
+    pts = shapely.points(np.array([[p.x, p.y] for p in pts]))
+    assert np.all(shapely.covers(regions.penumbra, pts))
+    assert not np.any(shapely.contains(regions.umbra, pts))
+    assert np.all(shapely.distance(regions.penumbra.boundary, pts) > 1e-9)
+
+
+def test_event_lines_reject_bad_input():
+    floor, occ, light = figure2_area().surfaces
+    v = floor.vertices
+    par = Parallelogram(v[0], v[1] - v[0], v[3] - v[0])
+    with pytest.raises(ValueError, match="light"):
+        event_segments(par, light.vertices - np.array([0, 0, 3.0]), [occ.vertices])  # behind the floor
+    with pytest.raises(ValueError, match="light"):
+        event_segments(par, light.vertices[::-1], [occ.vertices])  # facing up, away from the floor
+    with pytest.raises(ValueError, match=r"occluders\[0\]"):
+        event_segments(par, light.vertices, [np.array([[0, 0, 1.0], [1, 0, np.nan], [0, 1, 1.0]])])
+    with pytest.raises(ValueError, match="receiver"):
+        event_segments("floor", light.vertices, [occ.vertices])
+    with pytest.raises(ValueError, match="penumbra"):
+        event_lines(par, light.vertices, [occ.vertices], [])
+
+
+def test_occluder_parts_outside_the_slab_project_nothing_float64():
+    """An occluder above the light, or below the floor, has no event line; one crossing the floor keeps only its
+    part above it."""
+    floor, occ, light = figure2_area().surfaces
+    v = floor.vertices
+    par = Parallelogram(v[0], v[1] - v[0], v[3] - v[0])
+    assert event_segments(par, light.vertices, [occ.vertices + np.array([0, 0, 1.5])]) == []
+    assert event_segments(par, light.vertices, [occ.vertices - np.array([0, 0, 1.5])]) == []
+    wall = np.array([[1.0, 1.0, -0.5], [1.5, 1.0, -0.5], [1.5, 1.0, 0.5], [1.0, 1.0, 0.5]])
+    segs = event_segments(par, light.vertices, [wall])
+    assert segs and all(np.all(np.isfinite(s)) for _, s in segs)
+
+
+@pytest.fixture(scope="module")
+def event_solves():
+    """figure2_area, exact visibility, M3 + DM without and with event lines; the event splits' children kept."""
+    from wavjax.discontinuity.driver import DiscontinuityDriver
+
+    scene = figure2_area()
+    base = dict(basis="M3", eps=1e-4, min_area=1e-5, visibility="exact", dtype="float64", discontinuities=True)
+    introduce = DiscontinuityDriver._introduce
+    event_kids = []
+
+    def recording(self, r, split, sides):
+        kids = introduce(self, r, split, sides)
+        if sides is None and kids is not None:
+            event_kids.extend(int(k) for k in kids)
+        return kids
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(DiscontinuityDriver, "_introduce", recording)
+        runs = {ev: wj.solve(scene, wj.SolverConfig(dm_event_lines=ev, **base)) for ev in (False, True)}
+    pts = runs[False].surface_points("floor", 64)
+    ref = exact_direct_radiosity(scene, "floor", pts)
+    err = {ev: float(np.linalg.norm(r.radiosity(pts, "floor") - ref) / np.linalg.norm(ref)) for ev, r in runs.items()}
+    return runs, err, event_kids
+
+
+def test_solve_with_event_lines_converges_and_conserves_energy_float64(event_solves):
+    runs, err, kids = event_solves
+    sol = runs[True]
+    d = sol.stats["discontinuities"]
+    assert d["event_splits"] > 0 and runs[False].stats["discontinuities"]["event_splits"] == 0
+    assert len(kids) >= 2 * d["event_splits"]
+    # measured (eps 1e-4): 0.144 % with event lines, 0.144 % without; the exact direct light is the reference
+    assert err[True] <= 1.25 * err[False] and err[True] <= 2e-3, err
+    em = np.array(sol.stats["emitted_power"])
+    assert np.all(np.abs(np.array(sol.stats["balance_residual"])) <= tol("float64", "dm_balance") * em)
+    # the independent energy check (exact point-polygon power for the light's shot, Monte Carlo for the others):
+    # within 3 of its standard errors, and equal to that of the solve without event lines (measured -0.433 % both,
+    # standard error 0.39 %: the Monte Carlo part, not the mesh)
+    e_ev, e_dm = np.array(sol.stats["energy_error"]), np.array(runs[False].stats["energy_error"])
+    assert np.all(np.abs(e_ev) <= 3 * np.array(sol.stats["energy_check"]["mc_stderr"])), e_ev
+    assert np.all(np.abs(e_ev - e_dm) <= 1e-4), (e_ev, e_dm)
+
+
+def test_event_line_pieces_fill_their_parallelograms_and_record_no_side_float64(event_solves):
+    """An event split's pieces are whole parallelograms (no overhang reaching across the line) and record no
+    known side (both sides see part of the light)."""
+    runs, _, kids = event_solves
+    h = runs[True].hierarchy
+    assert kids
+    assert all(h.support[k] is None for k in kids)
+    assert not any(k in h.known for k in kids)
