@@ -437,9 +437,9 @@ class Solver:
         from inner emitter nodes, which get no exact power: f[L, P, 3] where some link has it, else Vk. With
         the ray backend V itself is resampled there, one ray per leaf weighted by that leaf's light at the
         point, or where the user asks for more than ``PER_POINT_SAMPLES`` samples one ray per point of the
-        leaves' 3 x 3 rule (``leaf_light.visible_leaf_light``): the backend's grid on the node's square weighs a few point
-        values of the leaves' light and does not converge on a triangle's root (issue 20). Other backends
-        keep their V. The oracle and DM read the backend's V.
+        leaves' 3 x 3 rule (``leaf_light.visible_leaf_light``): the backend's grid on the node's square weighs a
+        few point values of the leaves' light and does not converge on a triangle's root (issue 20). Other
+        backends keep their V. The oracle and DM read the backend's V.
         Not with ``record_links``: the frozen transport's blocks are linear in the node's coefficients and
         replay one V_q per link, so a recorded solve keeps V H_node and its freeze stays the solve."""
         h = self.h
