@@ -299,12 +299,7 @@ class Solver:
         if not len(pair_cands.flat):  # nothing can come between any pair: no visibility work
             self.c.vis_culled_points += L * P
             return (V, None) if channels else V
-        x = self._points(r_idx, st)  # [L, P, 3]
-        sel = np.nonzero(refine.has_support(h, r_idx))[0]
-        if len(sel):  # points of masked receivers moved inside their supports (made once per node)
-            i = r_idx[sel]
-            st_in = self._inside_st(i, st)  # [m, P, 2]
-            x[sel] = h.origin[i, None] + st_in[..., :1] * h.u[i, None] + st_in[..., 1:] * h.v[i, None]
+        x = self._vis_points(r_idx, st)  # [L, P, 3]
         if extra_st is not None:
             xe = h.origin[r_idx] + extra_st[:, :1] * h.u[r_idx] + extra_st[:, 1:] * h.v[r_idx]
             x = np.concatenate([x, xe[:, None, :]], axis=1)
@@ -468,11 +463,13 @@ class Solver:
         out[sel] *= leaf_light.leaf_ratio(h, e_idx[sel], x, n_r, n_e)
         return out
 
-    def _vis_points(self, r_idx: np.ndarray) -> np.ndarray:
-        """The points ``query_visibility`` casts its rays from, f[L, Q + T, 3]: testing points a hair inside
-        the patch, points of masked receivers moved inside their supports."""
+    def _vis_points(self, r_idx: np.ndarray, st: np.ndarray | None = None) -> np.ndarray:
+        """The points ``query_visibility`` casts its rays from, f[L, P, 3]: the receivers' points at st f[P, 2]
+        (default: the quadrature points and the testing points a hair inside the patch), those of masked
+        receivers moved inside their supports (made once per node)."""
         h = self.h
-        st = np.concatenate([self.st_q, 0.5 + (self.st_t - 0.5) * (1.0 - 2e-4)])
+        if st is None:
+            st = np.concatenate([self.st_q, 0.5 + (self.st_t - 0.5) * (1.0 - 2e-4)])
         x = self._points(r_idx, st)
         sel = np.nonzero(refine.has_support(h, r_idx))[0]
         if len(sel):
@@ -493,21 +490,15 @@ class Solver:
         se, sr = h.surface[e_idx], h.surface[r_idx]
         lo = np.minimum(xv.min(axis=1), c.min(axis=0))
         hi = np.maximum(xv.max(axis=1), c.max(axis=0))
-        link_of, tri_of = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
-        surf = self.scene.surfaces
-        for a, b in {(int(p), int(q)) for p, q in zip(se, sr, strict=True)}:  # a loop over surface pairs
-            cand = self._pair_candidates((a, b), surf[a].vertices, surf[b].vertices, [a, b])
-            links = np.nonzero((se == a) & (sr == b))[0]
-            if len(cand) == 0:
-                continue
-            ok = np.all(
-                (self.tri_hi[cand][None] >= lo[links][:, None]) & (self.tri_lo[cand][None] <= hi[links][:, None]),
-                axis=-1,
-            )
-            j, k = np.nonzero(ok)
-            link_of.append(links[j])
-            tri_of.append(cand[k])
-        per_link = LinkCandidates.from_pairs(L, np.concatenate(link_of), np.concatenate(tri_of))
+        n_surf, surf = len(self.scene.surfaces), self.scene.surfaces
+        up, inv = np.unique(se * n_surf + sr, return_inverse=True)  # the links' surface pairs (cached by now)
+        got = [
+            self._pair_candidates((a, b), surf[a].vertices, surf[b].vertices, [a, b])
+            for a, b in zip((up // n_surf).tolist(), (up % n_surf).tolist(), strict=True)
+        ]
+        n = np.fromiter(map(len, got), np.int64, len(got))
+        flat = np.concatenate(got).astype(np.int64) if n.sum() else np.zeros(0, np.int64)
+        per_link = self.link_candidates(inv.ravel(), LinkCandidates(flat, np.cumsum(n) - n, n), lo, hi)
         need = np.nonzero(per_link.counts > 0)[0]
         if len(need) == 0:
             return out
