@@ -19,8 +19,9 @@ The V of those links is the ray backend's 16-sample grid on the node's square, e
 leaves' U at its point: on a triangle's root only 6-10 of them fall inside, and the error (+4.3 % of the
 floor's shot in the triangle Cornell box, one sign for every link from the node) does not go away with more
 samples or rotated grids. ``visible_leaf_light`` samples V where the light is instead: one ray per leaf (per
-subtree above ``MAX_STRATA`` leaves), weighted by the light that leaf sends to the receiver point on the same
-rule as rho, so V and rho come from the same leaves.
+subtree above ``MAX_STRATA`` leaves), or with ``per_point`` (the solver's choice when more visibility samples
+than the default are asked for) one ray per point of the leaf rule, weighted by the light that leaf or point
+sends to the receiver point on the same rule as rho, so V and rho come from the same leaves.
 """
 
 from __future__ import annotations
@@ -38,9 +39,10 @@ _CHUNK = 1_000_000  # link points x leaf points per numpy pass
 POINT_ORDER = 3  # Gauss points per axis on each leaf (a collapsed rule per triangle on masked leaves): rho to ~2e-5 at
 # a distance of twice the leaf's size (tests/test_leaf_light.py)
 MAX_STRATA = 256  # visibility samples per emitter node in visible_leaf_light: one per leaf up to this many, else one
-# per subtree at the deepest cut of the node's tree that has at most this many. (A ray to every rule point where
-# there are at most this many was tried: the 14 Cornell shots came out no closer to Monte Carlo, escaped 0.40 %
-# against 0.32 %, x1.2 the time; benchmarks/README.md)
+# per subtree at the deepest cut of the node's tree that has at most this many; with ``per_point`` a ray to every
+# rule point where there are at most this many (finer per link, but at 16 samples the 14 Cornell shots came out no
+# closer to Monte Carlo, escaped 0.40 % against 0.32 %, x1.2 the time: so only where more samples are asked for;
+# benchmarks/README.md)
 
 
 def _st(p, o, u, v):
