@@ -12,7 +12,7 @@ import pytest
 from conftest import break_transport
 
 import wavjax as wj
-from wavjax import energy, energy_occluded
+from wavjax import energy, energy_occluded, leaf_light
 from wavjax import solver as solver_mod
 from wavjax.quadrature import gauss_square
 from wavjax.scene import Scene
@@ -99,26 +99,37 @@ def test_check_catches_a_perturbed_occluded_transport_float64(monkeypatch):
     assert any(issubclass(w.category, energy.EnergyWarning) for w in caught)
 
 
-@pytest.mark.parametrize("weights", ["unshot", "area"])
+@pytest.mark.parametrize("weights", ["unshot", "area", "area_grid_v"])
 def test_closed_room_with_box_wall_shots_deliver_float64(weights, monkeypatch):
     """Closed room with a box on the floor, M3, ray visibility: the wall shots (their unshot light is dark
     under and behind the box) deliver what the Monte Carlo reference expects within 0.5 % of their power
-    (measured 0.07-0.08 %; the reference's standard error is 4e-10 here, all rays hit a front face). With
-    area-weighted visibility samples (as before) they lost 1.7-1.8 %: the bound is between the two."""
-    if weights == "area":
+    (the reference's standard error is 4e-10 here, all rays hit a front face). "area": the grid's visibility
+    samples area-weighted instead of unshot-weighted; the shots still deliver, because on the partly
+    occluded links from inner emitter nodes V comes from rays to the node's leaves weighted by their light
+    (``leaf_light.visible_leaf_light``), not from the grid. "area_grid_v": area weights and the grid's V
+    there (times the leaves' rho, the code before the leaf-sampled V): the shots lose 1.7-1.8 %, the loss
+    the bound is there to catch."""
+    if weights != "unshot":
         monkeypatch.setattr(
             unshot_weights, "sample_weights", lambda s, e, st, mask: np.stack([mask(int(i)) for i in e])
+        )
+    if weights == "area_grid_v":
+        monkeypatch.setattr(
+            leaf_light,
+            "visible_leaf_light",
+            lambda h, e_idx, x, xv, n_r, n_e, V, blocked, **kw: V * leaf_light.leaf_ratio(h, e_idx, x, n_r, n_e),
         )
     cfg = wj.SolverConfig(basis="M3", eps=2e-2, min_area=1e-2, dtype="float64", max_shots=4)
     sol, shots, _ = _solve_recording(_room_with_box(), cfg)
     assert all(isinstance(r, energy_occluded.MCReference) for _, _, r in shots)
     err = [(d[0] - r.expected[0]) / P[0] for P, d, r in shots[1:]]  # the ceiling's first shot is uniform
+    print(weights, err, sol.stats["energy_error"][0])
     assert all(np.sqrt(r.var[0]) < 1e-6 * P[0] for P, _, r in shots)
-    if weights == "unshot":
-        assert np.max(np.abs(err)) < 5e-3, err
-        assert abs(sol.stats["energy_error"][0]) < 5e-3  # measured 3.2e-3 (the ceiling shot: +3.0e-3)
+    if weights == "area_grid_v":
+        assert np.min(err) < -1e-2, err  # the loss the unshot weights, or the leaf-sampled V, remove
     else:
-        assert np.min(err) < -1e-2, err  # the loss the unshot weights remove
+        assert np.max(np.abs(err)) < 5e-3, err
+        assert abs(sol.stats["energy_error"][0]) < 5e-3
 
 
 def test_leaf_values_and_sample_weights_float64():
