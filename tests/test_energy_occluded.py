@@ -103,12 +103,13 @@ def test_check_catches_a_perturbed_occluded_transport_float64(monkeypatch):
 def test_closed_room_with_box_wall_shots_deliver_float64(weights, monkeypatch):
     """Closed room with a box on the floor, M3, ray visibility: the wall shots (their unshot light is dark
     under and behind the box) deliver what the Monte Carlo reference expects within 0.5 % of their power
-    (the reference's standard error is 4e-10 here, all rays hit a front face). "area": the grid's visibility
-    samples area-weighted instead of unshot-weighted; the shots still deliver, because on the partly
-    occluded links from inner emitter nodes V comes from rays to the node's leaves weighted by their light
-    (``leaf_light.visible_leaf_light``), not from the grid. "area_grid_v": area weights and the grid's V
-    there (times the leaves' rho, the code before the leaf-sampled V): the shots lose 1.7-1.8 %, the loss
-    the bound is there to catch."""
+    (measured +0.17 / -0.15 / -0.16 %; the reference's standard error is 4e-10 here, all rays hit a front
+    face). "area": the grid's visibility samples area-weighted instead of unshot-weighted: the same figures,
+    because on the partly occluded links from inner emitter nodes V comes from rays to the node's leaves
+    weighted by their light (``leaf_light.visible_leaf_light``), not from the grid. "area_grid_v": area
+    weights and the grid's V there (times the leaves' rho: the code before the leaf-sampled V): the shots
+    lose 2.1-2.2 %, the loss the bound is there to catch. (With the unshot-weighted grid V they delivered
+    within 0.07-0.08 %.)"""
     if weights != "unshot":
         monkeypatch.setattr(
             unshot_weights, "sample_weights", lambda s, e, st, mask: np.stack([mask(int(i)) for i in e])
@@ -123,7 +124,6 @@ def test_closed_room_with_box_wall_shots_deliver_float64(weights, monkeypatch):
     sol, shots, _ = _solve_recording(_room_with_box(), cfg)
     assert all(isinstance(r, energy_occluded.MCReference) for _, _, r in shots)
     err = [(d[0] - r.expected[0]) / P[0] for P, d, r in shots[1:]]  # the ceiling's first shot is uniform
-    print(weights, err, sol.stats["energy_error"][0])
     assert all(np.sqrt(r.var[0]) < 1e-6 * P[0] for P, _, r in shots)
     if weights == "area_grid_v":
         assert np.min(err) < -1e-2, err  # the loss the unshot weights, or the leaf-sampled V, remove
