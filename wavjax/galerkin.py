@@ -175,6 +175,7 @@ class GalerkinSolver(Solver):
             raise ConfigError(f"linear: must be one of {GALERKIN_LINEAR}, got {linear!r}")
         self.linear = linear
         self.sweeps = 0  # Gauss-Seidel sweeps of the last solve
+        self.restarts = []  # GMRES restarts of each pass's linear solve
         self._V_known = None  # visibility rows of the batch being evaluated (NaN rows still to compute)
         self.passes = 0
         self.residual = float("nan")
@@ -395,7 +396,12 @@ class GalerkinSolver(Solver):
             self.residual, B = fr.residual(X)
         else:
             fr.linear = self.linear
+            if self.frozen is not None:  # warm start: the last pass's B on these leaves (split leaves: projected)
+                x0 = np.zeros((fr.NL, fr.n2, 3), fr._np_dtype)
+                x0[: len(fr.leaves)] = h.B[fr.leaves]
+                fr.x0 = x0
             X, self.residual, B = fr.solve_residual()  # one compilation per pass, not two
+            self.restarts.append(fr.restarts)
         if not (np.isfinite(self.residual) and np.isfinite(B).all()):
             K = np.asarray(fr.K)
             raise FloatingPointError(
@@ -486,6 +492,7 @@ class GalerkinSolver(Solver):
                 "linear_residual": self.residual,
                 "linear_converged": linear_ok,
                 "sweeps": self.sweeps,  # Gauss-Seidel sweeps of the last solve (0 for the other solvers)
+                "restarts": list(self.restarts),  # GMRES restarts of each pass's solve (empty for the others)
                 "links_converged": links_converged,
                 "area_links": len(area),
                 "point_links": len(point),

@@ -121,7 +121,7 @@ def point_vectors(rec, light, V_q, valid, *, k: int, q: int):
     return vec.at[:, 0].set(c0[:, 0])
 
 
-def _richardson(matvec, b, tol: float, max_iter: int):
+def _richardson(matvec, b, tol: float, max_iter: int, x0=None):
     """Solve M x = b by x <- x + (b - M x), for M = I - A with A's spectral radius below one (rho < 1).
 
     Stops when the update is below tol times the largest transported part |x - b| (not |x|: bright
@@ -141,7 +141,8 @@ def _richardson(matvec, b, tol: float, max_iter: int):
         x = x + r
         return x, b - matvec(x), it + 1
 
-    x, _, _ = jax.lax.while_loop(cond, body, (b, b - matvec(b), 0))
+    x0 = b if x0 is None else x0
+    x, _, _ = jax.lax.while_loop(cond, body, (x0, b - matvec(x0), 0))
     return x
 
 
@@ -151,15 +152,48 @@ LINEAR_SOLVERS = ("jacobi", "gmres", "bicgstab")
 _RESTART = 30  # GMRES restart length
 
 
-def _linear_solve(matvec, b, linear: str, tol: float, max_iter: int):
-    """M x = b by Jacobi (Richardson) sweeps or a Krylov method (tol: relative residual for Krylov)."""
+def restarted_gmres(matvec, b, x0, tol: float, max_restarts: int, restart: int = _RESTART):
+    """M x = b by GMRES(restart) from x0, restart by restart (jax's GMRES, one restart a call): stops when
+    the true residual |b - M x|_2 <= tol |b|_2, after ``max_restarts``, or when a restart does not lower
+    the true residual below the best one so far; returns (the best iterate, restarts run).
+
+    In exact arithmetic every restart lowers the residual (GMRES minimises it over a space that holds
+    the current iterate), so a restart that does not is rounding: the dtype's floor. In float32 the
+    office rooms' residual reaches ~1e-5 relative in two or three restarts and then wanders between
+    0.6e-5 and 2e-5; jax's own restart loop, which stops on the tolerance alone, kept restarting until
+    a wander happened to fall below it (22 restarts of one pass at k = 2, see benchmarks/README.md).
+    """
+    atol = tol * jnp.linalg.norm(b)
+
+    def norm_r(x):
+        return jnp.linalg.norm(b - matvec(x))
+
+    def cond(c):
+        _, r, it, stalled = c
+        return (r > atol) & (it < max_restarts) & ~stalled
+
+    def body(c):
+        x, r, it, _ = c
+        x1 = jax.scipy.sparse.linalg.gmres(
+            matvec, b, x0=x, tol=tol, atol=0.0, restart=restart, maxiter=1, solve_method="incremental"
+        )[0]
+        r1 = norm_r(x1)
+        better = r1 < r  # NaN: not better, the loop stops and the caller sees the NaN residual
+        return jnp.where(better, x1, x), jnp.where(better, r1, r), it + 1, ~better
+
+    x, _, it, _ = jax.lax.while_loop(cond, body, (x0, norm_r(x0), jnp.asarray(0), jnp.asarray(False)))
+    return x, it
+
+
+def _linear_solve(matvec, b, linear: str, tol: float, max_iter: int, x0=None):
+    """M x = b by Jacobi (Richardson) sweeps or a Krylov method (tol: relative residual for Krylov), from
+    x0 (default b): (x, restarts of GMRES / 0)."""
+    x0 = b if x0 is None else x0
     if linear == "jacobi":
-        return _richardson(matvec, b, tol, max_iter)
+        return _richardson(matvec, b, tol, max_iter, x0), jnp.asarray(0)
     if linear == "gmres":
-        kw = dict(restart=_RESTART, maxiter=max(1, max_iter // _RESTART), solve_method="incremental")
-    else:
-        kw = dict(maxiter=max_iter)
-    return _KRYLOV[linear](matvec, b, x0=b, tol=tol, atol=0.0, **kw)[0]
+        return restarted_gmres(matvec, b, x0, tol, max(1, max_iter // _RESTART))
+    return _KRYLOV[linear](matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=max_iter)[0], jnp.asarray(0)
 
 
 def _bfs_order(h) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
@@ -370,9 +404,9 @@ def _solve(static, arrays, E, I, rho, tol, max_iter, linear="jacobi"):
     b = op._source(E, I, rho)
     matvec = lambda x: x - op._transport(x, rho)  # noqa: E731
     vecmat = lambda y: y - op._transport_T(y, rho)  # noqa: E731
-    solve = lambda mv, g: _linear_solve(mv, g, linear, tol, max_iter)  # noqa: E731
+    solve = lambda mv, g: _linear_solve(mv, g, linear, tol, max_iter)[0]  # noqa: E731
     # the adjoint solve uses the hand-written transpose, not the one JAX derives (4x slower: unsorted scatters)
-    transpose_solve = lambda _, g: _linear_solve(vecmat, g, linear, tol, max_iter)  # noqa: E731
+    transpose_solve = lambda _, g: _linear_solve(vecmat, g, linear, tol, max_iter)[0]  # noqa: E731
     return jax.lax.custom_linear_solve(matvec, b, solve, transpose_solve)
 
 
@@ -387,11 +421,15 @@ def _residual(static, arrays, X, E, I, rho):
 
 
 @partial(jax.jit, static_argnums=(0, 5, 6, 7))
-def _solve_residual(static, arrays, E, I, rho, tol, max_iter, linear):
-    """``_solve`` and ``_residual`` of its solution in one compiled program (a galerkin pass compiles one)."""
-    X = _solve(static, arrays, E, I, rho, tol, max_iter, linear)  # traced inline: one program
+def _solve_residual(static, arrays, E, I, rho, tol, max_iter, linear, x0):
+    """The solve from x0 (not differentiable: no ``custom_linear_solve``) and ``_residual`` of its
+    solution in one compiled program (a galerkin pass compiles one): (X, residual, X at every node,
+    GMRES restarts)."""
+    op = Operator(static, arrays)
+    b = op._source(E, I, rho)
+    X, restarts = _linear_solve(lambda x: x - op._transport(x, rho), b, linear, tol, max_iter, x0)
     res, Bn = _residual(static, arrays, X, E, I, rho)
-    return X, res, Bn
+    return X, res, Bn, restarts
 
 
 @partial(jax.jit, static_argnums=0)
@@ -548,6 +586,8 @@ class FrozenTransport:
         self.tol = 1e-13 if x64 else 1e-6  # relative update (max norm) at which the fixed-point solve stops
         self.krylov_tol = 1e-11 if x64 else 1e-5  # relative residual (2-norm) at which a Krylov solve stops
         self.max_iter = 10_000
+        self.x0 = None  # start of ``solve_residual`` (None: b); galerkin sets the previous pass's solution
+        self.restarts = 0  # GMRES restarts of the last ``solve_residual``
         self.n_surfaces, self.n_lights = len(scene.surfaces), len(scene.point_lights)
         f = lambda a: jnp.asarray(a, self.dtype)  # noqa: E731
         i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
@@ -937,13 +977,19 @@ class FrozenTransport:
         return _solve(self._static, self._arrays(), E, I, rho, float(tol), int(self.max_iter), self.linear)
 
     def solve_residual(self) -> tuple[jax.Array, float, np.ndarray]:
-        """``coefficients()`` and ``residual`` of them, at the scene's values, in one compiled call."""
+        """``coefficients()`` and ``residual`` of them, at the scene's values, in one compiled call. Starts
+        from ``self.x0`` (leaf coefficients f[NL, n2, 3], e.g. the previous galerkin pass's solution on
+        these leaves) when set, else from b; sets ``self.restarts`` (GMRES restarts run; 0 otherwise)."""
         E, I, rho = self._args(None, None, None)
         if self.linear not in LINEAR_SOLVERS:
             raise ValueError(f"linear: must be one of {LINEAR_SOLVERS}, got {self.linear!r}")
         tol = self.tol if self.linear == "jacobi" else self.krylov_tol
         st, arrs = self._static, self._arrays()
-        X, res, Bn = _solve_residual(st, arrs, E, I, rho, float(tol), int(self.max_iter), self.linear)
+        x0 = None if self.x0 is None else jnp.asarray(self.x0, self.dtype)
+        if x0 is not None and x0.shape != (self.NL, self.n2, 3):
+            raise ValueError(f"x0: must have shape {(self.NL, self.n2, 3)}, got {x0.shape}")
+        X, res, Bn, restarts = _solve_residual(st, arrs, E, I, rho, float(tol), int(self.max_iter), self.linear, x0)
+        self.restarts = int(restarts)
         return X, float(res), np.asarray(Bn, np.float64)
 
     def residual(self, X, emission=None, intensity=None, reflectance=None) -> tuple[float, np.ndarray]:

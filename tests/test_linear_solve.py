@@ -1,0 +1,115 @@
+"""The galerkin linear solve (``transport.restarted_gmres``, ``FrozenTransport.solve_residual``): cold and
+warm-started GMRES against a dense solve of the same stored-link system (float64), and the stop at the
+rounding floor (float32 system, float64 reference)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import tol
+
+import wavjax as wj
+from wavjax.galerkin import GalerkinSolver
+from wavjax.scenes import box_faces, rectangle
+from wavjax.transport import restarted_gmres
+
+
+def _dense(fr):
+    """M = I - rho T of the frozen system as a dense float64 matrix on the real leaves' coefficients, and b."""
+    E, I, rho = fr._args(None, None, None)
+    op = fr.op
+    n = len(fr.leaves)
+    shape = (fr.NL, fr.n2, 3)
+    m = n * fr.n2 * 3
+
+    def matvec(v):
+        x = jnp.zeros(shape, v.dtype).at[:n].set(v.reshape(n, fr.n2, 3))
+        return (x - op._transport(x, rho))[:n].reshape(-1)
+
+    M = np.asarray(jax.vmap(matvec, out_axes=1)(jnp.eye(m, dtype=jnp.float64)))
+    b = np.asarray(op._source(E, I, rho))[:n].reshape(-1)
+    return M, b
+
+
+def _closed_room() -> wj.Scene:
+    """A closed 2 m box (inward faces), a box on the floor, a square lamp under the ceiling (test_galerkin's)."""
+    faces = box_faces((0, 0, 0), (2, 2, 2), inward=True, prefix="", reflectance=(0.6, 0.5, 0.4))
+    faces += box_faces(
+        (0.7, 0.7, 0), (1.3, 1.3, 0.6), inward=False, prefix="cube_", reflectance=(0.5,) * 3, skip=("bottom",)
+    )
+    faces.append(
+        rectangle((1, 1, 1.99), (0.25, 0, 0), (0, -0.25, 0), reflectance=(0, 0, 0), emission=(50,) * 3, name="lamp")
+    )
+    return wj.Scene(faces, name="closed_room")
+
+
+def test_warm_started_gmres_equals_dense_solve_float64():
+    """float64: a galerkin solve's stored links (closed room with a box, M1, two or more passes); GMRES
+    from b, from a perturbed solution (a warm start) and from the exact solution all give the dense
+    solve's coefficients to 1e-9 of the largest; the exact start needs no restart, a warm start fewer (of 3 iterations); every pass's
+    restarts are in the stats and every pass after the first starts from the last one's B."""
+    cfg = wj.SolverConfig(method="galerkin", basis="M1", dtype="float64", eps=5e-2, min_area=5e-2)
+    solver = GalerkinSolver(_closed_room(), cfg)
+    sol = solver.run()
+    g = sol.stats["galerkin"]
+    assert len(g["restarts"]) >= 2 and all(r >= 1 for r in g["restarts"]), g["restarts"]
+    fr = solver.frozen
+    assert fr.x0 is not None and fr.x0.shape == (fr.NL, fr.n2, 3)  # the last pass was warm-started
+    M, b = _dense(fr)
+    n = len(fr.leaves)
+    ref = np.linalg.solve(M, b).reshape(n, fr.n2, 3)
+    scale = np.max(np.abs(ref))
+    rng = np.random.default_rng(7)
+    exact = np.zeros((fr.NL, fr.n2, 3))
+    exact[:n] = ref
+    runs = {}
+    for name, x0 in (("cold", None), ("warm", exact * (1 + 1e-3 * rng.normal(size=exact.shape))), ("exact", exact)):
+        fr.x0 = x0
+        X, res, _ = fr.solve_residual()
+        runs[name] = fr.restarts
+        assert np.max(np.abs(np.asarray(X)[:n] - ref)) <= tol("float64", "gmres_dense") * scale, name
+        assert np.all(np.asarray(X)[n:] == 0.0), name  # padded leaf rows stay zero
+        assert res <= 1e-10, (name, res)
+    assert runs["exact"] == 0 and runs["warm"] <= runs["cold"], runs
+    # one restart of 30 reaches 1e-11 here: with restarts of 3 the warm start's saving shows in the count
+    Mj, bj = jnp.asarray(M), jnp.asarray(b)
+    solve = jax.jit(lambda x0: restarted_gmres(lambda x: Mj @ x, bj, x0, 1e-11, 500, restart=3))
+    counts = {}
+    for name, x0 in (("cold", bj), ("warm", jnp.asarray(exact[:n].reshape(-1) * (1 + 1e-3 * rng.normal(size=len(b)))))):
+        x, counts[name] = solve(x0)
+        assert np.max(np.abs(np.asarray(x).reshape(ref.shape) - ref)) <= tol("float64", "gmres_dense") * scale, name
+    assert int(counts["warm"]) < int(counts["cold"]) < 500, counts
+    fr.x0 = np.zeros((fr.NL + 1, fr.n2, 3))
+    with pytest.raises(ValueError, match="x0"):
+        fr.solve_residual()
+
+
+def test_restarted_gmres_stops_at_the_rounding_floor_float32():
+    """float32 system with a tolerance float32 cannot reach (1e-12): the solve stops after a few restarts
+    (a restart that does not lower the true residual ends it) instead of running all 200, and its result
+    is the float64 dense solution to 1e-5; from the exact solution it stops at once."""
+    rng = np.random.default_rng(3)
+    m = 400
+    R = rng.normal(size=(m, m))
+    A64 = np.eye(m) - 0.9 * R / np.linalg.norm(R, 2)  # nonsymmetric, well conditioned (like I - rho T)
+    b64 = rng.normal(size=m)
+    ref = np.linalg.solve(A64, b64)
+    A, b = jnp.asarray(A64, jnp.float32), jnp.asarray(b64, jnp.float32)
+    solve = jax.jit(lambda b, x0: restarted_gmres(lambda x: A @ x, b, x0, 1e-12, 200))
+    x, restarts = solve(b, b)
+    assert x.dtype == jnp.float32
+    assert 1 <= int(restarts) <= 10, int(restarts)
+    assert np.max(np.abs(np.asarray(x, np.float64) - ref)) <= tol("float32", "gmres_floor") * np.max(np.abs(ref))
+    assert np.linalg.norm(b64 - A64 @ np.asarray(x, np.float64)) < 1e-5 * np.linalg.norm(b64)
+    _, again = solve(b, x)  # the best iterate is a fixed point of the stop: one restart that does not improve it
+    assert int(again) == 1, int(again)
+
+
+def test_restarted_gmres_stops_on_a_nan_operator_float64():
+    """float64: an operator that returns NaN ends the solve at once (0 restarts, x0 returned); the caller's
+    residual check then sees the NaN (galerkin raises FloatingPointError on it)."""
+    b = jnp.ones(5, jnp.float64)
+    x, restarts = restarted_gmres(lambda x: x * jnp.nan, b, b, 1e-10, 50)
+    assert int(restarts) == 0 and np.array_equal(np.asarray(x), np.ones(5))
