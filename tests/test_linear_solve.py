@@ -48,8 +48,9 @@ def _closed_room() -> wj.Scene:
 def test_warm_started_gmres_equals_dense_solve_float64():
     """float64: a galerkin solve's stored links (closed room with a box, M1, two or more passes); GMRES
     from b, from a perturbed solution (a warm start) and from the exact solution all give the dense
-    solve's coefficients to 1e-9 of the largest; the exact start needs no restart, a warm start fewer (of 3 iterations); every pass's
-    restarts are in the stats and every pass after the first starts from the last one's B."""
+    solve's coefficients to 1e-9 of the largest; the exact start needs no restart, a warm start fewer
+    (restarts of 3 iterations); every pass's restarts are in the stats and every pass after the first
+    starts from the last one's B."""
     cfg = wj.SolverConfig(method="galerkin", basis="M1", dtype="float64", eps=5e-2, min_area=5e-2)
     solver = GalerkinSolver(_closed_room(), cfg)
     sol = solver.run()
