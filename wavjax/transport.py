@@ -158,10 +158,10 @@ def restarted_gmres(matvec, b, x0, tol: float, max_restarts: int, restart: int =
     the true residual below the best one so far; returns (the best iterate, restarts run).
 
     In exact arithmetic every restart lowers the residual (GMRES minimises it over a space that holds
-    the current iterate), so a restart that does not is rounding: the dtype's floor. In float32 the
-    office rooms' residual reaches ~1e-5 relative in two or three restarts and then wanders between
-    0.6e-5 and 2e-5; jax's own restart loop, which stops on the tolerance alone, kept restarting until
-    a wander happened to fall below it (22 restarts of one pass at k = 2, see benchmarks/README.md).
+    the current iterate), so a restart that does not is rounding. In float32 the office rooms' residual
+    reaches ~1e-5 relative (the tolerance) in two or three restarts and then wanders between 0.6e-5 and
+    2.6e-5; jax's own restart loop, which stops on the tolerance alone, kept restarting until a wander
+    happened to fall below it (22 restarts of one pass at k = 2, see benchmarks/README.md).
     """
     atol = tol * jnp.linalg.norm(b)
 
