@@ -97,13 +97,21 @@ def in_front(h, e, r, scale=None) -> np.ndarray:
     e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
     if len(e) == 0:
         return np.zeros(0, bool)
-    eg, rg = h.geom(e), h.geom(r)
-    sg = eg if scale is None else h.geom(np.asarray(scale, np.int64))
-    corners = eg[:, None, 0] + np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) @ eg[:, 1:]
+    # corners, normals and sizes once per distinct node (a batch's pairs share few of each), then per pair
+    ue, ie = np.unique(e, return_inverse=True)
+    ur, ir = np.unique(r, return_inverse=True)
+    eg, rg = h.geom(ue), h.geom(ur)
+    corners = (eg[:, None, 0] + np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) @ eg[:, 1:])[ie.ravel()]
     rn = np.cross(rg[:, 1], rg[:, 2])
     rn = rn / np.linalg.norm(rn, axis=1)[:, None]
-    d = np.einsum("lvc,lc->lv", corners - rg[:, None, 0], rn)
-    size = np.sqrt(np.linalg.norm(np.cross(sg[:, 1], sg[:, 2]), axis=1))[:, None]
+    ir = ir.ravel()
+    d = np.einsum("lvc,lc->lv", corners - rg[ir, None, 0], rn[ir])
+    if scale is None:
+        size = np.sqrt(np.linalg.norm(np.cross(eg[:, 1], eg[:, 2]), axis=1))[ie.ravel(), None]
+    else:
+        us, js = np.unique(np.asarray(scale, np.int64), return_inverse=True)
+        sg = h.geom(us)
+        size = np.sqrt(np.linalg.norm(np.cross(sg[:, 1], sg[:, 2]), axis=1))[js.ravel(), None]
     return np.all(d >= -1e-9 * size, axis=1)
 
 

@@ -177,42 +177,51 @@ def _lambert(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_
     out = np.zeros((L, n2))
     if L == 0:
         return out
-    # the polygon each side sees: the receiver's from the emitter's nodes, the emitter's from the receiver's
-    ea, ra = _edges3(r_geom, r_edges, r_eok), _edges3(e_geom, e_edges, e_eok)
-    E = max(ea[0].shape[1], ra[0].shape[1])
+    # per side, only its links: the tiles of the rule whose nodes a row holds (side 0: the emitter's, side 1:
+    # the receiver's) and the polygon it sees (the other patch's support edges)
     side = big.astype(np.int64)  # 0: over the emitter, 1: over the receiver
-    geom = np.stack([e_geom, r_geom])  # [side, link]: the patch whose nodes a row holds; 1 - side: the other
-    poly = np.zeros((2, L, E, 6))
-    p_ok = np.zeros((2, L, E), bool)
-    poly[0, :, : ea[0].shape[1]], p_ok[0, :, : ea[1].shape[1]] = ea
-    poly[1, :, : ra[0].shape[1]], p_ok[1, :, : ra[1].shape[1]] = ra
-    # tiles of both sides' rules, padded to one tile count: [side, link, tile]
-    t_e, t_r = _tiles(e_st, e_w, TILE), _tiles(r_st, r_w, TILE)
-    nT = max(t_e[0].shape[1], t_r[0].shape[1])
-    ts = np.full((2, L, nT, TILE, 2), 0.5)
-    tw = np.zeros((2, L, nT, TILE))
-    for j, (s_, w_, _) in enumerate((t_e, t_r)):
-        ts[j, :, : s_.shape[1]], tw[j, :, : w_.shape[1]] = s_, w_
-    nt = np.where(big, t_r[2], t_e[2])
+    by_side = [np.nonzero(side == sd)[0] for sd in (0, 1)]
+    pos = np.zeros(L, np.int64)  # each link's row in its side's arrays
+    for sel in by_side:
+        pos[sel] = np.arange(len(sel))
+    t_s = [_tiles(e_st[by_side[0]], e_w[by_side[0]], TILE), _tiles(r_st[by_side[1]], r_w[by_side[1]], TILE)]
+    poly = [
+        _edges3(r_geom[by_side[0]], r_edges[by_side[0]], r_eok[by_side[0]]),
+        _edges3(e_geom[by_side[1]], e_edges[by_side[1]], e_eok[by_side[1]]),
+    ]
+    nt = np.zeros(L, np.int64)
+    for sd, sel in enumerate(by_side):
+        nt[sel] = t_s[sd][2]
     link = np.repeat(np.arange(L), nt)  # link-major, ascending
     tile = np.arange(len(link)) - np.repeat(np.cumsum(nt) - nt, nt)
     if len(link) == 0:
         return out
-    sd = side[link]
-    ok_rows = p_ok[sd, link]
+    sd_rows = side[link]
+    E = max(p[0].shape[1] for p in poly)
+    ok_rows = np.zeros((len(link), E), bool)
+    rows_of = [np.nonzero(sd_rows == sd)[0] for sd in (0, 1)]
+    for sd, g in enumerate(rows_of):
+        ok_rows[g, : poly[sd][1].shape[1]] = poly[sd][1][pos[link[g]]]
     n_e = np.where(ok_rows.any(axis=1), E - np.argmax(ok_rows[:, ::-1], axis=1), 1)  # each row's polygon's edges
     bucket = np.array([edge_rows(n) for n in range(E + 1)])[n_e]
     vals = np.zeros((len(link), n2))
     for Eg in np.unique(bucket):  # rows by their own edge count: one or two calls
         g = np.nonzero(bucket == Eg)[0]
-        lg, sg, tg = link[g], sd[g], tile[g]
+        lg, sg, tg = link[g], sd_rows[g], tile[g]
         R = rows(len(g))
         a, b = np.zeros((R, 3, 3)), np.zeros((R, 3, 3))
         st, w = np.zeros((R, TILE, 2)), np.zeros((R, TILE))
         ed, eo, near = np.zeros((R, int(Eg), 6)), np.zeros((R, int(Eg)), bool), np.zeros(R, bool)
-        a[: len(g)], b[: len(g)] = geom[sg, lg], geom[1 - sg, lg]
-        st[: len(g)], w[: len(g)] = ts[sg, lg, tg], tw[sg, lg, tg]
-        ed[: len(g)], eo[: len(g)], near[: len(g)] = poly[sg, lg, : int(Eg)], ok_rows[g, : int(Eg)], sg == 1
+        for sd in (0, 1):  # gathered straight into the padded arrays, each side from its own
+            m = np.nonzero(sg == sd)[0]
+            if len(m) == 0:
+                continue
+            ls, ps, ts = lg[m], pos[lg[m]], tg[m]
+            a[m] = (e_geom, r_geom)[sd][ls]
+            b[m] = (r_geom, e_geom)[sd][ls]
+            st[m], w[m] = t_s[sd][0][ps, ts], t_s[sd][1][ps, ts]
+            ed[m] = poly[sd][0][ps, : int(Eg)]
+        eo[: len(g)], near[: len(g)] = ok_rows[g, : int(Eg)], sg == 1
         valid = np.arange(R) < len(g)
         vals[g] = np.asarray(sharding.call(_lambert_tiles, a, b, st, w, ed, eo, near, valid, k=int(k)), np.float64)[
             : len(g)
