@@ -280,12 +280,17 @@ def _pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
             out[sel] = polygon_power.node_link_power(h, supports, rec[sel], src[sel], eye(len(sel)), e_rule, q)
     sel = np.nonzero(cut)[0]  # emitters crossing the receiver's plane: the part in front of it, either kind
     if len(sel):
-        pairs = {(int(a), int(h.surface[b])): int(b) for a, b in zip(src[sel], rec[sel], strict=True)}
-        made = polygon_power.clipped_rules(h, [(key[0], b) for key, b in pairs.items()], q)
-        got = dict(zip(pairs, made, strict=True))  # distinct pairs, their rules made together
-        e_rule = polygon_power.gather_rule(
-            [got[(int(a), int(h.surface[b]))] for a, b in zip(src[sel], rec[sel], strict=True)]
-        )
+        # distinct (source, receiver surface) pairs in order of first appearance, each with its last receiver
+        # node in the batch (what a dict over the links kept), their rules made together
+        key = (src[sel] << 32) | h.surface[rec[sel]].astype(np.int64)
+        uk, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        last = len(key) - 1 - np.unique(key[::-1], return_index=True)[1]
+        order = np.argsort(first, kind="stable")
+        made = polygon_power.clipped_rules(h, (src[sel][first[order]], rec[sel][last[order]]), q)
+        st_u, w_u = polygon_power.gather_rule(made)  # padded to the largest, as over every link
+        slot = np.empty(len(uk), np.int64)
+        slot[order] = np.arange(len(uk))
+        e_rule = st_u[slot[inv.ravel()]], w_u[slot[inv.ravel()]]
         out[sel] = polygon_power.node_link_power(
             h, supports, rec[sel], src[sel], eye(len(sel)), e_rule, q, e_cut=np.ones(len(sel), bool)
         )

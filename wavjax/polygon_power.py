@@ -41,6 +41,7 @@ __all__ = [
     "leaf_rule",
     "clipped_rule",
     "clipped_rules",
+    "front_parts",
     "crosses_plane",
     "gather_rule",
     "rules",
@@ -231,20 +232,67 @@ def clipped_rule(h, i: int, r: int, q: int) -> tuple[np.ndarray, np.ndarray]:
 
 def clipped_rules(h, pairs, q: int) -> list:
     """``clipped_rule`` of several (node, receiver node) pairs: [(st, w)], those not yet cached made in one
-    ``_support_rules`` call (the same numbers as one at a time)."""
+    ``_support_rules`` call (the same numbers as one at a time). pairs: a list of (node, receiver node), or
+    two arrays (nodes i[M], receiver nodes i[M])."""
     cache = getattr(h, "_poly_clip_rules", None)
     if cache is None or cache[0] != q:
         cache = h._poly_clip_rules = (q, {})
-    keys = [(int(i), int(h.surface[int(r)])) for i, r in pairs]
-    miss = {}
-    for key, (i, r) in zip(keys, pairs, strict=True):  # a loop over the batch's distinct pairs
+    if isinstance(pairs, tuple) and len(pairs) == 2 and isinstance(pairs[0], np.ndarray):
+        nodes, recs = (np.asarray(x, np.int64) for x in pairs)
+    else:
+        nodes = np.array([int(i) for i, _ in pairs], np.int64)
+        recs = np.array([int(r) for _, r in pairs], np.int64)
+    keys = list(zip(nodes.tolist(), h.surface[recs].tolist(), strict=True))
+    miss, at = {}, []
+    for j, key in enumerate(keys):  # a loop over the batch's distinct pairs (dict look-ups only)
         if key not in cache[1] and key not in miss:
-            sup = h.support[int(i)]
-            sup = shapely.box(0.0, 0.0, 1.0, 1.0) if sup is None else sup
-            miss[key] = shapely.intersection(sup, _front_part(h, int(i), int(r)))
+            miss[key] = len(at)
+            at.append(j)
     if miss:
-        cache[1].update(zip(miss, _support_rules(list(miss.values()), q), strict=True))
+        at = np.asarray(at, np.int64)
+        sup = np.array([shapely.box(0.0, 0.0, 1.0, 1.0) if h.support[i] is None else h.support[i] for i in nodes[at]])
+        parts = shapely.intersection(sup, front_parts(h, nodes[at], recs[at]))
+        cache[1].update(zip(miss, _support_rules(list(parts), q), strict=True))
     return [cache[1][key] for key in keys]
+
+
+def front_parts(h, nodes, recs) -> np.ndarray:
+    """``_front_part`` of nodes i[M] and receiver nodes i[M], in array operations: shapely polygons o[M] (the same
+    coordinates: the same float64 operations in the same order, the dot products summed left to right)."""
+    o, u, v = h.origin[nodes], h.u[nodes], h.v[nodes]
+    ur, vr = h.u[recs], h.v[recs]
+    n = np.stack(
+        [ur[:, 1] * vr[:, 2] - ur[:, 2] * vr[:, 1], ur[:, 2] * vr[:, 0] - ur[:, 0] * vr[:, 2],
+         ur[:, 0] * vr[:, 1] - ur[:, 1] * vr[:, 0]], axis=1,
+    )  # fmt: skip
+    n = n / np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1] + n[:, 2] * n[:, 2])[:, None]
+    dot = lambda a: a[:, 0] * n[:, 0] + a[:, 1] * n[:, 1] + a[:, 2] * n[:, 2]  # noqa: E731
+    c0, cu, cv = dot(o - h.origin[recs]), dot(u), dot(v)
+    pts = np.array([(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)])
+    d = np.stack([c0 + cu * a + cv * b for a, b in pts], axis=1)  # f[M, 4]
+    M = len(nodes)
+    out = np.zeros((M, 8, 2))  # Sutherland-Hodgman against one line: corner j, then edge j's crossing
+    keep = np.zeros((M, 8), bool)
+    for j in range(4):  # the square's four edges
+        a, b = pts[j], pts[(j + 1) % 4]
+        da, db = d[:, j], d[:, (j + 1) % 4]
+        keep[:, 2 * j] = da >= 0
+        out[:, 2 * j] = a
+        cross = (da >= 0) != (db >= 0)
+        with np.errstate(divide="ignore", invalid="ignore"):  # rows that do not cross this edge are not kept
+            f = da / (da - db)
+            out[:, 2 * j + 1, 0] = a[0] + f * (b[0] - a[0])
+            out[:, 2 * j + 1, 1] = a[1] + f * (b[1] - a[1])
+        keep[:, 2 * j + 1] = cross
+    count = keep.sum(axis=1)
+    res = np.empty(M, object)
+    res[count < 3] = shapely.Polygon()  # fewer than 3 corners in front: empty (as ``_front_part``)
+    ok = np.nonzero(count >= 3)[0]
+    if len(ok):
+        k = keep[ok]
+        rings = shapely.linearrings(out[ok][k], indices=np.repeat(np.arange(len(ok)), k.sum(axis=1)))
+        res[ok] = shapely.polygons(rings)
+    return res
 
 
 def crosses_plane(h, supports, e_idx, r_idx) -> np.ndarray:
