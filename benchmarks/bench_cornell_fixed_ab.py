@@ -26,7 +26,10 @@ import numpy as np
 
 import wavjax as wj
 
-DEFAULT = "exact_power.in_front,exact_power._pair_rows,polygon_power.clipped_rules,polygon_power_kernel._lambert"
+DEFAULT = (
+    "exact_power.in_front,exact_power._pair_rows,polygon_power.clipped_rules,polygon_power_kernel._lambert,"
+    "polygon_power_kernel._remainder"
+)
 
 
 def _old_functions(checkout: Path, names: list[str]) -> dict:

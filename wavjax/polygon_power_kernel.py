@@ -13,7 +13,8 @@ nodes are cut into fixed-size **tiles** and the kernels see rows of tiles, whate
 phi runs over the emitter's k x k basis functions (``legendre_2d``, without 1 / sqrt(A)): the kernels return
 each basis function's power, f[rows, n2], and the host sums the rows of a link and contracts them with its
 coefficients. The power is linear in them, and the power links' rows (``exact_power.pair_rows``) are exactly
-these. Rows are padded to ``rows(n)`` (``MIN_ROWS`` or whole ``sharding.BLOCK`` blocks) and the Lambert rows
+these. Rows are called in ``pieces(n)`` (whole ``sharding.BLOCK`` blocks, the rest in one or two ``MIN_ROWS``
+calls or one more block) and the Lambert rows
 grouped by their polygon's edge count (4, 8, 16...): a solve compiles each kernel for two row counts (and a
 few edge counts), whatever its rules. Padded nodes have weight 0, padded edges are masked, padded rows hold
 two facing unit squares and are zeroed by ``valid``: they contribute exactly zero.
@@ -33,18 +34,41 @@ from . import padding, sharding
 from .basis import legendre_2d
 from .power_kernel import UNIT, UNIT_R, angle, col, cross, dot, nearest, sub
 
-__all__ = ["TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "rows", "edge_rows", "basis_power"]
+__all__ = ["TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "PIECES", "rows", "pieces", "edge_rows", "basis_power"]
 
 TILE = 16  # nodes of a Lambert row, receiver nodes of a remainder row
 Y_TILE = 48  # emitter nodes of a remainder row (a whole cell's 3 x 3 rule is 9 of them, a whole support's 144)
 MIN_ROWS = 256  # the smallest padded row count: 256, then whole blocks
 MIN_EDGES = 4  # the fewest padded edges: a whole or parallelogram support's 4 (pieces have 3 to 8)
 MAX_ROWS = 16 * 1024  # remainder rows per host chunk: bounds the host's tile arrays (~25 MB)
+PIECES = 2  # the most ``MIN_ROWS`` calls a batch's last partial block is made in (``pieces``)
 
 
 def rows(n: int) -> int:
     """Padded row count of n rows (``padding.link_rows``: a few shapes per kernel)."""
     return padding.link_rows(n, sharding.BLOCK, MIN_ROWS)
+
+
+def pieces(n: int) -> list[int]:
+    """Padded rows of the calls a batch of n rows is made in: its whole ``sharding.BLOCK`` blocks in one call, then
+    the rest in up to ``PIECES`` calls of ``MIN_ROWS`` rows (else one more block), the same two compiled shapes as
+    ``rows(n)`` in one call with less padding (a row's float64 result is the same bits in either shape: tested)."""
+    B = sharding.BLOCK
+    full, rest = divmod(int(n), B)
+    out = [full * B] if full else []
+    if rest:
+        m = -(-rest // MIN_ROWS)
+        out += [MIN_ROWS] * m if m <= PIECES and m * MIN_ROWS < B else [B]
+    return out or [MIN_ROWS]
+
+
+def _call(kernel, n: int, *args, **static):
+    """sharding.call of a kernel on arrays padded to sum(pieces(n)) rows, piece after piece: the outputs' n rows."""
+    outs, a = [], 0
+    for p in pieces(n):
+        outs.append(np.asarray(sharding.call(kernel, *[x[a : a + p] for x in args], **static), np.float64))
+        a += p
+    return np.concatenate(outs)[:n]
 
 
 def edge_rows(n: int) -> int:
@@ -208,7 +232,7 @@ def _lambert(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_
     for Eg in np.unique(bucket):  # rows by their own edge count: one or two calls
         g = np.nonzero(bucket == Eg)[0]
         lg, sg, tg = link[g], sd_rows[g], tile[g]
-        R = rows(len(g))
+        R = sum(pieces(len(g)))
         a, b = np.zeros((R, 3, 3)), np.zeros((R, 3, 3))
         st, w = np.zeros((R, TILE, 2)), np.zeros((R, TILE))
         ed, eo, near = np.zeros((R, int(Eg), 6)), np.zeros((R, int(Eg)), bool), np.zeros(R, bool)
@@ -223,9 +247,7 @@ def _lambert(r_geom, r_edges, r_eok, r_st, r_w, e_geom, e_edges, e_eok, e_st, e_
             ed[m] = poly[sd][0][ps, : int(Eg)]
         eo[: len(g)], near[: len(g)] = ok_rows[g, : int(Eg)], sg == 1
         valid = np.arange(R) < len(g)
-        vals[g] = np.asarray(sharding.call(_lambert_tiles, a, b, st, w, ed, eo, near, valid, k=int(k)), np.float64)[
-            : len(g)
-        ]
+        vals[g] = _call(_lambert_tiles, len(g), a, b, st, w, ed, eo, near, valid, k=int(k))
     return _sum_rows(vals, link, L)
 
 
@@ -250,14 +272,15 @@ def _remainder(r_geom, r_st, r_w, e_geom, e_st, e_w, k, sel):
         li, xi, yi = np.nonzero(m)
         li = c[li]
         if len(li):  # gathered straight into the padded arrays (``_padded``'s, bit for bit)
-            n, R = len(li), rows(len(li))
+            n = len(li)
+            R = sum(pieces(n))
             args = [np.zeros((R,) + a.shape[1:]) for a in (r_geom[:1], e_geom[:1], xs[0, :1], xw[0, :1], ys[0, :1])]
             args.append(np.zeros((R,) + yw.shape[2:]))
             g = sel[li]
             args[0][:n], args[1][:n], args[2][:n] = r_geom[g], e_geom[g], xs[li, xi]
             args[3][:n], args[4][:n], args[5][:n] = xw[li, xi], ys[li, yi], yw[li, yi]
             valid = np.arange(R) < n
-            vals = sharding.call(_remainder_tiles, *args, valid, k=int(k))
-            out[sel] += _sum_rows(np.asarray(vals, np.float64)[: len(li)], li, len(sel))
+            vals = _call(_remainder_tiles, n, *args, valid, k=int(k))
+            out[sel] += _sum_rows(vals, li, len(sel))
         a = b
     return out
