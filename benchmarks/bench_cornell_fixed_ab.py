@@ -28,7 +28,7 @@ import wavjax as wj
 
 DEFAULT = (
     "exact_power.in_front,exact_power._pair_rows,polygon_power.clipped_rules,polygon_power_kernel._lambert,"
-    "polygon_power_kernel._remainder"
+    "polygon_power_kernel._remainder,power_kernel._link_power,power_kernel._padded"
 )
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
-from wavjax import exact_power, polygon_power, polygon_power_kernel
+from wavjax import exact_power, polygon_power, polygon_power_kernel, power_kernel
 from wavjax.hierarchy import Hierarchy
 from wavjax.scene import Scene, Surface
 
@@ -72,3 +72,35 @@ def test_pieces_cover_rows_in_the_compiled_shapes():
         assert sum(p) >= n and sum(p) <= polygon_power_kernel.rows(n), (n, p)
         assert all(x == m or x % B == 0 for x in p), (n, p)
     assert polygon_power_kernel.pieces(1300) == [1024, 256, 256]
+
+
+def test_power_kernel_rows_in_pieces_equal_one_call_float64():
+    """float64: ``power_kernel.link_power`` of 500 random facing pairs (its rows in pieces: 256 + 256) equals
+    the kernels called once on the batch padded to ``rows(500)`` = 1,024 rows, bit for bit."""
+    import jax
+
+    from wavjax import sharding
+    from wavjax.quadrature import fine_square
+
+    rng = np.random.default_rng(5)
+    L = 500
+    r = np.zeros((L, 3, 3))
+    r[:, 1], r[:, 2] = [0.3, 0, 0], [0, 0.3, 0]  # receivers in z = 0 facing up
+    r[:, 0, :2] = rng.uniform(0, 1, (L, 2))
+    e = np.zeros((L, 3, 3))
+    e[:, 0] = np.c_[rng.uniform(0, 1, (L, 2)), rng.uniform(0.5, 1.5, L)]
+    e[:, 1], e[:, 2] = [0, rng.uniform(0.1, 0.6), 0], [rng.uniform(0.1, 0.6), 0, 0]  # facing down
+    e[:, 1, 1], e[:, 2, 0] = rng.uniform(0.1, 0.6, L), rng.uniform(0.1, 0.6, L)
+    U = rng.uniform(0, 1, (L, 9, 3))
+    st, w = fine_square(3)
+    m = np.ones((L, len(w)))
+    got = power_kernel.link_power(r, e, U, m, 3, st, w)
+    assert power_kernel.pieces(L) == [256, 256] and np.isfinite(got).all()
+    static = dict(k=3, st=tuple(map(tuple, st.tolist())), w=tuple(w.tolist()))
+    R = power_kernel.rows(L)
+    pad = lambda a: np.concatenate([a, np.zeros((R - L,) + a.shape[1:])])  # noqa: E731
+    with jax.enable_x64(True):
+        P, _ = sharding.call(power_kernel._emitter_side, pad(r), pad(e), pad(U), pad(m), np.arange(R) < L, None, **static)
+    big = (np.linalg.norm(np.cross(e[:, 1], e[:, 2]), axis=1) > np.linalg.norm(np.cross(r[:, 1], r[:, 2]), axis=1))
+    np.testing.assert_array_equal(got[~big], np.asarray(P, np.float64)[:L][~big])
+    assert (~big).sum() > 100

@@ -32,7 +32,7 @@ import numpy as np
 
 from . import padding, sharding
 from .basis import legendre_2d
-from .power_kernel import UNIT, UNIT_R, angle, col, cross, dot, nearest, sub
+from .power_kernel import PIECES, UNIT, UNIT_R, angle, call_pieces, col, cross, dot, nearest, pieces, sub
 
 __all__ = ["TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "PIECES", "rows", "pieces", "edge_rows", "basis_power"]
 
@@ -41,7 +41,6 @@ Y_TILE = 48  # emitter nodes of a remainder row (a whole cell's 3 x 3 rule is 9 
 MIN_ROWS = 256  # the smallest padded row count: 256, then whole blocks
 MIN_EDGES = 4  # the fewest padded edges: a whole or parallelogram support's 4 (pieces have 3 to 8)
 MAX_ROWS = 16 * 1024  # remainder rows per host chunk: bounds the host's tile arrays (~25 MB)
-PIECES = 2  # the most ``MIN_ROWS`` calls a batch's last partial block is made in (``pieces``)
 
 
 def rows(n: int) -> int:
@@ -49,26 +48,9 @@ def rows(n: int) -> int:
     return padding.link_rows(n, sharding.BLOCK, MIN_ROWS)
 
 
-def pieces(n: int) -> list[int]:
-    """Padded rows of the calls a batch of n rows is made in: its whole ``sharding.BLOCK`` blocks in one call, then
-    the rest in up to ``PIECES`` calls of ``MIN_ROWS`` rows (else one more block), the same two compiled shapes as
-    ``rows(n)`` in one call with less padding (a row's float64 result is the same bits in either shape: tested)."""
-    B = sharding.BLOCK
-    full, rest = divmod(int(n), B)
-    out = [full * B] if full else []
-    if rest:
-        m = -(-rest // MIN_ROWS)
-        out += [MIN_ROWS] * m if m <= PIECES and m * MIN_ROWS < B else [B]
-    return out or [MIN_ROWS]
-
-
 def _call(kernel, n: int, *args, **static):
-    """sharding.call of a kernel on arrays padded to sum(pieces(n)) rows, piece after piece: the outputs' n rows."""
-    outs, a = [], 0
-    for p in pieces(n):
-        outs.append(np.asarray(sharding.call(kernel, *[x[a : a + p] for x in args], **static), np.float64))
-        a += p
-    return np.concatenate(outs)[:n]
+    """``power_kernel.call_pieces`` (whole blocks, then one or two ``MIN_ROWS`` calls) as float64."""
+    return np.asarray(call_pieces(kernel, n, *args, **static), np.float64)
 
 
 def edge_rows(n: int) -> int:

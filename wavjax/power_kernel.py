@@ -30,7 +30,7 @@ import numpy as np
 from . import padding, sharding
 from .basis import legendre_2d
 
-__all__ = ["MIN_ROWS", "rows", "link_power", "angle"]
+__all__ = ["MIN_ROWS", "PIECES", "rows", "pieces", "call_pieces", "link_power", "angle"]
 
 MIN_ROWS = padding.SMALL_ROWS  # the smallest padded batch (see ``padding.link_rows``)
 
@@ -39,6 +39,35 @@ def rows(n: int) -> int:
     """Padded rows of a batch of n links: ``MIN_ROWS`` (at most a block), one block, or whole blocks (two
     shapes per kernel, rule and channel count; each compilation costs more than many padded calls)."""
     return padding.link_rows(n, sharding.BLOCK, MIN_ROWS)
+
+
+PIECES = 2  # the most ``MIN_ROWS`` calls a batch's last partial block is made in (``pieces``)
+
+
+def pieces(n: int) -> list[int]:
+    """Padded rows of the calls a batch of n rows is made in: its whole ``sharding.BLOCK`` blocks in one call, then
+    the rest in up to ``PIECES`` calls of ``MIN_ROWS`` rows (else one more block): the two compiled shapes of
+    ``rows(n)`` with less padding. For the float64 power kernels a row's result is the same bits in either shape
+    (captured calls rerun at 1,024, 256 and 64 rows: tests/test_fixed_costs.py)."""
+    B = sharding.BLOCK
+    full, rest = divmod(int(n), B)
+    out = [full * B] if full else []
+    if rest:
+        m = -(-rest // MIN_ROWS)
+        out += [MIN_ROWS] * m if m <= PIECES and m * MIN_ROWS < B else [B]
+    return out or [MIN_ROWS]
+
+
+def call_pieces(kernel, n: int, *args, **static):
+    """sharding.call of a kernel on arrays (None: an optional argument left out) padded to sum(pieces(n)) rows,
+    piece after piece: each output's first n rows (float64 numpy; a tuple where the kernel returns several)."""
+    outs, a = [], 0
+    for p in pieces(n):
+        res = sharding.call(kernel, *[None if x is None else x[a : a + p] for x in args], **static)
+        outs.append(tuple(np.asarray(r) for r in res) if isinstance(res, tuple) else (np.asarray(res),))
+        a += p
+    cat = tuple(np.concatenate(o)[:n] for o in zip(*outs, strict=True))
+    return cat if len(cat) > 1 else cat[0]
 
 
 # A 3-vector is a tuple of three arrays (no length-3 minor axis: XLA CPU vectorises over the links then).
@@ -187,8 +216,8 @@ def _receiver_side(r_geom, e_geom, U_e, valid, U_kids=None, *, k, st, w):
 
 
 def _padded(n: int, *arrays):
-    """The arrays (None passed through) as float64 with zero rows to ``rows(n)``, and the valid mask."""
-    R = rows(n)
+    """The arrays (None passed through) as float64 with zero rows to ``sum(pieces(n))``, and the valid mask."""
+    R = sum(pieces(n))
     out = []
     for a in arrays:
         if a is None:
@@ -219,13 +248,13 @@ def link_power(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kids=None) -> n
 def _link_power(r_geom, e_geom, U_e, m_fine, U_kids, static):
     L = len(r_geom)
     (rg, eg, U, m, Uk), valid = _padded(L, r_geom, e_geom, U_e, m_fine, U_kids)
-    P, front = sharding.call(_emitter_side, rg, eg, U, m, valid, Uk, **static)
-    P, front = np.array(P[:L], np.float64), np.asarray(front[:L])
+    P, front = call_pieces(_emitter_side, L, rg, eg, U, m, valid, Uk, **static)
+    P, front = np.array(P, np.float64), np.asarray(front)
     # the links integrated over the receiver: the emitter is the larger patch and its support whole
     A = lambda g: np.linalg.norm(np.cross(g[:, 1], g[:, 2]), axis=1)  # noqa: E731
     big = np.nonzero((A(e_geom) > A(r_geom)) & np.all(m_fine >= 1.0, axis=1))[0]
     if len(big):
         Uk_b = None if U_kids is None else np.asarray(U_kids)[big]
         (rg, eg, U, Uk), valid = _padded(len(big), r_geom[big], e_geom[big], np.asarray(U_e)[big], Uk_b)
-        P[big] = np.asarray(sharding.call(_receiver_side, rg, eg, U, valid, Uk, **static))[: len(big)]
+        P[big] = call_pieces(_receiver_side, len(big), rg, eg, U, valid, Uk, **static)
     return np.where(front[:, None], P, np.nan)
