@@ -50,7 +50,9 @@ def _old_functions(checkout: Path, names: list[str]) -> dict:
         for p in parts[:-1]:
             owner_new, owner_old = getattr(owner_new, p), getattr(owner_old, p)
         f_new, f_old = getattr(owner_new, parts[-1]), getattr(owner_old, parts[-1])
-        f_old = types.FunctionType(f_old.__code__, new_mod.__dict__, f_old.__name__, f_old.__defaults__, f_old.__closure__)
+        f_old = types.FunctionType(
+            f_old.__code__, new_mod.__dict__, f_old.__name__, f_old.__defaults__, f_old.__closure__
+        )
         out[name] = (owner_new, parts[-1], f_new, f_old)
     return out
 
@@ -69,7 +71,9 @@ def main():
     ap.add_argument("--min-area", type=float, default=1e-3)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--functions", default=DEFAULT)
-    ap.add_argument("--profile", action="store_true", help="then a cProfile of one more warm solve per variant: the split")
+    ap.add_argument(
+        "--profile", action="store_true", help="then a cProfile of one more warm solve per variant: the split"
+    )
     args = ap.parse_args()
     wj.enable_compilation_cache()
     funcs = _old_functions(args.old, [f for f in args.functions.split(",") if f])

@@ -16,7 +16,9 @@ def _tree():
     floor = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
     face = np.array([[0.3, 0.1, 0.0], [0.3, 0.1, 0.4], [0.3, 0.6, 0.4], [0.3, 0.6, 0.0]])
     tilt = np.array([[0.1, 0.7, -0.1], [0.7, 0.1, -0.1], [0.8, 0.2, 0.3], [0.2, 0.8, 0.3]])
-    h = Hierarchy(Scene([Surface(vertices=floor, emission=(1.0,) * 3), Surface(vertices=face), Surface(vertices=tilt)]), 3, 3)
+    h = Hierarchy(
+        Scene([Surface(vertices=floor, emission=(1.0,) * 3), Surface(vertices=face), Surface(vertices=tilt)]), 3, 3
+    )
     h.split_regular_many(h.roots[:1])
     h.split_regular_many(np.nonzero(h.parent[: h.size] == h.roots[0])[0])
     return h
@@ -100,7 +102,9 @@ def test_power_kernel_rows_in_pieces_equal_one_call_float64():
     R = power_kernel.rows(L)
     pad = lambda a: np.concatenate([a, np.zeros((R - L,) + a.shape[1:])])  # noqa: E731
     with jax.enable_x64(True):
-        P, _ = sharding.call(power_kernel._emitter_side, pad(r), pad(e), pad(U), pad(m), np.arange(R) < L, None, **static)
-    big = (np.linalg.norm(np.cross(e[:, 1], e[:, 2]), axis=1) > np.linalg.norm(np.cross(r[:, 1], r[:, 2]), axis=1))
+        P, _ = sharding.call(
+            power_kernel._emitter_side, pad(r), pad(e), pad(U), pad(m), np.arange(R) < L, None, **static
+        )
+    big = np.linalg.norm(np.cross(e[:, 1], e[:, 2]), axis=1) > np.linalg.norm(np.cross(r[:, 1], r[:, 2]), axis=1)
     np.testing.assert_array_equal(got[~big], np.asarray(P, np.float64)[:L][~big])
     assert (~big).sum() > 100
