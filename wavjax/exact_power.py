@@ -97,13 +97,21 @@ def in_front(h, e, r, scale=None) -> np.ndarray:
     e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
     if len(e) == 0:
         return np.zeros(0, bool)
-    eg, rg = h.geom(e), h.geom(r)
-    sg = eg if scale is None else h.geom(np.asarray(scale, np.int64))
-    corners = eg[:, None, 0] + np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) @ eg[:, 1:]
+    # corners, normals and sizes once per distinct node (a batch's pairs share few of each), then per pair
+    ue, ie = np.unique(e, return_inverse=True)
+    ur, ir = np.unique(r, return_inverse=True)
+    eg, rg = h.geom(ue), h.geom(ur)
+    corners = (eg[:, None, 0] + np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) @ eg[:, 1:])[ie.ravel()]
     rn = np.cross(rg[:, 1], rg[:, 2])
     rn = rn / np.linalg.norm(rn, axis=1)[:, None]
-    d = np.einsum("lvc,lc->lv", corners - rg[:, None, 0], rn)
-    size = np.sqrt(np.linalg.norm(np.cross(sg[:, 1], sg[:, 2]), axis=1))[:, None]
+    ir = ir.ravel()
+    d = np.einsum("lvc,lc->lv", corners - rg[ir, None, 0], rn[ir])
+    if scale is None:
+        size = np.sqrt(np.linalg.norm(np.cross(eg[:, 1], eg[:, 2]), axis=1))[ie.ravel(), None]
+    else:
+        us, js = np.unique(np.asarray(scale, np.int64), return_inverse=True)
+        sg = h.geom(us)
+        size = np.sqrt(np.linalg.norm(np.cross(sg[:, 1], sg[:, 2]), axis=1))[js.ravel(), None]
     return np.all(d >= -1e-9 * size, axis=1)
 
 
@@ -272,12 +280,17 @@ def _pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
             out[sel] = polygon_power.node_link_power(h, supports, rec[sel], src[sel], eye(len(sel)), e_rule, q)
     sel = np.nonzero(cut)[0]  # emitters crossing the receiver's plane: the part in front of it, either kind
     if len(sel):
-        pairs = {(int(a), int(h.surface[b])): int(b) for a, b in zip(src[sel], rec[sel], strict=True)}
-        made = polygon_power.clipped_rules(h, [(key[0], b) for key, b in pairs.items()], q)
-        got = dict(zip(pairs, made, strict=True))  # distinct pairs, their rules made together
-        e_rule = polygon_power.gather_rule(
-            [got[(int(a), int(h.surface[b]))] for a, b in zip(src[sel], rec[sel], strict=True)]
-        )
+        # distinct (source, receiver surface) pairs in order of first appearance, each with its last receiver
+        # node in the batch (what a dict over the links kept), their rules made together
+        key = (src[sel] << 32) | h.surface[rec[sel]].astype(np.int64)
+        uk, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        last = len(key) - 1 - np.unique(key[::-1], return_index=True)[1]
+        order = np.argsort(first, kind="stable")
+        made = polygon_power.clipped_rules(h, (src[sel][first[order]], rec[sel][last[order]]), q)
+        st_u, w_u = polygon_power.gather_rule(made)  # padded to the largest, as over every link
+        slot = np.empty(len(uk), np.int64)
+        slot[order] = np.arange(len(uk))
+        e_rule = st_u[slot[inv.ravel()]], w_u[slot[inv.ravel()]]
         out[sel] = polygon_power.node_link_power(
             h, supports, rec[sel], src[sel], eye(len(sel)), e_rule, q, e_cut=np.ones(len(sel), bool)
         )
