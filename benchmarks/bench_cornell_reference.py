@@ -11,6 +11,7 @@ L2) is printed beside it. Prints, per variant, the relative L2 error of wavjax's
 visibility) over all points. Run from the repository root:
 
     .venv/bin/python benchmarks/bench_cornell_reference.py [--basis M1] [--eps 0.05] [--min-area 0.01]
+        [--variants triangles,quads] [--jax-cache DIR]
 
 To measure another version of the library, put its ``wavjax`` first on PYTHONPATH.
 """
@@ -86,8 +87,22 @@ def main() -> None:
     ap.add_argument("--min-area", type=float, default=0.01)
     ap.add_argument("--n", type=int, default=8, help="grid points per side of each face")
     ap.add_argument("--spp", type=int, default=4096, help="Mitsuba samples per point")
+    ap.add_argument(
+        "--variants",
+        default="triangles,quads",
+        help="comma-separated: triangles, quads (one per process to run both at once)",
+    )
+    ap.add_argument("--jax-cache", default=None, help="persistent compilation cache folder")
     args = ap.parse_args()
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    bad = [v for v in variants if v not in ("triangles", "quads")]
+    if bad or not variants:
+        raise ValueError(f"--variants: expected triangles and/or quads, got {args.variants!r}")
     wj.enable_x64()
+    if args.jax_cache:
+        from wavjax.runtime import enable_compilation_cache
+
+        enable_compilation_cache(args.jax_cache)
     quad = cornell_box(False)
     faces = {s.name: s for s in quad.surfaces}
     points = {f: visible(quad, f, grid_points(faces[f], args.n)) for f in FACES}
@@ -98,7 +113,7 @@ def main() -> None:
     print(f"reference: Mitsuba {ref.variant}, {args.spp} spp, {len(R)} points, noise {noise:.2%} (L2 of the standard")
     print(f"  error over the points), {time.perf_counter() - t0:.0f} s")
     print("variant    basis  eps     min_area  rel. L2 vs reference  escaped / emitted (G)  patches  seconds")
-    for triangles in (True, False):
+    for triangles in [v == "triangles" for v in variants]:
         scene = cornell_box(triangles)
         t0 = time.perf_counter()
         cfg = wj.SolverConfig(basis=args.basis, dtype="float64", eps=args.eps, min_area=args.min_area)
