@@ -515,7 +515,9 @@ class Solver:
             yy[: len(li)] = np.concatenate([c, np.repeat(c[:1], Sp - S, axis=0)])
             ny = np.zeros((Ln, 3))
             ny[: len(li)] = self.normals[se[li]]
-            out[li] = link_hits(xx, yy, tris, tv, ny)[: len(li), :, :S]
+            nx = np.zeros((Ln, 3))
+            nx[: len(li)] = self.normals[sr[li]]
+            out[li] = link_hits(xx, yy, tris, tv, ny, nx)[: len(li), :, :S]
         self.c.vis_rays += len(need) * P * S
         return out
 

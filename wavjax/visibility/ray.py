@@ -140,22 +140,29 @@ def point_fraction(points, light, occluders) -> np.ndarray:
     return 1.0 - segments_blocked(points, light, occluders).astype(np.float64)
 
 
+def _segment_valid(vc, cc, fc):
+    """b[c,1,S,C]: candidate C may block the segments to sample S of each link of a chunk: valid (vc b[c,C]),
+    and not (behind the receiver's plane, cc b[c,C], while the sample lies in front of it, fc b[c,S])."""
+    return vc[:, None, None, :] & ~(cc[:, None, None, :] & fc[:, None, :, None])
+
+
 @partial(jax.jit, static_argnames=("chunk",))
-def _link_fractions(x, y, w_y, nx, ny, tris, tri_valid, chunk: int):
+def _link_fractions(x, y, w_y, nx, ny, tris, tri_valid, behind_r, front_y, chunk: int):
     """x f[L,P,3] receiver points, y f[L,S,3] emitter samples (weights w_y f[L,S]),
     nx, ny f[L,3] receiver / emitter normals (zero: unweighted), tris f[L,C,9] per-link
-    candidate occluders -> visible fraction f[L,P].
+    candidate occluders (valid b[L,C]; behind_r b[L,C] and front_y b[L,S]: ``_behind_receiver``)
+    -> visible fraction f[L,P].
 
     Each sample is weighted by the point-to-point kernel cos_x cos_y / r^2, so the
     fraction is that of the light as the receiver point sees it (G-weighted), which is
     what multiplies the unoccluded transfer [HA04 3.1]."""
 
     def one(args):
-        xc, yc, wc, nxc, nyc, tc, vc = args  # one chunk of links
+        xc, yc, wc, nxc, nyc, tc, vc, cc, fc = args  # one chunk of links
         o = tuple(xc[:, :, None, None, i] for i in range(3))  # [c,P,1,1]
         d = tuple(yc[:, None, :, None, i] - xc[:, :, None, None, i] for i in range(3))  # [c,P,S,1]
         v0, e1, e2 = _tri_components(tc[:, None, None, :, :])  # [c,1,1,C]
-        hit = jnp.any(_hits(o, d, v0, e1, e2, vc[:, None, None, :]), axis=-1)  # [c,P,S]
+        hit = jnp.any(_hits(o, d, v0, e1, e2, _segment_valid(vc, cc, fc)), axis=-1)  # [c,P,S]
         dd = tuple(a[..., 0] for a in d)  # [c,P,S]
         r2 = dd[0] ** 2 + dd[1] ** 2 + dd[2] ** 2
         cx = sum(dd[i] * nxc[:, None, None, i] for i in range(3))
@@ -177,7 +184,7 @@ def _link_fractions(x, y, w_y, nx, ny, tris, tri_valid, chunk: int):
 
     L = x.shape[0]
     split = lambda a: a.reshape((L // chunk, chunk) + a.shape[1:])  # noqa: E731
-    out = jax.lax.map(one, tuple(split(a) for a in (x, y, w_y, nx, ny, tris, tri_valid)))
+    out = jax.lax.map(one, tuple(split(a) for a in (x, y, w_y, nx, ny, tris, tri_valid, behind_r, front_y)))
     return out.reshape(L, x.shape[1])
 
 
@@ -200,16 +207,48 @@ def _behind_emitter(x, y, tris, ny) -> np.ndarray:
     return front[:, None] & np.all(dt <= tol, axis=-1)
 
 
+def _behind_receiver(x, y, tris, nx) -> tuple[np.ndarray, np.ndarray]:
+    """(behind b[L, C], front b[L, S]) in link_fractions' float64 coordinates (O(1)), for links with a receiver
+    normal nx f[L,3] (zero: none, nothing marked) whose receiver points x all lie in one plane: the candidate
+    triangles wholly on or behind the receiver's plane, less the contact occluders (lying in the plane and
+    facing the receiver, ``culling.shaft_candidates``' rule), and the emitter samples strictly in front of it.
+
+    A segment from a point of the receiver's plane to a sample in front of it meets that plane (and all behind
+    it) only at its receiver end: such a triangle cannot block it, but T_NEAR and B_EPS let it, and float32
+    rounding decides. Measured on the triangle Cornell box: a block face is two coplanar triangles, and rays
+    from the floor to receiver points on their shared diagonal hit the other triangle at t = 0 (floor_a's shot:
+    1,075 of 16,356 leaf rays from 41 links onto tall_4_b blocked that a float64 segment test sees; -1 % of
+    the shot). Segments to samples on or behind the plane keep every candidate (their kernel weight is zero,
+    but the unweighted fraction of a point that sees no light, and ``link_hits``, still count them)."""
+    tol = 1e-9
+    L, C = tris.shape[:2]
+    nn = np.sqrt(np.sum(nx * nx, axis=-1))
+    has = nn > 0
+    if not has.any():
+        return np.zeros((L, C), bool), np.zeros(y.shape[:2], bool)
+    n = nx / np.where(has, nn, 1.0)[:, None]
+    p = x[:, :1, :]
+    planar = has & np.all(np.abs(np.einsum("lpc,lc->lp", x - p, n)) <= tol, axis=1)
+    t3 = tris.reshape(L, C, 3, 3)
+    dt = np.einsum("ltkc,lc->ltk", t3 - p[:, :, None, :], n)
+    tn = np.cross(t3[:, :, 1] - t3[:, :, 0], t3[:, :, 2] - t3[:, :, 0])
+    contact = np.all(np.abs(dt) <= tol, axis=-1) & (np.einsum("ltc,lc->lt", tn, n) < 0)
+    behind = planar[:, None] & np.all(dt <= tol, axis=-1) & ~contact
+    front = planar[:, None] & (np.einsum("lsc,lc->ls", y - p, n) > tol)
+    return behind, front
+
+
 def link_fractions(x, y, w_y, tris, tri_valid, nx=None, ny=None) -> np.ndarray:
     """Per-link visible fractions with per-link candidate occluders (padded arrays, see _link_fractions).
 
-    With receiver and emitter normals (nx, ny f[L,3]) the samples are kernel-weighted."""
+    With receiver and emitter normals (nx, ny f[L,3]) the samples are kernel-weighted, and candidates behind
+    the receiver's plane do not block segments to samples in front of it (``_behind_receiver``)."""
     L = x.shape[0]
     chunk = _chunk(x, y, tris)
-    x, y, tris, tri_valid = _link_frame(x, y, tris, tri_valid, ny)
-    nx = np.zeros((L, 3)) if nx is None else nx
+    nx = np.zeros((L, 3)) if nx is None else np.asarray(nx, np.float64)
     ny = np.zeros((L, 3)) if ny is None else ny
-    args = (_f32(x), _f32(y), _f32(w_y), _f32(nx), _f32(ny), _f32(tris), tri_valid)
+    x, y, tris, tri_valid, behind, front = _link_frame(x, y, tris, tri_valid, ny, nx)
+    args = (_f32(x), _f32(y), _f32(w_y), _f32(nx), _f32(ny), _f32(tris), tri_valid, behind, front)
     return np.asarray(sharding.call(_link_fractions, *args, chunk=chunk))
 
 
@@ -229,9 +268,10 @@ def _chunk(x, y, tris) -> int:
     return chunk
 
 
-def _link_frame(x, y, tris, tri_valid, ny):
-    """Receiver points, emitter samples and candidates of each link in its own O(1) float64 frame, and the
-    candidates that can block (``_behind_emitter`` left out): (x, y, tris, tri_valid)."""
+def _link_frame(x, y, tris, tri_valid, ny, nx=None):
+    """Receiver points, emitter samples and candidates of each link in its own O(1) float64 frame, the
+    candidates that can block (``_behind_emitter`` left out), and ``_behind_receiver``'s masks (receiver
+    normals nx f[L,3], None: none): (x, y, tris, tri_valid, behind b[L,C], front b[L,S])."""
     L = x.shape[0]
     # coordinates relative to each link's first receiver point: float32 rounding scales with the link, so a
     # contact gap of 1e-6 of a 4 m scene is still resolved
@@ -245,32 +285,36 @@ def _link_frame(x, y, tris, tri_valid, ny):
         np.asarray(tri_valid)[..., None], (np.asarray(tris, np.float64) - np.tile(o, (1, 1, 3))) / size, 0.0
     )
     ny = np.zeros((L, 3)) if ny is None else ny
-    return x, y, tris, np.asarray(tri_valid) & ~_behind_emitter(x, y, tris, ny)
+    behind, front = _behind_receiver(x, y, tris, np.zeros((L, 3)) if nx is None else np.asarray(nx, np.float64))
+    return x, y, tris, np.asarray(tri_valid) & ~_behind_emitter(x, y, tris, ny), behind, front
 
 
 @partial(jax.jit, static_argnames=("chunk",))
-def _link_hits(x, y, tris, tri_valid, chunk: int):
-    """x f[L,P,3], y f[L,S,3], tris f[L,C,9] per-link candidates -> b[L,P,S]: segment x_p -> y_s blocked."""
+def _link_hits(x, y, tris, tri_valid, behind_r, front_y, chunk: int):
+    """x f[L,P,3], y f[L,S,3], tris f[L,C,9] per-link candidates (valid b[L,C]; behind_r b[L,C], front_y b[L,S]:
+    ``_behind_receiver``) -> b[L,P,S]: segment x_p -> y_s blocked."""
 
     def one(args):
-        xc, yc, tc, vc = args
+        xc, yc, tc, vc, cc, fc = args
         o = tuple(xc[:, :, None, None, i] for i in range(3))
         d = tuple(yc[:, None, :, None, i] - xc[:, :, None, None, i] for i in range(3))
         v0, e1, e2 = _tri_components(tc[:, None, None, :, :])
-        return jnp.any(_hits(o, d, v0, e1, e2, vc[:, None, None, :]), axis=-1)
+        return jnp.any(_hits(o, d, v0, e1, e2, _segment_valid(vc, cc, fc)), axis=-1)
 
     L = x.shape[0]
     split = lambda a: a.reshape((L // chunk, chunk) + a.shape[1:])  # noqa: E731
-    out = jax.lax.map(one, tuple(split(a) for a in (x, y, tris, tri_valid)))
+    out = jax.lax.map(one, tuple(split(a) for a in (x, y, tris, tri_valid, behind_r, front_y)))
     return out.reshape((L,) + out.shape[2:])
 
 
-def link_hits(x, y, tris, tri_valid, ny=None) -> np.ndarray:
+def link_hits(x, y, tris, tri_valid, ny=None, nx=None) -> np.ndarray:
     """Whether each segment from a receiver point to an emitter sample is blocked, per link: b[L, P, S].
 
     x f[L,P,3], y f[L,S,3], tris f[L,C,9] and tri_valid b[L,C] as in ``link_fractions`` (the same per-link
     frames and margins, so a sample's answer is the one ``link_fractions`` weighs); ny f[L,3] the emitter
-    normals (None: no candidate is dropped as lying behind the emitter)."""
+    normals (None: no candidate is dropped as lying behind the emitter), nx f[L,3] the receiver normals (None:
+    none dropped as lying behind the receiver, ``_behind_receiver``)."""
     chunk = _chunk(x, y, tris)
-    x, y, tris, tri_valid = _link_frame(x, y, tris, tri_valid, ny)
-    return np.asarray(sharding.call(_link_hits, _f32(x), _f32(y), _f32(tris), tri_valid, chunk=chunk))
+    x, y, tris, tri_valid, behind, front = _link_frame(x, y, tris, tri_valid, ny, nx)
+    args = (_f32(x), _f32(y), _f32(tris), tri_valid, behind, front)
+    return np.asarray(sharding.call(_link_hits, *args, chunk=chunk))
