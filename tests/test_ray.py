@@ -252,3 +252,74 @@ def test_a_face_behind_the_emitters_plane_does_not_shade_grazing_rays():
     ]
     np.testing.assert_array_equal(frac[0], 1.0)
     assert np.all(frac[1] < 1.0)
+
+
+def _block_on_floor(scale: float, shift: np.ndarray):
+    """A block standing on the floor z = 0, its front face (normal n, rotated 0.3 rad about z) split along its
+    diagonal into two coplanar triangles: the receiver triangle ``rec`` (the lower right one) and ``other``, a
+    candidate occluder of the pair. Behind the face: the block's sides and back; in front of it, standing on
+    the floor, a thin wall ``wall`` that crosses some rays. Receiver points x: on the shared diagonal and a
+    hair (1e-7 of the face) on either side of it, and just above the floor (float64); floor samples y: in
+    front of the face (within 1e-3 of its base line, and farther) and behind the block. Everything times ``scale``
+    plus ``shift``. Returns (x f[P,3], y f[S,3], candidates f[C,3,3], receiver normal n f[3], floor normal,
+    b[S] the samples behind the block whose segments cross it)."""
+    a = 0.3
+    w, H, D = 0.16, 0.33, 0.17
+    A = np.zeros(3)
+    B = w * np.array([np.cos(a), np.sin(a), 0.0])
+    up = np.array([0.0, 0.0, H])
+    n = np.array([np.sin(a), -np.cos(a), 0.0])  # the face's front (outside the block)
+    back = -D * n
+    rec = np.array([A, B, B + up])  # counter-clockwise seen from n
+    other = np.array([A, B + up, A + up])
+    quads = [
+        (A, A + back, A + back + up, A + up),  # a side
+        (B, B + up, B + back + up, B + back),  # the other side
+        (A + back, B + back, B + back + up, A + back + up),  # the back
+        (A + up, A + back + up, B + back + up, B + up),  # the top
+    ]
+    tris = [other] + [np.array([q[0], q[1], q[2]]) for q in quads] + [np.array([q[0], q[2], q[3]]) for q in quads]
+    c = A + 0.5 * B + 0.12 * n  # a thin wall on the floor in front of the face
+    t = np.array([np.cos(a), np.sin(a), 0.0])
+    wall = [c - 0.03 * t, c + 0.03 * t, c + 0.03 * t + 0.05 * up / H, c - 0.03 * t + 0.05 * up / H]
+    tris += [np.array([wall[0], wall[1], wall[2]]), np.array([wall[0], wall[2], wall[3]])]
+    s = np.linspace(0.02, 0.98, 13)
+    diag = A + s[:, None] * (B + up - A)
+    perp = np.cross(n, B + up - A)
+    perp /= np.linalg.norm(perp)
+    low = A + s[:, None] * (B - A) + np.array([0.0, 0.0, 1e-4 * H])
+    x = np.concatenate([diag, diag + 1e-7 * w * perp, diag - 1e-7 * w * perp, low])
+    u = np.linspace(-0.05, w + 0.05, 9)
+    v = np.concatenate([[1e-4, 1e-3], np.linspace(0.01, 0.3, 6), [-D - 0.05, -D - 0.1]])
+    U, Vv = np.meshgrid(u, v, indexing="ij")
+    y = A + U.ravel()[:, None] * t + Vv.ravel()[:, None] * n
+    assert np.allclose(np.cross(rec[1] - rec[0], rec[2] - rec[0]) / (w * H), n)
+    through = (Vv.ravel() < -D) & (U.ravel() > 0) & (U.ravel() < w)  # the segments to these cross the block
+    f = lambda p: np.asarray(p) * scale + shift  # noqa: E731
+    return f(x), f(y), f(np.array(tris)), n, np.array([0.0, 0.0, 1.0]), through
+
+
+@pytest.mark.parametrize("scale,shift", [(1.0, 0.0), (1e-3, 0.0), (0.37, 3.1), (1e3, -700.0)])
+def test_block_face_on_the_floor_is_lit_up_to_its_diagonal(scale, shift):
+    """float32 kernels against a float64 segment test (t in (1e-9, 1 - 1e-9), every candidate): rays from a block
+    face's points on (or a hair beside) the diagonal it shares with its coplanar sibling triangle, or just above
+    the floor, to floor points in front of the face are not blocked by that sibling nor by the block behind the
+    face (the triangle Cornell box's floor shot lost 1 % on them); the rays that a wall standing in front
+    crosses, and those to floor points behind the face (through the block), stay blocked."""
+    from wavjax.geometry import segments_hit
+
+    x, y, tris, n, nf, through = _block_on_floor(scale, np.full(3, shift))
+    P, S, C = len(x), len(y), len(tris)
+    X, Y = np.repeat(x, S, axis=0), np.tile(y, (P, 1))
+    want = segments_hit(X, Y, tris, 1e-9).reshape(P, S)
+    front = ((y - x[:1]) @ n > 0)[None, :]
+    assert (want & front).mean() > 0.05 and (~want & front).mean() > 0.3  # the wall blocks some, not all
+    assert through.sum() >= 10 and want[:, through].all()  # behind the block: through it
+    got = ray.link_hits(x[None], y[None], tris.reshape(1, C, 9), np.ones((1, C), bool), nf[None], n[None])[0]
+    np.testing.assert_array_equal(got, want)
+    frac = ray.link_fractions(
+        x[None], y[None], np.ones((1, S)), tris.reshape(1, C, 9), np.ones((1, C), bool), n[None], nf[None]
+    )[0]
+    r = y[None] - x[:, None]
+    g = np.maximum(r @ n, 0) * np.maximum(-(r @ nf), 0) / np.sum(r * r, axis=-1) ** 2
+    np.testing.assert_allclose(frac, (g * ~want).sum(1) / g.sum(1), rtol=1e-5, atol=1e-6)
