@@ -236,3 +236,35 @@ def test_cornell_box_of_triangles_delivers_the_back_walls_shot_float64():
     for s in sol.history:
         P, D = np.array(s["shot_power"]), np.array(s["delivered"])
         assert np.all(np.abs(P - D) <= SHOT_DELIVERY_SHADOWED * P), (s["shooter"], (P - D) / P)
+
+
+def test_cornell_block_face_on_the_floor_sees_the_floor_up_to_its_diagonal_float64(x64):
+    """The solver's leaf rays (``Solver._leaf_blocked``, float32 kernels) on the triangle Cornell box, floor_a's
+    root onto the tall block's face triangle tall_4_b: from points on the diagonal tall_4_b shares with its
+    coplanar sibling tall_4_a, and just above the floor, to floor_a points in front of the face (some hidden by
+    the short block, some within 1e-3 of the tall block's base line). Every ray's answer is a float64 segment
+    test's (t in (1e-9, 1 - 1e-9)) against every triangle but the floor's and the receiver's own; before, the
+    sibling blocked rays from the diagonal (floor_a's shot lost 1 % of its power on these links)."""
+    from wavjax.geometry import segments_hit
+
+    scene = cornell_box(True)
+    sv = Solver(scene, wj.SolverConfig(basis="M1", dtype="float64", visibility="ray"))
+    e, r = scene.surface_index("floor_a"), scene.surface_index("tall_4_b")
+    R, F = scene.surfaces[r].vertices, scene.surfaces[e].vertices  # R: (0, top far, bottom far)
+    s = np.linspace(0.01, 0.99, 15)[:, None]
+    x = np.concatenate([R[0] + s * (R[1] - R[0]), R[0] + s * (R[2] - R[0]) + [0.0, 1e-4, 0.0]])
+    n = sv.normals[r]
+    a, b = np.meshgrid(np.linspace(0.01, 0.99, 24), np.linspace(0.01, 0.99, 24), indexing="ij")
+    keep = a + b < 1
+    y = F[0] + a[keep][:, None] * (F[1] - F[0]) + b[keep][:, None] * (F[2] - F[0])
+    base = R[2] - R[0]
+    t = (y - R[0]) @ base / (base @ base)
+    near = R[0] + np.clip(t, 0, 1)[:, None] * base + 1e-3 * n  # the base line's points 1 mm in front
+    y = np.concatenate([y, near[::7]])
+    y = y[(y - R[0]) @ n > 0]  # in front of the face
+    root = lambda i: np.array([int(sv.h.roots[i])])  # noqa: E731
+    got = sv._leaf_blocked(root(e), root(r), x[None], y)[0]
+    occ = sv.tris[(sv.tri_owner != e) & (sv.tri_owner != r)]
+    want = segments_hit(np.repeat(x, len(y), axis=0), np.tile(y, (len(x), 1)), occ, 1e-9).reshape(got.shape)
+    assert 0.2 < want.mean() < 0.8  # the short block hides part of the floor
+    np.testing.assert_array_equal(got, want)
