@@ -33,7 +33,15 @@ from .basis import legendre_2d
 from .quadrature import gauss_square, triangle_rule
 from .refine import has_support
 
-__all__ = ["POINT_ORDER", "MAX_STRATA", "leaf_points", "leaf_ratio", "leaf_strata", "visible_leaf_light"]
+__all__ = [
+    "POINT_ORDER",
+    "MAX_STRATA",
+    "front_samples",
+    "leaf_points",
+    "leaf_ratio",
+    "leaf_strata",
+    "visible_leaf_light",
+]
 
 _CHUNK = 1_000_000  # link points x leaf points per numpy pass
 POINT_ORDER = 3  # Gauss points per axis on each leaf (a collapsed rule per triangle on masked leaves): rho to ~2e-5 at
@@ -130,6 +138,41 @@ def leaf_strata(h, node: int, max_strata: int | None = None, per_point: bool = F
     return y[first], starts, stratum, y, w, u
 
 
+def front_samples(c, starts, stratum, y, w, p0, n_r) -> np.ndarray:
+    """Each link's visibility samples f[l, S, 3]: ``leaf_strata``'s c f[S,3], except that a stratum whose sample
+    lies on or behind the link's receiver plane (through p0 f[l,3], normal n_r f[l,3]) while some of its rule
+    points lie in front gets the rule point in front nearest the centroid of its front part. Such a stratum's
+    light I_s comes from its front points only (G is zero behind the receiver), and the centroid's ray
+    crossed what stands on the receiver's plane (the triangle Cornell box: floor leaves straddling the plane
+    of a block face, their samples under or behind the block, so V = 0 where float64 segments to the
+    stratum's lit part see it all). starts, stratum, y, w as ``leaf_strata`` returns them."""
+    L, S = len(p0), len(c)
+    out = np.array(np.broadcast_to(c, (L, S, 3)))
+    if L == 0 or S == 0:
+        return out
+    n = n_r / np.maximum(np.linalg.norm(n_r, axis=1), 1e-300)[:, None]
+    scale = np.max(np.abs(y - y.mean(axis=0))) + 1e-300
+    tol = 1e-9 * scale
+    dy = np.einsum("nc,lc->ln", y, n) - np.einsum("lc,lc->l", p0, n)[:, None]  # f[l, N]
+    dc = np.einsum("sc,lc->ls", c, n) - np.einsum("lc,lc->l", p0, n)[:, None]  # f[l, S]
+    front = dy > tol
+    wf = np.where(front, w[None, :], 0.0)
+    area = np.add.reduceat(wf, starts, axis=1)  # f[l, S]: each stratum's area in front
+    move = (dc <= tol) & (area > 0)
+    if not move.any():
+        return out
+    cen = np.stack([np.add.reduceat(wf * y[None, :, k], starts, axis=1) for k in range(3)], axis=-1)
+    cen = cen / np.where(area > 0, area, 1.0)[..., None]  # f[l, S, 3]
+    d2 = np.sum((y[None] - cen[:, stratum]) ** 2, axis=-1)
+    d2 = np.where(front, d2, np.inf)
+    best = np.minimum.reduceat(d2, starts, axis=1)  # f[l, S]
+    pos = np.where(front & (d2 <= best[:, stratum]), np.arange(len(w))[None, :], len(w))
+    first = np.minimum.reduceat(pos, starts, axis=1)  # the first front point at the least distance
+    li, si = np.nonzero(move)
+    out[li, si] = y[first[li, si]]
+    return out
+
+
 def leaf_ratio(h, e_idx: np.ndarray, x: np.ndarray, n_r: np.ndarray, n_e: np.ndarray) -> np.ndarray:
     """rho f[L, P, 3] (module docstring) for links from the emitter nodes e_idx i[L] to receiver points x
     f[L, P, 3] with receiver / emitter normals n_r, n_e f[L, 3]. 1 for leaf emitters, and where the node's
@@ -186,7 +229,9 @@ def visible_leaf_light(
     same light; the backend's 16-sample grid on the node's square weighted by point values of U (a root whose
     triangle holds 6-10 of them: +4.3 % of a floor shot in the triangle Cornell box) is not used here.
     V f[L,P] or f[L,P,3]: the backend's fraction, kept where the strata send x no light.
-    blocked(links i[l], c f[S,3]) -> b[l,P,S]: whether the ray from xv[links] to each sample is blocked."""
+    A stratum that straddles a link's receiver plane gets, for that link, a sample in front of it
+    (``front_samples``): the part behind sends nothing, and a ray to it only crosses what lies behind.
+    blocked(links i[l], c f[l,S,3]) -> b[l,P,S]: whether the ray from xv[links] to each link's sample is blocked."""
     e_idx = np.asarray(e_idx, np.int64)
     L, P = x.shape[:2]
     out = np.array(np.broadcast_to(V[..., None] if V.ndim == 2 else V, (L, P, 3)), np.float64)
@@ -197,7 +242,8 @@ def visible_leaf_light(
         st = _st(y, h.origin[e], h.u[e], h.v[e])
         u_node = legendre_2d(h.k, st[:, 0], st[:, 1]) @ h.U[e] / np.sqrt(h.area[e])
         all_links = np.nonzero(e_idx == e)[0]
-        seen = ~np.asarray(blocked(all_links, c), bool)  # b[l, P, S], one backend call per node
+        c_l = front_samples(c, starts, stratum, y, w, xv[all_links, 0], n_r[all_links])
+        seen = ~np.asarray(blocked(all_links, c_l), bool)  # b[l, P, S], one backend call per node
         step = max(1, _CHUNK // (P * len(w)))
         for a in range(0, len(all_links), step):  # bounded temporaries: chunks of links
             sl = slice(a, a + step)

@@ -436,9 +436,19 @@ class Solver:
         few point values of the leaves' light and does not converge on a triangle's root (issue 20). Other
         backends keep their V. The oracle and DM read the backend's V.
         Not with ``record_links``: the frozen transport's blocks are linear in the node's coefficients and
-        replay one V_q per link, so a recorded solve keeps V H_node and its freeze stays the solve."""
+        replay one V_q per link, so a recorded solve keeps V H_node and its freeze stays the solve.
+        With the ray backend also the links it finds wholly dark (V = 0 at every point) from inner nodes that
+        straddle the receiver's plane (``straddles_receiver_plane``): the backend's samples with kernel weight
+        lie in front of that plane, and where none of its grid does it falls back to the unweighted fraction of
+        samples behind it (the triangle Cornell box: floor_a's root onto the short block's faces, V = 0 where
+        float64 segments see the whole visible part, about 0.6 % of the floor's shot)."""
         h = self.h
-        part = np.any(V < 1.0, axis=1) & np.any(V > 0.0, axis=1) & (h.n_children[e_idx] > 0)
+        inner = h.n_children[e_idx] > 0
+        part = np.any(V < 1.0, axis=1) & np.any(V > 0.0, axis=1) & inner
+        if self.vis.name == "ray":
+            dark = np.nonzero(np.all(V <= 0.0, axis=1) & inner)[0]
+            if len(dark):
+                part[dark[self.straddles_receiver_plane(e_idx[dark], r_idx[dark])]] = True
         if not part.any():
             return Vk
         sel = np.nonzero(part)[0]
@@ -463,6 +473,18 @@ class Solver:
         out[sel] *= leaf_light.leaf_ratio(h, e_idx[sel], x, n_r, n_e)
         return out
 
+    def straddles_receiver_plane(self, e_idx: np.ndarray, r_idx: np.ndarray) -> np.ndarray:
+        """b[L]: the emitter node's parallelogram has corners on both sides of the receiver's plane (farther than
+        1e-9 of the node's size from it): some of the emitter lies behind the receiver, where it sends nothing."""
+        h = self.h
+        e_idx, r_idx = np.asarray(e_idx, np.int64), np.asarray(r_idx, np.int64)
+        o, u, v = h.origin[e_idx], h.u[e_idx], h.v[e_idx]
+        corners = np.stack([o, o + u, o + v, o + u + v], axis=1)  # f[L, 4, 3]
+        n = self.normals[h.surface[r_idx]]
+        d = np.einsum("lkc,lc->lk", corners - h.origin[r_idx, None], n)
+        tol = 1e-9 * (np.linalg.norm(u, axis=1) + np.linalg.norm(v, axis=1))
+        return (d.max(axis=1) > tol) & (d.min(axis=1) < -tol)
+
     def _vis_points(self, r_idx: np.ndarray, st: np.ndarray | None = None) -> np.ndarray:
         """The points ``query_visibility`` casts its rays from, f[L, P, 3]: the receivers' points at st f[P, 2]
         (default: the quadrature points and the testing points a hair inside the patch), those of masked
@@ -479,17 +501,19 @@ class Solver:
         return x
 
     def _leaf_blocked(self, e_idx: np.ndarray, r_idx: np.ndarray, xv: np.ndarray, c: np.ndarray) -> np.ndarray:
-        """b[L, P, S]: whether the ray backend finds the segment from xv[l, p] to the emitter sample c[s]
-        blocked, for area links e_idx -> r_idx (i[L]) whose samples c f[S, 3] lie on the emitter node. The
-        candidates are the surface pair's shaft candidates whose boxes meet the link's (points and samples)."""
+        """b[L, P, S]: whether the ray backend finds the segment from xv[l, p] to the emitter sample c[s] (or
+        c[l, s]) blocked, for area links e_idx -> r_idx (i[L]) whose samples c f[S, 3] (the same for every
+        link) or f[L, S, 3] (each link's) lie on the emitter node. The candidates are the surface pair's shaft
+        candidates whose boxes meet the link's (points and samples)."""
         h = self.h
-        L, P, S = len(r_idx), xv.shape[1], len(c)
+        L, P, S = len(r_idx), xv.shape[1], c.shape[-2]
         out = np.zeros((L, P, S), bool)
         if L == 0 or S == 0 or not len(self.tris):
             return out
+        c = np.broadcast_to(c, (L, S, 3))
         se, sr = h.surface[e_idx], h.surface[r_idx]
-        lo = np.minimum(xv.min(axis=1), c.min(axis=0))
-        hi = np.maximum(xv.max(axis=1), c.max(axis=0))
+        lo = np.minimum(xv.min(axis=1), c.min(axis=1))
+        hi = np.maximum(xv.max(axis=1), c.max(axis=1))
         n_surf, surf = len(self.scene.surfaces), self.scene.surfaces
         up, inv = np.unique(se * n_surf + sr, return_inverse=True)  # the links' surface pairs (cached by now)
         got = [
@@ -512,7 +536,7 @@ class Solver:
             xx = np.zeros((Ln, P, 3))
             xx[: len(li)] = xv[li]
             yy = np.zeros((Ln, Sp, 3))
-            yy[: len(li)] = np.concatenate([c, np.repeat(c[:1], Sp - S, axis=0)])
+            yy[: len(li)] = np.concatenate([c[li], np.repeat(c[li, :1], Sp - S, axis=1)], axis=1)
             ny = np.zeros((Ln, 3))
             ny[: len(li)] = self.normals[se[li]]
             nx = np.zeros((Ln, 3))
