@@ -17,7 +17,7 @@ from conftest import tol
 import wavjax as wj
 from wavjax.convergence import ConvergenceWarning
 from wavjax.energy import lambert_form_factor
-from wavjax.leaf_light import leaf_ratio, leaf_strata
+from wavjax.leaf_light import front_samples, leaf_ratio, leaf_strata
 from wavjax.quadrature import triangle_rule, triangulate
 from wavjax.scene import Scene, Surface
 from wavjax.scenes import cornell_box
@@ -268,3 +268,29 @@ def test_cornell_block_face_on_the_floor_sees_the_floor_up_to_its_diagonal_float
     want = segments_hit(np.repeat(x, len(y), axis=0), np.tile(y, (len(x), 1)), occ, 1e-9).reshape(got.shape)
     assert 0.2 < want.mean() < 0.8  # the short block hides part of the floor
     np.testing.assert_array_equal(got, want)
+
+
+def test_front_samples_move_a_straddling_stratums_sample_in_front_of_the_receiver():
+    """Four strata of rule points on the floor z = 0, one link's receiver plane x = 0 (normal +x, so the front is
+    x > 0): a stratum wholly in front and one wholly behind keep their samples; one straddling the plane with
+    its sample behind gets its front point nearest the front part's centroid (area weighted); one straddling
+    with its sample in front keeps it. A second link whose plane lies past every point keeps all four."""
+    g = np.linspace(-1.0, 1.0, 5)
+    grid = np.stack(np.meshgrid(g, g, indexing="ij"), axis=-1).reshape(-1, 2)
+    offs = [(3.0, 0.0), (-3.0, 0.0), (-0.4, 5.0), (0.6, 10.0)]  # in front, behind, straddling x2
+    y = np.concatenate([np.c_[grid + o, np.zeros(len(grid))] for o in offs])
+    w = np.ones(len(y))
+    w[2 * 25 : 3 * 25][grid[:, 0] > 0.9] = 3.0  # the straddling stratum's front part weighs more at x = 0.6
+    starts = np.arange(4) * 25
+    stratum = np.repeat(np.arange(4), 25)
+    c = y[starts + 12]  # each stratum's centre point
+    got = front_samples(c, starts, stratum, y, w, np.array([[0.0, 0, 0], [20.0, 0, 0]]), np.array([[1.0, 0, 0]] * 2))
+    assert got.shape == (2, 4, 3)
+    np.testing.assert_array_equal(got[0, [0, 1, 3]], c[[0, 1, 3]])
+    np.testing.assert_array_equal(got[1], c)
+    part = y[50:75]
+    front = part[:, 0] > 0
+    cen = (w[50:75][front, None] * part[front]).sum(0) / w[50:75][front].sum()
+    want = part[front][np.argmin(np.sum((part[front] - cen) ** 2, axis=1))]
+    assert got[0, 2, 0] > 0
+    np.testing.assert_array_equal(got[0, 2], want)
