@@ -22,7 +22,10 @@ __all__ = ["area_fraction", "point_fraction", "segments_blocked", "link_fraction
 # so float32 rounding is ~1e-7 of it): an occluder touching the receiver point (the underside of a plate lying on
 # the floor, gap 0) blocks, down to t = -T_NEAR; hits within T_FAR of the emitter end are the emitter's own plane.
 # Which triangles in the receiver's plane count as such contact occluders is culling.shaft_candidates' choice:
-# only those facing the receiver (a coincident surface facing its way is not one).
+# only those facing the receiver (a coincident surface facing its way is not one). With receiver normals, the
+# link kernels also drop, for each segment to a sample in front of the receiver's plane, the candidates wholly on
+# or behind that plane other than such contact occluders (``_behind_receiver``): a face's coplanar sibling
+# triangle touched its diagonal's rays at t = 0 within T_NEAR and B_EPS.
 T_NEAR = 1e-6
 T_FAR = 1e-6
 T_EPS = T_FAR  # kept for callers that read it
