@@ -17,7 +17,7 @@ from conftest import tol
 import wavjax as wj
 from wavjax.convergence import ConvergenceWarning
 from wavjax.energy import lambert_form_factor
-from wavjax.leaf_light import leaf_ratio, leaf_strata
+from wavjax.leaf_light import front_samples, leaf_ratio, leaf_strata
 from wavjax.quadrature import triangle_rule, triangulate
 from wavjax.scene import Scene, Surface
 from wavjax.scenes import cornell_box
@@ -236,3 +236,61 @@ def test_cornell_box_of_triangles_delivers_the_back_walls_shot_float64():
     for s in sol.history:
         P, D = np.array(s["shot_power"]), np.array(s["delivered"])
         assert np.all(np.abs(P - D) <= SHOT_DELIVERY_SHADOWED * P), (s["shooter"], (P - D) / P)
+
+
+def test_cornell_block_face_on_the_floor_sees_the_floor_up_to_its_diagonal_float64(x64):
+    """The solver's leaf rays (``Solver._leaf_blocked``, float32 kernels) on the triangle Cornell box, floor_a's
+    root onto the tall block's face triangle tall_4_b: from points on the diagonal tall_4_b shares with its
+    coplanar sibling tall_4_a, and just above the floor, to floor_a points in front of the face (some hidden by
+    the short block, some within 1e-3 of the tall block's base line). Every ray's answer is a float64 segment
+    test's (t in (1e-9, 1 - 1e-9)) against every triangle but the floor's and the receiver's own; before, the
+    sibling blocked rays from the diagonal (floor_a's shot lost 1 % of its power on these links)."""
+    from wavjax.geometry import segments_hit
+
+    scene = cornell_box(True)
+    sv = Solver(scene, wj.SolverConfig(basis="M1", dtype="float64", visibility="ray"))
+    e, r = scene.surface_index("floor_a"), scene.surface_index("tall_4_b")
+    R, F = scene.surfaces[r].vertices, scene.surfaces[e].vertices  # R: (0, top far, bottom far)
+    s = np.linspace(0.01, 0.99, 15)[:, None]
+    x = np.concatenate([R[0] + s * (R[1] - R[0]), R[0] + s * (R[2] - R[0]) + [0.0, 1e-4, 0.0]])
+    n = sv.normals[r]
+    a, b = np.meshgrid(np.linspace(0.01, 0.99, 24), np.linspace(0.01, 0.99, 24), indexing="ij")
+    keep = a + b < 1
+    y = F[0] + a[keep][:, None] * (F[1] - F[0]) + b[keep][:, None] * (F[2] - F[0])
+    base = R[2] - R[0]
+    t = (y - R[0]) @ base / (base @ base)
+    near = R[0] + np.clip(t, 0, 1)[:, None] * base + 1e-3 * n  # the base line's points 1 mm in front
+    y = np.concatenate([y, near[::7]])
+    y = y[(y - R[0]) @ n > 0]  # in front of the face
+    root = lambda i: np.array([int(sv.h.roots[i])])  # noqa: E731
+    got = sv._leaf_blocked(root(e), root(r), x[None], y)[0]
+    occ = sv.tris[(sv.tri_owner != e) & (sv.tri_owner != r)]
+    want = segments_hit(np.repeat(x, len(y), axis=0), np.tile(y, (len(x), 1)), occ, 1e-9).reshape(got.shape)
+    assert 0.2 < want.mean() < 0.8  # the short block hides part of the floor
+    np.testing.assert_array_equal(got, want)
+
+
+def test_front_samples_move_a_straddling_stratums_sample_in_front_of_the_receiver():
+    """Four strata of rule points on the floor z = 0, one link's receiver plane x = 0 (normal +x, so the front is
+    x > 0): a stratum wholly in front and one wholly behind keep their samples; one straddling the plane with
+    its sample behind gets its front point nearest the front part's centroid (area weighted); one straddling
+    with its sample in front keeps it. A second link whose plane lies past every point keeps all four."""
+    g = np.linspace(-1.0, 1.0, 5)
+    grid = np.stack(np.meshgrid(g, g, indexing="ij"), axis=-1).reshape(-1, 2)
+    offs = [(3.0, 0.0), (-3.0, 0.0), (-0.4, 5.0), (0.6, 10.0)]  # in front, behind, straddling x2
+    y = np.concatenate([np.c_[grid + o, np.zeros(len(grid))] for o in offs])
+    w = np.ones(len(y))
+    w[2 * 25 : 3 * 25][grid[:, 0] > 0.9] = 3.0  # the straddling stratum's front part weighs more at x = 0.6
+    starts = np.arange(4) * 25
+    stratum = np.repeat(np.arange(4), 25)
+    c = y[starts + 12]  # each stratum's centre point
+    got = front_samples(c, starts, stratum, y, w, np.array([[0.0, 0, 0], [20.0, 0, 0]]), np.array([[1.0, 0, 0]] * 2))
+    assert got.shape == (2, 4, 3)
+    np.testing.assert_array_equal(got[0, [0, 1, 3]], c[[0, 1, 3]])
+    np.testing.assert_array_equal(got[1], c)
+    part = y[50:75]
+    front = part[:, 0] > 0
+    cen = (w[50:75][front, None] * part[front]).sum(0) / w[50:75][front].sum()
+    want = part[front][np.argmin(np.sum((part[front] - cen) ** 2, axis=1))]
+    assert got[0, 2, 0] > 0
+    np.testing.assert_array_equal(got[0, 2], want)
