@@ -36,6 +36,9 @@ SHADOW_ONLY = True
 # through the patch: lines end at their junctions, and the extension costs nothing (both pieces are whole
 # parallelograms, see _event_cut). 0 / 0.3 / 0.6 / 1 made the same meshes to within 2 % on Figure 2(b).
 EVENT_CHORD = 0.5
+# Event-line pieces must fill their parallelograms (see _event_cut); False also takes pieces that overhang them
+# (session 14's first variant, worse; benchmarks/bench_event_pieces.py measures where such pieces lose)
+EVENT_WHOLE = True
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
@@ -407,7 +410,7 @@ class DiscontinuityDriver:
             # each piece must fill its parallelogram: a piece's coefficients are the projection over its whole
             # parallelogram, so an overhang would reach across the line and fit both sides' branches again
             areas = [abs(u[0] * v[1] - u[1] * v[0]) for _, u, v in split.parallelograms]
-            if all(p.area >= (1 - 1e-6) * a for p, a in zip(split.pieces, areas, strict=True)):
+            if not EVENT_WHOLE or all(p.area >= (1 - 1e-6) * a for p, a in zip(split.pieces, areas, strict=True)):
                 return split
         return None
 
