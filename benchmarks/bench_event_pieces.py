@@ -48,11 +48,12 @@ from wavjax.solver import METHODS
 
 jax.config.update("jax_enable_x64", True)
 
-VARIANTS = {  # label: (discontinuities, dm_event_lines, driver.EVENT_WHOLE)
-    "M3": (False, False, True),
-    "M3+DM": (True, False, True),
-    "M3+DM+EV": (True, True, True),
-    "M3+DM+EVmask": (True, True, False),
+VARIANTS = {  # label: (discontinuities, dm_event_lines, driver.EVENT_WHOLE, driver.EVENT_SMOOTH)
+    "M3": (False, False, True, True),
+    "M3+DM": (True, False, True, True),
+    "M3+DM+EV": (True, True, True, True),
+    "M3+DM+EVmask": (True, True, False, True),  # event pieces overhanging their parallelograms
+    "M3+DM+EVmask-clamp": (True, True, False, False),  # event pieces' samples moved inside, as every piece's
 }
 N_TRI = 5  # collapsed Gauss points per direction on each quarter triangle of a support (exact to total degree 8)
 N_PAR = 8  # Gauss points per direction of the L2 projection over a whole parallelogram
@@ -72,8 +73,8 @@ def _rule_on(support) -> tuple[np.ndarray, np.ndarray]:
 
 
 class Diagnostic:
-    def __init__(self, scene, cfg):
-        self.scene, self.cfg = scene, cfg
+    def __init__(self, scene, cfg, summary=False):
+        self.scene, self.cfg, self.summary = scene, cfg, summary
         self.floor = scene.surface_index("floor")
         self.light = scene.surface_index("light")
         self.rho = float(scene.surfaces[self.floor].reflectance[0])
@@ -92,8 +93,8 @@ class Diagnostic:
         return self.exact(x, occluded=False)
 
     def run(self, label):
-        disc, ev, whole = VARIANTS[label]
-        dm_driver.EVENT_WHOLE = whole
+        disc, ev, whole, smooth = VARIANTS[label]
+        dm_driver.EVENT_WHOLE, dm_driver.EVENT_SMOOTH = whole, smooth
         cfg = wj.SolverConfig(**{**self.cfg, "discontinuities": disc, "dm_event_lines": ev})
         solver = METHODS["shooting"](self.scene, cfg)
         event_kids: set[int] = set()
@@ -109,7 +110,7 @@ class Diagnostic:
         t0 = time.process_time()
         sol = solver.run()
         cpu = time.process_time() - t0
-        dm_driver.EVENT_WHOLE = True
+        dm_driver.EVENT_WHOLE, dm_driver.EVENT_SMOOTH = True, True
         h = solver.h
         pts = sol.surface_points("floor", n=64)
         ref = exact_direct_radiosity(self.scene, "floor", pts)
@@ -120,7 +121,7 @@ class Diagnostic:
             f"solve CPU {cpu:.1f} s",
             flush=True,
         )
-        return self.leaves(solver, event_kids)
+        return None if self.summary else self.leaves(solver, event_kids)
 
     def _class(self, h, i, event_kids):
         j, piece = i, None
@@ -277,6 +278,7 @@ def main():
     ap.add_argument("--eps", default="1e-4")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--min-area", type=float, default=1e-5)
+    ap.add_argument("--summary", action="store_true", help="only each solve's patches, KB and L2 (no per-leaf part)")
     ap.add_argument("--jax-cache", default=None, help="persistent JAX compilation cache directory")
     args = ap.parse_args()
     if args.jax_cache:
@@ -286,10 +288,11 @@ def main():
     scene = figure2_area()
     for eps in [float(e) for e in args.eps.split(",")]:
         cfg = dict(basis="M3", eps=eps, min_area=args.min_area, visibility="exact", dtype="float64")
-        d = Diagnostic(scene, cfg)
+        d = Diagnostic(scene, cfg, args.summary)
         for label in args.variants.split(","):
-            rows, pulls, h = d.run(label)
-            report(label, rows, pulls, h)
+            got = d.run(label)
+            if got is not None:
+                report(label, *got)
 
 
 if __name__ == "__main__":

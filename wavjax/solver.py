@@ -227,6 +227,7 @@ class Solver:
             out = np.broadcast_to(st, (len(new),) + st.shape).copy()
             outside = ~shapely.intersects_xy(sup[:, None], st[None, :, 0], st[None, :, 1])
             outside &= ~shapely.is_empty(sup)[:, None]  # an empty support (no area, no links) keeps st
+            outside &= ~self.dm.pieces_smooth(new)[:, None]  # event-line pieces: the light continues smoothly
             rows, cols = np.nonzero(outside)
             if len(rows):
                 urows, at = np.unique(rows, return_inverse=True)

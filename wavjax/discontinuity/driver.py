@@ -15,6 +15,7 @@ import shapely
 import shapely.affinity
 
 from ..geometry import edge_connected_groups
+from ..hierarchy import SplitKind
 from .event_lines import event_lines
 from .events import ShadowRegions, clean_polygonal, shadow_regions
 from .pushpull import special_push_pull
@@ -39,6 +40,11 @@ EVENT_CHORD = 0.5
 # Event-line pieces must fill their parallelograms (see _event_cut); False also takes pieces that overhang them
 # (session 14's first variant, worse; benchmarks/bench_event_pieces.py measures where such pieces lose)
 EVENT_WHOLE = True
+# Event-line pieces (and their regular descendants) sample visibility at their parallelogram's quadrature nodes
+# where those lie beyond the piece, instead of at the nearest point inside it (``pieces_smooth``): across an event
+# line the light is continuous and C1, so its own continuation is smooth, where the nearest point's visibility
+# adds a kink along the line (benchmarks/bench_event_pieces.py). False: every piece moves its samples inside.
+EVENT_SMOOTH = True
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
@@ -55,6 +61,24 @@ class DiscontinuityDriver:
         self._lines_memo: dict = {}  # EV / VE event lines per (shooter, emitter node, receiver surface): _lines_on
         self._regions_shot: tuple | None = None
         self._unknown_last: tuple | None = None  # (shooter key, e_idx, r_idx) of the links last found unknown
+        self.event_pieces: set[int] = set()  # pieces of event-line splits (``_introduce``), see pieces_smooth
+
+    def pieces_smooth(self, idx) -> np.ndarray:
+        """b[len(idx)]: whether a node's nearest discontinuity piece (itself or an ancestor) comes from an event-line
+        split (``EVENT_SMOOTH``): its visibility samples beyond its support stay there (``Solver._inside_st``)."""
+        h = self.h
+        j = np.asarray(idx, np.int64).copy()
+        out = np.zeros(len(j), bool)
+        if not EVENT_SMOOTH or not self.event_pieces:
+            return out
+        live = np.ones(len(j), bool)
+        while live.any():
+            piece = live & (h.kind[np.maximum(j, 0)] == SplitKind.PIECE) & (j >= 0)
+            out[piece] = np.isin(j[piece], np.fromiter(self.event_pieces, np.int64))
+            live &= ~piece & (j >= 0)
+            j[live] = h.parent[j[live]]
+            live &= j >= 0
+        return out
 
     @staticmethod
     def _shooter_key(shooter: int, is_light: bool) -> tuple:
@@ -555,6 +579,7 @@ class DiscontinuityDriver:
         self.c.disc_introduced += 1
         if sides is None:
             self.c.disc_event_splits += 1
+            self.event_pieces.update(int(k) for k in kids)
         else:
             shooter, is_light, e, umbra, regions = sides
             self._record_sides(shooter, is_light, e, kids, split, umbra=umbra, regions=regions)
