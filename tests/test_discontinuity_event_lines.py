@@ -204,3 +204,62 @@ def test_event_line_pieces_fill_their_parallelograms_and_record_no_side_float64(
     assert kids
     assert all(h.support[k] is None for k in kids)
     assert not any(k in h.known for k in kids)
+
+
+@pytest.fixture(scope="module")
+def overhang_solves():
+    """figure2_area, exact visibility, M3 + DM + event lines with pieces that overhang their parallelograms
+    (``driver.EVENT_WHOLE = False``), their samples beyond the support kept (``EVENT_SMOOTH``) or moved inside."""
+    from wavjax.discontinuity import driver
+    from wavjax.solver import METHODS
+
+    scene = figure2_area()
+    cfg = wj.SolverConfig(
+        basis="M3", eps=1e-4, min_area=1e-5, visibility="exact", dtype="float64", discontinuities=True,
+        dm_event_lines=True,
+    )  # fmt: skip
+    out = {}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(driver, "EVENT_WHOLE", False)
+        for smooth in (True, False):
+            mp.setattr(driver, "EVENT_SMOOTH", smooth)
+            solver = METHODS["shooting"](scene, cfg)
+            sol = solver.run()
+            pts = sol.surface_points("floor", 64)
+            ref = exact_direct_radiosity(scene, "floor", pts)
+            err = float(np.linalg.norm(sol.radiosity(pts, "floor") - ref) / np.linalg.norm(ref))
+            out[smooth] = (solver, sol, err)
+    return out
+
+
+def test_event_pieces_keep_their_samples_beyond_the_support_float64(overhang_solves):
+    """Masked event pieces (and their regular descendants) sample visibility at their own quadrature nodes beyond
+    the support; shadow pieces move theirs to the nearest point inside (a lit piece is not darkened)."""
+    solver, _, _ = overhang_solves[True]
+    h = solver.h
+    ev = np.array(sorted(solver.dm.event_pieces), np.int64)
+    assert len(ev) and np.all(solver.dm.pieces_smooth(ev))
+    masked = np.array([i for i in range(h.size) if h.support[i] is not None and not h.empty[i]], np.int64)
+    smooth = solver.dm.pieces_smooth(masked)
+    assert smooth.any() and (~smooth).any()  # both kinds of masked nodes are in this mesh
+    st = np.concatenate([solver.st_q, 0.5 + (solver.st_t - 0.5) * (1.0 - 2e-4)])
+    got = solver._inside_st(masked, st)
+    outside = ~shapely.intersects_xy(
+        np.array([h.support[i] for i in masked], dtype=object)[:, None], st[None, :, 0], st[None, :, 1]
+    )
+    assert outside[smooth].any() and outside[~smooth].any()
+    kept = np.all(np.abs(got - st[None]) <= 0.0, axis=2)
+    assert np.all(kept[smooth])  # every sample of an event piece where it was
+    assert not np.any(kept[~smooth] & outside[~smooth])  # every outside sample of a shadow piece moved
+
+
+def test_event_pieces_with_their_own_samples_are_more_accurate_and_smaller_float64(overhang_solves):
+    """Against the exact direct light (64 x 64 points on the floor), eps 1e-4. Measured: 0.127 % in 659 KB with the
+    samples kept, 0.197 % in 1,026 KB with them moved inside (the nearest point's visibility adds a kink along the
+    line, which the projection over the parallelogram sees and the oracle refines)."""
+    s_solver, s_sol, s_err = overhang_solves[True]
+    c_solver, c_sol, c_err = overhang_solves[False]
+    assert s_err <= 1.5e-3 and s_err <= 0.75 * c_err, (s_err, c_err)
+    assert s_solver.h.memory_bytes() <= 0.8 * c_solver.h.memory_bytes()
+    em = np.array(s_sol.stats["emitted_power"])
+    assert np.all(np.abs(np.array(s_sol.stats["balance_residual"])) <= tol("float64", "dm_balance") * em)
