@@ -704,6 +704,46 @@ def test_refine_umbra_without_tests_at_levels_without_leaves_equals_every_level_
     assert refined > 0 and stopped_untested > 0 and n_fast < n_ref
 
 
+def test_umbra_work_ahead_predicts_a_refinement_stopped_before_any_test(monkeypatch):
+    # float64, seeded: events.umbra_work_ahead on a refine_eee=False call's band, with the number of its
+    # piece_shadows that meet the band, is the exact threshold of max_umbra_work below which the EEE refinement
+    # stops before testing any point: at max_work = prediction - 1 no point is tested, the umbra is U_sup (the
+    # rough call's, to the bit) and umbra_exact is False; at max_work = prediction points are tested. Both sides
+    # of the threshold at several eec_tol over random 8-occluder scenes and a two-occluder scene.
+    from wavjax.discontinuity import events
+
+    rng = np.random.default_rng(29)
+    light = light_square(2.0, 2.0, 2.0, 0.25)
+    scenes = [[square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)] for _ in range(4)]
+    a = square(1.55, 2.0, 1.0, 0.45)
+    b = (square(0, 0, 0, 0.45) @ _rotation([0, 0, 1], 0.4).T) + [2.5, 2.05, 1.3]
+    scenes.append([a, b])
+    tested = []
+    exact = events.umbra_at
+    monkeypatch.setattr(events, "umbra_at", lambda x, *a, **k: (tested.append(len(x)), exact(x, *a, **k))[1])
+    checked = 0
+    for occs in scenes:
+        for eec_tol in (2e-3, 4e-3, 1e-2, 3e-2):
+            rough = shadow_regions(RECEIVER, light, occs, eec_tol=eec_tol, refine_eee=False)
+            assert rough.n_eee >= 1 and len(rough.piece_shadows) >= len(occs)  # every scene has an EEE band
+            n = int(np.sum(shapely.intersects(np.array(rough.piece_shadows, dtype=object), rough.eee_region)))
+            w = events.umbra_work_ahead(rough.eee_region, n, eec_tol)
+            assert w >= 5 * n > 0
+            tested.clear()
+            r = shadow_regions(RECEIVER, light, occs, eec_tol=eec_tol, max_umbra_work=w - 1, umbra_memo={})
+            assert sum(tested) == 0 and not r.umbra_exact and not r.umbra_refined
+            assert shapely.to_wkb(r.umbra) == shapely.to_wkb(rough.umbra)
+            assert shapely.to_wkb(r.penumbra) == shapely.to_wkb(rough.penumbra)
+            tested.clear()
+            shadow_regions(RECEIVER, light, occs, eec_tol=eec_tol, max_umbra_work=w, umbra_memo={})
+            assert sum(tested) > 0
+            checked += 1
+    assert checked == 20
+    assert events.umbra_work_ahead(Polygon(), 10, 1e-2) == 0
+    with pytest.raises(ValueError, match="eec_tol"):
+        events.umbra_work_ahead(rough.eee_region, 10, 0.0)
+
+
 def _closed_convex_groups_loop(pieces: list[np.ndarray], n_r: np.ndarray, d_r: float, tol: float) -> list[list[int]]:
     """events._closed_convex_groups before session 14 (dict loops over the edges), kept as the reference.
 

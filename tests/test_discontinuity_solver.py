@@ -337,3 +337,69 @@ def test_patches_clear_of_an_eee_bands_umbra_split_along_the_surfaces_shadow(mon
         x = surface_parallelogram(surf)[0].point(st[:, 0], st[:, 1])
         Bo, Bn = old.radiosity(x, i, clamp=True), new.radiosity(x, i, clamp=True)
         np.testing.assert_allclose(Bn, Bo, rtol=0, atol=1e-12 * float(np.abs(Bo).max()))
+
+
+@pytest.mark.parametrize("max_work", [90, 250])
+def test_patches_whose_umbra_refinement_would_stop_split_along_the_surfaces_shadow(monkeypatch, max_work):
+    """float64, the EEE-band scene with a small MAX_UMBRA_WORK: a split candidate meeting U_sup whose own EEE
+    refinement is predicted to stop before testing a point (``driver.PREDICT_STOP``: the surface's band on the patch
+    and the pieces whose shadow meets it, ``events.umbra_work_ahead``) is split along the surface's mapped shadow.
+    At every firing the patch's own regions (computed beside it) have their refinement stopped (umbra_exact False)
+    and give the same split: both or neither, the same sides, pieces within 1e-12 of the patch's area; the solve
+    computes fewer regions than with PREDICT_STOP off, introduces the same splits, has the same node count, and B
+    within 1e-12 of max B at 500 random points per surface."""
+    import shapely
+    from shapely import symmetric_difference
+
+    from wavjax.discontinuity import driver
+    from wavjax.discontinuity.driver import DiscontinuityDriver
+    from wavjax.discontinuity.split import split_patch
+    from wavjax.geometry import surface_parallelogram
+
+    def split_of(found, patch, max_vertices):  # _split_along_shadow's choice of region and split
+        regions, shadow = found
+        for region in [regions.umbra, shadow] if regions.umbra_exact else [shadow]:
+            if not region.is_empty:
+                split = split_patch(patch, region, max_vertices=max_vertices)
+                if split is not None and not any(len(p.interiors) for p in split.pieces):
+                    return region is regions.umbra, split
+        return None
+
+    compared, own_exact = [], []
+    predict = DiscontinuityDriver._refinement_stops
+
+    def checked(self, shooter, e, r, light):
+        out = predict(self, shooter, e, r, light)
+        if out:
+            h = self.h
+            patch = h.support[r] if h.support[r] is not None else shapely.box(0, 0, 1, 1)
+            own = self._regions_on(shooter, False, e, r, light, mapped=False)
+            mapped = self._mapped(self._surface_regions(shooter, False, e, int(h.surface[r]), light), r)
+            own_exact.append(own[0].umbra_exact)
+            compared.append((split_of(own, patch, self.cfg.max_vertices), split_of(mapped, patch, self.cfg.max_vertices)))
+        return out
+
+    scene = _eee_band_scene()
+    cfg = wj.SolverConfig(basis="M3", dtype="float64", discontinuities=True, visibility="ray", eps=2e-3, min_area=5e-3)
+    monkeypatch.setattr(driver, "MAX_UMBRA_WORK", max_work)
+    monkeypatch.setattr(DiscontinuityDriver, "_refinement_stops", checked)
+    new = wj.solve(scene, cfg)
+    monkeypatch.setattr(driver, "PREDICT_STOP", False)
+    old = wj.solve(scene, cfg)
+    assert len(compared) >= 1 and not any(own_exact)  # it fired, and every own refinement it skipped would stop
+    for a, b in compared:
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a[0] is b[0] is False  # along the shadow
+            assert a[1].inside == b[1].inside and len(a[1].pieces) == len(b[1].pieces)
+            for p, q in zip(a[1].pieces, b[1].pieces, strict=True):
+                assert symmetric_difference(p, q).area <= 1e-12
+    dn, do = new.stats["discontinuities"], old.stats["discontinuities"]
+    assert dn["computed"] - len(compared) < do["computed"] and dn["introduced"] == do["introduced"] > 0
+    assert new.hierarchy.size == old.hierarchy.size
+    rng = np.random.default_rng(0)
+    for i, surf in enumerate(scene.surfaces):
+        st = rng.uniform(0.01, 0.99, (500, 2))
+        x = surface_parallelogram(surf)[0].point(st[:, 0], st[:, 1])
+        Bo, Bn = old.radiosity(x, i, clamp=True), new.radiosity(x, i, clamp=True)
+        np.testing.assert_allclose(Bn, Bo, rtol=0, atol=1e-12 * float(np.abs(Bo).max()))

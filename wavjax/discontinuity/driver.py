@@ -16,7 +16,7 @@ import shapely.affinity
 
 from ..geometry import edge_connected_groups
 from .event_lines import event_lines
-from .events import ShadowRegions, clean_polygonal, shadow_regions
+from .events import ShadowRegions, clean_polygonal, shadow_regions, umbra_work_ahead
 from .pushpull import special_push_pull
 from .split import extend_to_cover, split_patch
 
@@ -32,6 +32,10 @@ _CLIP_MARGIN = 1e-3  # of the patch's side: the surface's regions clipped a litt
 # a patch on an EEE-band surface that crosses the shadow clear of U_sup is split along the surface's mapped shadow,
 # without its own EEE-refined regions (``DiscontinuityDriver._clear_of_umbra_sup``); False: its own regions
 SHADOW_ONLY = True
+# a patch on an EEE-band surface whose own EEE refinement would stop at MAX_UMBRA_WORK before it tests a point
+# (predicted from the surface's band and occluder pieces, ``DiscontinuityDriver._refinement_stops``) is split along
+# the surface's mapped shadow, without its own regions; False: its own regions
+PREDICT_STOP = True
 # An event line is cut along (extended to the patch's border) when it runs along at least this share of its chord
 # through the patch: lines end at their junctions, and the extension costs nothing (both pieces are whole
 # parallelograms, see _event_cut). 0 / 0.3 / 0.6 / 1 made the same meshes to within 2 % on Figure 2(b).
@@ -52,6 +56,7 @@ class DiscontinuityDriver:
         self._lines_memo: dict = {}  # EV / VE event lines per (shooter, emitter node, receiver surface): _lines_on
         self._regions_shot: tuple | None = None
         self._unknown_last: tuple | None = None  # (shooter key, e_idx, r_idx) of the links last found unknown
+        self.n_stop_predicted = 0  # split candidates split along the mapped shadow by _refinement_stops
 
     @staticmethod
     def _shooter_key(shooter: int, is_light: bool) -> tuple:
@@ -418,17 +423,7 @@ class DiscontinuityDriver:
         root = int(h.roots[int(h.surface[r])])
         umbra, shadow = regions.umbra, self._surface_shadow(regions)
         if r != root:
-            # node (s, t) -> root (s, t): st_root = M st + c, both parallelograms in the surface's plane
-            A = np.stack([h.u[root], h.v[root]], axis=1)
-            G = np.linalg.solve(A.T @ A, A.T)
-            M = G @ np.stack([h.u[r], h.v[r]], axis=1)
-            c = G @ (h.origin[r] - h.origin[root])
-            m = _CLIP_MARGIN
-            sq = np.array([[-m, -m], [1 + m, -m], [1 + m, 1 + m], [-m, 1 + m]])
-            clip = shapely.polygons(sq @ M.T + c)
-            Mi = np.linalg.inv(M)
-            ci = -Mi @ c
-            aff = [Mi[0, 0], Mi[0, 1], Mi[1, 0], Mi[1, 1], ci[0], ci[1]]
+            aff, clip = self._root_to_node(r)
             umbra, shadow = (
                 clean_polygonal(shapely.affinity.affine_transform(g, aff))
                 for g in shapely.intersection([umbra, shadow], clip)
@@ -439,6 +434,7 @@ class DiscontinuityDriver:
             penumbra=clean_polygonal(shapely.difference(shadow, umbra)),
             boundaries=[],  # not mapped: the split needs the regions only
             domain=shapely.box(-_CLIP_MARGIN, -_CLIP_MARGIN, 1 + _CLIP_MARGIN, 1 + _CLIP_MARGIN),
+            piece_shadows=(),
         )
         return out, shadow
 
@@ -483,6 +479,32 @@ class DiscontinuityDriver:
             return mapped, shadow
         return None
 
+    def _refinement_stops(self, shooter, e: int, r: int, light) -> bool:
+        """On a surface whose shadow holds an EEE band: whether patch r's own EEE refinement would stop at
+        MAX_UMBRA_WORK before it tests any point (``events.umbra_work_ahead``), so that its umbra would be U_sup
+        and its split the one along its shadow, which the surface's mapped shadow gives up to rounding.
+
+        Predicted from the surface's band clipped to the patch (mapped to its (s, t) and clipped to its square,
+        as the patch's own band is) and the surface's occluder pieces whose shadow meets it: the patch's own band
+        holds it up to rounding (its slivers are removed at the patch's scale, finer than the surface's), so the
+        work predicted is, up to rounding, no more than the patch's own refinement counts."""
+        h = self.h
+        regions = self._surface_regions(shooter, False, e, int(h.surface[r]), light)
+        if regions.eee_region.is_empty or not regions.piece_shadows:
+            return False
+        aff, clip = self._root_to_node(r)
+        band = shapely.intersection(regions.eee_region, clip)
+        if band.is_empty:
+            return False
+        tree = self._prepared_memo.get((id(regions), "piece-tree"))
+        if tree is None:
+            tree = self._prepared_memo[(id(regions), "piece-tree")] = shapely.STRtree(regions.piece_shadows)
+        n_pieces = len(tree.query(band, predicate="intersects"))
+        band = clean_polygonal(
+            shapely.intersection(shapely.affinity.affine_transform(band, aff), shapely.box(0, 0, 1, 1))
+        )
+        return umbra_work_ahead(band, n_pieces, EEE_TOL) > MAX_UMBRA_WORK
+
     def _split_along_shadow(self, shooter, is_light, e: int, r: int):
         h, cfg = self.h, self.cfg
         light = self._light_polygon(shooter, is_light, e)
@@ -502,6 +524,9 @@ class DiscontinuityDriver:
                 return None
             if found is False and not is_light and SHADOW_ONLY:  # only the shadow can cut it: the surface's
                 found = self._clear_of_umbra_sup(shooter, e, r, light, patch) or False
+            if found is False and not is_light and PREDICT_STOP and self._refinement_stops(shooter, e, r, light):
+                self.n_stop_predicted += 1  # its own umbra would be U_sup: the split is along the shadow
+                found = self._mapped(self._surface_regions(shooter, False, e, int(h.surface[r]), light), r)
             # an EEE band on the surface: the patch's own regions; a point light's too (cheap, and its
             # pieces' parallelograms touch the hard shadow, where rounding decides the known sides)
             if found is False or (found and is_light):

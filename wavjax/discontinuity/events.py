@@ -61,7 +61,7 @@ from wavjax.geometry import CLEAN_AREA_RTOL, Parallelogram, clean_polygonal
 from wavjax.geometry import newell_normal as _newell
 from wavjax.geometry import plane_frame as _frame
 
-__all__ = ["ShadowRegions", "shadow_regions", "clean_polygonal", "umbra_at"]
+__all__ = ["ShadowRegions", "shadow_regions", "clean_polygonal", "umbra_at", "umbra_work_ahead"]
 
 # Relative tolerances (relative to the scene extent / the domain area).
 _SEP_RTOL = 1e-9  # a vertex this close to a separating plane counts as on it
@@ -86,6 +86,9 @@ class ShadowRegions:
     umbra_refined: whether the umbra in eee_region was resolved to eec_tol.
     umbra_exact: False when an EEE band was left unresolved (refine_eee=False, or max_umbra_work): the
         umbra is then U_sup, which may hold points that see a sliver of the light; the shadow stays exact.
+    piece_shadows: the shadow (umbra and penumbra) of each clipped convex occluder piece, in the same (s, t),
+        where an area light leaves an EEE band (else empty): the pieces whose shadow reaches a part of the band
+        are the ones its refinement tests (``umbra_work_ahead``).
     """
 
     umbra: BaseGeometry
@@ -99,6 +102,7 @@ class ShadowRegions:
     umbra_refined: bool = False
     n_occluders: int = field(default=0)
     umbra_exact: bool = True
+    piece_shadows: tuple = ()
 
     @property
     def shadow(self) -> BaseGeometry:
@@ -637,6 +641,39 @@ def _umbra_memo(x: np.ndarray, light: np.ndarray, pieces, memo) -> np.ndarray:
     return out
 
 
+def umbra_work_ahead(band: BaseGeometry, n_pieces: int, eec_tol: float) -> int:
+    """The work (points times max(1, n_pieces)) that the EEE refinement of ``shadow_regions`` counts on this band
+    up to and including its first quadtree level where a cell can be a leaf (cells of size <= 8 eec_tol).
+
+    Every cell of a level has the same size, and a cell larger than 8 eec_tol splits whatever its points'
+    answers, so these levels' cells (those meeting the band) and their unique points follow from the band's
+    geometry alone; the refinement counts a level's work before testing it. So with max_umbra_work below this
+    figure the refinement stops before it tests any point and the umbra is U_sup (``umbra_exact`` False); with
+    max_umbra_work at or above it, it tests points (and may still stop later). band in the receiver's (s, t),
+    n_pieces the occluder pieces whose shadow meets the band (``ShadowRegions.piece_shadows``)."""
+    if not (np.isfinite(eec_tol) and eec_tol > 0):
+        raise ValueError(f"eec_tol must be a positive number, got {eec_tol!r}")
+    if band.is_empty:
+        return 0
+    x0, y0, x1, y1 = band.bounds
+    cells = np.array([[x0, y0, max(x1 - x0, y1 - y0)]])
+    offsets = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [0.5, 0.5]])
+    shapely.prepare(band)
+    work = 0
+    while len(cells):
+        boxes = shapely.box(cells[:, 0], cells[:, 1], cells[:, 0] + cells[:, 2], cells[:, 1] + cells[:, 2])
+        cells = cells[shapely.intersects(band, boxes)]
+        if not len(cells):
+            break
+        pts = (cells[:, None, :2] + cells[:, None, 2:] * offsets[None]).reshape(-1, 2)
+        work += len(np.unique(np.round(pts, 13), axis=0)) * max(1, int(n_pieces))
+        if not np.all(cells[:, 2] > 8 * eec_tol):
+            break  # the first level with possible leaves: tested, after its work is counted
+        half = cells[:, 2:] / 2
+        cells = np.concatenate([np.c_[cells[:, :2] + half * o, half] for o in offsets[:4]])
+    return work
+
+
 def _refine_umbra(
     band: BaseGeometry,
     u_inf,
@@ -834,7 +871,7 @@ def shadow_regions(
     point_shadows = [regions[i * P : (i + 1) * P] for i in range(len(vertices))]
     if kind == "point":
         umbra = clean_polygonal(shapely.union_all(point_shadows[0]) if pieces else empty, ref_area)
-        penumbra, band, n_eee, refined = empty, empty, 0, False
+        penumbra, band, n_eee, refined, piece_shadows = empty, empty, 0, False, []
     else:
         off = len(vertices) * P
         per_light_regions = [regions[off + i * P : off + (i + 1) * P] for i in range(len(light_pieces))]
@@ -887,6 +924,7 @@ def shadow_regions(
         umbra_refined=refined,
         n_occluders=len(occ),
         umbra_exact=n_eee == 0 or refined,
+        piece_shadows=tuple(piece_shadows) if n_eee else (),
     )
 
 
