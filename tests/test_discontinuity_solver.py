@@ -376,7 +376,8 @@ def test_patches_whose_umbra_refinement_would_stop_split_along_the_surfaces_shad
             own = self._regions_on(shooter, False, e, r, light, mapped=False)
             mapped = self._mapped(self._surface_regions(shooter, False, e, int(h.surface[r]), light), r)
             own_exact.append(own[0].umbra_exact)
-            compared.append((split_of(own, patch, self.cfg.max_vertices), split_of(mapped, patch, self.cfg.max_vertices)))
+            mv = self.cfg.max_vertices
+            compared.append((split_of(own, patch, mv), split_of(mapped, patch, mv)))
         return out
 
     scene = _eee_band_scene()
