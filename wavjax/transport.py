@@ -75,7 +75,7 @@ from .kernels import bucket, point_constant, transport_blocks
 from .quadrature import gauss_square
 from .supports import SupportEdges
 
-__all__ = ["freeze", "FrozenTransport", "BlockCache", "Probe", "point_vectors"]
+__all__ = ["freeze", "FrozenTransport", "BlockCache", "Probe", "point_vectors", "restarted_gmres"]
 
 _CHUNK = 4096  # links per block computation (bounds the kernel's temporaries)
 
