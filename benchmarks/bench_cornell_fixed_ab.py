@@ -7,7 +7,7 @@ variant first. Prints figures, asserts nothing.
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_cornell_fixed_ab.py --old <checkout> \\
         [--eps 0.1] [--min-area 1e-3] [--repeat 3]
 
-``--functions`` lists module.function names swapped (default: the session-15 fixed-cost changes).
+``--functions`` lists module.function names swapped (default: the array-operation fixed-cost changes).
 """
 
 from __future__ import annotations

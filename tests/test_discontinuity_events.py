@@ -627,10 +627,29 @@ def test_umbra_at_area_decisions_equal_the_overlay_reference():
     np.testing.assert_array_equal(umbra_at(x, ell, occs), events._umbra_at_overlay(x, ell, occs))
 
 
+def _eee_scenes(rng, n: int) -> list:
+    """n random scenes of 8 square occluders and one of two (one turned), each casting an EEE band from
+    ``light_square(2, 2, 2, 0.25)`` onto RECEIVER."""
+    scenes = [[square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)] for _ in range(n)]
+    a = square(1.55, 2.0, 1.0, 0.45)
+    b = (square(0, 0, 0, 0.45) @ _rotation([0, 0, 1], 0.4).T) + [2.5, 2.05, 1.3]
+    return scenes + [[a, b]]
+
+
+def _count_umbra_tests(monkeypatch) -> list:
+    """A list that gets the number of points of every ``events.umbra_at`` call from now on."""
+    from wavjax.discontinuity import events
+
+    tested = []
+    exact = events.umbra_at
+    monkeypatch.setattr(events, "umbra_at", lambda x, *a, **k: (tested.append(len(x)), exact(x, *a, **k))[1])
+    return tested
+
+
 def _refine_umbra_every_level(band, u_inf, receiver, light, pieces, piece_shadows, eec_tol, ref_area, memo=None,
                               max_work=None):  # fmt: skip
-    """The quadtree of events._refine_umbra before session 14, kept as the reference: it tests the corners and
-    centre of every level's cells, also at levels where no cell can be a leaf (h > 8 eec_tol)."""
+    """The EEE quadtree tested at every level, kept as the reference for events._refine_umbra: it tests the
+    corners and centre of every level's cells, also at levels where no cell can be a leaf (h > 8 eec_tol)."""
     from wavjax.discontinuity import events
 
     if band.is_empty:
@@ -671,15 +690,9 @@ def test_refine_umbra_without_tests_at_levels_without_leaves_equals_every_level_
     # different levels; fewer points tested; a bound reached before the first possible leaf tests no point.
     from wavjax.discontinuity import events
 
-    rng = np.random.default_rng(23)
     light = light_square(2.0, 2.0, 2.0, 0.25)
-    scenes = [[square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)] for _ in range(3)]
-    a = square(1.55, 2.0, 1.0, 0.45)
-    b = (square(0, 0, 0, 0.45) @ _rotation([0, 0, 1], 0.4).T) + [2.5, 2.05, 1.3]
-    scenes.append([a, b])
-    tested = []
-    exact = events.umbra_at
-    monkeypatch.setattr(events, "umbra_at", lambda x, *a, **k: (tested.append(len(x)), exact(x, *a, **k))[1])
+    scenes = _eee_scenes(np.random.default_rng(23), 3)
+    tested = _count_umbra_tests(monkeypatch)
     fast = events._refine_umbra
     n_fast = n_ref = stopped_untested = refined = 0
     for occs in scenes:
@@ -712,15 +725,9 @@ def test_umbra_work_ahead_predicts_a_refinement_stopped_before_any_test(monkeypa
     # of the threshold at several eec_tol over random 8-occluder scenes and a two-occluder scene.
     from wavjax.discontinuity import events
 
-    rng = np.random.default_rng(29)
     light = light_square(2.0, 2.0, 2.0, 0.25)
-    scenes = [[square(*rng.uniform(1.0, 3.0, 2), rng.uniform(0.3, 1.0), 0.25) for _ in range(8)] for _ in range(4)]
-    a = square(1.55, 2.0, 1.0, 0.45)
-    b = (square(0, 0, 0, 0.45) @ _rotation([0, 0, 1], 0.4).T) + [2.5, 2.05, 1.3]
-    scenes.append([a, b])
-    tested = []
-    exact = events.umbra_at
-    monkeypatch.setattr(events, "umbra_at", lambda x, *a, **k: (tested.append(len(x)), exact(x, *a, **k))[1])
+    scenes = _eee_scenes(np.random.default_rng(29), 4)
+    tested = _count_umbra_tests(monkeypatch)
     checked = 0
     for occs in scenes:
         for eec_tol in (2e-3, 4e-3, 1e-2, 3e-2):

@@ -276,6 +276,51 @@ def test_patches_wholly_in_the_penumbra_of_an_eee_band_skip_their_own_regions(mo
         np.testing.assert_array_equal(getattr(hn, f)[: hn.size], getattr(ho, f)[: ho.size])
 
 
+def _split_of(found, patch, max_vertices):
+    """``_split_along_shadow``'s choice of region and split for found = (regions, shadow) or None: (along the
+    umbra?, the split) or None."""
+    from wavjax.discontinuity.split import split_patch
+
+    if found is None:
+        return None
+    regions, shadow = found
+    for region in [regions.umbra, shadow] if regions.umbra_exact else [shadow]:
+        if not region.is_empty:
+            split = split_patch(patch, region, max_vertices=max_vertices)
+            if split is not None and not any(len(p.interiors) for p in split.pieces):
+                return region is regions.umbra, split
+    return None
+
+
+def _assert_same_splits_and_radiosity(compared, new, old, scene):
+    """A driver shortcut's solve (new) against the path it skips (old): at every firing the two (own, shortcut)
+    splits of ``compared`` are both or neither, along the shadow (the umbra cannot meet the patch), with the same
+    sides and pieces within 1e-12 of the patch's area; fewer regions computed (the check's own regions, computed
+    beside the shortcut, count in the new solve's), the same splits introduced, the same node count, and B within
+    1e-12 of max B at 500 random points per surface (not a 2^-n grid: points on leaf borders pick either side's
+    polynomial by rounding)."""
+    from shapely import symmetric_difference
+
+    from wavjax.geometry import surface_parallelogram
+
+    for a, b in compared:
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a[0] is b[0] is False
+            assert a[1].inside == b[1].inside and len(a[1].pieces) == len(b[1].pieces)
+            for p, q in zip(a[1].pieces, b[1].pieces, strict=True):
+                assert symmetric_difference(p, q).area <= 1e-12
+    dn, do = new.stats["discontinuities"], old.stats["discontinuities"]
+    assert dn["computed"] - len(compared) < do["computed"] and dn["introduced"] == do["introduced"] > 0
+    assert new.hierarchy.size == old.hierarchy.size
+    rng = np.random.default_rng(0)
+    for i, surf in enumerate(scene.surfaces):
+        st = rng.uniform(0.01, 0.99, (500, 2))
+        x = surface_parallelogram(surf)[0].point(st[:, 0], st[:, 1])
+        Bo, Bn = old.radiosity(x, i, clamp=True), new.radiosity(x, i, clamp=True)
+        np.testing.assert_allclose(Bn, Bo, rtol=0, atol=1e-12 * float(np.abs(Bo).max()))
+
+
 def test_patches_clear_of_an_eee_bands_umbra_split_along_the_surfaces_shadow(monkeypatch):
     """float64, the EEE-band scene: a split candidate that crosses the shadow clear of U_sup is split along the
     surface's mapped shadow (``driver.SHADOW_ONLY``), without the patch's own EEE-refined regions. At every such
@@ -283,23 +328,8 @@ def test_patches_clear_of_an_eee_bands_umbra_split_along_the_surfaces_shadow(mon
     neither, the same pieces' sides, each piece within 1e-12 of the patch's area (rounding of the affine map);
     fewer regions computed, the same splits introduced, the same node count, and B within 1e-12 of max B at 500
     random points per surface (measured 5e-16: the pieces' parallelograms may start at another corner)."""
-    from shapely import symmetric_difference
-
     from wavjax.discontinuity import driver
     from wavjax.discontinuity.driver import DiscontinuityDriver
-    from wavjax.discontinuity.split import split_patch
-    from wavjax.geometry import surface_parallelogram
-
-    def split_of(found, patch, max_vertices):  # _split_along_shadow's choice of region and split
-        if found is None:
-            return None
-        regions, shadow = found
-        for region in [regions.umbra, shadow] if regions.umbra_exact else [shadow]:
-            if not region.is_empty:
-                split = split_patch(patch, region, max_vertices=max_vertices)
-                if split is not None and not any(len(p.interiors) for p in split.pieces):
-                    return region is regions.umbra, split
-        return None
 
     compared = []
     shortcut = DiscontinuityDriver._clear_of_umbra_sup
@@ -308,7 +338,9 @@ def test_patches_clear_of_an_eee_bands_umbra_split_along_the_surfaces_shadow(mon
         out = shortcut(self, shooter, e, r, light, patch)
         if out is not None:
             own = self._regions_on(shooter, False, e, r, light, mapped=False)
-            compared.append((split_of(own, patch, self.cfg.max_vertices), split_of(out, patch, self.cfg.max_vertices)))
+            compared.append(
+                (_split_of(own, patch, self.cfg.max_vertices), _split_of(out, patch, self.cfg.max_vertices))
+            )
         return out
 
     scene = _eee_band_scene()
@@ -319,24 +351,7 @@ def test_patches_clear_of_an_eee_bands_umbra_split_along_the_surfaces_shadow(mon
     old = wj.solve(scene, cfg)
     splits = [(a, b) for a, b in compared if a is not None or b is not None]
     assert len(splits) >= 1  # the shortcut split something here
-    for a, b in compared:
-        assert (a is None) == (b is None)
-        if a is not None:
-            assert a[0] is b[0] is False  # along the shadow: the umbra cannot meet the patch
-            assert a[1].inside == b[1].inside and len(a[1].pieces) == len(b[1].pieces)
-            for p, q in zip(a[1].pieces, b[1].pieces, strict=True):
-                assert symmetric_difference(p, q).area <= 1e-12
-    dn, do = new.stats["discontinuities"], old.stats["discontinuities"]
-    # the check's own regions (computed beside the shortcut) are counted in the new solve's
-    assert dn["computed"] - len(compared) < do["computed"] and dn["introduced"] == do["introduced"] > 0
-    assert new.hierarchy.size == old.hierarchy.size
-    # random points: on a grid of 2^-n points, points on leaf borders pick either side's polynomial by rounding
-    rng = np.random.default_rng(0)
-    for i, surf in enumerate(scene.surfaces):
-        st = rng.uniform(0.01, 0.99, (500, 2))
-        x = surface_parallelogram(surf)[0].point(st[:, 0], st[:, 1])
-        Bo, Bn = old.radiosity(x, i, clamp=True), new.radiosity(x, i, clamp=True)
-        np.testing.assert_allclose(Bn, Bo, rtol=0, atol=1e-12 * float(np.abs(Bo).max()))
+    _assert_same_splits_and_radiosity(compared, new, old, scene)
 
 
 @pytest.mark.parametrize("max_work", [90, 250])
@@ -349,21 +364,9 @@ def test_patches_whose_umbra_refinement_would_stop_split_along_the_surfaces_shad
     computes fewer regions than with PREDICT_STOP off, introduces the same splits, has the same node count, and B
     within 1e-12 of max B at 500 random points per surface."""
     import shapely
-    from shapely import symmetric_difference
 
     from wavjax.discontinuity import driver
     from wavjax.discontinuity.driver import DiscontinuityDriver
-    from wavjax.discontinuity.split import split_patch
-    from wavjax.geometry import surface_parallelogram
-
-    def split_of(found, patch, max_vertices):  # _split_along_shadow's choice of region and split
-        regions, shadow = found
-        for region in [regions.umbra, shadow] if regions.umbra_exact else [shadow]:
-            if not region.is_empty:
-                split = split_patch(patch, region, max_vertices=max_vertices)
-                if split is not None and not any(len(p.interiors) for p in split.pieces):
-                    return region is regions.umbra, split
-        return None
 
     compared, own_exact = [], []
     predict = DiscontinuityDriver._refinement_stops
@@ -377,7 +380,7 @@ def test_patches_whose_umbra_refinement_would_stop_split_along_the_surfaces_shad
             mapped = self._mapped(self._surface_regions(shooter, False, e, int(h.surface[r]), light), r)
             own_exact.append(own[0].umbra_exact)
             mv = self.cfg.max_vertices
-            compared.append((split_of(own, patch, mv), split_of(mapped, patch, mv)))
+            compared.append((_split_of(own, patch, mv), _split_of(mapped, patch, mv)))
         return out
 
     scene = _eee_band_scene()
@@ -388,19 +391,4 @@ def test_patches_whose_umbra_refinement_would_stop_split_along_the_surfaces_shad
     monkeypatch.setattr(driver, "PREDICT_STOP", False)
     old = wj.solve(scene, cfg)
     assert len(compared) >= 1 and not any(own_exact)  # it fired, and every own refinement it skipped would stop
-    for a, b in compared:
-        assert (a is None) == (b is None)
-        if a is not None:
-            assert a[0] is b[0] is False  # along the shadow
-            assert a[1].inside == b[1].inside and len(a[1].pieces) == len(b[1].pieces)
-            for p, q in zip(a[1].pieces, b[1].pieces, strict=True):
-                assert symmetric_difference(p, q).area <= 1e-12
-    dn, do = new.stats["discontinuities"], old.stats["discontinuities"]
-    assert dn["computed"] - len(compared) < do["computed"] and dn["introduced"] == do["introduced"] > 0
-    assert new.hierarchy.size == old.hierarchy.size
-    rng = np.random.default_rng(0)
-    for i, surf in enumerate(scene.surfaces):
-        st = rng.uniform(0.01, 0.99, (500, 2))
-        x = surface_parallelogram(surf)[0].point(st[:, 0], st[:, 1])
-        Bo, Bn = old.radiosity(x, i, clamp=True), new.radiosity(x, i, clamp=True)
-        np.testing.assert_allclose(Bn, Bo, rtol=0, atol=1e-12 * float(np.abs(Bo).max()))
+    _assert_same_splits_and_radiosity(compared, new, old, scene)

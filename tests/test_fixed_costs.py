@@ -1,4 +1,4 @@
-"""Host-side fixed costs of the galerkin passes cut in array operations (session 15): the same numbers as the
+"""Host-side fixed costs of the galerkin passes cut in array operations: the same numbers as the
 per-pair code they replace. All float64; every comparison is bit for bit (assert_array_equal)."""
 
 from __future__ import annotations

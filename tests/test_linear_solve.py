@@ -9,10 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import tol
+from test_galerkin import _closed_room
 
 import wavjax as wj
 from wavjax.galerkin import GalerkinSolver
-from wavjax.scenes import box_faces, rectangle
 from wavjax.transport import restarted_gmres
 
 
@@ -31,18 +31,6 @@ def _dense(fr):
     M = np.asarray(jax.vmap(matvec, out_axes=1)(jnp.eye(m, dtype=jnp.float64)))
     b = np.asarray(op._source(E, I, rho))[:n].reshape(-1)
     return M, b
-
-
-def _closed_room() -> wj.Scene:
-    """A closed 2 m box (inward faces), a box on the floor, a square lamp under the ceiling (test_galerkin's)."""
-    faces = box_faces((0, 0, 0), (2, 2, 2), inward=True, prefix="", reflectance=(0.6, 0.5, 0.4))
-    faces += box_faces(
-        (0.7, 0.7, 0), (1.3, 1.3, 0.6), inward=False, prefix="cube_", reflectance=(0.5,) * 3, skip=("bottom",)
-    )
-    faces.append(
-        rectangle((1, 1, 1.99), (0.25, 0, 0), (0, -0.25, 0), reflectance=(0, 0, 0), emission=(50,) * 3, name="lamp")
-    )
-    return wj.Scene(faces, name="closed_room")
 
 
 def test_warm_started_gmres_equals_dense_solve_float64():

@@ -42,7 +42,7 @@ PREDICT_STOP = True
 # parallelograms, see _event_cut). 0 / 0.3 / 0.6 / 1 made the same meshes to within 2 % on Figure 2(b).
 EVENT_CHORD = 0.5
 # Event-line pieces must fill their parallelograms (see _event_cut); False also takes pieces that overhang them
-# (session 14's first variant, worse; benchmarks/bench_event_pieces.py measures where such pieces lose)
+# (their fit over the parallelogram reaches the other side's branch: benchmarks/bench_event_pieces.py)
 EVENT_WHOLE = True
 # Event-line pieces (and their regular descendants) sample visibility at their parallelogram's quadrature nodes
 # where those lie beyond the piece, instead of at the nearest point inside it (``pieces_smooth``): across an event

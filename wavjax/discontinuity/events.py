@@ -655,23 +655,43 @@ def umbra_work_ahead(band: BaseGeometry, n_pieces: int, eec_tol: float) -> int:
         raise ValueError(f"eec_tol must be a positive number, got {eec_tol!r}")
     if band.is_empty:
         return 0
-    x0, y0, x1, y1 = band.bounds
-    cells = np.array([[x0, y0, max(x1 - x0, y1 - y0)]])
-    offsets = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [0.5, 0.5]])
-    shapely.prepare(band)
+    cells = _root_cell(band)
     work = 0
     while len(cells):
-        boxes = shapely.box(cells[:, 0], cells[:, 1], cells[:, 0] + cells[:, 2], cells[:, 1] + cells[:, 2])
-        cells = cells[shapely.intersects(band, boxes)]
+        cells, uniq, _ = _band_level(band, cells)
         if not len(cells):
             break
-        pts = (cells[:, None, :2] + cells[:, None, 2:] * offsets[None]).reshape(-1, 2)
-        work += len(np.unique(np.round(pts, 13), axis=0)) * max(1, int(n_pieces))
+        work += len(uniq) * max(1, int(n_pieces))
         if not np.all(cells[:, 2] > 8 * eec_tol):
             break  # the first level with possible leaves: tested, after its work is counted
-        half = cells[:, 2:] / 2
-        cells = np.concatenate([np.c_[cells[:, :2] + half * o, half] for o in offsets[:4]])
+        cells = _children(cells)
     return work
+
+
+_CELL_POINTS = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [0.5, 0.5]])  # a cell's four corners and its centre
+
+
+def _root_cell(band: BaseGeometry) -> np.ndarray:
+    """The umbra quadtree's root cell f[1, 3] (x, y, size): the square on the band's bounds (band prepared)."""
+    x0, y0, x1, y1 = band.bounds
+    shapely.prepare(band)
+    return np.array([[x0, y0, max(x1 - x0, y1 - y0)]])
+
+
+def _band_level(band: BaseGeometry, cells: np.ndarray):
+    """One quadtree level: the cells f[c, 3] that meet the band, their points' unique (s, t) f[u, 2] (rounded, so
+    that neighbours share corners) and the inverse i[c * 5] from the cells' points to them."""
+    boxes = shapely.box(cells[:, 0], cells[:, 1], cells[:, 0] + cells[:, 2], cells[:, 1] + cells[:, 2])
+    cells = cells[shapely.intersects(band, boxes)]
+    pts = (cells[:, None, :2] + cells[:, None, 2:] * _CELL_POINTS[None]).reshape(-1, 2)
+    uniq, inv = np.unique(np.round(pts, 13), axis=0, return_inverse=True)
+    return cells, uniq, inv
+
+
+def _children(cells: np.ndarray) -> np.ndarray:
+    """The four quadrants of each cell f[c, 3]."""
+    half = cells[:, 2:] / 2
+    return np.concatenate([np.c_[cells[:, :2] + half * o, half] for o in _CELL_POINTS[:4]])
 
 
 def _refine_umbra(
@@ -698,19 +718,13 @@ def _refine_umbra(
         return u_inf
     # Only occluder pieces whose shadow reaches the band can take part in hiding the light there.
     pieces = [pc for pc, sh in zip(pieces, piece_shadows, strict=True) if sh.intersects(band)]
-    x0, y0, x1, y1 = band.bounds
-    cells = np.array([[x0, y0, max(x1 - x0, y1 - y0)]])
-    offsets = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [0.5, 0.5]])
-    shapely.prepare(band)
+    cells = _root_cell(band)
     inside = []
     work = 0
     while len(cells):
-        boxes = shapely.box(cells[:, 0], cells[:, 1], cells[:, 0] + cells[:, 2], cells[:, 1] + cells[:, 2])
-        cells = cells[shapely.intersects(band, boxes)]
+        cells, uniq, inv = _band_level(band, cells)
         if not len(cells):
             break
-        pts = (cells[:, None, :2] + cells[:, None, 2:] * offsets[None]).reshape(-1, 2)
-        uniq, inv = np.unique(np.round(pts, 13), axis=0, return_inverse=True)
         work += len(uniq) * max(1, len(pieces))
         if max_work is not None and work > max_work:
             return None
@@ -727,8 +741,7 @@ def _refine_umbra(
             done = cells[leaf & r[:, 4]]
             inside += list(shapely.box(done[:, 0], done[:, 1], done[:, 0] + done[:, 2], done[:, 1] + done[:, 2]))
             split = cells[~leaf]
-        half = split[:, 2:] / 2
-        cells = np.concatenate([np.c_[split[:, :2] + half * o, half] for o in offsets[:4]])
+        cells = _children(split)
     found = shapely.intersection(shapely.union_all(inside), band) if inside else Polygon()
     found = shapely.simplify(shapely.union(found, u_inf), 0.5 * eec_tol)
     return clean_polygonal(found, ref_area)
