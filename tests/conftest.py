@@ -65,6 +65,7 @@ TOL["float32"].update(
         "same_error_twice": 1e-6,  # one float32 error measure computed by two routes (relative)
         "same_error_twice_abs": 1e-9,  # its absolute floor, where the error is near zero
         "gmres_floor": 1e-5,  # float32 GMRES stopped at its rounding floor vs a float64 dense solve (relative)
+        "link_layout": 1e-6,  # the frozen matvec on two paddings of the same links (a few ulp), relative max
         "ray_weighted_fraction": 1e-6,  # the float32 ray backend's weighted visible fraction vs numpy (absolute)
         "ray_scale_invariance": 1e-6,  # ray fractions of a scene scaled by 1e-4 and 1e4 vs unscaled (absolute)
         "umbra_vs_lit": 1e-3,  # radiosity in a point light's umbra (indirect light only) of a lit point's
@@ -159,6 +160,7 @@ TOL["float64"].update(
         "gauss_seidel_furnace": 1e-2,  # max relative error of B vs E / (1 - rho) (the refinement's accuracy, eps 1e-3)
         "gauss_seidel_same": 1e-9,  # Gauss-Seidel vs GMRES leaf coefficients on the same links, relative max-abs
         "gmres_dense": 1e-9,  # restarted GMRES (cold or warm start) vs a dense solve of the same system, relative max
+        "link_layout": 1e-14,  # the frozen matvec on two paddings of the same links (a few ulp), relative max
         "inverse_homogeneous": 1e-10,  # T(S) = J S (relative)
         "inverse_homogeneous_abs": 1e-14,  # its absolute floor where B is near zero
         "inverse_fit": 1e-6,  # recovered emission / reflectance from an exact target (relative)

@@ -12,8 +12,10 @@ from conftest import tol
 from test_galerkin import _closed_room
 
 import wavjax as wj
-from wavjax.galerkin import GalerkinSolver
-from wavjax.transport import restarted_gmres
+from wavjax import transport
+from wavjax.galerkin import LINEAR_OK, GalerkinSolver
+from wavjax.padding import bucket, fine_bucket
+from wavjax.transport import FrozenTransport, restarted_gmres
 
 
 def _dense(fr):
@@ -102,3 +104,63 @@ def test_restarted_gmres_stops_on_a_nan_operator_float64():
     b = jnp.ones(5, jnp.float64)
     x, restarts = restarted_gmres(lambda x: x * jnp.nan, b, b, 1e-10, 50)
     assert int(restarts) == 0 and np.array_equal(np.asarray(x), np.ones(5))
+
+
+def test_fine_bucket_bounds():
+    """``padding.fine_bucket``: at least n, at most ``bucket(n)``, a multiple of the quantum, padding under
+    n / steps once a step is above the quantum, at most ``steps`` shapes per octave; bad input raises."""
+    q = 2048
+    sizes = {}
+    for n in list(range(0, 5000, 7)) + list(range(5000, 3_000_000, 997)):
+        r = fine_bucket(n, 4, q)
+        assert max(n, 16) <= r <= bucket(n), n
+        if bucket(n) > q:
+            assert r % q == 0, (n, r)
+        if n > 4 * q:
+            assert r - n < n / 4, (n, r)
+        sizes.setdefault(bucket(n), set()).add(r)
+        assert fine_bucket(n, 0, q) == bucket(n)
+    assert max(len(v) for v in sizes.values()) == 4
+    assert fine_bucket(350_526, 4, q) == 393_216 and fine_bucket(702_756, 4, q) == 786_432  # office passes
+    for bad in ((-1, 4, q), (10, -1, q), (10, 4, 0)):
+        with pytest.raises(ValueError, match="fine_bucket"):
+            fine_bucket(*bad)
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_fine_link_rows_equal_power_of_two_rows(dtype, monkeypatch):
+    """float64 / float32: the same galerkin solution (closed room, M1) frozen with its area-link rows padded to
+    powers of two and to quarter steps (``transport.LINK_STEPS``; steps of 16 rows here so that the small room
+    pads differently): fewer rows, the same blocks, the matvec and its transpose equal to a few ulp, and the
+    solves (GMRES, from b and warm) and the gradient in E equal within the solve's tolerance."""
+    cfg = wj.SolverConfig(method="galerkin", basis="M1", dtype=dtype, eps=5e-2, min_area=5e-2)
+    sol = GalerkinSolver(_closed_room(), cfg).run()
+    monkeypatch.setattr(transport, "LINK_QUANTUM", 16)
+    frs = {}
+    for steps in (0, 4):
+        monkeypatch.setattr(transport, "LINK_STEPS", steps)
+        frs[steps] = FrozenTransport(sol)
+    a, b = frs[0], frs[4]
+    L = a.n_area_links
+    assert b.n_area_links == L and L < len(b.K) < len(a.K) == bucket(L), (L, len(b.K), len(a.K))
+    assert np.array_equal(np.asarray(a.K)[:L], np.asarray(b.K)[:L])
+    assert np.array_equal(np.asarray(a.rec)[:L], np.asarray(b.rec)[:L])
+    assert np.array_equal(np.asarray(a.emi)[:L], np.asarray(b.emi)[:L])
+    E, I, rho = a._args(None, None, None)
+    x = jnp.asarray(np.random.default_rng(5).normal(size=(a.NL, a.n2, 3)), a.dtype)
+    for f in ("_transport", "_transport_T"):
+        ya, yb = (np.asarray(getattr(fr.op, f)(x, rho)) for fr in (a, b))
+        assert np.max(np.abs(ya - yb)) <= tol(dtype, "link_layout") * np.max(np.abs(ya)), f
+    solve_tol = tol(dtype, "gmres_dense" if dtype == "float64" else "gmres_floor")
+    warm = np.asarray(a.coefficients()) * 0.999  # the differentiable solve's result, perturbed
+    for x0 in (None, warm):
+        Xs = []
+        for fr in (a, b):
+            fr.x0 = x0
+            X, res, _ = fr.solve_residual()
+            assert res <= LINEAR_OK[dtype], res
+            Xs.append(np.asarray(X))
+        assert np.max(np.abs(Xs[0] - Xs[1])) <= solve_tol * np.max(np.abs(Xs[0]))
+    grads = [np.asarray(jax.grad(lambda e, fr=fr: jnp.sum(fr.coefficients(emission=e)))(E)) for fr in (a, b)]
+    assert np.abs(grads[0]).max() > 0
+    assert np.max(np.abs(grads[0] - grads[1])) <= solve_tol * np.max(np.abs(grads[0]))

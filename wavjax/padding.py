@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SMALL_ROWS", "bucket", "buckets", "link_rows", "row_pieces"]
+__all__ = ["SMALL_ROWS", "bucket", "buckets", "fine_bucket", "link_rows", "row_pieces"]
 
 # The power kernels' smallest padded batch: with powers of four, 256 rows or one block (two shapes).
 SMALL_ROWS = 256
@@ -21,6 +21,23 @@ def buckets(n: np.ndarray, minimum: int = 16) -> np.ndarray:
     bits = np.where(n > 0, np.ceil(np.log2(np.maximum(n, 1))), 1).astype(np.int64)  # int(n - 1).bit_length()
     width = np.left_shift(1, bits)
     return np.maximum(minimum, width)
+
+
+def fine_bucket(n: int, steps: int, quantum: int, minimum: int = 16) -> int:
+    """Padded rows of a large batch: ``bucket(n)``'s upper half cut into ``steps`` equal steps (4: 1.25, 1.5,
+    1.75 and 2 times the power of two below n), each a multiple of ``quantum`` (a step is never below it;
+    batches up to 2 * steps * quantum rows get coarser steps, the smallest ``bucket(n)`` itself). Padding is
+    under 1 / steps of n, at ``steps`` shapes per octave. steps 0: ``bucket(n)``."""
+    n, steps, quantum = int(n), int(steps), int(quantum)
+    if n < 0 or steps < 0 or quantum < 1:
+        raise ValueError(
+            f"fine_bucket: need n >= 0, steps >= 0, quantum >= 1; got n {n}, steps {steps}, quantum {quantum}"
+        )
+    b = bucket(n, minimum)
+    if steps == 0:
+        return b
+    q = max(b // (2 * steps), quantum)
+    return max(minimum, min(b, -(-n // q) * q))
 
 
 def row_pieces(n: int, minimum: int = 16, waste: float = 0.125) -> list[int]:

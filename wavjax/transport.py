@@ -72,12 +72,24 @@ from . import exact_power, sharding
 from .basis import legendre_2d
 from .checks import reject_tracer
 from .kernels import bucket, point_constant, transport_blocks
+from .padding import fine_bucket
 from .quadrature import gauss_square
 from .supports import SupportEdges
 
-__all__ = ["freeze", "FrozenTransport", "BlockCache", "Probe", "point_vectors", "restarted_gmres"]
+__all__ = ["freeze", "FrozenTransport", "BlockCache", "Probe", "point_vectors", "restarted_gmres", "link_bucket",
+           "LINK_STEPS", "LINK_QUANTUM"]  # fmt: skip
 
 _CHUNK = 4096  # links per block computation (bounds the kernel's temporaries)
+# Area-link rows (K, rec, emi) are padded to ``padding.fine_bucket``: LINK_STEPS shapes per octave, each a multiple
+# of the matvec's link block on every device. The matvec's cost follows the padded rows; with powers of two
+# (LINK_STEPS = 0) an office pass of 350,526 rows paid for 524,288 (quarter steps: 393,216; benchmarks/README.md).
+LINK_STEPS = 4
+LINK_QUANTUM = sharding.MATVEC_BLOCK  # smallest step, per device (so ``sharding.per_link`` needs no padding)
+
+
+def link_bucket(n: int) -> int:
+    """Padded area-link rows of a frozen operator of n links (power links included)."""
+    return fine_bucket(n, LINK_STEPS, LINK_QUANTUM * sharding.local_devices())
 
 
 class Probe(NamedTuple):
@@ -657,7 +669,7 @@ class FrozenTransport:
         V_q = cat([sl.V_q for sl in shots], (0, Q), np.float64)
         shot = cat([np.full(len(sl.receiver), j) for j, sl in enumerate(shots)], (0,))
         L = len(rec)
-        n = bucket(L)
+        n = link_bucket(L)
         K = np.zeros((n, self.n2, self.n2), self._np_dtype)
         dt = self._np_dtype
         supports = SupportEdges(h)
@@ -705,7 +717,7 @@ class FrozenTransport:
             exact, p_emi, p_rec, p_shot, K_p = cache.frozen_power(h, shots, self.k, self.q, self._np_dtype)
         if len(p_emi) or exact.any():
             exact_power.drop_constant_rows(h, rec, K, exact)
-            pad = np.zeros((bucket(L + len(p_emi)) - L - len(p_emi),) + K.shape[1:], K.dtype)
+            pad = np.zeros((link_bucket(L + len(p_emi)) - L - len(p_emi),) + K.shape[1:], K.dtype)
             K = np.concatenate([K[:L], K_p, pad])
             emi, rec, shot = np.concatenate([emi, p_emi]), np.concatenate([rec, p_rec]), np.concatenate([shot, p_shot])
             L, n = len(rec), len(K)
