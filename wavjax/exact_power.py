@@ -52,6 +52,9 @@ __all__ = [
     "LEAF",
     "POLY",
     "POLY_LEAF",
+    "LEVEL",
+    "LEVEL_ROWS",
+    "level_rows",
     "LinkPower",
     "rule_for",
     "in_front",
@@ -64,12 +67,20 @@ __all__ = [
     "apply",
     "power_rows",
     "drop_constant_rows",
+    "stored_rows",
     "recorded",
     "frozen",
     "current",
 ]
 
 FINE, LEAF, POLY, POLY_LEAF = 0, 1, 2, 3
+# LEVEL: one power link per exact link from an inner emitter, its row the rows of every leaf under the emitter
+# (their own rules, ``rule_for``) pushed up to the emitter's level (``level_rows``): exact for any function of
+# the emitter's level, and a function of (emitter, receiver) once made, however its leaves are split later
+LEVEL = 4
+# the Galerkin mode's stored links carry LEVEL power links (``current(..., level=True)``); False: one power link
+# per leaf under an inner emitter (benchmarks/bench_cornell_rows_ab.py switches it)
+LEVEL_ROWS = True
 
 
 def rule_for(h, src, rec, under_inner: bool) -> np.ndarray:
@@ -207,6 +218,13 @@ class PairRows:
         self.misses += len(keys) - n_hit
         return out, hit
 
+    def has(self, keys) -> np.ndarray:
+        """b[M]: the keys held (not counted as hits or misses)."""
+        if len(self.keys) == 0:
+            return np.zeros(len(keys), bool)
+        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        return self.keys[pos] == keys
+
     def put(self, keys, rows) -> None:
         """Add rows of new keys (sorted, distinct, none already held): merged in place of a full re-sort."""
         if len(keys) == 0:
@@ -254,11 +272,50 @@ def cached_power_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
     if len(src) == 0:
         return rows
     poly = (rule == POLY) | (rule == POLY_LEAF)
+    level = rule == LEVEL
     if poly.any():
         rows[poly] = pair_rows(h, supports, src[poly], rec[poly], rule[poly], q)
-    if (~poly).any():
-        rows[~poly] = area_rows(h, supports, src[~poly], rec[~poly], rule[~poly], q)
-    return rows / _scale(h, rec)[:, None]
+    area = ~poly & ~level
+    if area.any():
+        rows[area] = area_rows(h, supports, src[area], rec[area], rule[area], q)
+    rows = rows / _scale(h, rec)[:, None]
+    if level.any():  # already scaled
+        rows[level] = level_rows(h, supports, src[level], rec[level], q, cached=True)
+    return rows
+
+
+def level_rows(h, supports, e, r, q: int, cached: bool = False) -> np.ndarray:
+    """LEVEL rows of power links from inner emitters e i[M] to receivers r i[M], scaled as ``power_rows``:
+    f[M, n2], row_e = sum over the non-empty leaves l under e of Push(e -> l)^T row_l, where row_l is the
+    leaf's power row by its own rule (``rule_for(..., under_inner=True)``) and Push(e -> l) the product of the
+    two-scale push matrices from e down to l. So row_e . c is the power of the function c of e's level pushed to
+    its leaves, as the per-leaf power links deliver it (to rounding); the operator applies it to e's pulled
+    coefficients. ``cached``: the leaves' rows through the hierarchy's caches (``cached_power_rows``), else
+    computed (``power_rows``). NaN where a leaf's rule is undefined."""
+    e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
+    n2 = h.k * h.k
+    out = np.zeros((len(e), n2))
+    if len(e) == 0:
+        return out
+    counts, under = refine.leaves_under(h, e)
+    link = np.repeat(np.arange(len(e)), counts)
+    if cached:  # the partition of e into the topmost nodes with rows already made (the leaves the oracle saw)
+        link, under = _made_partition(h, e, r, link, under, q)
+    rec = r[link]
+    rule = rule_for(h, under, rec, True)
+    if cached:
+        v = cached_power_rows(h, supports, under, rec, rule, q)
+    else:
+        v = power_rows(h, under, rec, rule, h.k, q, supports)
+    target, node = e[link], under.copy()
+    mats = np.stack(h.mats)
+    idx = np.nonzero(node != target)[0]
+    while len(idx):  # a loop over tree levels: each leaf's row one level up per trip
+        v[idx] = np.einsum("mab,ma->mb", mats[h.push_idx[node[idx]]], v[idx])
+        node[idx] = h.parent[node[idx]]
+        idx = idx[node[idx] != target[idx]]
+    np.add.at(out, link, v)
+    return out
 
 
 def _pair_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
@@ -405,7 +462,15 @@ def power_rows(h, src, rec, rule, k: int, q: int, supports=None) -> np.ndarray:
         masks = np.ones((len(sel), len(st))) if r == FINE else h.m_q[e]
         U = np.broadcast_to(np.eye(n2), (len(sel), n2, n2))  # every emitter basis function, one per channel
         rows[sel] = energy.area_link_power(h.geom(rc), h.geom(e), U, masks, k, st, w)
-    return rows / _scale(h, rec)[:, None]
+    rows = rows / _scale(h, rec)[:, None]
+    level = np.nonzero(rule == LEVEL)[0]
+    if len(level):  # already scaled
+        if supports is None:
+            from .supports import SupportEdges
+
+            supports = SupportEdges(h)
+        rows[level] = level_rows(h, supports, src[level], rec[level], q)
+    return rows
 
 
 def drop_constant_rows(h, rec, K, exact) -> None:
@@ -450,7 +515,9 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
     exact, src, rec, rule, shot = gather(shots)
     K = np.zeros((len(src), n2, n2), dtype)
     if len(src):
-        rows = power_rows(h, src, rec, rule, k, q)
+        rows = stored_rows(shots, n2)
+        if rows is None:
+            rows = power_rows(h, src, rec, rule, k, q)
         bad = np.nonzero(~np.isfinite(rows).all(axis=1))[0]
         if len(bad):  # a power link's rule must be defined where the oracle booked it
             i = int(bad[0])
@@ -462,15 +529,58 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
     return exact, src, rec, shot, K
 
 
-def current(h, e, r) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _made_partition(h, e, r, link, under, q: int) -> tuple[np.ndarray, np.ndarray]:
+    """(link i[P], node i[P]): each leaf under[i] of link link[i] (from e[link] to r[link]) replaced by its topmost
+    ancestor strictly below the emitter whose row by ``rule_for(..., under_inner=True)`` is in the hierarchy's
+    caches (``pair_rows``, ``area_rows``: the leaves an oracle check saw before they were split), itself if none,
+    each (link, node) once: a partition of the emitter, so a LEVEL row needs no rows of leaves split since."""
+    pick, cur = under.copy(), h.parent[under]
+    idx = np.nonzero((under != e[link]) & (cur != e[link]))[0]
+    while len(idx):  # a loop over tree levels
+        c, rc = cur[idx], r[link[idx]]
+        rule = rule_for(h, c, rc, True)
+        keys = _pair_keys(c, rc, rule)
+        made = np.zeros(len(idx), bool)
+        for attr, sel in (("_pair_rows", (rule == POLY) | (rule == POLY_LEAF)), ("_area_rows", rule == LEAF)):
+            cache = getattr(h, attr, None)
+            if cache is not None and cache.q == q and cache.k == h.k and sel.any():
+                made[sel] = cache.has(keys[sel])
+        pick[idx[made]] = c[made]
+        cur[idx] = h.parent[c]
+        idx = idx[cur[idx] != e[link[idx]]]
+    key = np.unique((link.astype(np.int64) << 32) | pick)
+    return key >> 32, key & 0xFFFFFFFF
+
+
+def stored_rows(shots, n2: int) -> np.ndarray | None:
+    """The rows f[M, n2] of the shots' power links (``gather`` order) where every shot with power links carries
+    them (``ShotLinks.power_rows``: the Galerkin mode keeps the rows its solve used), else None."""
+    rows = []
+    for sl in shots:
+        m = 0 if getattr(sl, "power_emitter", None) is None else len(sl.power_emitter)
+        if m == 0:
+            continue
+        got = getattr(sl, "power_rows", None)
+        if got is None or np.shape(got) != (m, n2):
+            return None
+        rows.append(np.asarray(got, np.float64))
+    return np.concatenate(rows) if rows else None
+
+
+def current(h, e, r, level: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Power links (source, receiver, rule) of exact links (e, r) i[L] on the hierarchy as it is now: a leaf
     emitter by FINE or POLY, an inner one by its present non-empty leaves (``rule_for``), as the oracle's power check
-    finds them on this tree (the Galerkin mode's frozen system then delivers what its last pass booked)."""
+    finds them on this tree (the Galerkin mode's frozen system then delivers what its last pass booked); with
+    ``level``, an inner one by one LEVEL power link from the emitter itself (``level_rows``)."""
     e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
     leaf = h.n_children[e] == 0
     src, rec, rule = [e[leaf]], [r[leaf]], [rule_for(h, e[leaf], r[leaf], False)]
     inner = np.nonzero(~leaf)[0]
-    if len(inner):
+    if len(inner) and level:
+        src.append(e[inner])
+        rec.append(r[inner])
+        rule.append(np.full(len(inner), LEVEL, np.uint8))
+    elif len(inner):
         counts, under = refine.leaves_under(h, e[inner])
         src.append(under)
         rec.append(np.repeat(r[inner], counts))

@@ -369,7 +369,7 @@ class GalerkinSolver(Solver):
         o = np.argsort(es, kind="stable")
         cuts = np.flatnonzero(np.diff(es[o])) + 1
         # power links on the tree as it is now: leaves under an emitter may have been split after its link was seen
-        pw = exact_power.current(self.h, area.e[area.X], area.r[area.X])
+        pw = exact_power.current(self.h, area.e[area.X], area.r[area.X], level=exact_power.LEVEL_ROWS)
         p_surf = self.h.surface[pw[0]]
         for g in np.split(o, cuts) if len(o) else []:  # a loop over emitter surfaces
             sel = np.nonzero(p_surf == es[g[0]])[0]

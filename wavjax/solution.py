@@ -50,6 +50,7 @@ class ShotLinks:
     power_emitter: np.ndarray | None = None  # i[M]
     power_receiver: np.ndarray | None = None  # i[M]
     power_rule: np.ndarray | None = None  # u8[M]
+    power_rows: np.ndarray | None = None  # f[M, n2] their rows where a solve kept them (galerkin), else None
 
     def __post_init__(self):
         if self.shooter_kind not in SHOOTER_KINDS:

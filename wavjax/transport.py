@@ -560,6 +560,11 @@ class BlockCache:
         self.p_keys, first = np.unique(keys, return_index=True)
         self.p_rows = rows[first]
         K[:, 0, :] = rows
+        # the solution keeps the rows this system used: a fresh ``freeze`` of it builds the same operator (a LEVEL
+        # row, made once per link, depends on the leaves its emitter had then)
+        for j, sl in enumerate(shots):
+            if sl.power_emitter is not None and len(sl.power_emitter):
+                sl.power_rows = rows[shot == j]
         return exact, src, rec, shot, K
 
 

@@ -1,0 +1,150 @@
+"""LEVEL power rows (``exact_power.level_rows``): one power link per exact link from an inner emitter, its row the
+leaves' rows pushed up to the emitter's level. All float64.
+
+References: the per-leaf power links of the same links (``exact_power.current(..., level=False)``, rows by
+``exact_power.power_rows``) applied to the leaves' coefficients that the hierarchy's own splits pushed down from
+the emitter's; the hierarchy's push-pull (``Hierarchy.push_pull``) for the pull the operator applies the row to;
+a fresh ``wj.freeze`` of a Galerkin solution for the rows the solution keeps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import wavjax as wj
+from wavjax import exact_power
+from wavjax.hierarchy import Hierarchy
+from wavjax.scene import Scene, Surface
+from wavjax.scenes import box_faces, rectangle
+from wavjax.supports import SupportEdges
+
+TOL = {
+    "rows": 1e-12,  # LEVEL row . c against the per-leaf rows . pushed leaves, relative to the largest power
+    "pull": 1e-12,  # pull of the pushed coefficients against c, relative to max |c|
+    "partition": 5e-3,  # LEVEL rows on leaves one level finer, relative to the largest power (the rule's error)
+    "freeze": 1e-8,  # a fresh freeze's B against the Galerkin solution's (the same rows, GMRES to 1e-11)
+}
+
+
+def _hierarchy(rng, k=3, q=3):
+    """A lamp square facing down and a triangular floor (masked support) with random coefficients, both split
+    unevenly (root, then two of its children: leaves at two depths, the floor's partly empty), a wall at x = 1
+    facing -x (whole) and a
+    wall at x = 0.5 facing +x whose plane the lamp's leaves cross (polygon rules clipped at it)."""
+    lamp = Surface(vertices=np.array([[0.0, 0, 1], [0, 1, 1], [1, 1, 1], [1, 0, 1]]), emission=(1.0,) * 3)
+    floor = Surface(vertices=np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), reflectance=(0.5,) * 3)
+    wall = Surface(vertices=np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.8], [1.0, 1.0, 0.8], [1.0, 1.0, 0.0]]))
+    tilt = Surface(vertices=np.array([[0.5, 0.0, 0.2], [0.5, 1.0, 0.2], [0.5, 1.0, 0.8], [0.5, 0.0, 0.8]]))
+    h = Hierarchy(Scene([lamp, floor, wall, tilt]), k, q)
+    n2 = k * k
+    c = rng.uniform(-0.3, 0.3, (2, n2, 3))
+    c[:, 0] = 2.0
+    h.B[h.roots[:2]] = c
+    h.split_regular_many(h.roots[:2])
+    for root in h.roots[:2]:
+        kids = np.nonzero((h.parent[: h.size] == root) & ~h.empty[: h.size])[0]
+        h.split_regular_many(kids[:2])
+    return h, SupportEdges(h), c
+
+
+def test_level_rows_deliver_the_per_leaf_power_of_the_emitters_function_float64(rng, x64):
+    """float64, M3: for links from inner emitters (a whole lamp, a masked floor) onto whole, masked and crossing
+    receivers, the LEVEL row . the emitter's coefficients equals the sum of its per-leaf power links' rows . the
+    leaves' coefficients (pushed down by the splits) to 1e-12 relative, with the leaf rows computed or taken from
+    the hierarchy's caches; the pull of the pushed coefficients (what the operator applies the row to) is the
+    emitter's own."""
+    h, se, c = _hierarchy(rng)
+    lamp, floor, wall, tilt = (int(i) for i in h.roots)
+    e = np.array([lamp, lamp, lamp, floor, floor])
+    r = np.array([floor, wall, tilt, lamp, wall])
+    src, rec, rule = exact_power.current(h, e, r)  # the per-leaf power links
+    assert len(src) > len(e) and np.isin(rule, (exact_power.LEAF, exact_power.POLY, exact_power.POLY_LEAF)).all()
+    assert (rule == exact_power.POLY_LEAF).any() and (rule == exact_power.POLY).any()
+    rows = exact_power.power_rows(h, src, rec, rule, h.k, h.q, se)
+    assert np.isfinite(rows).all()
+    per_leaf = np.zeros((len(e), 3))
+    link = np.concatenate([np.full(n, i) for i, n in enumerate(exact_power.refine.leaves_under(h, e)[0])])
+    np.add.at(per_leaf, link, np.einsum("ma,mac->mc", rows, h.B[src]))
+    s2, r2, rule2 = exact_power.current(h, e, r, level=True)
+    assert np.array_equal(s2, e) and np.array_equal(r2, r) and (rule2 == exact_power.LEVEL).all()
+    lv = exact_power.power_rows(h, s2, r2, rule2, h.k, h.q, se)
+    cached = exact_power.cached_power_rows(h, se, s2, r2, rule2, h.q)
+    scale = np.max(np.abs(per_leaf))
+    for got in (lv, cached):
+        level = np.einsum("ma,mac->mc", got, h.B[e])
+        assert np.max(np.abs(level - per_leaf)) < TOL["rows"] * scale
+    assert np.max(np.abs(cached - lv)) < TOL["rows"] * np.max(np.abs(lv))
+    # the operator applies the row to the emitter's pulled coefficients: pull(push(c)) = c, masked splits too
+    R = np.zeros_like(h.B[: h.size])
+    R[h.roots[:2]] = c
+    dB = h.push_pull(R, h.roots)
+    assert np.max(np.abs(dB[h.roots[:2]] - c)) < TOL["pull"] * np.max(np.abs(c))
+
+
+def test_cached_level_rows_use_the_leaves_the_checks_saw_float64(rng, x64):
+    """float64, M3: once the leaves' rows are in the hierarchy's caches (as the oracle's checks leave them), leaves
+    split afterwards need no new rows: the cached LEVEL rows take each split leaf's made row (no cache miss) and
+    equal the rows on the earlier leaves bit for bit; on the new leaves they differ by the rule's error only."""
+    h, se, _ = _hierarchy(rng)
+    lamp, floor, wall, tilt = (int(i) for i in h.roots)
+    e = np.array([lamp, lamp, lamp, floor, floor])
+    r = np.array([floor, wall, tilt, lamp, wall])
+    src, rec, rule = exact_power.current(h, e, r)
+    exact_power.cached_power_rows(h, se, src, rec, rule, h.q)  # what the checks make
+    s2, r2, rule2 = exact_power.current(h, e, r, level=True)
+    before = exact_power.cached_power_rows(h, se, s2, r2, rule2, h.q)
+    misses = sum(getattr(h, a).misses for a in ("_pair_rows", "_area_rows"))
+    # split every leaf of both emitters once more: their coefficients pushed by the splits
+    counts, under = exact_power.refine.leaves_under(h, h.roots[:2])
+    h.split_regular_many(under)
+    assert exact_power.refine.leaves_under(h, h.roots[:2])[0].sum() > counts.sum()
+    after = exact_power.level_rows(h, se, s2, r2, h.q, cached=True)
+    assert sum(getattr(h, a).misses for a in ("_pair_rows", "_area_rows")) == misses
+    assert np.array_equal(after, before)
+    # on the new leaves: the same integral by the leaves' rules on a finer partition, within the q x q rule's error
+    # one level coarser (2.5e-3 of the largest power here, on the lamp's leaves 0.2 m from the wall)
+    fresh = exact_power.level_rows(h, se, s2, r2, h.q)
+    scale = np.max(np.abs(np.einsum("ma,mac->mc", fresh, h.B[e])))
+    assert np.max(np.abs(np.einsum("ma,mac->mc", after - fresh, h.B[e]))) < TOL["partition"] * scale
+
+
+def _room() -> wj.Scene:
+    """A closed 2 m box with a block on the floor and a square lamp under the ceiling."""
+    faces = box_faces((0, 0, 0), (2, 2, 2), inward=True, prefix="", reflectance=(0.6, 0.5, 0.4))
+    faces += box_faces(
+        (0.7, 0.7, 0), (1.3, 1.3, 0.6), inward=False, prefix="cube_", reflectance=(0.5,) * 3, skip=("bottom",)
+    )
+    faces.append(
+        rectangle((1, 1, 1.99), (0.25, 0, 0), (0, -0.25, 0), reflectance=(0, 0, 0), emission=(50,) * 3, name="lamp")
+    )
+    return wj.Scene(faces, name="closed_room")
+
+
+@pytest.mark.slow  # two galerkin solves of a closed room
+def test_galerkin_with_level_rows_freezes_to_itself_and_agrees_with_per_leaf_float64(x64, monkeypatch):
+    """float64: a Galerkin solve with LEVEL rows keeps them on its links, so a fresh ``freeze`` gives its B to
+    1e-8; against the per-leaf power links, B agrees within the modes' tolerance (3 eps relative L2 per surface)
+    and the energy balance holds."""
+    from wavjax.reference.converged import relative_l2
+
+    scene = _room()
+    cfg = wj.SolverConfig(method="galerkin", dtype="float64", eps=1e-2, min_area=1e-2)
+    monkeypatch.setattr(exact_power, "LEVEL_ROWS", False)
+    leaf = wj.solve(scene, cfg)
+    monkeypatch.setattr(exact_power, "LEVEL_ROWS", True)
+    lev = wj.solve(scene, cfg)
+    rules = np.concatenate([sl.power_rule for sl in lev.links if sl.power_rule is not None])
+    assert (rules == exact_power.LEVEL).any()
+    fr = wj.freeze(lev)
+    for i, srf in enumerate(scene.surfaces):
+        if srf.is_emitter:
+            continue
+        pts = lev.surface_points(i, 6)
+        ref = lev.radiosity(pts, i)
+        B = np.asarray(fr.radiosity(fr.locate(pts, i)))
+        assert np.max(np.abs(B - ref)) < TOL["freeze"] * np.max(np.abs(ref)), srf.name
+        assert relative_l2(ref, leaf.radiosity(pts, i)) < 3 * cfg.eps, srf.name
+    s = lev.stats
+    emitted = np.asarray(s["emitted_power"])
+    assert s["converged"] and np.all(np.abs(np.asarray(s["balance_residual"])) <= 1e-8 * emitted)
