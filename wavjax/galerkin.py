@@ -48,6 +48,10 @@ GALERKIN_LINEAR = LINEAR_SOLVERS + ("gauss_seidel",)
 # a batch's new links of every emitter surface in one visibility query (``GalerkinSolver._visibility``);
 # False: one query per emitter surface (benchmarks/bench_galerkin_vis_ab.py switches it)
 BATCH_VISIBILITY = True
+# a pass after the second that refines at most this fraction of the stored links ends the solve without a new
+# linear solve: B stays the last solve's (on the links before those few refinements, which the solution keeps
+# for ``freeze``), pushed to the new leaves; 0 solves after every refining pass (stats["galerkin"]["skipped"])
+SKIP_REFINED = 0.0
 
 
 @partial(jax.jit, static_argnums=(0, 5, 6, 7))
@@ -176,6 +180,7 @@ class GalerkinSolver(Solver):
         self.linear = linear
         self.sweeps = 0  # Gauss-Seidel sweeps of the last solve
         self.restarts = []  # GMRES restarts of each pass's linear solve
+        self.skipped = 0  # links refined in a last pass whose linear solve was skipped (``SKIP_REFINED``)
         self._V_known = None  # visibility rows of the batch being evaluated (NaN rows still to compute)
         self.passes = 0
         self.residual = float("nan")
@@ -441,6 +446,10 @@ class GalerkinSolver(Solver):
             # the oracle saw its link changes whether the link's exact power is defined)
             same = np.array_equal(_exact_keys(area), getattr(self, "_solved_exact", None))
             links_converged = p > 0 and refined == 0 and same
+            few = p > 1 and self.frozen is not None and 0 < refined <= SKIP_REFINED * (len(area) + len(point))
+            if few:  # a handful of links refined: the last solve stands (their change is below the oracle's eps)
+                self.skipped += refined
+                links_converged = True
             if not links_converged:
                 self._solve_links(area, point)
                 self.timing["solve"] += time.perf_counter() - t2
@@ -494,6 +503,7 @@ class GalerkinSolver(Solver):
                 "sweeps": self.sweeps,  # Gauss-Seidel sweeps of the last solve (0 for the other solvers)
                 "restarts": list(self.restarts),  # GMRES restarts of each pass's solve (empty for the others)
                 "links_converged": links_converged,
+                "skipped": self.skipped,  # links refined after the last linear solve (``SKIP_REFINED``)
                 "area_links": len(area),
                 "point_links": len(point),
                 "oracle_seconds": self.timing["oracle"],

@@ -719,9 +719,10 @@ class FrozenTransport:
         self._area_shooter = [sl.shooter for sl in shots]
         self._emi_node = self._new[emi]  # global (breadth-first) node of each link's emitter, host
         self._link_shot = shot
+        # host arrays until ``_store_links`` sorts them by receiver: one transfer each, no eager gathers on the device
         self.valid_area = jnp.asarray(np.arange(n) < L)
-        self.rec = jnp.asarray(_pad_rows(self._new[rec], n), jnp.int32)
-        self.K = jnp.asarray(K, self.dtype)
+        self.rec = _pad_rows(self._new[rec], n).astype(np.int32)
+        self.K = np.asarray(K, self._np_dtype)
 
     def _build_point(self, h, scene, shots):
         """Rho-free vectors of every point-light link (``point_vectors`` on the recorded V_q)."""
@@ -901,8 +902,8 @@ class FrozenTransport:
         self._emi_node, self._link_shot = self._emi_node[by_rec], self._link_shot[by_rec]
         emi_x = self._xnew[emi_x[by_rec]] if L else emi_x
         perm = np.concatenate([by_rec, np.arange(L, n)])
-        self.K = self.K[perm]
-        self.rec = self.rec[perm]
+        self.K = jnp.asarray(np.asarray(self.K)[perm], self.dtype)
+        self.rec = jnp.asarray(np.asarray(self.rec)[perm], jnp.int32)
         self.emi = jnp.asarray(_pad_rows(emi_x, n), jnp.int32)
         self.emi_sort = jnp.asarray(np.argsort(np.asarray(self.emi), kind="stable"), jnp.int32)
 
