@@ -148,3 +148,34 @@ def test_galerkin_with_level_rows_freezes_to_itself_and_agrees_with_per_leaf_flo
     s = lev.stats
     emitted = np.asarray(s["emitted_power"])
     assert s["converged"] and np.all(np.abs(np.asarray(s["balance_residual"])) <= 1e-8 * emitted)
+
+
+@pytest.mark.slow  # two galerkin solves of a closed room
+def test_galerkin_skips_the_last_solve_after_a_handful_of_refined_links_float64(x64, monkeypatch):
+    """float64: with ``galerkin.SKIP_REFINED`` set, a pass refining at most that fraction of the links ends the
+    solve on the last linear solve's B: stats say how many links were skipped, a fresh ``freeze`` of the solution
+    (the links that were solved) gives its B to 1e-8, and B agrees with the solve that re-solves within the modes'
+    tolerance (3 eps relative L2 per surface)."""
+    from wavjax import galerkin
+    from wavjax.reference.converged import relative_l2
+
+    scene = _room()
+    cfg = wj.SolverConfig(method="galerkin", dtype="float64", eps=1e-2, min_area=1e-2)
+    full = wj.solve(scene, cfg)
+    hist = [p["refined"] for p in full.history]
+    links = [p["links"] for p in full.history]
+    # the smallest later pass's refinements as a fraction of its links: the threshold that skips it
+    frac = min(r / n for r, n in zip(hist[2:], links[2:], strict=True) if r > 0)
+    monkeypatch.setattr(galerkin, "SKIP_REFINED", frac)
+    skip = wj.solve(scene, cfg)
+    g = skip.stats["galerkin"]
+    assert g["skipped"] > 0 and skip.stats["converged"] and skip.stats["passes"] < full.stats["passes"]
+    fr = wj.freeze(skip)
+    for i, srf in enumerate(scene.surfaces):
+        if srf.is_emitter:
+            continue
+        pts = skip.surface_points(i, 6)
+        ref = skip.radiosity(pts, i)
+        B = np.asarray(fr.radiosity(fr.locate(pts, i)))
+        assert np.max(np.abs(B - ref)) < TOL["freeze"] * np.max(np.abs(ref)), srf.name
+        assert relative_l2(ref, full.radiosity(pts, i)) < 3 * cfg.eps, srf.name

@@ -55,6 +55,7 @@ __all__ = [
     "LEVEL",
     "LEVEL_ROWS",
     "level_rows",
+    "level_power",
     "LinkPower",
     "rule_for",
     "in_front",
@@ -527,6 +528,17 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
             )
         K[:, 0, :] = rows
     return exact, src, rec, shot, K
+
+
+def level_power(h, supports, e, r, U, q: int) -> np.ndarray:
+    """Power f[M, 3] that LEVEL power links from inner emitters e i[M] deliver into receivers r i[M] from node
+    coefficients U (rows by ``level_rows(..., cached=True)``, the rows the Galerkin operator takes): what its
+    oracle books for them, so that the energy balance of the solve closes on the operator's power."""
+    e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
+    if len(e) == 0:
+        return np.zeros((0, 3))
+    rows = level_rows(h, supports, e, r, q, cached=True)
+    return np.einsum("ma,mac->mc", rows, np.asarray(U[e], np.float64)) * _scale(h, r)[:, None]
 
 
 def _made_partition(h, e, r, link, under, q: int) -> tuple[np.ndarray, np.ndarray]:

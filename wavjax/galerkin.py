@@ -298,7 +298,11 @@ class GalerkinSolver(Solver):
         split_e, split_r = self._decide(e_b, r_b, res, eps_surf[es], False, self.reach[es])
         # as a shot: unoccluded links onto whole receivers deliver their exact power (stored as power links)
         acc = ~(split_e | split_r)
-        dR, _, exact, _ = exact_power.apply(h, r_b, res.dH, self.rho[h.surface[r_b]], self.oracle.link_power, acc)
+        lp = self.oracle.link_power
+        if exact_power.LEVEL_ROWS:  # an inner emitter's link books what its LEVEL row delivers (the operator's)
+            inner = np.nonzero(lp.mask & acc & (h.n_children[e_b] > 0))[0]
+            lp.P[inner] = exact_power.level_power(h, self.support_edges, e_b[inner], r_b[inner], h.U, self.q)
+        dR, _, exact, _ = exact_power.apply(h, r_b, res.dH, self.rho[h.surface[r_b]], lp, acc)
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
             for s in np.unique(es[split_r]):  # the two-oracle test works per shooter, as in a shot
                 sel = np.nonzero(es == s)[0]
