@@ -72,7 +72,8 @@ def main() -> None:
             _set(v, args.skip)
             t = time.perf_counter()
             s = wj.solve(scene, cfg)
-            print(f"warm-up {v} eps {eps:g}: {time.perf_counter() - t:.1f} s, compile {s.stats['compile_seconds']:.1f} s")
+            t = time.perf_counter() - t
+            print(f"warm-up {v} eps {eps:g}: {t:.1f} s, compile {s.stats['compile_seconds']:.1f} s")
         runs = {v: [] for v in variants}
         for _ in range(args.repeat):
             for v in variants:
@@ -92,7 +93,8 @@ def main() -> None:
                 )
         for v in variants:
             a = np.array(runs[v])
-            print(f"eps {eps:g} {v}: median wall {np.median(a[:, 0]):.2f} s, cpu {np.median(a[:, 1]):.2f} s, err {a[0, 2]:.3%}")
+            wall, cpu = np.median(a[:, 0]), np.median(a[:, 1])
+            print(f"eps {eps:g} {v}: median wall {wall:.2f} s, cpu {cpu:.2f} s, err {a[0, 2]:.3%}")
     if args.profile:
         cfg = cfg.replace(eps=eps_list[-1])
         for v in variants:
