@@ -34,7 +34,12 @@ receivers; POLY, ``polygon_power`` with the source's ``node_rule`` (a masked lea
 under an inner emitter, or a leaf emitter onto a masked receiver or not wholly in front of the receiver's
 plane); POLY_LEAF, ``polygon_power`` with a whole leaf's q x q rule (a whole leaf under an inner emitter onto a
 masked receiver, or not wholly in front of the receiver's plane). Either polygon rule of a source crossing
-the plane is ``polygon_power.clipped_rule``.
+the plane is ``polygon_power.clipped_rule``. LEVEL (the Galerkin mode, ``LEVEL_ROWS``): one power link per
+exact link from an inner emitter, from the emitter itself, its row the rows of the leaves under it (by the rules
+above) pushed up to its level (``level_rows``): the operator applies it to the emitter's pulled coefficients, one
+row where the per-leaf links had one per leaf; it delivers the power of the emitter's function at its own level,
+which the oracle's emitter check (leaves against the node) accepted within eps of the per-leaf power, and the
+oracle books that power for the link (``level_power``), so the energy balance closes on the operator.
 """
 
 from __future__ import annotations

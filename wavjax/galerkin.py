@@ -37,7 +37,7 @@ from .runtime import CompileClock
 from .solver import METHODS, Solver
 from .transport import LINEAR_SOLVERS, BlockCache, FrozenTransport, Operator
 
-__all__ = ["GalerkinSolver", "MAX_PASSES", "GALERKIN_LINEAR", "BATCH_VISIBILITY"]
+__all__ = ["GalerkinSolver", "MAX_PASSES", "GALERKIN_LINEAR", "BATCH_VISIBILITY", "SKIP_REFINED"]
 
 MAX_PASSES = 16  # refine / solve passes before the solve stops unconverged
 # relative residual (max norm) below which the linear solve counts as converged, by dtype
