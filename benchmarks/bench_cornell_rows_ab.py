@@ -2,8 +2,8 @@
 rows (``level``: ``exact_power.LEVEL_ROWS``) and LEVEL rows with a late pass's handful of refined links left
 unsolved (``skip``: ``galerkin.SKIP_REFINED``), in one process, interleaved, one warm-up each: solve wall and
 process-CPU seconds (median), relative L2 error against the converged reference of ``bench_galerkin.py`` (read
-from its cache: build it first with that script's ``--ref-only``), patches, links, passes, GMRES restarts per
-pass, links refined per pass, escaped power. Prints figures, asserts nothing.
+from its cache: build it first with that script's ``--ref-only``), patches, links, power links (operator rows
+besides the links), passes, GMRES restarts per pass, links refined per pass, escaped power. Prints figures, asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_cornell_rows_ab.py --eps 0.1,0.05 --repeat 3 \\
         [--variants per_leaf,level,skip] [--skip 0.01] [--profile]
@@ -84,10 +84,11 @@ def main() -> None:
                 st, g = sol.stats, sol.stats["galerkin"]
                 err = relative_l2(bg._values(sol, pts), ref)
                 esc = np.sum(st["escaped_power"]) / np.sum(st["emitted_power"])
+                n_pow = sum(len(sl.power_emitter) for sl in sol.links if sl.power_emitter is not None)
                 runs[v].append((wall, cpu, err))
                 print(
                     f"eps {eps:g} {v:8s} wall {wall:6.2f} cpu {cpu:6.2f} err {err:.3%} patches {st['patches']} "
-                    f"links {st['links']} passes {st['passes']} restarts {g['restarts']} "
+                    f"links {st['links']} power links {n_pow} passes {st['passes']} restarts {g['restarts']} "
                     f"refined/pass {[p['refined'] for p in sol.history]} skipped {g['skipped']} escaped {esc:.3%}",
                     flush=True,
                 )
