@@ -3,7 +3,8 @@ rows (``level``: ``exact_power.LEVEL_ROWS``) and LEVEL rows with a late pass's h
 unsolved (``skip``: ``galerkin.SKIP_REFINED``), in one process, interleaved, one warm-up each: solve wall and
 process-CPU seconds (median), relative L2 error against the converged reference of ``bench_galerkin.py`` (read
 from its cache: build it first with that script's ``--ref-only``), patches, links, power links (operator rows
-besides the links), passes, GMRES restarts per pass, links refined per pass, escaped power. Prints figures, asserts nothing.
+besides the links), passes, GMRES restarts per pass, links refined per pass, escaped power. Prints figures,
+asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_cornell_rows_ab.py --eps 0.1,0.05 --repeat 3 \\
         [--variants per_leaf,level,skip] [--skip 0.01] [--profile]
