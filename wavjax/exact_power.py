@@ -535,14 +535,21 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
     return exact, src, rec, shot, K
 
 
-def level_power(h, supports, e, r, U, q: int) -> np.ndarray:
+def level_power(h, supports, e, r, U, q: int, known=None) -> np.ndarray:
     """Power f[M, 3] that LEVEL power links from inner emitters e i[M] deliver into receivers r i[M] from node
     coefficients U (rows by ``level_rows(..., cached=True)``, the rows the Galerkin operator takes): what its
-    oracle books for them, so that the energy balance of the solve closes on the operator's power."""
+    oracle books for them, so that the energy balance of the solve closes on the operator's power. ``known``:
+    (rows f[M, n2], found b[M]) already made by that function (``transport.BlockCache.rows_of``)."""
     e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
     if len(e) == 0:
         return np.zeros((0, 3))
-    rows = level_rows(h, supports, e, r, q, cached=True)
+    if known is None:
+        rows = level_rows(h, supports, e, r, q, cached=True)
+    else:
+        rows, found = known
+        rows = np.array(rows, np.float64)
+        if (~found).any():
+            rows[~found] = level_rows(h, supports, e[~found], r[~found], q, cached=True)
     return np.einsum("ma,mac->mc", rows, np.asarray(U[e], np.float64)) * _scale(h, r)[:, None]
 
 

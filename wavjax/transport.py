@@ -511,6 +511,24 @@ class BlockCache:
         keys, first = np.unique(self._keys(emi, rec), return_index=True)
         self.keys, self.V_q, self.K = keys, np.asarray(V_q)[first].copy(), K[first].copy()
 
+    def rows_of(self, src, rec, rule) -> tuple[np.ndarray, np.ndarray]:
+        """The power rows of (source, receiver, rule) links the last build made: (rows f[M, n2], NaN where not
+        found; found b[M])."""
+        src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
+        rule = np.asarray(rule, np.int64)
+        n2 = 0 if self.p_rows is None else self.p_rows.shape[1]
+        found = np.zeros(len(src), bool)
+        rows = np.full((len(src), n2), np.nan)
+        if self.p_rows is None or not len(self.p_keys) or not len(src):
+            return rows, found
+        if max(int(src.max()), int(rec.max())) >= 1 << 28:  # keys would collide (``frozen_power`` caches none)
+            return rows, found
+        keys = (src << 32) | (rec << 4) | rule
+        at = np.minimum(np.searchsorted(self.p_keys, keys), len(self.p_keys) - 1)
+        found = self.p_keys[at] == keys
+        rows[found] = self.p_rows[at[found]]
+        return rows, found
+
     def _supports_of(self, h):
         """The ``SupportEdges`` of hierarchy h, made once (they grow with it)."""
         from .supports import SupportEdges
