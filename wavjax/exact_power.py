@@ -84,9 +84,13 @@ FINE, LEAF, POLY, POLY_LEAF = 0, 1, 2, 3
 # (their own rules, ``rule_for``) pushed up to the emitter's level (``level_rows``): exact for any function of
 # the emitter's level, and a function of (emitter, receiver) once made, however its leaves are split later
 LEVEL = 4
-# the Galerkin mode's stored links carry LEVEL power links (``current(..., level=True)``); False: one power link
-# per leaf under an inner emitter (benchmarks/bench_cornell_rows_ab.py switches it)
-LEVEL_ROWS = True
+# the Galerkin mode's stored links carry LEVEL power links (``current(..., level=True)``); False (default): one
+# power link per leaf under an inner emitter. Off because a LEVEL link delivers its emitter's function at its own
+# level, not its leaves': within the oracle's eps per link, but not conservative where the light inside the
+# emitter correlates with the receivers' form factors (closed furnace at rho 0.99, eps 1e-4: escaped 2.3e-4 of
+# the emitted power, over test_galerkin's 1e-4; the Cornell box: 0.83-0.89x CPU, L2 error +0.01-0.02 points,
+# benchmarks/README.md). benchmarks/bench_cornell_rows_ab.py switches it
+LEVEL_ROWS = False
 
 
 def rule_for(h, src, rec, under_inner: bool) -> np.ndarray:
