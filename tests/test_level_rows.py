@@ -179,3 +179,19 @@ def test_galerkin_skips_the_last_solve_after_a_handful_of_refined_links_float64(
         B = np.asarray(fr.radiosity(fr.locate(pts, i)))
         assert np.max(np.abs(B - ref)) < TOL["freeze"] * np.max(np.abs(ref)), srf.name
         assert relative_l2(ref, full.radiosity(pts, i)) < 3 * cfg.eps, srf.name
+
+
+def test_block_cache_keeps_put_rows_for_the_next_build_float64(rng):
+    """``BlockCache.put_rows`` / ``rows_of``: rows put are found bit for bit by (source, receiver, rule), rows
+    already held are kept (not replaced), other keys and another row width are not found."""
+    from wavjax.transport import BlockCache
+
+    bc = BlockCache()
+    lv = exact_power.LEVEL
+    a = rng.normal(size=(2, 9))
+    bc.put_rows([5, 3], [7, 7], [lv, lv], a)
+    bc.put_rows([3, 8], [7, 7], [lv, lv], rng.normal(size=(2, 9)) + 10)  # (3, 7) is held: kept
+    got, found = bc.rows_of([3, 5, 9, 5], [7, 7, 7, 7], [lv, lv, lv, exact_power.LEAF], 9)
+    assert found.tolist() == [True, True, False, False]
+    assert np.array_equal(got[0], a[1]) and np.array_equal(got[1], a[0]) and np.isnan(got[2:]).all()
+    assert bc.rows_of([8], [7], [lv], 9)[1].all() and not bc.rows_of([8], [7], [lv], 4)[1].any()

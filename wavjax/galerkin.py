@@ -301,10 +301,14 @@ class GalerkinSolver(Solver):
         lp = self.oracle.link_power
         if exact_power.LEVEL_ROWS:  # an inner emitter's link books what its LEVEL row delivers (the operator's)
             inner = np.nonzero(lp.mask & acc & (h.n_children[e_b] > 0))[0]
-            if len(inner):
-                e_i, r_i = e_b[inner], r_b[inner]
-                known = self.block_cache.rows_of(e_i, r_i, np.full(len(inner), exact_power.LEVEL))
-                known = known if known[0].shape[1] == h.n2 else None
+            if len(inner):  # rows the last build made, the others made here and kept for the next build
+                e_i, r_i, lv = e_b[inner], r_b[inner], np.full(len(inner), exact_power.LEVEL)
+                rows, found = self.block_cache.rows_of(e_i, r_i, lv, h.n2)
+                if (~found).any():
+                    m = ~found
+                    rows[m] = exact_power.level_rows(h, self.support_edges, e_i[m], r_i[m], self.q, cached=True)
+                    self.block_cache.put_rows(e_i[m], r_i[m], lv[m], rows[m])
+                known = (rows, np.ones(len(inner), bool))
                 lp.P[inner] = exact_power.level_power(h, self.support_edges, e_i, r_i, h.U, self.q, known)
         dR, _, exact, _ = exact_power.apply(h, r_b, res.dH, self.rho[h.surface[r_b]], lp, acc)
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():

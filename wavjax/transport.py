@@ -511,23 +511,37 @@ class BlockCache:
         keys, first = np.unique(self._keys(emi, rec), return_index=True)
         self.keys, self.V_q, self.K = keys, np.asarray(V_q)[first].copy(), K[first].copy()
 
-    def rows_of(self, src, rec, rule) -> tuple[np.ndarray, np.ndarray]:
-        """The power rows of (source, receiver, rule) links the last build made: (rows f[M, n2], NaN where not
-        found; found b[M])."""
+    def rows_of(self, src, rec, rule, n2: int) -> tuple[np.ndarray, np.ndarray]:
+        """The power rows of (source, receiver, rule) links the last build made or ``put_rows`` added: (rows
+        f[M, n2], NaN where not found; found b[M])."""
         src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
-        rule = np.asarray(rule, np.int64)
-        n2 = 0 if self.p_rows is None else self.p_rows.shape[1]
         found = np.zeros(len(src), bool)
         rows = np.full((len(src), n2), np.nan)
-        if self.p_rows is None or not len(self.p_keys) or not len(src):
+        if self.p_rows is None or not len(self.p_keys) or not len(src) or self.p_rows.shape[1] != n2:
             return rows, found
         if max(int(src.max()), int(rec.max())) >= 1 << 28:  # keys would collide (``frozen_power`` caches none)
             return rows, found
-        keys = (src << 32) | (rec << 4) | rule
+        keys = (src << 32) | (rec << 4) | np.asarray(rule, np.int64)
         at = np.minimum(np.searchsorted(self.p_keys, keys), len(self.p_keys) - 1)
         found = self.p_keys[at] == keys
         rows[found] = self.p_rows[at[found]]
         return rows, found
+
+    def put_rows(self, src, rec, rule, rows) -> None:
+        """Add power rows f[M, n2] of (source, receiver, rule) links not held yet, for the next build to find
+        (rows that the same function makes there: the Galerkin oracle's LEVEL rows)."""
+        src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
+        if not len(src) or max(int(src.max()), int(rec.max())) >= 1 << 28:
+            return
+        keys, first = np.unique((src << 32) | (rec << 4) | np.asarray(rule, np.int64), return_index=True)
+        rows = np.asarray(rows, np.float64)[first]
+        if self.p_rows is None or self.p_rows.shape[1] != rows.shape[1]:
+            self.p_keys, self.p_rows = keys, rows
+            return
+        new = ~np.isin(keys, self.p_keys)
+        at = np.searchsorted(self.p_keys, keys[new])
+        self.p_keys = np.insert(self.p_keys, at, keys[new])
+        self.p_rows = np.insert(self.p_rows, at, rows[new], axis=0)
 
     def _supports_of(self, h):
         """The ``SupportEdges`` of hierarchy h, made once (they grow with it)."""
