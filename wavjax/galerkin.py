@@ -37,7 +37,7 @@ from .runtime import CompileClock
 from .solver import METHODS, Solver
 from .transport import LINEAR_SOLVERS, BlockCache, FrozenTransport, Operator
 
-__all__ = ["GalerkinSolver", "MAX_PASSES", "GALERKIN_LINEAR", "BATCH_VISIBILITY"]
+__all__ = ["GalerkinSolver", "MAX_PASSES", "GALERKIN_LINEAR", "BATCH_VISIBILITY", "SKIP_REFINED"]
 
 MAX_PASSES = 16  # refine / solve passes before the solve stops unconverged
 # relative residual (max norm) below which the linear solve counts as converged, by dtype
@@ -48,6 +48,10 @@ GALERKIN_LINEAR = LINEAR_SOLVERS + ("gauss_seidel",)
 # a batch's new links of every emitter surface in one visibility query (``GalerkinSolver._visibility``);
 # False: one query per emitter surface (benchmarks/bench_galerkin_vis_ab.py switches it)
 BATCH_VISIBILITY = True
+# a pass after the second that refines at most this fraction of the stored links ends the solve without a new
+# linear solve: B stays the last solve's (on the links before those few refinements, which the solution keeps
+# for ``freeze``), pushed to the new leaves; 0 solves after every refining pass (stats["galerkin"]["skipped"])
+SKIP_REFINED = 0.0
 
 
 @partial(jax.jit, static_argnums=(0, 5, 6, 7))
@@ -176,6 +180,7 @@ class GalerkinSolver(Solver):
         self.linear = linear
         self.sweeps = 0  # Gauss-Seidel sweeps of the last solve
         self.restarts = []  # GMRES restarts of each pass's linear solve
+        self.skipped = 0  # links refined in a last pass whose linear solve was skipped (``SKIP_REFINED``)
         self._V_known = None  # visibility rows of the batch being evaluated (NaN rows still to compute)
         self.passes = 0
         self.residual = float("nan")
@@ -293,7 +298,19 @@ class GalerkinSolver(Solver):
         split_e, split_r = self._decide(e_b, r_b, res, eps_surf[es], False, self.reach[es])
         # as a shot: unoccluded links onto whole receivers deliver their exact power (stored as power links)
         acc = ~(split_e | split_r)
-        dR, _, exact, _ = exact_power.apply(h, r_b, res.dH, self.rho[h.surface[r_b]], self.oracle.link_power, acc)
+        lp = self.oracle.link_power
+        if exact_power.LEVEL_ROWS:  # an inner emitter's link books what its LEVEL row delivers (the operator's)
+            inner = np.nonzero(lp.mask & acc & (h.n_children[e_b] > 0))[0]
+            if len(inner):  # rows the last build made, the others made here and kept for the next build
+                e_i, r_i, lv = e_b[inner], r_b[inner], np.full(len(inner), exact_power.LEVEL)
+                rows, found = self.block_cache.rows_of(e_i, r_i, lv, h.n2)
+                if (~found).any():
+                    m = ~found
+                    rows[m] = exact_power.level_rows(h, self.support_edges, e_i[m], r_i[m], self.q, cached=True)
+                    self.block_cache.put_rows(e_i[m], r_i[m], lv[m], rows[m])
+                known = (rows, np.ones(len(inner), bool))
+                lp.P[inner] = exact_power.level_power(h, self.support_edges, e_i, r_i, h.U, self.q, known)
+        dR, _, exact, _ = exact_power.apply(h, r_b, res.dH, self.rho[h.surface[r_b]], lp, acc)
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
             for s in np.unique(es[split_r]):  # the two-oracle test works per shooter, as in a shot
                 sel = np.nonzero(es == s)[0]
@@ -369,7 +386,7 @@ class GalerkinSolver(Solver):
         o = np.argsort(es, kind="stable")
         cuts = np.flatnonzero(np.diff(es[o])) + 1
         # power links on the tree as it is now: leaves under an emitter may have been split after its link was seen
-        pw = exact_power.current(self.h, area.e[area.X], area.r[area.X])
+        pw = exact_power.current(self.h, area.e[area.X], area.r[area.X], level=exact_power.LEVEL_ROWS)
         p_surf = self.h.surface[pw[0]]
         for g in np.split(o, cuts) if len(o) else []:  # a loop over emitter surfaces
             sel = np.nonzero(p_surf == es[g[0]])[0]
@@ -441,6 +458,10 @@ class GalerkinSolver(Solver):
             # the oracle saw its link changes whether the link's exact power is defined)
             same = np.array_equal(_exact_keys(area), getattr(self, "_solved_exact", None))
             links_converged = p > 0 and refined == 0 and same
+            few = p > 1 and self.frozen is not None and 0 < refined <= SKIP_REFINED * (len(area) + len(point))
+            if few:  # a handful of links refined: the last solve stands (their change is below the oracle's eps)
+                self.skipped += refined
+                links_converged = True
             if not links_converged:
                 self._solve_links(area, point)
                 self.timing["solve"] += time.perf_counter() - t2
@@ -494,6 +515,7 @@ class GalerkinSolver(Solver):
                 "sweeps": self.sweeps,  # Gauss-Seidel sweeps of the last solve (0 for the other solvers)
                 "restarts": list(self.restarts),  # GMRES restarts of each pass's solve (empty for the others)
                 "links_converged": links_converged,
+                "skipped": self.skipped,  # links refined after the last linear solve (``SKIP_REFINED``)
                 "area_links": len(area),
                 "point_links": len(point),
                 "oracle_seconds": self.timing["oracle"],

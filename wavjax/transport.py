@@ -523,6 +523,38 @@ class BlockCache:
         keys, first = np.unique(self._keys(emi, rec), return_index=True)
         self.keys, self.V_q, self.K = keys, np.asarray(V_q)[first].copy(), K[first].copy()
 
+    def rows_of(self, src, rec, rule, n2: int) -> tuple[np.ndarray, np.ndarray]:
+        """The power rows of (source, receiver, rule) links the last build made or ``put_rows`` added: (rows
+        f[M, n2], NaN where not found; found b[M])."""
+        src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
+        found = np.zeros(len(src), bool)
+        rows = np.full((len(src), n2), np.nan)
+        if self.p_rows is None or not len(self.p_keys) or not len(src) or self.p_rows.shape[1] != n2:
+            return rows, found
+        if max(int(src.max()), int(rec.max())) >= 1 << 28:  # keys would collide (``frozen_power`` caches none)
+            return rows, found
+        keys = (src << 32) | (rec << 4) | np.asarray(rule, np.int64)
+        at = np.minimum(np.searchsorted(self.p_keys, keys), len(self.p_keys) - 1)
+        found = self.p_keys[at] == keys
+        rows[found] = self.p_rows[at[found]]
+        return rows, found
+
+    def put_rows(self, src, rec, rule, rows) -> None:
+        """Add power rows f[M, n2] of (source, receiver, rule) links not held yet, for the next build to find
+        (rows that the same function makes there: the Galerkin oracle's LEVEL rows)."""
+        src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
+        if not len(src) or max(int(src.max()), int(rec.max())) >= 1 << 28:
+            return
+        keys, first = np.unique((src << 32) | (rec << 4) | np.asarray(rule, np.int64), return_index=True)
+        rows = np.asarray(rows, np.float64)[first]
+        if self.p_rows is None or self.p_rows.shape[1] != rows.shape[1]:
+            self.p_keys, self.p_rows = keys, rows
+            return
+        new = ~np.isin(keys, self.p_keys)
+        at = np.searchsorted(self.p_keys, keys[new])
+        self.p_keys = np.insert(self.p_keys, at, keys[new])
+        self.p_rows = np.insert(self.p_rows, at, rows[new], axis=0)
+
     def _supports_of(self, h):
         """The ``SupportEdges`` of hierarchy h, made once (they grow with it)."""
         from .supports import SupportEdges
@@ -572,6 +604,11 @@ class BlockCache:
         self.p_keys, first = np.unique(keys, return_index=True)
         self.p_rows = rows[first]
         K[:, 0, :] = rows
+        # the solution keeps the rows this system used: a fresh ``freeze`` of it builds the same operator (a LEVEL
+        # row, made once per link, depends on the leaves its emitter had then)
+        for j, sl in enumerate(shots):
+            if sl.power_emitter is not None and len(sl.power_emitter):
+                sl.power_rows = rows[shot == j]
         return exact, src, rec, shot, K
 
 
@@ -726,9 +763,10 @@ class FrozenTransport:
         self._area_shooter = [sl.shooter for sl in shots]
         self._emi_node = self._new[emi]  # global (breadth-first) node of each link's emitter, host
         self._link_shot = shot
+        # host arrays until ``_store_links`` sorts them by receiver: one transfer each, no eager gathers on the device
         self.valid_area = jnp.asarray(np.arange(n) < L)
-        self.rec = jnp.asarray(_pad_rows(self._new[rec], n), jnp.int32)
-        self.K = jnp.asarray(K, self.dtype)
+        self.rec = _pad_rows(self._new[rec], n).astype(np.int32)
+        self.K = np.asarray(K, self._np_dtype)
 
     def _build_point(self, h, scene, shots):
         """Rho-free vectors of every point-light link (``point_vectors`` on the recorded V_q)."""
@@ -908,8 +946,8 @@ class FrozenTransport:
         self._emi_node, self._link_shot = self._emi_node[by_rec], self._link_shot[by_rec]
         emi_x = self._xnew[emi_x[by_rec]] if L else emi_x
         perm = np.concatenate([by_rec, np.arange(L, n)])
-        self.K = self.K[perm]
-        self.rec = self.rec[perm]
+        self.K = jnp.asarray(np.asarray(self.K)[perm], self.dtype)
+        self.rec = jnp.asarray(np.asarray(self.rec)[perm], jnp.int32)
         self.emi = jnp.asarray(_pad_rows(emi_x, n), jnp.int32)
         self.emi_sort = jnp.asarray(np.argsort(np.asarray(self.emi), kind="stable"), jnp.int32)
 
