@@ -93,6 +93,7 @@ def main() -> None:
         help="comma-separated: triangles, quads (one per process to run both at once)",
     )
     ap.add_argument("--jax-cache", default=None, help="persistent compilation cache folder")
+    ap.add_argument("--save", default=None, help="npz file: the points, the reference and each variant's radiosity")
     args = ap.parse_args()
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     bad = [v for v in variants if v not in ("triangles", "quads")]
@@ -113,6 +114,7 @@ def main() -> None:
     print(f"reference: Mitsuba {ref.variant}, {args.spp} spp, {len(R)} points, noise {noise:.2%} (L2 of the standard")
     print(f"  error over the points), {time.perf_counter() - t0:.0f} s")
     print("variant    basis  eps     min_area  rel. L2 vs reference  escaped / emitted (G)  patches  seconds")
+    saved = {}
     for triangles in [v == "triangles" for v in variants]:
         scene = cornell_box(triangles)
         t0 = time.perf_counter()
@@ -128,6 +130,15 @@ def main() -> None:
             f"{st['patches']:7d}  {time.perf_counter() - t0:7.0f}",
             flush=True,
         )
+        sizes = np.cumsum([0] + [len(points[f]) for f in FACES])
+        per_face = []
+        for f, a, b in zip(FACES, sizes[:-1], sizes[1:], strict=True):
+            d, r = B[a:b] - R[a:b], R[a:b]
+            per_face.append(f"{f} {np.linalg.norm(d) / np.linalg.norm(r):.2%} (mean {np.mean(d) / np.mean(r):+.2%})")
+        print("  per face, rel. L2 (mean difference):", ", ".join(per_face), flush=True)
+        saved[name] = B
+        if args.save:
+            np.savez(args.save, R=R, stderr=np.concatenate([ref.stderr[f] for f in FACES]), sizes=sizes, **saved)
 
 
 if __name__ == "__main__":

@@ -104,6 +104,8 @@ TOL["float64"].update(
         "triangle_lambert": 1e-10,  # triangle emitters' Lambert blocks vs the reference, in front (of the block scale)
         "own_projection": 1e-14,  # a point inside a polygon is its own nearest point (absolute, coordinates < 1)
         "fitted_weights": 1e-14,  # moment-fitted node weights integrate the polynomials they fit (least squares)
+        "receive_rule": 1e-11,  # a support's projection rule on the node space's polynomials vs the exact projection
+        "masked_receiver_block": 1e-2,  # a triangle receiver's block vs its exact projection, emitter 1.5 m away (L2)
         "push_pull_power": 1e-12,  # root power vs the leaves' after push-pull of random coefficients (of sum |P|)
         "shot_delivery": 1e-3,  # a triangle emitter's shot in a closed box at the default eps: escaped / emitted
         "shot_delivery_shadowed": 3e-3,  # the same with ray visibility and blocks casting shadows

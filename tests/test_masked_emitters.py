@@ -24,7 +24,16 @@ from wavjax.kernels import _nearest_poly_st, area_link_kernel, transport_blocks
 from wavjax.quadrature import gauss_1d, gauss_square, mask_weights
 from wavjax.scene import Scene, Surface
 from wavjax.scenes import box_faces, cornell_box
-from wavjax.supports import UNIT_SQUARE_EDGES, SupportEdges, edge_bucket, fitted_weights, support_edges
+from wavjax.supports import (
+    UNIT_SQUARE_EDGES,
+    SupportEdges,
+    edge_bucket,
+    fitted_weights,
+    integrate_many,
+    receive_rules,
+    support_edges,
+    support_projections,
+)
 
 ARITH = tol("float64", "arith")
 EDGE_KERNEL = tol("float64", "edge_kernel")
@@ -34,6 +43,8 @@ FITTED_WEIGHTS = tol("float64", "fitted_weights")
 GEOMETRY = tol("float64", "geometry")
 OWN_PROJECTION = tol("float64", "own_projection")
 PUSH_PULL_POWER = tol("float64", "push_pull_power")
+RECEIVE_RULE = tol("float64", "receive_rule")
+MASKED_RECEIVER_BLOCK = tol("float64", "masked_receiver_block")
 SHOT_DELIVERY = tol("float64", "shot_delivery")
 SHOT_DELIVERY_SHADOWED = tol("float64", "shot_delivery_shadowed")
 TRIANGLE_LAMBERT = tol("float64", "triangle_lambert")
@@ -249,7 +260,7 @@ def test_pull_over_a_masked_support_preserves_power_float64(k, rng):
 
 
 def test_support_edges_cache_gathers_padded_per_node_arrays():
-    """Per-node edges gathered in one array: counts, padding, full flags, projections."""
+    """Per-node edges gathered in one array: counts, padding, full flags, projections, receive rules."""
     from wavjax.hierarchy import Hierarchy
 
     tri = Surface(vertices=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], reflectance=(0.5,) * 3, emission=(1,) * 3, name="t")
@@ -266,6 +277,111 @@ def test_support_edges_cache_gathers_padded_per_node_arrays():
     assert np.all(edges[ok == 0] == 0)
     assert cache.is_full(idx).tolist() == [h.support[i] is None for i in idx]
     np.testing.assert_array_equal(cache.projection(h.roots[[1]])[0], np.eye(9))
+    st, w = gauss_square(3)
+    W_q = (w[:, None] * legendre_2d(3, st[:, 0], st[:, 1])).T
+    np.testing.assert_array_equal(cache.receive_rule(h.roots[[1]])[0], W_q)
+    np.testing.assert_array_equal(cache.receive_rule(idx[:1])[0], receive_rules([h.support[int(idx[0])]], 3, 3)[0])
+
+
+# --------------------------------------------------------------------------- masked receivers' projection
+
+_RULE_SUPPORTS = [
+    shapely.Polygon([(0, 0), (1, 0), (1, 1)]),  # a split quad's triangle on its square
+    shapely.Polygon([(0, 0), (1, 0), (1, 1), (0, 0.6)]),  # a cut cell
+    shapely.box(0, 0, 1, 1).difference(shapely.box(0.3, 0.3, 0.6, 0.7)),  # a footprint's hole
+    None,  # the full square
+]
+
+
+def _gram(S, k):
+    L = lambda p, g: legendre_2d(k, p[:, 0], p[:, 1])  # noqa: E731
+    return integrate_many([S], lambda p, g: L(p, g)[:, :, None] * L(p, g)[:, None, :], 2 * k)[0]
+
+
+@pytest.mark.parametrize("basis", ["M1", "M2", "M3"])
+def test_receive_rules_project_the_node_spaces_polynomials_exactly_float64(basis, rng):
+    """receive_rules (values at the q x q Gauss nodes -> projection over the real support) equals the exact
+    projection P int_S L_a f of every tensor polynomial f of degree < q per axis, on a triangle, a cut cell, a
+    holed square and the full square (relative to the largest coefficient, RECEIVE_RULE); float64. The node
+    weights alone (w_i m_i L_a(x_i) f_i, the rule before) are off by 1e-2 or more at M3 on the triangle."""
+    cfg = wj.SolverConfig(basis=basis)
+    k, q = cfg.k, cfg.q
+    st, w = gauss_square(q)
+    R = receive_rules(_RULE_SUPPORTS, k, q)
+    P = support_projections(_RULE_SUPPORTS, k)
+    assert R.shape == (len(_RULE_SUPPORTS), k * k, q * q)
+    np.testing.assert_allclose(R[-1], (w[:, None] * legendre_2d(k, st[:, 0], st[:, 1])).T, rtol=0, atol=FEW_ULPS)
+    worst_old = 0.0
+    for _ in range(4):
+        c = rng.normal(size=q * q)
+        f = lambda p, c=c: legendre_2d(q, p[:, 0], p[:, 1]) @ c  # noqa: E731
+        for j, S in enumerate(_RULE_SUPPORTS):
+            SS = shapely.box(0, 0, 1, 1) if S is None else S
+            y = integrate_many([SS], lambda p, g, f=f: legendre_2d(k, p[:, 0], p[:, 1]) * f(p)[:, None], k + q)[0]
+            exact = P[j] @ y
+            scale = np.abs(exact).max()
+            np.testing.assert_allclose(R[j] @ f(st), exact, rtol=0, atol=RECEIVE_RULE * scale)
+            if j == 0:
+                m = fitted_weights(S, q)
+                old = P[j] @ ((w[:, None] * legendre_2d(k, st[:, 0], st[:, 1])).T @ (m * f(st)))
+                worst_old = max(worst_old, np.abs(old - exact).max() / scale)
+    if basis == "M3":
+        assert worst_old > 1e-2, worst_old  # what the rule replaces was not exact
+
+
+@pytest.mark.parametrize("basis", ["M1", "M2", "M3"])
+def test_triangle_receivers_block_matches_the_exact_projection_over_the_triangle_float64(basis):
+    """transport_blocks onto a receiver whose support is a triangle (its node's receive_rule) against the exact
+    projection over the triangle of the irradiance of each emitter basis function (collapsed Gauss of order 16
+    on the triangle, 24 x 24 Gauss on the emitter): relative L2 error over the triangle <= MASKED_RECEIVER_BLOCK
+    for a 0.4 m emitter 1.5 m above the 1 m receiver (measured 4e-3 M1, 3e-3 M2, 6e-3 M3; the rule before:
+    6.7e-2 at M3) and 1/10 of that at 3 m; float64."""
+    cfg = wj.SolverConfig(basis=basis)
+    k, q = cfg.k, cfg.q
+    S = _RULE_SUPPORTS[0]
+    rec = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
+    ro, ru, rv = rec
+    A_r = 1.0
+    Gm = _gram(S, k)
+    P = support_projections([S], k)[0]
+    R = receive_rules([S], k, q)
+    for height, bound in ((1.5, MASKED_RECEIVER_BLOCK), (3.0, MASKED_RECEIVER_BLOCK / 10)):
+        emi = np.array([[0.3, 0.6, height], [0.4, 0, 0], [0, -0.4, 0.0]])  # facing down
+        eo, eu, ev = emi
+        ne = np.cross(eu, ev)
+        A_e = np.linalg.norm(ne)
+        ne = ne / A_e
+        st_e, w_e = gauss_square(24)
+        y_e = eo + st_e[:, :1] * eu + st_e[:, 1:] * ev
+        phi_e = legendre_2d(k, st_e[:, 0], st_e[:, 1]) / np.sqrt(A_e)
+
+        def moments(p, g, y_e=y_e, ne=ne, A_e=A_e, phi_e=phi_e, w_e=w_e):
+            x = ro + p[:, :1] * ru + p[:, 1:] * rv
+            d = y_e[None] - x[:, None]
+            r2 = np.sum(d * d, -1)
+            G = np.maximum(d[..., 2], 0) * np.maximum(-(d @ ne), 0) / (np.pi * r2 * r2)
+            h = G @ (w_e[:, None] * A_e * phi_e)  # int_e G phi_b at x: f[N, n2]
+            return legendre_2d(k, p[:, 0], p[:, 1])[:, :, None] * h[:, None, :]
+
+        K_ref = np.sqrt(A_r) * P @ integrate_many([S], moments, 16)[0]
+        one = jnp.ones(1)
+        K = transport_blocks(
+            jnp.asarray(rec[None]),
+            jnp.asarray(emi[None]),
+            jnp.ones((1, q * q)),
+            one,
+            jnp.ones((1, q * q)),
+            jnp.ones(1, bool),
+            None,
+            None,
+            None,
+            jnp.asarray(R),
+            k=k,
+            q=q,
+        )
+        E = np.asarray(K)[0] - K_ref
+        err = np.sqrt(np.trace(E.T @ Gm @ E) / np.trace(K_ref.T @ Gm @ K_ref))
+        assert err <= bound, (height, err)
 
 
 # --------------------------------------------------------------------------- closed boxes

@@ -368,9 +368,11 @@ def _corrected(inner, b, Fs, ok, s, t, k):
 
 
 def _apply_lanes(Pt, y, n2):
-    """Per-lane matrix product out[a] = sum_b P[l, a, b] y[b]: Pt f[n2*n2, L] (row a*n2 + b), y f[n2, ..., L]."""
+    """Per-lane matrix product out[a] = sum_i P[l, a, i] y[i]: Pt f[n2*N, L] (row a*N + i), y f[N, ..., L]
+    -> f[n2, ..., L]."""
     ex = (None,) * (y.ndim - 2)
-    return jnp.stack([_rowsum([Pt[a * n2 + b][ex] * y[b] for b in range(n2)]) for a in range(n2)])
+    N = Pt.shape[0] // n2
+    return jnp.stack([_rowsum([Pt[a * N + i][ex] * y[i] for i in range(N)]) for a in range(n2)])
 
 
 def _singular_terms(near, r, ro, rn, eo, eu, ev, en, A_e, emi_full, emi_edges, emi_edge_valid, valid):
@@ -460,8 +462,10 @@ def area_link_kernel(
     emi_edges f[L,E,4], emi_edge_valid f[L,E]: the emitter's real support as directed edges in its (s, t)
     (``supports.SupportEdges``); with them the singularity subtraction runs on every lane, over the real
     support (``_lambert_poly_terms``); without them only where emi_full (over the parallelogram).
-    rec_proj f[L,n2,n2]: the receivers' ``supports.support_projection``; with it the received function is
-    the projection over the receiver's real support (masked weights m_rec), whose power is rho P_inc.
+    rec_proj f[L,n2,Q]: the receivers' projection rules (``supports.receive_rules``, per node
+    ``SupportEdges.receive_rule``); with it the received coefficients are sum_i R[a, i] V_i H_i, the
+    projection over the receiver's real support of the interpolant of V H at its nodes, whose power is rho
+    P_inc (masked weights m_rec).
     ``near=False`` is the far-field variant: plain Gauss product quadrature, no
     singularity subtraction (for links whose patches are far apart relative to
     their sizes, see ``far_field``).
@@ -521,9 +525,8 @@ def area_link_kernel(
     sA_r = jnp.sqrt(A_r)
     if rec_proj is None:
         dR = (c["W_q"] @ VH_q.reshape(Q, 3 * L)).reshape(n2, 3, L) * (rho_c * sA_r[None])[None]  # f[n2, 3, L]
-    else:  # the projection over the real support: G^-1 int_S L_a V H
-        y = (c["W_q"] @ (VH_q * m_r[:, None, :]).reshape(Q, 3 * L)).reshape(n2, 3, L)
-        dR = _apply_lanes(_transposed(rec_proj.reshape(L, n2 * n2)), y, n2) * (rho_c * sA_r[None])[None]
+    else:  # the projection over the real support by each receiver's rule: sum_i R[a, i] V_i H_i
+        dR = _apply_lanes(_transposed(rec_proj.reshape(L, n2 * Q)), VH_q, n2) * (rho_c * sA_r[None])[None]
     wA = (c["w_q"][:, None] * A_r[None]) * m_r
     P_inc = _rowsum([wA[i][None] * VH_q[i] for i in range(Q)])  # f[3, L]
     sA_r_safe = jnp.where(sA_r > 0, sA_r, 1.0)
@@ -677,8 +680,9 @@ def transport_blocks(
 
     The receiver's rho multiplies them; used by frozen transport and benchmarks.
     ``near=False``: the far-field variant (plain Gauss product quadrature, see ``far_field``).
-    emi_edges, emi_edge_valid: the emitters' real supports, m_rec f[L,Q] and rec_proj f[L,n2,n2] the
-    receivers' (both or neither), as in ``area_link_kernel``.
+    emi_edges, emi_edge_valid: the emitters' real supports, rec_proj f[L,n2,Q] the receivers' projection
+    rules, as in ``area_link_kernel`` (the rules carry the receivers' node weights: m_rec is not read; the
+    argument stays for callers).
 
     The pair kernel G / b_i at every (emitter node, receiver point) pair (``_emitter_rows``, f[S, P, L]),
     one matmul L_q^T [n2, S] @ [S, P*L] for the emitter's side, the singularity subtraction per point
@@ -692,8 +696,6 @@ def transport_blocks(
     G = _barrier(_emitter_rows, (r, Y, a, A_r, A_e, m_e, c["w_q"]), valid)  # f[S, P, L]
     inner = (c["L_q"].T @ G.reshape(S, P * L)).reshape(n2, P, L)  # b_i^-1 int_e G phi_b
     wr = (jnp.sqrt(A_r) * valid.astype(rec.dtype))[None] * V  # (w_i A_r / sqrt(A_r) V_i) / w_i: f[P, L]
-    if rec_proj is not None:
-        wr = wr * _transposed(m_rec)
 
     def rows(inner, b, wr, *lt):
         X = _corrected(inner, b, *lt, k) if lt else [b * inner[j] for j in range(n2)]
@@ -701,9 +703,10 @@ def transport_blocks(
 
     lt = _singular_terms(near, r, ro, rn, eo, eu, ev, en, A_e, emi_full, emi_edges, emi_edge_valid, valid)
     X = _barrier(rows, (inner, b, wr) + tuple(lt), valid)
-    K = _barrier(lambda W, X: (W @ X.reshape(P, n2 * L)).reshape(n2, n2, L), (c["W_q"], X), valid)  # f[a, b, L]
-    if rec_proj is not None:
-        K = _apply_lanes(_transposed(rec_proj.reshape(L, n2 * n2)), K, n2)
+    if rec_proj is None:
+        K = _barrier(lambda W, X: (W @ X.reshape(P, n2 * L)).reshape(n2, n2, L), (c["W_q"], X), valid)  # f[a, b, L]
+    else:  # each receiver's projection rule over its real support, in place of W_q
+        K = _barrier(lambda Rt, X: _apply_lanes(Rt, X, n2), (_transposed(rec_proj.reshape(L, n2 * P)), X), valid)
     return jnp.transpose(K, (2, 0, 1))  # K[l, a, b]: a plain transpose of a materialised [a, b, L] is fast
 
 

@@ -418,7 +418,7 @@ class Solver:
             if eb:
                 edges, edge_ok = (b.pad(a) for a in self.support_edges.gather(e_idx[sel], eb))
             if self.support_edges.fitted(r_idx[sel]).any():  # masked receivers: projection over the support
-                proj = b.pad(self.support_edges.projection(r_idx[sel]))
+                proj = b.pad(self.support_edges.receive_rule(r_idx[sel]))
             args += (edges, edge_ok, proj)
             self.c.kernel_calls += 1
             res = b.call(area_link_kernel, *args, k=self.k, q=self.q, near=near)

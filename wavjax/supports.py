@@ -5,7 +5,8 @@ for the full parallelogram) becomes its directed boundary edges f[E, 4] = (s0, t
 (exteriors counter-clockwise, holes clockwise, all parts of a multipolygon), so that Lambert's contour
 formula summed over the edges is the exact point-to-support form factor. Batches gather them from one
 per-node array, padded to a power-of-two edge count with a validity mask; padded edges are zero-length.
-A masked receiver's received function is the projection over its real support (``support_projection``).
+A masked receiver's received function is the projection over its real support (``support_projection``),
+its moments taken by ``receive_rules`` from the values at its quadrature nodes.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ __all__ = [
     "support_edges_many",
     "support_projection",
     "support_projections",
+    "receive_rules",
     "fitted_weights",
     "fitted_weights_many",
     "integrate_many",
@@ -208,6 +210,39 @@ def support_projections(supports, k: int) -> np.ndarray:
     return out
 
 
+def receive_rules(supports, k: int, q: int) -> np.ndarray:
+    """Per support, the matrix R f[n2, q*q] taking a function's values f_i at the q x q Gauss nodes of the unit
+    square to the coefficients of its projection over the real support: R = P M, P = ``support_projections``,
+    M[a, i] = int_S L_a l_i with l_i the nodes' Lagrange polynomials (tensor degree < q): f[len(supports), n2, Q].
+
+    That is: interpolate the values by a tensor polynomial of degree < q per axis, project the interpolant
+    exactly over S. Exact for every such f. The node weights of ``fitted_weights`` integrate only degree < q
+    exactly, so w_i m_i L_a(x_i) f_i (the moment of L_a f, degree up to k + q - 2) is not exact even for a
+    linear f at M3 (k = q = 3): measured 1.5 % L2 on a triangle, 15 % on a sliver. For a box inside the
+    support M = (w_i L_a(x_i)), the square's Gauss projection. y_0 = sum_i M[0, i] f_i is the fitted
+    weights' rule, so the received power stays the incident power of the same nodes.
+    """
+    from .basis import legendre_2d
+    from .quadrature import gauss_square
+
+    n2, Q = k * k, q * q
+    st, w = gauss_square(q)
+    sup = np.asarray(supports, dtype=object)
+    out = np.broadcast_to((w[:, None] * legendre_2d(k, st[:, 0], st[:, 1])).T, (len(sup), n2, Q)).copy()
+    real = np.nonzero([s is not None for s in sup])[0]
+    todo = real[~shapely.contains(sup[real], shapely.box(0.0, 0.0, 1.0, 1.0))]
+    if not len(todo):
+        return out
+    C = np.linalg.inv(legendre_2d(q, st[:, 0], st[:, 1]))  # l_i(x) = legendre_2d(q, x) @ C[:, i]
+
+    def LL(p, g):
+        return legendre_2d(k, p[:, 0], p[:, 1])[:, :, None] * (legendre_2d(q, p[:, 0], p[:, 1]) @ C)[:, None, :]
+
+    M = integrate_many(sup[todo], LL, k + q)
+    out[todo] = support_projections(sup[todo], k) @ M
+    return out
+
+
 def support_projection(support, k: int) -> np.ndarray:
     """f[n2, n2] mapping y_a = int_S L_a f (over the real support S, in the node's (s, t)) to the coefficients
     of f's L2 projection over S: G^-1 with G[a, b] = int_S L_a L_b (identity for None, the full square).
@@ -228,6 +263,7 @@ class SupportEdges:
         self.full = np.zeros(0, bool)  # node's support is its whole parallelogram
         self.done = np.zeros(0, bool)
         self.proj = np.zeros((0, hierarchy.n2, hierarchy.n2))  # support_projection per node
+        self.rule = np.zeros((0, hierarchy.n2, hierarchy.Q))  # the receivers' projection rule per node
         self.m_q = np.ones((0, hierarchy.Q))  # fitted_weights per node (1 for full nodes)
         self.fit = np.zeros(0, bool)  # node uses fitted weights and the support projection
         self.fine = np.ones((0, 4 * hierarchy.Q))  # fine_masks per node
@@ -242,6 +278,7 @@ class SupportEdges:
             self.full = np.concatenate([self.full, np.zeros(grow, bool)])
             self.done = np.concatenate([self.done, np.zeros(grow, bool)])
             self.proj = np.concatenate([self.proj, np.zeros((grow,) + self.proj.shape[1:])])
+            self.rule = np.concatenate([self.rule, np.zeros((grow,) + self.rule.shape[1:])])
             self.m_q = np.concatenate([self.m_q, np.ones((grow,) + self.m_q.shape[1:])])
             self.fit = np.concatenate([self.fit, np.zeros(grow, bool)])
         new = np.unique(idx[~self.done[idx]])  # once per node, never per link: all new nodes in one pass
@@ -256,6 +293,7 @@ class SupportEdges:
         self.edges[new, :4] = UNIT_SQUARE_EDGES
         self.proj[new] = np.eye(self.h.n2)
         self.m_q[new] = self.h.m_q[new]
+        self.rule[new] = receive_rules([None], self.h.k, self.h.q)[0] * self.m_q[new][:, None, :]
         new, sup = new[~full], sup[~full]  # the rest: nodes with a real support
         if not len(new):
             return
@@ -275,6 +313,7 @@ class SupportEdges:
             self.m_q[new[fit]] = fitted_weights_many(
                 sup[fit], self.h.q, np.tile([0.0, 1.0, 0.0, 1.0], (int(fit.sum()), 1))
             )
+            self.rule[new[fit]] = receive_rules(sup[fit], self.h.k, self.h.q)
 
     def fine_masks(self, idx) -> np.ndarray:
         """f[len(idx), 4 * Q]: the weights of ``quadrature.fine_square``'s nodes (the q x q rule on each quarter)
@@ -353,6 +392,14 @@ class SupportEdges:
         idx = np.asarray(idx, np.int64)
         self._ensure(idx)
         return self.proj[idx]
+
+    def receive_rule(self, idx) -> np.ndarray:
+        """f[len(idx), n2, Q]: each node's projection rule (``receive_rules`` for a masked input polygon; the
+        q x q Gauss moments w_i m_i L_a(x_i) with its node weights for full nodes and discontinuity pieces,
+        whose projection is the identity)."""
+        idx = np.asarray(idx, np.int64)
+        self._ensure(idx)
+        return self.rule[idx]
 
     def bucket_of(self, idx) -> np.ndarray:
         """Edge bucket of each node: i[len(idx)] (to group a batch's links by padded size)."""

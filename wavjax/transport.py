@@ -674,12 +674,11 @@ class FrozenTransport:
                 e_b, r_b = e_c[sel], r_c[sel]
                 m = len(r_b)
                 nb = bucket(m)
-                edges = edge_ok = m_rec = proj = None
+                edges = edge_ok = proj = None
                 if eb:
                     edges, edge_ok = (_pad_rows(x, nb, dt) for x in supports.gather(e_b, int(eb)))
                 if supports.fitted(r_b).any():  # masked receivers: projection over the support, as the solver
-                    m_rec = _pad_rows(supports.weights(r_b), nb, dt)
-                    proj = _pad_rows(supports.projection(r_b), nb, dt)
+                    proj = _pad_rows(supports.receive_rule(r_b), nb, dt)
                 Kb = sharding.call(
                     transport_blocks,
                     _pad_rows(h.geom(r_b), nb, dt),
@@ -690,7 +689,7 @@ class FrozenTransport:
                     np.arange(nb) < m,
                     edges,
                     edge_ok,
-                    m_rec,
+                    None,
                     proj,
                     k=self.k,
                     q=self.q,
