@@ -327,6 +327,9 @@ def test_receive_rules_project_the_node_spaces_polynomials_exactly_float64(basis
                 worst_old = max(worst_old, np.abs(old - exact).max() / scale)
     if basis == "M3":
         assert worst_old > 1e-2, worst_old  # what the rule replaces was not exact
+    if basis == "M1":  # the constant's rule is the fitted weights' (M1 receives as before)
+        for j, S in enumerate(_RULE_SUPPORTS[:3]):
+            np.testing.assert_allclose(R[j, 0], P[j, 0, 0] * w * fitted_weights(S, q), rtol=RECEIVE_RULE)
 
 
 @pytest.mark.parametrize("basis", ["M1", "M2", "M3"])
