@@ -210,7 +210,7 @@ def support_projections(supports, k: int) -> np.ndarray:
     return out
 
 
-def receive_rules(supports, k: int, q: int) -> np.ndarray:
+def receive_rules(supports, k: int, q: int, projections=None) -> np.ndarray:
     """Per support, the matrix R f[n2, q*q] taking a function's values f_i at the q x q Gauss nodes of the unit
     square to the coefficients of its projection over the real support: R = P M, P = ``support_projections``,
     M[a, i] = int_S L_a l_i with l_i the nodes' Lagrange polynomials (tensor degree < q): f[len(supports), n2, Q].
@@ -220,7 +220,8 @@ def receive_rules(supports, k: int, q: int) -> np.ndarray:
     exactly, so w_i m_i L_a(x_i) f_i (the moment of L_a f, degree up to k + q - 2) is not exact even for a
     linear f at M3 (k = q = 3): measured 1.5 % L2 on a triangle, 15 % on a sliver. For a box inside the
     support M = (w_i L_a(x_i)), the square's Gauss projection. y_0 = sum_i M[0, i] f_i is the fitted
-    weights' rule, so the received power stays the incident power of the same nodes.
+    weights' rule, so the received power stays the incident power of the same nodes. projections: the
+    supports' ``support_projections`` where the caller has them (else computed).
     """
     from .basis import legendre_2d
     from .quadrature import gauss_square
@@ -239,7 +240,8 @@ def receive_rules(supports, k: int, q: int) -> np.ndarray:
         return legendre_2d(k, p[:, 0], p[:, 1])[:, :, None] * (legendre_2d(q, p[:, 0], p[:, 1]) @ C)[:, None, :]
 
     M = integrate_many(sup[todo], LL, k + q)
-    out[todo] = support_projections(sup[todo], k) @ M
+    P = support_projections(sup[todo], k) if projections is None else np.asarray(projections)[todo]
+    out[todo] = P @ M
     return out
 
 
@@ -313,7 +315,7 @@ class SupportEdges:
             self.m_q[new[fit]] = fitted_weights_many(
                 sup[fit], self.h.q, np.tile([0.0, 1.0, 0.0, 1.0], (int(fit.sum()), 1))
             )
-            self.rule[new[fit]] = receive_rules(sup[fit], self.h.k, self.h.q)
+            self.rule[new[fit]] = receive_rules(sup[fit], self.h.k, self.h.q, self.proj[new[fit]])
 
     def fine_masks(self, idx) -> np.ndarray:
         """f[len(idx), 4 * Q]: the weights of ``quadrature.fine_square``'s nodes (the q x q rule on each quarter)
