@@ -1,12 +1,28 @@
-"""Does a split along an EV / VE event line pay per leaf? Q2 fits of the exact irradiance (float64).
+"""Does a split along an EV / VE event line pay per leaf, and what does a piece's overhang cost? Q2 fits of the
+exact irradiance (float64).
 
 Figure 2(b)'s floor: squares of side 1/16 and 1/32 of the floor (in its (s, t)) wholly inside the penumbra,
 centred near the middle of each event line longer than three sides (``discontinuity.event_lines``). On each,
-the relative L2 error (40 x 40 points) of a 3 x 3 Legendre (M3's space) least-squares fit of the exact
-irradiance (``reference.exact.direct_irradiance_area``): over the whole square; over each of the two pieces cut
-along the line, projected over the piece's whole enclosing parallelogram (the solver's rule for pieces:
-the received light is evaluated on all of it, so the part outside the piece reaches across the line); and
-over each piece by a fit on the piece's own points. Medians over the squares. Prints figures, asserts nothing.
+the relative L2 error (40 x 40 points) of a 3 x 3 Legendre (M3's space) fit of the exact irradiance
+(``reference.exact.direct_irradiance_area``), at equal leaves where it says so:
+
+* ``whole``: one leaf, the L2 projection over the square;
+* ``quarters``: four leaves, the regular split;
+* two leaves, the square cut along the line, each piece with
+  * ``minpar``: the L2 projection over its smallest enclosing parallelogram (``split.piece_parallelogram``,
+    the split's default): its overhang may lie across the line, on the other side's branch;
+  * ``minpar3``: the same with the solver's rule (3 x 3 Gauss on the parallelogram, the true light at every node:
+    ``driver.EVENT_SMOOTH``);
+  * ``flush``: the L2 projection over the parallelogram flush with the cut (``split.flush_parallelogram``): its
+    overhang lies beyond the square's other sides, on the piece's own side of the line;
+  * ``flush3``: the same with the solver's rule;
+  * ``masked3``: the solver's rule for masked input polygons on the smallest parallelogram: moment-fitted
+    weights (``supports.fitted_weights``) and the projection over the piece (``supports.support_projection``);
+  * ``own``: the L2 projection over the piece itself (exact: no overhang, no quadrature error).
+
+``masked3`` against ``own`` is the quadrature's cost of a rule on the piece (3 x 3 nodes exact to degree 2 per
+axis for an integrand of degree 2 + the light's); cond(G) the conditioning of the piece's Gram matrix on its
+parallelogram. Medians over the squares. Prints figures, asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_event_fit.py
 """
@@ -17,10 +33,14 @@ import numpy as np
 import shapely
 from numpy.polynomial.legendre import legvander2d
 
+from wavjax.basis import legendre_2d
 from wavjax.discontinuity import event_lines, shadow_regions, split_patch
+from wavjax.discontinuity.split import flush_parallelogram, to_local
 from wavjax.geometry import Parallelogram
+from wavjax.quadrature import gauss_square
 from wavjax.reference.exact import direct_irradiance_area
 from wavjax.scenes import figure2_area
+from wavjax.supports import fitted_weights, support_projection
 
 
 def _fit(pts, f, o, u, v):
@@ -33,6 +53,37 @@ def _fit(pts, f, o, u, v):
 
     c, *_ = np.linalg.lstsq(basis(pts), f, rcond=None)
     return lambda st: basis(st) @ c
+
+
+def _rule3(E, o, u, v, support=None):
+    """The solver's receiver rule: 3 x 3 Gauss on parallelogram (o, u, v) with the light E at every node; with a
+    support (in the parallelogram's local (a, b)), moment-fitted weights and the projection over the support."""
+    ab, w = gauss_square(3)
+    f = E(o + ab[:, :1] * u + ab[:, 1:] * v)
+    L = legendre_2d(3, ab[:, 0], ab[:, 1])
+    if support is None:
+        c = L.T @ (w * f)
+    else:
+        c = support_projection(support, 3) @ (L.T @ (w * fitted_weights(support, 3) * f))
+
+    def at(st):
+        xy = to_local((o, u, v), st)
+        return legendre_2d(3, xy[:, 0], xy[:, 1]) @ c
+
+    return at
+
+
+def _gram_cond(support) -> float:
+    from wavjax.supports import integrate_many
+
+    def LL(st, g):
+        L = legendre_2d(3, st[:, 0], st[:, 1])
+        return L[:, :, None] * L[:, None, :]
+
+    return float(np.linalg.cond(integrate_many([support], LL, 6)[0]))
+
+
+COLUMNS = ("whole", "quarters", "minpar", "minpar3", "flush", "flush3", "masked3", "own")
 
 
 def main():
@@ -49,9 +100,14 @@ def main():
     g = (np.arange(40) + 0.5) / 40
     G = (np.arange(30) + 0.5) / 30
     A_, B_ = (a.ravel()[:, None] for a in np.meshgrid(G, G))
+
+    def proj(po, pu, pv):  # the L2 projection over a parallelogram (least squares on its 30 x 30 midpoints)
+        pst = po + A_ * pu + B_ * pv
+        return _fit(pst, E(pst), po, pu, pv)
+
     print(f"figure2_area: {len(lines)} event lines inside the penumbra")
     for size in (1 / 16, 1 / 32):
-        rows = []
+        rows, conds, over = [], [], []
         for line in lines:
             if line.length < 3 * size:
                 continue
@@ -63,7 +119,6 @@ def main():
             S, T = np.meshgrid(o[0] + size * g, o[1] + size * g)
             st = np.stack([S.ravel(), T.ravel()], 1)
             f = E(st)
-            whole = _fit(st, f, o, np.array([size, 0]), np.array([0, size]))(st)
             xy = np.asarray(line.coords)
             d = (xy[-1] - xy[0]) / np.linalg.norm(xy[-1] - xy[0])
             nr = np.array([-d[1], d[0]])
@@ -71,18 +126,38 @@ def main():
             split = split_patch(sq, half, max_vertices=8)
             if split is None:
                 continue
-            on_par, own = np.zeros_like(f), np.zeros_like(f)
+            out = {c: np.zeros_like(f) for c in COLUMNS}
+            out["whole"] = proj(o, np.array([size, 0]), np.array([0, size]))(st)
+            for qa in (0, 1):
+                for qb in (0, 1):
+                    qo = o + 0.5 * size * np.array([qa, qb])
+                    inside = (st[:, 0] >= qo[0]) & (st[:, 0] < qo[0] + size / 2)
+                    inside &= (st[:, 1] >= qo[1]) & (st[:, 1] < qo[1] + size / 2)
+                    qu, qv = np.array([size / 2, 0]), np.array([0, size / 2])
+                    out["quarters"][inside] = proj(qo, qu, qv)(st[inside])
             for piece, (po, pu, pv) in zip(split.pieces, split.parallelograms, strict=True):
                 inside = shapely.contains_xy(piece, st[:, 0], st[:, 1])
-                pst = po + A_ * pu + B_ * pv
-                on_par[inside] = _fit(pst, E(pst), po, pu, pv)(st[inside])
-                own[inside] = _fit(st[inside], f[inside], po, pu, pv)(st[inside])
+                fo, fu, fv = flush_parallelogram(piece, d)
+                local = shapely.Polygon(to_local((po, pu, pv), np.asarray(piece.exterior.coords)))
+                out["minpar"][inside] = proj(po, pu, pv)(st[inside])
+                out["minpar3"][inside] = _rule3(E, po, pu, pv)(st[inside])
+                out["flush"][inside] = proj(fo, fu, fv)(st[inside])
+                out["flush3"][inside] = _rule3(E, fo, fu, fv)(st[inside])
+                out["masked3"][inside] = _rule3(E, po, pu, pv, local)(st[inside])
+                out["own"][inside] = _fit(st[inside], f[inside], po, pu, pv)(st[inside])
+                conds.append(_gram_cond(local))
+                over.append(
+                    (abs(pu[0] * pv[1] - pu[1] * pv[0]) / piece.area, abs(fu[0] * fv[1] - fu[1] * fv[0]) / piece.area)
+                )
             n = np.linalg.norm(f)
-            rows.append([np.linalg.norm(r - f) / n for r in (whole, on_par, own)])
+            rows.append([np.linalg.norm(out[c] - f) / n for c in COLUMNS])
         r = np.median(np.array(rows), axis=0)
+        ov = np.median(np.array(over), axis=0)
+        print(f"side {size:.4f} ({len(rows)} squares), median relative L2 of the fit:")
+        print("  " + "  ".join(f"{c} {x:.2e}" for c, x in zip(COLUMNS, r, strict=True)))
         print(
-            f"side {size:.4f} ({len(rows)} squares): relative L2 of the fit: whole square {r[0]:.2e}, "
-            f"pieces over their parallelograms {r[1]:.2e}, pieces over themselves {r[2]:.2e}"
+            f"  parallelogram / piece area: smallest {ov[0]:.2f}, flush {ov[1]:.2f}; the pieces' Gram cond on "
+            f"their smallest parallelogram: median {np.median(conds):.3g}, max {np.max(conds):.3g}"
         )
 
 

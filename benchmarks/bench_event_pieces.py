@@ -48,12 +48,13 @@ from wavjax.solver import METHODS
 
 jax.config.update("jax_enable_x64", True)
 
-VARIANTS = {  # label: (discontinuities, dm_event_lines, driver.EVENT_WHOLE, driver.EVENT_SMOOTH)
-    "M3": (False, False, True, True),
-    "M3+DM": (True, False, True, True),
-    "M3+DM+EV": (True, True, True, True),
-    "M3+DM+EVmask": (True, True, False, True),  # event pieces overhanging their parallelograms
-    "M3+DM+EVmask-clamp": (True, True, False, False),  # event pieces' samples moved inside, as every piece's
+VARIANTS = {  # label: (discontinuities, dm_event_lines, driver.EVENT_WHOLE, driver.EVENT_SMOOTH, driver.EVENT_FLUSH)
+    "M3": (False, False, True, True, True),
+    "M3+DM": (True, False, True, True, True),
+    "M3+DM+EV": (True, True, True, True, True),
+    "M3+DM+EVflush": (True, True, False, True, True),  # event pieces on parallelograms flush with their cut
+    "M3+DM+EVmask": (True, True, False, True, False),  # event pieces overhanging their smallest parallelograms
+    "M3+DM+EVmask-clamp": (True, True, False, False, False),  # event pieces' samples moved inside, as every piece's
 }
 N_TRI = 5  # collapsed Gauss points per direction on each quarter triangle of a support (exact to total degree 8)
 N_PAR = 8  # Gauss points per direction of the L2 projection over a whole parallelogram
@@ -93,8 +94,8 @@ class Diagnostic:
         return self.exact(x, occluded=False)
 
     def run(self, label):
-        disc, ev, whole, smooth = VARIANTS[label]
-        dm_driver.EVENT_WHOLE, dm_driver.EVENT_SMOOTH = whole, smooth
+        disc, ev, whole, smooth, flush = VARIANTS[label]
+        dm_driver.EVENT_WHOLE, dm_driver.EVENT_SMOOTH, dm_driver.EVENT_FLUSH = whole, smooth, flush
         cfg = wj.SolverConfig(**{**self.cfg, "discontinuities": disc, "dm_event_lines": ev})
         solver = METHODS["shooting"](self.scene, cfg)
         event_kids: set[int] = set()
@@ -110,7 +111,7 @@ class Diagnostic:
         t0 = time.process_time()
         sol = solver.run()
         cpu = time.process_time() - t0
-        dm_driver.EVENT_WHOLE, dm_driver.EVENT_SMOOTH = True, True
+        dm_driver.EVENT_WHOLE, dm_driver.EVENT_SMOOTH, dm_driver.EVENT_FLUSH = True, True, True
         h = solver.h
         pts = sol.surface_points("floor", n=64)
         ref = exact_direct_radiosity(self.scene, "floor", pts)

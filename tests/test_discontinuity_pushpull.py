@@ -15,7 +15,7 @@ from shapely.geometry import Polygon
 
 from wavjax.basis import BASES
 from wavjax.discontinuity.pushpull import basis_at, special_push_pull
-from wavjax.discontinuity.split import extend_to_cover, parallelogram_polygon, split_patch
+from wavjax.discontinuity.split import extend_to_cover, flush_parallelogram, parallelogram_polygon, split_patch
 
 ENERGY = tol("float64", "special_pp_energy")
 TWO_SCALE = tol("float64", "two_scale")
@@ -216,3 +216,52 @@ def test_bad_input():
         special_push_pull(2, parent, [flipped], [cell])
     with pytest.raises(ValueError, match="tile"):
         special_push_pull(2, parent, [kid, kid], [cell, cell])
+
+
+def _box_integral(cell, f, n=400):
+    """int_cell f by brute force: the unit square in n x n boxes, each box's exact part in the cell (shapely) times
+    f at that part's centroid (second order in 1 / n, independent of the push-pull's rules)."""
+    g = np.arange(n) / n
+    s0, t0 = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    parts = shapely.intersection(shapely.box(s0, t0, s0 + 1 / n, t0 + 1 / n), cell)
+    a = shapely.area(parts)
+    keep = a > 0
+    c = shapely.get_coordinates(shapely.centroid(parts[keep]))
+    return np.einsum("q,q...->...", a[keep], f(c))
+
+
+def test_flush_pieces_push_pull_against_brute_force_projection_float64():
+    """The unit square cut along slanted lines, each piece on its flush parallelogram (overhanging the square, not
+    the line): C against the projection of each parent basis function over the child's parallelogram by the midpoint
+    rule on 60 x 60 points (Gram and right-hand side alike; second order: to 2e-3 of the largest entry; a sheared
+    child's span does not hold the parent's polynomial, so this is a projection, not a reproduction), D against
+    brute-force integrals over the cells (``_box_integral``, to 2e-4 of the largest entry), and a constant pushed
+    then pulled back."""
+    k = 3
+    unit = (np.zeros(2), np.array([1.0, 0.0]), np.array([0.0, 1.0]))
+    for a, d in [((0.3, 0.0), (0.45, 1.0)), ((0.0, 0.35), (1.0, 0.4)), ((0.62, 0.0), (-0.7, 0.7))]:
+        a, d = np.array(a), np.array(d) / np.linalg.norm(d)
+        nrm = np.array([-d[1], d[0]])
+        half = Polygon([a - 5 * d, a + 5 * d, a + 5 * d + 5 * nrm, a - 5 * d + 5 * nrm])
+        split = split_patch(shapely.box(0, 0, 1, 1), half, max_vertices=8)
+        pars = [flush_parallelogram(p, d) for p in split.pieces]
+        pp = special_push_pull(k, unit, pars, split.pieces)
+        assert pp.error <= ENERGY
+        for i, (par, cell) in enumerate(zip(pars, split.pieces, strict=True)):
+            o, u, v = par
+            g = (np.arange(60) + 0.5) / 60
+            A, B = (x.ravel()[:, None] for x in np.meshgrid(g, g, indexing="ij"))
+            st = o + A * u + B * v
+            phi_c, phi_p = basis_at(k, par, st), basis_at(k, unit, st)
+            # least squares of phi_p on the child's basis with the midpoints' weights is not an L2 projection,
+            # so compare with the Gram-weighted solve on the same points: the midpoint rule of both sides
+            w = np.full(len(st), area(par) / len(st))
+            G = phi_c.T @ (w[:, None] * phi_c)
+            ref_C = np.linalg.solve(G, phi_c.T @ (w[:, None] * phi_p))
+            assert np.max(np.abs(pp.C[i] - ref_C)) <= 2e-3 * np.max(np.abs(ref_C))
+            ref_D = _box_integral(
+                cell, lambda p, par=par: basis_at(k, unit, p)[:, :, None] * basis_at(k, par, p)[:, None, :]
+            )
+            assert np.max(np.abs(pp.D[i] - ref_D)) <= 2e-4 * np.max(np.abs(ref_D)), np.max(np.abs(pp.D[i] - ref_D))
+        b = np.eye(k * k)[0]  # a constant on the parent: pushed and pulled back exactly
+        assert np.allclose(pp.pull(pp.push(b)), b, atol=ENERGY)

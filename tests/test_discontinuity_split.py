@@ -11,6 +11,7 @@ from shapely.geometry import MultiPolygon, Polygon
 from wavjax.discontinuity.split import (
     composite_rule,
     extend_to_cover,
+    flush_parallelogram,
     parallelogram_polygon,
     piece_mask_weights,
     split_patch,
@@ -217,3 +218,59 @@ def test_piece_mask_weights_exact_fractions_and_area():
     assert np.all((0 <= m) & (m <= 1))
     local = to_local(par, np.asarray(blob.exterior.coords))
     assert np.allclose(local, np.asarray(blob_local.exterior.coords), atol=tol("float64", "st_round_trip"))
+
+
+def brute_force_flush_area(poly, d, n_angles=7200):
+    """Smallest area of a parallelogram enclosing poly with one side pair along d, over a grid of directions of
+    the other pair (an upper bound)."""
+    pts = np.asarray(poly.convex_hull.exterior.coords)[:-1]
+    n1 = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+    th = np.pi * np.arange(n_angles) / n_angles
+    normals = np.stack([np.cos(th), np.sin(th)], axis=1)
+    proj = pts @ normals.T
+    sin = np.abs(n1[0] * normals[:, 1] - n1[1] * normals[:, 0])
+    w1 = np.ptp(pts @ n1)
+    with np.errstate(divide="ignore"):
+        area = np.where(sin > 1e-9, w1 * np.ptp(proj, axis=0) / sin, np.inf)
+    return float(area.min())
+
+
+def test_flush_parallelogram_covers_the_piece_and_stays_on_its_side_of_the_cut_float64():
+    """Squares and sheared quads cut along random lines: each piece's flush parallelogram contains it, has a side
+    pair along the line and lies on the piece's side of it (its overhang never reaches across the cut), and is
+    the smallest such (brute force over 7,200 directions of the other pair: ours <= brute, and brute <= ours
+    (1 + 1e-3), the grid's resolution of 0.025 degrees). A triangle cut off a corner fills half of it, as its smallest parallelogram does."""
+    rng = np.random.default_rng(13)
+    n_split = 0
+    for trial in range(60):
+        patch = UNIT if trial % 2 == 0 else Polygon([(0, 0), (1, 0.2), (1.3, 1.1), (0.3, 0.9)])
+        a = np.asarray(patch.centroid.coords)[0] + rng.uniform(-0.3, 0.3, 2)
+        ang = rng.uniform(0, np.pi)
+        d = np.array([np.cos(ang), np.sin(ang)])
+        nrm = np.array([-d[1], d[0]])
+        half = Polygon([a - 5 * d, a + 5 * d, a + 5 * d + 5 * nrm, a - 5 * d + 5 * nrm])
+        split = split_patch(patch, half, max_vertices=8)
+        if split is None:
+            continue
+        n_split += 1
+        for piece, inside in zip(split.pieces, split.inside, strict=True):
+            o, u, v = flush_parallelogram(piece, d)
+            assert u[0] * v[1] - u[1] * v[0] > 0
+            par = parallelogram_polygon((o, u, v))
+            assert shapely.difference(piece, par).area <= SPLIT * piece.area
+            assert min(abs(u[0] * d[1] - u[1] * d[0]), abs(v[0] * d[1] - v[1] * d[0])) <= 1e-12 * np.linalg.norm(u)
+            side = (np.asarray(par.exterior.coords) - a) @ nrm * (1.0 if inside else -1.0)
+            assert side.min() >= -1e-12, side  # on the piece's side of the line
+            ours, brute = abs(u[0] * v[1] - u[1] * v[0]), brute_force_flush_area(piece, d)
+            assert ours <= brute * (1 + 1e-12) and brute <= ours * (1 + 1e-3), (ours, brute)
+    assert n_split >= 40
+    corner = Polygon([(0, 0), (0.4, 0), (0, 0.3)])
+    o, u, v = flush_parallelogram(corner, np.array([0.4, -0.3]))
+    assert abs(u[0] * v[1] - u[1] * v[0]) == pytest.approx(2 * corner.area, rel=1e-12)
+
+
+def test_flush_parallelogram_bad_input():
+    with pytest.raises(ValueError, match="direction"):
+        flush_parallelogram(UNIT, np.zeros(2))
+    with pytest.raises(ValueError, match="poly"):
+        flush_parallelogram(Polygon([(0, 0), (1, 0), (2, 0)]), np.array([1.0, 0.0]))

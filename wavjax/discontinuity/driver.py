@@ -19,7 +19,7 @@ from ..hierarchy import SplitKind
 from .event_lines import event_lines
 from .events import ShadowRegions, clean_polygonal, shadow_regions, umbra_work_ahead
 from .pushpull import special_push_pull
-from .split import extend_to_cover, split_patch
+from .split import extend_to_cover, flush_parallelogram, split_patch
 
 __all__ = ["DiscontinuityDriver", "EEE_TOL", "EVENT_CHORD", "MAX_UMBRA_WORK", "MAX_SOLID_FACES"]
 
@@ -49,6 +49,11 @@ EVENT_WHOLE = True
 # line the light is continuous and C1, so its own continuation is smooth, where the nearest point's visibility
 # adds a kink along the line (benchmarks/bench_event_pieces.py). False: every piece moves its samples inside.
 EVENT_SMOOTH = True
+# With EVENT_SMOOTH and EVENT_WHOLE False: an event-line piece lives on the parallelogram flush with its cut
+# (``split.flush_parallelogram``), so that its overhang lies beyond the patch's other sides, on its own side of the
+# line, where its samples see the continuation of its own branch of the light, instead of on its smallest
+# parallelogram, whose overhang may lie across the line (benchmarks/bench_event_fit.py). False: the smallest.
+EVENT_FLUSH = True
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
@@ -437,6 +442,12 @@ class DiscontinuityDriver:
                 split = None
             if split is None or any(len(p.interiors) for p in split.pieces):
                 continue
+            if not EVENT_WHOLE and EVENT_SMOOTH and EVENT_FLUSH:
+                try:
+                    pars = [flush_parallelogram(p, d) for p in split.pieces]
+                except ValueError:
+                    continue
+                split = replace(split, parallelograms=pars)
             # each piece must fill its parallelogram: a piece's coefficients are the projection over its whole
             # parallelogram, so an overhang would reach across the line and fit both sides' branches again
             areas = [abs(u[0] * v[1] - u[1] * v[0]) for _, u, v in split.parallelograms]

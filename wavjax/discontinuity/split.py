@@ -39,6 +39,7 @@ __all__ = [
     "composite_rule",
     "parallelogram_polygon",
     "piece_parallelogram",
+    "flush_parallelogram",
     "to_local",
     "vertex_count",
     "is_convex",
@@ -107,6 +108,48 @@ def piece_parallelogram(poly: BaseGeometry) -> ParallelogramST:
     if u[0] * v[1] - u[1] * v[0] < 0:
         u, v = v, u
     return o, u, v
+
+
+def flush_parallelogram(poly: BaseGeometry, direction) -> ParallelogramST:
+    """Smallest parallelogram enclosing a polygon's convex hull with one pair of sides parallel to direction
+    f[2], u x v > 0.
+
+    For a piece cut off along a line of that direction, the side on the cut lies along the line: the
+    parallelogram stays on the piece's side of the line, and its overhang lies beyond the patch's other sides
+    (where a light that is smooth across the line continues the piece's own branch), not across the line.
+    With one side pair fixed, the area w_d w_e / |n_d x n_e| is monotone in the second direction between hull
+    edge directions (a ratio of linear forms in its sine and cosine), so trying every hull edge is exact.
+    Raises ValueError for a zero direction or a polygon without area.
+    """
+    d = np.asarray(direction, dtype=np.float64).reshape(2)
+    nd = float(np.hypot(d[0], d[1]))
+    if not nd > 0:
+        raise ValueError(f"direction: must be a nonzero 2D vector, got {d}")
+    hull = shapely.convex_hull(poly)
+    if hull.geom_type != "Polygon" or hull.area <= 0:
+        raise ValueError("poly: its convex hull has no area")
+    ring = np.asarray(hull.exterior.coords)[:-1]
+    n1 = np.array([-d[1], d[0]]) / nd
+    edges = np.roll(ring, -1, axis=0) - ring
+    normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1, keepdims=True)
+    sins = np.abs(n1[0] * normals[:, 1] - n1[1] * normals[:, 0])
+    p1 = ring @ n1
+    proj = ring @ normals.T  # [V, E]
+    width = proj.max(axis=0) - proj.min(axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        areas = np.where(sins < 1e-9, np.inf, (p1.max() - p1.min()) * width / sins)
+    j = int(np.argmin(areas))
+    if not np.isfinite(areas[j]):
+        raise ValueError("poly: no hull edge crosses the direction (a degenerate hull)")
+    n2 = normals[j]
+    m = np.stack([n1, n2])
+    a0, a1, b0, b1 = p1.min(), p1.max(), proj[:, j].min(), proj[:, j].max()
+    origin = np.linalg.solve(m, [a0, b0])
+    u = np.linalg.solve(m, [a1, b0]) - origin
+    v = np.linalg.solve(m, [a0, b1]) - origin
+    if u[0] * v[1] - u[1] * v[0] < 0:
+        u, v = v, u
+    return origin, u, v
 
 
 def _check_polygon(poly, who: str) -> Polygon:
