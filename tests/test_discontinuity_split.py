@@ -239,7 +239,8 @@ def test_flush_parallelogram_covers_the_piece_and_stays_on_its_side_of_the_cut_f
     """Squares and sheared quads cut along random lines: each piece's flush parallelogram contains it, has a side
     pair along the line and lies on the piece's side of it (its overhang never reaches across the cut), and is
     the smallest such (brute force over 7,200 directions of the other pair: ours <= brute, and brute <= ours
-    (1 + 1e-3), the grid's resolution of 0.025 degrees). A triangle cut off a corner fills half of it, as its smallest parallelogram does."""
+    (1 + 1e-3), the grid's resolution of 0.025 degrees). A triangle cut off a corner fills half of it, as its
+    smallest parallelogram does."""
     rng = np.random.default_rng(13)
     n_split = 0
     for trial in range(60):
