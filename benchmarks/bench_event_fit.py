@@ -18,11 +18,13 @@ the relative L2 error (40 x 40 points) of a 3 x 3 Legendre (M3's space) fit of t
   * ``flush3``: the same with the solver's rule;
   * ``masked3``: the solver's rule for masked input polygons on the smallest parallelogram: moment-fitted
     weights (``supports.fitted_weights``) and the projection over the piece (``supports.support_projection``);
+  * ``masked3x4``: the same with the 3 x 3 rule on each quarter of the parallelogram (36 nodes, a 4x finer rule);
   * ``own``: the L2 projection over the piece itself (exact: no overhang, no quadrature error).
 
 ``masked3`` against ``own`` is the quadrature's cost of a rule on the piece (3 x 3 nodes exact to degree 2 per
-axis for an integrand of degree 2 + the light's); cond(G) the conditioning of the piece's Gram matrix on its
-parallelogram. Medians over the squares. Prints figures, asserts nothing.
+axis for an integrand of degree 2 + the light's), amplified by cond(G), the conditioning of the piece's Gram
+matrix on its parallelogram; ``masked3x4`` says how much of it a finer rule removes. Medians over the squares.
+Prints figures, asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_event_fit.py
 """
@@ -55,14 +57,22 @@ def _fit(pts, f, o, u, v):
     return lambda st: basis(st) @ c
 
 
-def _rule3(E, o, u, v, support=None):
+def _rule3(E, o, u, v, support=None, quarters=False):
     """The solver's receiver rule: 3 x 3 Gauss on parallelogram (o, u, v) with the light E at every node; with a
-    support (in the parallelogram's local (a, b)), moment-fitted weights and the projection over the support."""
+    support (in the parallelogram's local (a, b)), moment-fitted weights and the projection over the support;
+    quarters: the 3 x 3 rule on each quarter of the parallelogram (36 nodes), moment-fitted per quarter."""
     ab, w = gauss_square(3)
+    if quarters:
+        boxes = np.array([(0, 0.5, 0, 0.5), (0.5, 1, 0, 0.5), (0, 0.5, 0.5, 1), (0.5, 1, 0.5, 1)], float)
+        m = np.concatenate([fitted_weights(support, 3, b) for b in boxes]) / 4
+        ab = np.concatenate([np.stack([b[0] + 0.5 * ab[:, 0], b[2] + 0.5 * ab[:, 1]], 1) for b in boxes])
+        w = np.tile(w, 4)
     f = E(o + ab[:, :1] * u + ab[:, 1:] * v)
     L = legendre_2d(3, ab[:, 0], ab[:, 1])
     if support is None:
         c = L.T @ (w * f)
+    elif quarters:
+        c = support_projection(support, 3) @ (L.T @ (w * m * f))
     else:
         c = support_projection(support, 3) @ (L.T @ (w * fitted_weights(support, 3) * f))
 
@@ -83,7 +93,7 @@ def _gram_cond(support) -> float:
     return float(np.linalg.cond(integrate_many([support], LL, 6)[0]))
 
 
-COLUMNS = ("whole", "quarters", "minpar", "minpar3", "flush", "flush3", "masked3", "own")
+COLUMNS = ("whole", "quarters", "minpar", "minpar3", "flush", "flush3", "masked3", "masked3x4", "own")
 
 
 def main():
@@ -144,6 +154,7 @@ def main():
                 out["flush"][inside] = proj(fo, fu, fv)(st[inside])
                 out["flush3"][inside] = _rule3(E, fo, fu, fv)(st[inside])
                 out["masked3"][inside] = _rule3(E, po, pu, pv, local)(st[inside])
+                out["masked3x4"][inside] = _rule3(E, po, pu, pv, local, quarters=True)(st[inside])
                 out["own"][inside] = _fit(st[inside], f[inside], po, pu, pv)(st[inside])
                 conds.append(_gram_cond(local))
                 over.append(

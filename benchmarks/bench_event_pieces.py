@@ -48,13 +48,17 @@ from wavjax.solver import METHODS
 
 jax.config.update("jax_enable_x64", True)
 
-VARIANTS = {  # label: (discontinuities, dm_event_lines, driver.EVENT_WHOLE, driver.EVENT_SMOOTH, driver.EVENT_FLUSH)
-    "M3": (False, False, True, True, True),
-    "M3+DM": (True, False, True, True, True),
-    "M3+DM+EV": (True, True, True, True, True),
-    "M3+DM+EVflush": (True, True, False, True, True),  # event pieces on parallelograms flush with their cut
-    "M3+DM+EVmask": (True, True, False, True, False),  # event pieces overhanging their smallest parallelograms
-    "M3+DM+EVmask-clamp": (True, True, False, False, False),  # event pieces' samples moved inside, as every piece's
+# label: (discontinuities, dm_event_lines, driver.EVENT_WHOLE, driver.EVENT_SMOOTH, driver.EVENT_FLUSH,
+# driver.SHADOW_FLUSH)
+VARIANTS = {
+    "M3": (False, False, True, True, True, False),
+    "M3+DM": (True, False, True, True, True, False),
+    "M3+DMflush": (True, False, True, True, True, True),  # shadow pieces flush with a straight cut
+    "M3+DM+EV": (True, True, True, True, True, False),
+    "M3+DM+EVflush": (True, True, False, True, True, False),  # event pieces on parallelograms flush with their cut
+    "M3+DMflush+EVflush": (True, True, False, True, True, True),  # both
+    "M3+DM+EVmask": (True, True, False, True, False, False),  # event pieces overhanging their smallest parallelograms
+    "M3+DM+EVmask-clamp": (True, True, False, False, False, False),  # event pieces' samples moved inside
 }
 N_TRI = 5  # collapsed Gauss points per direction on each quarter triangle of a support (exact to total degree 8)
 N_PAR = 8  # Gauss points per direction of the L2 projection over a whole parallelogram
@@ -94,8 +98,9 @@ class Diagnostic:
         return self.exact(x, occluded=False)
 
     def run(self, label):
-        disc, ev, whole, smooth, flush = VARIANTS[label]
+        disc, ev, whole, smooth, flush, sflush = VARIANTS[label]
         dm_driver.EVENT_WHOLE, dm_driver.EVENT_SMOOTH, dm_driver.EVENT_FLUSH = whole, smooth, flush
+        dm_driver.SHADOW_FLUSH = sflush
         cfg = wj.SolverConfig(**{**self.cfg, "discontinuities": disc, "dm_event_lines": ev})
         solver = METHODS["shooting"](self.scene, cfg)
         event_kids: set[int] = set()
@@ -112,6 +117,7 @@ class Diagnostic:
         sol = solver.run()
         cpu = time.process_time() - t0
         dm_driver.EVENT_WHOLE, dm_driver.EVENT_SMOOTH, dm_driver.EVENT_FLUSH = True, True, True
+        dm_driver.SHADOW_FLUSH = False
         h = solver.h
         pts = sol.surface_points("floor", n=64)
         ref = exact_direct_radiosity(self.scene, "floor", pts)

@@ -209,7 +209,8 @@ def test_event_line_pieces_fill_their_parallelograms_and_record_no_side_float64(
 @pytest.fixture(scope="module")
 def overhang_solves():
     """figure2_area, exact visibility, M3 + DM + event lines with pieces that overhang their parallelograms
-    (``driver.EVENT_WHOLE = False``), their samples beyond the support kept (``EVENT_SMOOTH``) or moved inside."""
+    (``driver.EVENT_WHOLE = False``), their samples beyond the support kept (``EVENT_SMOOTH``, and then on
+    parallelograms flush with their cut: ``EVENT_FLUSH``) or moved inside (on their smallest parallelograms)."""
     from wavjax.discontinuity import driver
     from wavjax.solver import METHODS
 
@@ -254,12 +255,44 @@ def test_event_pieces_keep_their_samples_beyond_the_support_float64(overhang_sol
 
 
 def test_event_pieces_with_their_own_samples_are_more_accurate_and_smaller_float64(overhang_solves):
-    """Against the exact direct light (64 x 64 points on the floor), eps 1e-4. Measured: 0.127 % in 659 KB with the
-    samples kept, 0.197 % in 1,026 KB with them moved inside (the nearest point's visibility adds a kink along the
-    line, which the projection over the parallelogram sees and the oracle refines)."""
+    """Against the exact direct light (64 x 64 points on the floor), eps 1e-4. Measured: 0.124 % in 628 KB with the
+    samples kept on flush parallelograms (0.127 % in 659 KB on the smallest ones), 0.197 % in 1,026 KB with them
+    moved inside (the nearest point's visibility adds a kink along the line, which the projection over the
+    parallelogram sees and the oracle refines)."""
     s_solver, s_sol, s_err = overhang_solves[True]
     c_solver, c_sol, c_err = overhang_solves[False]
     assert s_err <= 1.5e-3 and s_err <= 0.75 * c_err, (s_err, c_err)
     assert s_solver.h.memory_bytes() <= 0.8 * c_solver.h.memory_bytes()
     em = np.array(s_sol.stats["emitted_power"])
     assert np.all(np.abs(np.array(s_sol.stats["balance_residual"])) <= tol("float64", "dm_balance") * em)
+
+
+def test_flush_event_pieces_overhang_beyond_the_patch_not_across_their_cut_float64(overhang_solves):
+    """With ``EVENT_FLUSH`` the two pieces of an event split of a whole patch live on parallelograms that meet only
+    along the cut (their overlap's area under 1e-9 of the patch's), each containing its piece; where a piece does
+    not fill its parallelogram, the overhang lies outside the patch."""
+    solver, _, _ = overhang_solves[True]
+    h = solver.h
+    parents = sorted({int(h.parent[k]) for k in solver.dm.event_pieces})
+    whole = [p for p in parents if h.support[p] is None]
+    assert len(whole) >= 10
+    n_over = 0
+    for p in whole:
+        A = np.stack([h.u[p], h.v[p]], axis=1)
+        pars = []
+        for kid in h.children(p):
+            o, u, v = (np.linalg.lstsq(A, x, rcond=None)[0] for x in (h.origin[kid] - h.origin[p], h.u[kid], h.v[kid]))
+            par = shapely.Polygon([o, o + u, o + u + v, o + v])
+            pars.append(par)
+            if h.support[kid] is not None:
+                local = np.stack([u, v], axis=1)
+                ring = np.asarray(h.support[kid].exterior.coords)
+                piece = shapely.Polygon(o + ring @ local.T)  # the piece in the parent's (s, t)
+                assert shapely.difference(piece, par).area <= 1e-9
+                overhang = shapely.difference(par, piece)
+                assert shapely.intersection(overhang, shapely.box(0, 0, 1, 1)).area <= 1e-9
+                n_over += overhang.area > 1e-6
+        for i in range(len(pars)):
+            for j in range(i):
+                assert shapely.intersection(pars[i], pars[j]).area <= 1e-9
+    assert n_over >= 10

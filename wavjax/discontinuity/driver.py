@@ -54,6 +54,11 @@ EVENT_SMOOTH = True
 # line, where its samples see the continuation of its own branch of the light, instead of on its smallest
 # parallelogram, whose overhang may lie across the line (benchmarks/bench_event_fit.py). False: the smallest.
 EVENT_FLUSH = True
+# A shadow split of two pieces whose cut through the patch is one straight segment: each piece on the parallelogram
+# flush with the cut, its samples beyond its support kept (``pieces_smooth``), as event pieces with EVENT_FLUSH:
+# the overhang lies beyond the patch on the piece's own side of the shadow boundary. False: the smallest
+# parallelograms, samples moved inside.
+SHADOW_FLUSH = False
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
@@ -71,17 +76,20 @@ class DiscontinuityDriver:
         self._regions_shot: tuple | None = None
         self._unknown_last: tuple | None = None  # (shooter key, e_idx, r_idx) of the links last found unknown
         self.event_pieces: set[int] = set()  # pieces of event-line splits (``_introduce``), see pieces_smooth
+        self.flush_pieces: set[int] = set()  # shadow pieces on parallelograms flush with their cut (SHADOW_FLUSH)
         self.n_stop_predicted = 0  # split candidates split along the mapped shadow by _refinement_stops
 
     def pieces_smooth(self, idx) -> np.ndarray:
         """b[len(idx)]: whether a node's nearest discontinuity piece (itself or an ancestor) comes from an event-line
-        split (``EVENT_SMOOTH``): its visibility samples beyond its support stay there (``Solver._inside_st``)."""
+        split (``EVENT_SMOOTH``) or is a shadow piece flush with its cut (``SHADOW_FLUSH``): its visibility samples
+        beyond its support stay there (``Solver._inside_st``)."""
         h = self.h
         j = np.asarray(idx, np.int64).copy()
         out = np.zeros(len(j), bool)
-        if not EVENT_SMOOTH or not self.event_pieces:
+        smooth = (self.event_pieces if EVENT_SMOOTH else set()) | self.flush_pieces
+        if not smooth:
             return out
-        event = np.fromiter(self.event_pieces, np.int64)
+        event = np.fromiter(smooth, np.int64)
         live = np.ones(len(j), bool)
         while live.any():  # one step up the tree per pass: the depth, not the nodes
             piece = live & (h.kind[np.maximum(j, 0)] == SplitKind.PIECE) & (j >= 0)
@@ -595,7 +603,35 @@ class DiscontinuityDriver:
         if split is None:
             self.c.disc_discarded += 1
             return None
-        return self._introduce(r, split, (shooter, is_light, e, region is regions.umbra, regions))
+        d = self._straight_cut(split) if SHADOW_FLUSH else None
+        if d is not None:
+            try:
+                split = replace(split, parallelograms=[flush_parallelogram(p, d) for p in split.pieces])
+            except ValueError:
+                d = None
+        kids = self._introduce(r, split, (shooter, is_light, e, region is regions.umbra, regions))
+        if d is not None and kids is not None:
+            self.flush_pieces.update(int(k) for k in self.h.children(r))
+        return kids
+
+    @staticmethod
+    def _straight_cut(split):
+        """The unit direction f[2] of the cut between a split's two pieces where it is one straight segment, else
+        None."""
+        if len(split) != 2:
+            return None
+        a, b = split.pieces
+        x0, y0, x1, y1 = shapely.union(a, b).bounds
+        tol = 1e-9 * max(x1 - x0, y1 - y0)
+        cut = shapely.line_merge(shapely.intersection(a.boundary, b.boundary))
+        if cut.geom_type != "LineString" or cut.length <= 1e3 * tol:
+            return None
+        xy = np.asarray(cut.coords)
+        d = xy[-1] - xy[0]
+        nrm = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+        if np.max(np.abs((xy - xy[0]) @ nrm)) > tol:
+            return None  # a polyline: no parallelogram is flush with all of it
+        return d / np.linalg.norm(d)
 
     def _introduce(self, r: int, split, sides):
         """Split node r into the split's pieces with their special push-pull; sides (shooter, is_light, e, umbra,
