@@ -296,3 +296,49 @@ def test_flush_event_pieces_overhang_beyond_the_patch_not_across_their_cut_float
             for j in range(i):
                 assert shapely.intersection(pars[i], pars[j]).area <= 1e-9
     assert n_over >= 10
+
+
+def test_shadow_pieces_flush_with_a_straight_cut_float64():
+    """``driver.SHADOW_FLUSH`` (M3 + DM, no event lines, figure2_area, exact visibility, eps 1e-4): shadow splits
+    along one straight cut put both pieces on parallelograms flush with it (they meet only along the cut, the
+    overhang outside the patch), those pieces keep their samples (``pieces_smooth``), energy balances, and the
+    error against the exact light stays within 0.16 % (measured 0.151 % in 540 KB; without: 0.144 % in 608 KB;
+    at equal error 0.82-0.93x its memory over eps 1e-3 .. 1e-5, benchmarks/bench_event_pieces.py)."""
+    from wavjax.discontinuity import driver
+    from wavjax.solver import METHODS
+
+    scene = figure2_area()
+    cfg = wj.SolverConfig(
+        basis="M3", eps=1e-4, min_area=1e-5, visibility="exact", dtype="float64", discontinuities=True
+    )  # fmt: skip
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(driver, "SHADOW_FLUSH", True)
+        solver = METHODS["shooting"](scene, cfg)
+        sol = solver.run()
+    h = solver.h
+    flush = np.array(sorted(solver.dm.flush_pieces), np.int64)
+    assert len(flush) >= 10 and np.all(solver.dm.pieces_smooth(flush))
+    n_over = 0
+    for p in sorted({int(h.parent[k]) for k in flush}):
+        if h.support[p] is not None:
+            continue
+        A = np.stack([h.u[p], h.v[p]], axis=1)
+        pars = []
+        for kid in h.children(p):
+            o, u, v = (np.linalg.lstsq(A, x, rcond=None)[0] for x in (h.origin[kid] - h.origin[p], h.u[kid], h.v[kid]))
+            pars.append(shapely.Polygon([o, o + u, o + u + v, o + v]))
+            if h.support[kid] is not None:
+                ring = np.asarray(h.support[kid].exterior.coords)
+                piece = shapely.Polygon(o + ring @ np.stack([u, v], axis=1).T)
+                assert shapely.difference(piece, pars[-1]).area <= 1e-9
+                overhang = shapely.difference(pars[-1], piece)
+                assert shapely.intersection(overhang, shapely.box(0, 0, 1, 1)).area <= 1e-9
+                n_over += overhang.area > 1e-6
+        assert shapely.intersection(pars[0], pars[1]).area <= 1e-9
+    assert n_over >= 5
+    pts = sol.surface_points("floor", 64)
+    ref = exact_direct_radiosity(scene, "floor", pts)
+    err = float(np.linalg.norm(sol.radiosity(pts, "floor") - ref) / np.linalg.norm(ref))
+    assert err <= 1.6e-3, err
+    em = np.array(sol.stats["emitted_power"])
+    assert np.all(np.abs(np.array(sol.stats["balance_residual"])) <= tol("float64", "dm_balance") * em)
