@@ -97,6 +97,11 @@ COLUMNS = ("whole", "quarters", "minpar", "minpar3", "flush", "flush3", "masked3
 
 
 def main():
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="16,32", help="square sides as fractions 1/n of the floor, comma-separated")
+    args = ap.parse_args()
     floor, occ, light = figure2_area().surfaces
     corners = floor.vertices
     par = Parallelogram(corners[0], corners[1] - corners[0], corners[3] - corners[0])
@@ -116,7 +121,7 @@ def main():
         return _fit(pst, E(pst), po, pu, pv)
 
     print(f"figure2_area: {len(lines)} event lines inside the penumbra")
-    for size in (1 / 16, 1 / 32):
+    for size in [1 / float(n) for n in args.sizes.split(",")]:
         rows, conds, over = [], [], []
         for line in lines:
             if line.length < 3 * size:
