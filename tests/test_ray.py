@@ -323,3 +323,58 @@ def test_block_face_on_the_floor_is_lit_up_to_its_diagonal(scale, shift):
     r = y[None] - x[:, None]
     g = np.maximum(r @ n, 0) * np.maximum(-(r @ nf), 0) / np.sum(r * r, axis=-1) ** 2
     np.testing.assert_allclose(frac, (g * ~want).sum(1) / g.sum(1), rtol=1e-5, atol=1e-6)
+
+
+def _tiled_links(rng, L=6, P=7, S=150, C=40):
+    """Links from small receiver patches (z = 0) to emitter squares (z = 2) with C candidate triangles each
+    between them: big and small, some crossing the emitter's and the receiver's planes, the last slots invalid
+    (garbage in them), and one link whose samples all coincide. Returns x, y, tris f[L,C,9], tv, ny, nx."""
+    cx = rng.uniform(-2, 2, size=(L, 1, 2))
+    x = np.concatenate([cx + rng.uniform(0, 0.2, size=(L, P, 2)), np.zeros((L, P, 1))], axis=-1)
+    ey = rng.uniform(-2, 2, size=(L, 1, 2))
+    y = np.concatenate([ey + rng.uniform(0, 1.5, size=(L, S, 2)), np.full((L, S, 1), 2.0)], axis=-1)
+    y[-1] = y[-1, :1]  # one sample repeated
+    t = rng.uniform(0, 1, size=(L, C, 1, 1))
+    centre = (1 - t) * x.mean(axis=1)[:, None, None] + t * y.mean(axis=1)[:, None, None]
+    size = np.where(rng.uniform(size=(L, C, 1, 1)) < 0.2, 1.5, 0.1)
+    tris = centre + size * rng.normal(size=(L, C, 3, 3))
+    tv = np.arange(C)[None] < rng.integers(C // 2, C + 1, size=L)[:, None]
+    tris[~tv] = rng.uniform(-3, 3, size=(int((~tv).sum()), 3, 3))
+    up = np.broadcast_to([0.0, 0.0, 1.0], (L, 3))
+    return x, y, tris.reshape(L, C, 9), tv, -up, up
+
+
+@pytest.mark.parametrize("tile", [16, 7, 64])
+def test_link_hits_tiles_give_the_whole_links_answers(rng, tile):
+    """float32 kernel, float64 reference: ``link_hits`` with its samples cut into Morton tiles, each culled
+    against its own box, answers every segment as the whole-link test (tile=0) does, bit for bit, and both
+    agree with a float64 Moller-Trumbore on every unambiguous segment (valid candidates only)."""
+    x, y, tris, tv, ny, nx = _tiled_links(rng)
+    L, P, S = x.shape[0], x.shape[1], y.shape[1]
+    whole = ray.link_hits(x, y, tris, tv, ny, nx, tile=0)
+    got = ray.link_hits(x, y, tris, tv, ny, nx, tile=tile)
+    assert got.shape == (L, P, S) and got.dtype == bool
+    np.testing.assert_array_equal(got, whole)
+    assert 0.05 < whole.mean() < 0.95  # both outcomes
+    checked = 0
+    for li in range(L):
+        occ = tris[li][tv[li]].reshape(-1, 3, 3)
+        p0 = np.repeat(x[li], S, axis=0)
+        hit, amb = mt_numpy(p0, np.tile(y[li], (P, 1)), occ)
+        clear = ~amb.any(axis=1)
+        np.testing.assert_array_equal(got[li].ravel()[clear], hit.any(axis=1)[clear])
+        checked += clear.sum()
+    assert checked > 0.8 * L * P * S
+
+
+def test_link_hits_tiles_on_the_block_face_and_bad_tile():
+    """The contact case of ``test_block_face_on_the_floor_is_lit_up_to_its_diagonal`` (every one of its rays
+    decided by the receiver-plane rule) tiled as whole: equal; a negative tile is a ValueError."""
+    x, y, tris, n, nf, _ = _block_on_floor(0.37, np.full(3, 3.1))
+    C = len(tris)
+    args = (x[None], y[None], tris.reshape(1, C, 9), np.ones((1, C), bool), nf[None], n[None])
+    whole = ray.link_hits(*args, tile=0)
+    for tile in (4, 16, 32):
+        np.testing.assert_array_equal(ray.link_hits(*args, tile=tile), whole)
+    with pytest.raises(ValueError, match="tile"):
+        ray.link_hits(*args, tile=-1)

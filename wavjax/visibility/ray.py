@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import sharding
-from ..padding import bucket
+from ..padding import bucket, buckets
 
 __all__ = ["area_fraction", "point_fraction", "segments_blocked", "link_fractions", "link_hits", "emitter_samples"]
 
@@ -310,14 +310,104 @@ def _link_hits(x, y, tris, tri_valid, behind_r, front_y, chunk: int):
     return out.reshape((L,) + out.shape[2:])
 
 
-def link_hits(x, y, tris, tri_valid, ny=None, nx=None) -> np.ndarray:
+def link_hits(x, y, tris, tri_valid, ny=None, nx=None, tile: int | None = None) -> np.ndarray:
     """Whether each segment from a receiver point to an emitter sample is blocked, per link: b[L, P, S].
 
     x f[L,P,3], y f[L,S,3], tris f[L,C,9] and tri_valid b[L,C] as in ``link_fractions`` (the same per-link
     frames and margins, so a sample's answer is the one ``link_fractions`` weighs); ny f[L,3] the emitter
     normals (None: no candidate is dropped as lying behind the emitter), nx f[L,3] the receiver normals (None:
-    none dropped as lying behind the receiver, ``_behind_receiver``)."""
+    none dropped as lying behind the receiver, ``_behind_receiver``).
+
+    With ``tile`` (default ``TILE_SAMPLES``; 0: off) samples, each link's samples are cut into tiles of that
+    many, neighbours along a Morton curve, and each tile's segments are tested against only the link's
+    candidates whose boxes meet the tile's box (``_tile_hits``): the same answers, fewer tests."""
+    tile = TILE_SAMPLES if tile is None else int(tile)
+    if tile < 0:
+        raise ValueError(f"link_hits: tile must be >= 0, got {tile}")
+    L, P, S, C = x.shape[0], x.shape[1], y.shape[1], tris.shape[1]
     chunk = _chunk(x, y, tris)
     x, y, tris, tri_valid, behind, front = _link_frame(x, y, tris, tri_valid, ny, nx)
+    if tile and S > tile and C > TILE_MIN_CANDIDATES:
+        return _tile_hits(x, y, tris, tri_valid, behind, front, tile)
     args = (_f32(x), _f32(y), _f32(tris), tri_valid, behind, front)
     return np.asarray(sharding.call(_link_hits, *args, chunk=chunk))
+
+
+TILE_SAMPLES = 16  # link_hits' tiles of emitter samples, each culled against its own box (0: whole links)
+TILE_MIN_CANDIDATES = 8  # links with at most this many candidate slots are tested whole
+TILE_BOX_PAD = 1e-4  # tile and triangle boxes grown by this (in the links' O(1) frames, and relative to the
+# triangle's extent): far beyond T_NEAR, B_EPS and float32 rounding, so no candidate that can hit is culled
+_TILE_ENTRIES = 4_000_000  # (link, tile, candidate) box tests per numpy pass
+
+
+def _morton(p: np.ndarray) -> np.ndarray:
+    """Morton (Z-order) keys u64[..., N] of the points p f[..., N, 3], 16 bits per axis of each set's box."""
+    lo, hi = p.min(axis=-2, keepdims=True), p.max(axis=-2, keepdims=True)
+    q = ((p - lo) / np.where(hi > lo, hi - lo, 1.0) * 65535.0).astype(np.uint64)
+
+    def spread(v):  # the 16 bits of v to every third bit
+        v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+        v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+        v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+        v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+        return (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+
+    return spread(q[..., 0]) | (spread(q[..., 1]) << np.uint64(1)) | (spread(q[..., 2]) << np.uint64(2))
+
+
+def _tile_hits(x, y, tris, tri_valid, behind, front, tile: int) -> np.ndarray:
+    """``link_hits`` on frames already made (``_link_frame``'s outputs, float64), tile by tile: each link's
+    samples in Morton order cut into tiles of ``tile`` (the last one filled with copies of its first sample),
+    each tile's segments (all P receiver points to its samples) against the link's valid candidates whose boxes,
+    grown by ``TILE_BOX_PAD``, meet the box of those segments grown the same. A segment lies inside its tile's
+    box, so a culled triangle is farther from it than any hit the kernel's margins allow: the same answers as
+    the whole link's test. (link, tile) rows grouped by their candidate count's bucket, one kernel call each."""
+    L, P, S, C = x.shape[0], x.shape[1], y.shape[1], tris.shape[1]
+    out = np.zeros((L, P, S), bool)
+    T = -(-S // tile)
+    order = np.argsort(_morton(y), axis=1, kind="stable")
+    order = np.concatenate([order, np.repeat(order[:, :1], T * tile - S, axis=1)], axis=1)  # i[L, T*tile]
+    ys = np.take_along_axis(y, order[..., None], axis=1).reshape(L, T, tile, 3)
+    fs = np.take_along_axis(front, order, axis=1).reshape(L, T, tile)
+    lo = np.minimum(x.min(axis=1)[:, None], ys.min(axis=2)) - TILE_BOX_PAD  # f[L, T, 3]
+    hi = np.maximum(x.max(axis=1)[:, None], ys.max(axis=2)) + TILE_BOX_PAD
+    t3 = tris.reshape(L, C, 3, 3)
+    tlo, thi = t3.min(axis=2), t3.max(axis=2)
+    pad = TILE_BOX_PAD * (1.0 + (thi - tlo).max(axis=-1, keepdims=True))
+    tlo, thi = tlo - pad, thi + pad
+    keep = np.zeros((L, T, C), bool)
+    step = max(1, _TILE_ENTRIES // max(1, T * C))
+    for a in range(0, L, step):  # bounded temporaries: chunks of links
+        s = slice(a, a + step)
+        meet = np.all((thi[s, None] >= lo[s, :, None]) & (tlo[s, None] <= hi[s, :, None]), axis=-1)
+        keep[s] = meet & tri_valid[s, None, :]
+    n = keep.sum(axis=-1)  # i[L, T]
+    li, ti = np.nonzero(n > 0)  # tiles with no candidate left: nothing blocks their segments
+    if len(li) == 0:
+        return out
+    width = buckets(n[li, ti], 8)
+    for W in np.unique(width):
+        g = np.nonzero(width == W)[0]
+        gl, gt = li[g], ti[g]
+        R = bucket(len(g), 8)
+        # each row's kept candidates first, in the link's order
+        idx = np.argsort(~keep[gl, gt], axis=1, kind="stable")[:, : int(W)]
+        if idx.shape[1] < W:  # a bucket wider than the link's slots: the rest padding
+            idx = np.concatenate([idx, np.zeros((len(g), int(W) - idx.shape[1]), np.int64)], axis=1)
+        tv = np.zeros((R, int(W)), bool)
+        tv[: len(g)] = np.arange(int(W))[None, :] < n[gl, gt][:, None]
+        xx = np.zeros((R, P, 3))
+        xx[: len(g)] = x[gl]
+        yy = np.zeros((R, tile, 3))
+        yy[: len(g)] = ys[gl, gt]
+        tt = np.zeros((R, int(W), 9))
+        tt[: len(g)] = np.where(tv[: len(g), :, None], tris[gl[:, None], idx], 0.0)
+        bb = np.zeros((R, int(W)), bool)
+        bb[: len(g)] = behind[gl[:, None], idx]
+        ff = np.zeros((R, tile), bool)
+        ff[: len(g)] = fs[gl, gt]
+        chunk = _chunk(xx, yy, tt)
+        got = np.asarray(sharding.call(_link_hits, _f32(xx), _f32(yy), _f32(tt), tv, bb, ff, chunk=chunk))
+        cols = order.reshape(L, T, tile)[gl, gt]  # i[r, tile]: the samples of each row
+        out[gl[:, None, None], np.arange(P)[None, :, None], cols[:, None, :]] = got[: len(g)]
+    return out
