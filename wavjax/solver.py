@@ -35,7 +35,7 @@ from .supports import SupportEdges
 from .visibility import culling
 from .visibility.backends import get_backend as visibility_backend
 from .visibility.candidates import LinkCandidates
-from .visibility.ray import emitter_samples, link_hits
+from .visibility.ray import emitter_samples, link_hits, link_tiled
 from .visibility.support_samples import support_samples
 
 __all__ = ["solve", "Solver", "ShotLinks"]
@@ -527,10 +527,10 @@ class Solver:
         need = np.nonzero(per_link.counts > 0)[0]
         if len(need) == 0:
             return out
-        Sp = bucket(S, 8)
         width = buckets(per_link.counts[need], 8)
         for C in np.unique(width):  # links grouped by candidate count, as the ray backend's fill
             li = need[width == C]
+            Sp = S if link_tiled(S, int(C)) else bucket(S, 8)  # tiled: no kernel shape depends on S
             Ln = bucket(len(li), 8)
             idx, tv = per_link.padded(li, int(C), rows=Ln)
             tris = np.where(tv[..., None], self.tris[idx].reshape(Ln, int(C), 9), 0.0)

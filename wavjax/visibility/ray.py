@@ -16,7 +16,15 @@ import numpy as np
 from .. import sharding
 from ..padding import bucket, buckets
 
-__all__ = ["area_fraction", "point_fraction", "segments_blocked", "link_fractions", "link_hits", "emitter_samples"]
+__all__ = [
+    "area_fraction",
+    "point_fraction",
+    "segments_blocked",
+    "link_fractions",
+    "link_hits",
+    "link_tiled",
+    "emitter_samples",
+]
 
 # Segment parameter margins, relative to the segment's length (coordinates are taken relative to each link,
 # so float32 rounding is ~1e-7 of it): an occluder touching the receiver point (the underside of a plate lying on
@@ -324,10 +332,9 @@ def link_hits(x, y, tris, tri_valid, ny=None, nx=None, tile: int | None = None) 
     tile = TILE_SAMPLES if tile is None else int(tile)
     if tile < 0:
         raise ValueError(f"link_hits: tile must be >= 0, got {tile}")
-    L, P, S, C = x.shape[0], x.shape[1], y.shape[1], tris.shape[1]
     chunk = _chunk(x, y, tris)
     x, y, tris, tri_valid, behind, front = _link_frame(x, y, tris, tri_valid, ny, nx)
-    if tile and S > tile and C > TILE_MIN_CANDIDATES:
+    if link_tiled(y.shape[1], tris.shape[1], tile):
         return _tile_hits(x, y, tris, tri_valid, behind, front, tile)
     args = (_f32(x), _f32(y), _f32(tris), tri_valid, behind, front)
     return np.asarray(sharding.call(_link_hits, *args, chunk=chunk))
@@ -338,6 +345,13 @@ TILE_MIN_CANDIDATES = 8  # links with at most this many candidate slots are test
 TILE_BOX_PAD = 1e-4  # tile and triangle boxes grown by this (in the links' O(1) frames, and relative to the
 # triangle's extent): far beyond T_NEAR, B_EPS and float32 rounding, so no candidate that can hit is culled
 _TILE_ENTRIES = 4_000_000  # (link, tile, candidate) box tests per numpy pass
+
+
+def link_tiled(S: int, C: int, tile: int | None = None) -> bool:
+    """Whether ``link_hits`` tests links of S samples and C candidate slots in tiles (``tile``, default
+    ``TILE_SAMPLES``): its kernel shapes then do not depend on S, so callers need not pad S."""
+    tile = TILE_SAMPLES if tile is None else int(tile)
+    return bool(tile) and S > tile and C > TILE_MIN_CANDIDATES
 
 
 def _morton(p: np.ndarray) -> np.ndarray:
