@@ -340,6 +340,8 @@ def _tiled_links(rng, L=6, P=7, S=150, C=40):
     tris = centre + size * rng.normal(size=(L, C, 3, 3))
     tv = np.arange(C)[None] < rng.integers(C // 2, C + 1, size=L)[:, None]
     tris[~tv] = rng.uniform(-3, 3, size=(int((~tv).sum()), 3, 3))
+    tris[0, 1] = [[-50, -50, 1], [50, -50, 1], [0, 50, 1]]  # link 0: a wall between, after a small candidate
+    tv[0, :2] = True
     up = np.broadcast_to([0.0, 0.0, 1.0], (L, 3))
     return x, y, tris.reshape(L, C, 9), tv, -up, up
 
@@ -348,14 +350,15 @@ def _tiled_links(rng, L=6, P=7, S=150, C=40):
 def test_link_hits_tiles_give_the_whole_links_answers(rng, tile):
     """float32 kernel, float64 reference: ``link_hits`` with its samples cut into Morton tiles, each culled
     against its own box, answers every segment as the whole-link test (tile=0) does, bit for bit, and both
-    agree with a float64 Moller-Trumbore on every unambiguous segment (valid candidates only)."""
+    agree with a float64 Moller-Trumbore on every unambiguous segment (valid candidates only). Link 0 has a wall
+    between its patches (its tiles stop early, all blocked), the others a mix."""
     x, y, tris, tv, ny, nx = _tiled_links(rng)
     L, P, S = x.shape[0], x.shape[1], y.shape[1]
     whole = ray.link_hits(x, y, tris, tv, ny, nx, tile=0)
     got = ray.link_hits(x, y, tris, tv, ny, nx, tile=tile)
     assert got.shape == (L, P, S) and got.dtype == bool
     np.testing.assert_array_equal(got, whole)
-    assert 0.05 < whole.mean() < 0.95  # both outcomes
+    assert whole[0].all() and 0.05 < whole[1:].mean() < 0.95  # both outcomes
     checked = 0
     for li in range(L):
         occ = tris[li][tv[li]].reshape(-1, 3, 3)

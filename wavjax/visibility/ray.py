@@ -318,6 +318,38 @@ def _link_hits(x, y, tris, tri_valid, behind_r, front_y, chunk: int):
     return out.reshape((L,) + out.shape[2:])
 
 
+@partial(jax.jit, static_argnames=("chunk", "block"))
+def _link_hits_early(x, y, tris, tri_valid, behind_r, front_y, n_valid, chunk: int, block: int):
+    """``_link_hits`` with each link's candidates in blocks of ``block`` (C a multiple of it), its valid ones
+    first (n_valid i[L] of them): a chunk of links stops at its first block past every link's valid
+    candidates, or once every one of its segments is blocked. The same any-hit answers, in fewer tests."""
+
+    def one(args):
+        xc, yc, tc, vc, cc, fc, nc = args
+        o = tuple(xc[:, :, None, None, i] for i in range(3))
+        d = tuple(yc[:, None, :, None, i] - xc[:, :, None, None, i] for i in range(3))
+        last = jnp.max(nc)
+
+        def more(state):
+            i, hit = state
+            return (i * block < last) & ~jnp.all(hit)
+
+        def step(state):
+            i, hit = state
+            part = lambda a: jax.lax.dynamic_slice_in_dim(a, i * block, block, axis=1)  # noqa: E731
+            v0, e1, e2 = _tri_components(part(tc)[:, None, None, :, :])
+            h = jnp.any(_hits(o, d, v0, e1, e2, _segment_valid(part(vc), part(cc), fc)), axis=-1)
+            return i + 1, hit | h
+
+        hit0 = jnp.zeros((xc.shape[0], xc.shape[1], yc.shape[1]), bool)
+        return jax.lax.while_loop(more, step, (jnp.int32(0), hit0))[1]
+
+    L = x.shape[0]
+    split = lambda a: a.reshape((L // chunk, chunk) + a.shape[1:])  # noqa: E731
+    out = jax.lax.map(one, tuple(split(a) for a in (x, y, tris, tri_valid, behind_r, front_y, n_valid)))
+    return out.reshape((L,) + out.shape[2:])
+
+
 def link_hits(x, y, tris, tri_valid, ny=None, nx=None, tile: int | None = None) -> np.ndarray:
     """Whether each segment from a receiver point to an emitter sample is blocked, per link: b[L, P, S].
 
@@ -344,6 +376,8 @@ TILE_SAMPLES = 16  # link_hits' tiles of emitter samples, each culled against it
 TILE_MIN_CANDIDATES = 8  # links with at most this many candidate slots are tested whole
 TILE_BOX_PAD = 1e-4  # tile and triangle boxes grown by this (in the links' O(1) frames, and relative to the
 # triangle's extent): far beyond T_NEAR, B_EPS and float32 rounding, so no candidate that can hit is culled
+TILE_BLOCK = 32  # candidates per step of the tiled kernel's early-out loop
+TILE_CHUNK = 4  # (link, tile) rows per step of its lax.map: the loop stops when all of a chunk's segments are blocked
 _TILE_ENTRIES = 4_000_000  # (link, tile, candidate) box tests per numpy pass
 
 
@@ -387,7 +421,8 @@ def _tile_hits(x, y, tris, tri_valid, behind, front, tile: int) -> np.ndarray:
     hi = np.maximum(x.max(axis=1)[:, None], ys.max(axis=2)) + TILE_BOX_PAD
     t3 = tris.reshape(L, C, 3, 3)
     tlo, thi = t3.min(axis=2), t3.max(axis=2)
-    pad = TILE_BOX_PAD * (1.0 + (thi - tlo).max(axis=-1, keepdims=True))
+    ext = (thi - tlo).max(axis=-1)  # f[L, C]
+    pad = TILE_BOX_PAD * (1.0 + ext[..., None])
     tlo, thi = tlo - pad, thi + pad
     keep = np.zeros((L, T, C), bool)
     step = max(1, _TILE_ENTRIES // max(1, T * C))
@@ -404,8 +439,8 @@ def _tile_hits(x, y, tris, tri_valid, behind, front, tile: int) -> np.ndarray:
         g = np.nonzero(width == W)[0]
         gl, gt = li[g], ti[g]
         R = bucket(len(g), 8)
-        # each row's kept candidates first, in the link's order
-        idx = np.argsort(~keep[gl, gt], axis=1, kind="stable")[:, : int(W)]
+        # each row's kept candidates first, the largest first (the likeliest to block its segments)
+        idx = np.argsort(np.where(keep[gl, gt], -ext[gl], np.inf), axis=1, kind="stable")[:, : int(W)]
         if idx.shape[1] < W:  # a bucket wider than the link's slots: the rest padding
             idx = np.concatenate([idx, np.zeros((len(g), int(W) - idx.shape[1]), np.int64)], axis=1)
         tv = np.zeros((R, int(W)), bool)
@@ -420,8 +455,12 @@ def _tile_hits(x, y, tris, tri_valid, behind, front, tile: int) -> np.ndarray:
         bb[: len(g)] = behind[gl[:, None], idx]
         ff = np.zeros((R, tile), bool)
         ff[: len(g)] = fs[gl, gt]
-        chunk = _chunk(xx, yy, tt)
-        got = np.asarray(sharding.call(_link_hits, _f32(xx), _f32(yy), _f32(tt), tv, bb, ff, chunk=chunk))
+        nv = np.zeros(R, np.int32)
+        nv[: len(g)] = n[gl, gt]
+        chunk = min(_chunk(xx, yy, tt), TILE_CHUNK)
+        block = min(int(W), TILE_BLOCK)
+        args = (_f32(xx), _f32(yy), _f32(tt), tv, bb, ff, nv)
+        got = np.asarray(sharding.call(_link_hits_early, *args, chunk=chunk, block=block))
         cols = order.reshape(L, T, tile)[gl, gt]  # i[r, tile]: the samples of each row
         out[gl[:, None, None], np.arange(P)[None, :, None], cols[:, None, :]] = got[: len(g)]
     return out
