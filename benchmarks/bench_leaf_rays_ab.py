@@ -8,9 +8,12 @@ made by ``--save``). Then replays the recorded calls ``--rounds`` times, the var
 (order alternating per round): ``tile=0`` as recorded, and each ``--tiles`` value with the samples as the tiled
 solver passes them (the padding copies dropped). Prints CPU s per variant per round, the ratio to tile 0, the
 segments tested and how many answers differ from the recording (0 expected: the same answers). Prints, asserts
-nothing.
+nothing. With ``--whole ORDER`` (e.g. ``0,16``) it instead solves ``--max-shots`` shots of that setting once per
+tile value in that order, in one process, printing each shot's CPU s and whether the two solutions' leaves and
+coefficients are the same.
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_leaf_rays_ab.py --tiles 16,32 --rounds 2 --jax-cache ~/.cache/wavjax/jax
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_leaf_rays_ab.py --tiles 16,32 --rounds 2 --jax-cache DIR
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_leaf_rays_ab.py --whole 0,16 --max-shots 4 --jax-cache DIR
 """
 
 from __future__ import annotations
@@ -77,11 +80,52 @@ def record(eps: float) -> list[dict]:
     return calls
 
 
+def whole(order: list[int], eps: float, max_shots: int) -> None:
+    """Whole solves, one per tile value in ``order``: per-shot CPU s, then the solutions compared."""
+    scene = wj.load_scene(ROOT / "configs/scenes/cabin_living_point.toml")
+    cfg = wj.SolverConfig(
+        basis="M3", eps=eps, min_area=0.01, visibility="ray", discontinuities=True, max_shots=max_shots,
+        shoot_tol=1e-3,
+    )  # fmt: skip
+    shoot, before = solver_mod.Solver._shoot, ray.TILE_SAMPLES
+    rows, sols = {}, {}
+    for t in order:
+        rows[t] = []
+
+        def timed(self, shooter, is_light, rows=rows[t]):
+            cpu = time.process_time()
+            out = shoot(self, shooter, is_light)
+            who = self.scene.point_lights[shooter].name if is_light else self.scene.surfaces[shooter].name
+            rows.append((who, time.process_time() - cpu, self.h.size, self.c.links, self.c.vis_rays))
+            return out
+
+        solver_mod.Solver._shoot, ray.TILE_SAMPLES = timed, t
+        try:
+            sols[t] = wj.solve(scene, cfg)
+        finally:
+            solver_mod.Solver._shoot, ray.TILE_SAMPLES = shoot, before
+        print(f"tile {t}: " + ", ".join(f"{r[0]} {r[1]:.1f} s" for r in rows[t]), flush=True)
+    a, b = order[0], order[-1]
+    print(f"shot | shooter | tile {a} CPU s | tile {b} CPU s | ratio | patches | links | leaf rays")
+    for i, (ra, rb) in enumerate(zip(rows[a], rows[b], strict=True)):
+        print(f"{i + 1} | {ra[0]} | {ra[1]:.1f} | {rb[1]:.1f} | {rb[1] / ra[1]:.3f} | {ra[2]}, {rb[2]} | "
+              f"{ra[3]}, {rb[3]} | {ra[4]}, {rb[4]}")  # fmt: skip
+    pa, pb = sols[a].patch_arrays(), sols[b].patch_arrays()
+    same = len(pa["polygons"]) == len(pb["polygons"]) and all(
+        np.array_equal(pa[k], pb[k]) for k in ("origin", "u", "v", "surface_id")
+    )
+    print(f"same leaf parallelograms: {same}")
+    if same:
+        print(f"max |coefficient difference| {np.abs(pa['coeffs'] - pb['coeffs']).max():.3g}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tiles", default="16", help="comma-separated tile sizes to compare with 0")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--eps", type=float, default=0.02)
+    ap.add_argument("--whole", default=None, help="tile values to solve with, in order (e.g. 0,16)")
+    ap.add_argument("--max-shots", type=int, default=4)
     ap.add_argument("--stride", type=int, default=1, help="replay every n-th recorded call only")
     ap.add_argument("--save", default=None, help="pickle the recorded calls here")
     ap.add_argument("--load", default=None, help="replay calls recorded by --save instead of solving")
@@ -91,6 +135,9 @@ def main():
         from wavjax.runtime import enable_compilation_cache
 
         enable_compilation_cache(args.jax_cache)
+    if args.whole:
+        whole([int(t) for t in args.whole.split(",")], args.eps, args.max_shots)
+        return
     if args.load:
         with open(args.load, "rb") as f:
             calls = pickle.load(f)
