@@ -409,9 +409,9 @@ def _tile_hits(x, y, tris, tri_valid, behind, front, tile: int) -> np.ndarray:
     each tile's segments (all P receiver points to its samples) against the link's valid candidates whose boxes,
     grown by ``TILE_BOX_PAD``, meet the box of those segments grown the same. A segment lies inside its tile's
     box, so a culled triangle is farther from it than any hit the kernel's margins allow: the same answers as
-    the whole link's test. (link, tile) rows grouped by their candidate count's bucket, one kernel call each."""
+    the whole link's test. (link, tile) rows grouped by their candidate count's bucket, one kernel call each;
+    each row's candidates largest first (the likeliest to block all its segments, ``_link_hits_early``)."""
     L, P, S, C = x.shape[0], x.shape[1], y.shape[1], tris.shape[1]
-    out = np.zeros((L, P, S), bool)
     T = -(-S // tile)
     order = np.argsort(_morton(y), axis=1, kind="stable")
     order = np.concatenate([order, np.repeat(order[:, :1], T * tile - S, axis=1)], axis=1)  # i[L, T*tile]
@@ -422,45 +422,51 @@ def _tile_hits(x, y, tris, tri_valid, behind, front, tile: int) -> np.ndarray:
     t3 = tris.reshape(L, C, 3, 3)
     tlo, thi = t3.min(axis=2), t3.max(axis=2)
     ext = (thi - tlo).max(axis=-1)  # f[L, C]
-    pad = TILE_BOX_PAD * (1.0 + ext[..., None])
-    tlo, thi = tlo - pad, thi + pad
+    big = np.argsort(np.where(tri_valid, -ext, np.inf), axis=1, kind="stable")  # each link's candidates, largest first
+    t32 = _f32(np.take_along_axis(tris, big[..., None], axis=1))
+    valid, behind = np.take_along_axis(tri_valid, big, axis=1), np.take_along_axis(behind, big, axis=1)
+    pad = TILE_BOX_PAD * (1.0 + np.take_along_axis(ext, big, axis=1))
+    tlo = np.take_along_axis(tlo, big[..., None], axis=1) - pad[..., None]
+    thi = np.take_along_axis(thi, big[..., None], axis=1) + pad[..., None]
     keep = np.zeros((L, T, C), bool)
     step = max(1, _TILE_ENTRIES // max(1, T * C))
-    for a in range(0, L, step):  # bounded temporaries: chunks of links
+    for a in range(0, L, step):  # bounded temporaries: chunks of links, one axis at a time
         s = slice(a, a + step)
-        meet = np.all((thi[s, None] >= lo[s, :, None]) & (tlo[s, None] <= hi[s, :, None]), axis=-1)
-        keep[s] = meet & tri_valid[s, None, :]
+        m = np.repeat(valid[s, None, :], T, axis=1)
+        for k in range(3):
+            m &= (thi[s, None, :, k] >= lo[s, :, None, k]) & (tlo[s, None, :, k] <= hi[s, :, None, k])
+        keep[s] = m
     n = keep.sum(axis=-1)  # i[L, T]
+    hits = np.zeros((L, T, P, tile), bool)
     li, ti = np.nonzero(n > 0)  # tiles with no candidate left: nothing blocks their segments
-    if len(li) == 0:
-        return out
     width = buckets(n[li, ti], 8)
-    for W in np.unique(width):
+    for W in np.unique(width).tolist():
         g = np.nonzero(width == W)[0]
         gl, gt = li[g], ti[g]
         R = bucket(len(g), 8)
-        # each row's kept candidates first, the largest first (the likeliest to block its segments)
-        idx = np.argsort(np.where(keep[gl, gt], -ext[gl], np.inf), axis=1, kind="stable")[:, : int(W)]
-        if idx.shape[1] < W:  # a bucket wider than the link's slots: the rest padding
-            idx = np.concatenate([idx, np.zeros((len(g), int(W) - idx.shape[1]), np.int64)], axis=1)
-        tv = np.zeros((R, int(W)), bool)
-        tv[: len(g)] = np.arange(int(W))[None, :] < n[gl, gt][:, None]
-        xx = np.zeros((R, P, 3))
+        r, c = np.nonzero(keep[gl, gt])  # each row's kept candidates, in the link's largest-first order
+        pos = np.cumsum(keep[gl, gt], axis=1)[r, c] - 1
+        idx = np.zeros((len(g), W), np.int64)  # slots past a row's count: masked by tv
+        idx[r, pos] = c
+        tv = np.zeros((R, W), bool)
+        tv[: len(g)] = np.arange(W)[None, :] < n[gl, gt][:, None]
+        xx = np.zeros((R, P, 3), np.float32)
         xx[: len(g)] = x[gl]
-        yy = np.zeros((R, tile, 3))
+        yy = np.zeros((R, tile, 3), np.float32)
         yy[: len(g)] = ys[gl, gt]
-        tt = np.zeros((R, int(W), 9))
-        tt[: len(g)] = np.where(tv[: len(g), :, None], tris[gl[:, None], idx], 0.0)
-        bb = np.zeros((R, int(W)), bool)
+        tt = np.zeros((R, W, 9), np.float32)
+        tt[: len(g)] = t32[gl[:, None], idx]
+        bb = np.zeros((R, W), bool)
         bb[: len(g)] = behind[gl[:, None], idx]
         ff = np.zeros((R, tile), bool)
         ff[: len(g)] = fs[gl, gt]
         nv = np.zeros(R, np.int32)
         nv[: len(g)] = n[gl, gt]
         chunk = min(_chunk(xx, yy, tt), TILE_CHUNK)
-        block = min(int(W), TILE_BLOCK)
-        args = (_f32(xx), _f32(yy), _f32(tt), tv, bb, ff, nv)
-        got = np.asarray(sharding.call(_link_hits_early, *args, chunk=chunk, block=block))
-        cols = order.reshape(L, T, tile)[gl, gt]  # i[r, tile]: the samples of each row
-        out[gl[:, None, None], np.arange(P)[None, :, None], cols[:, None, :]] = got[: len(g)]
-    return out
+        args = (xx, yy, tt, tv, bb, ff, nv)
+        got = sharding.call(_link_hits_early, *args, chunk=chunk, block=min(W, TILE_BLOCK))
+        hits[gl, gt] = np.asarray(got)[: len(g)]
+    inv = np.empty((L, S), np.int64)  # each sample's place in the Morton order
+    np.put_along_axis(inv, order[:, :S], np.broadcast_to(np.arange(S), (L, S)), axis=1)
+    flat = hits.transpose(0, 2, 1, 3).reshape(L, P, T * tile)
+    return np.take_along_axis(flat, inv[:, None, :], axis=2)
