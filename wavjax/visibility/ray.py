@@ -14,9 +14,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import sharding
-from ..padding import bucket
+from ..padding import bucket, buckets
 
-__all__ = ["area_fraction", "point_fraction", "segments_blocked", "link_fractions", "link_hits", "emitter_samples"]
+__all__ = [
+    "area_fraction",
+    "point_fraction",
+    "segments_blocked",
+    "link_fractions",
+    "link_hits",
+    "link_tiled",
+    "emitter_samples",
+]
 
 # Segment parameter margins, relative to the segment's length (coordinates are taken relative to each link,
 # so float32 rounding is ~1e-7 of it): an occluder touching the receiver point (the underside of a plate lying on
@@ -310,14 +318,155 @@ def _link_hits(x, y, tris, tri_valid, behind_r, front_y, chunk: int):
     return out.reshape((L,) + out.shape[2:])
 
 
-def link_hits(x, y, tris, tri_valid, ny=None, nx=None) -> np.ndarray:
+@partial(jax.jit, static_argnames=("chunk", "block"))
+def _link_hits_early(x, y, tris, tri_valid, behind_r, front_y, n_valid, chunk: int, block: int):
+    """``_link_hits`` with each link's candidates in blocks of ``block`` (C a multiple of it), its valid ones
+    first (n_valid i[L] of them): a chunk of links stops at its first block past every link's valid
+    candidates, or once every one of its segments is blocked. The same any-hit answers, in fewer tests."""
+
+    def one(args):
+        xc, yc, tc, vc, cc, fc, nc = args
+        o = tuple(xc[:, :, None, None, i] for i in range(3))
+        d = tuple(yc[:, None, :, None, i] - xc[:, :, None, None, i] for i in range(3))
+        last = jnp.max(nc)
+
+        def more(state):
+            i, hit = state
+            return (i * block < last) & ~jnp.all(hit)
+
+        def step(state):
+            i, hit = state
+            part = lambda a: jax.lax.dynamic_slice_in_dim(a, i * block, block, axis=1)  # noqa: E731
+            v0, e1, e2 = _tri_components(part(tc)[:, None, None, :, :])
+            h = jnp.any(_hits(o, d, v0, e1, e2, _segment_valid(part(vc), part(cc), fc)), axis=-1)
+            return i + 1, hit | h
+
+        hit0 = jnp.zeros((xc.shape[0], xc.shape[1], yc.shape[1]), bool)
+        return jax.lax.while_loop(more, step, (jnp.int32(0), hit0))[1]
+
+    L = x.shape[0]
+    split = lambda a: a.reshape((L // chunk, chunk) + a.shape[1:])  # noqa: E731
+    out = jax.lax.map(one, tuple(split(a) for a in (x, y, tris, tri_valid, behind_r, front_y, n_valid)))
+    return out.reshape((L,) + out.shape[2:])
+
+
+def link_hits(x, y, tris, tri_valid, ny=None, nx=None, tile: int | None = None) -> np.ndarray:
     """Whether each segment from a receiver point to an emitter sample is blocked, per link: b[L, P, S].
 
     x f[L,P,3], y f[L,S,3], tris f[L,C,9] and tri_valid b[L,C] as in ``link_fractions`` (the same per-link
     frames and margins, so a sample's answer is the one ``link_fractions`` weighs); ny f[L,3] the emitter
     normals (None: no candidate is dropped as lying behind the emitter), nx f[L,3] the receiver normals (None:
-    none dropped as lying behind the receiver, ``_behind_receiver``)."""
+    none dropped as lying behind the receiver, ``_behind_receiver``).
+
+    With ``tile`` (default ``TILE_SAMPLES``; 0: off) samples, each link's samples are cut into tiles of that
+    many, neighbours along a Morton curve, and each tile's segments are tested against only the link's
+    candidates whose boxes meet the tile's box (``_tile_hits``): the same answers, fewer tests."""
+    tile = TILE_SAMPLES if tile is None else int(tile)
+    if tile < 0:
+        raise ValueError(f"link_hits: tile must be >= 0, got {tile}")
     chunk = _chunk(x, y, tris)
     x, y, tris, tri_valid, behind, front = _link_frame(x, y, tris, tri_valid, ny, nx)
+    if link_tiled(y.shape[1], tris.shape[1], tile):
+        return _tile_hits(x, y, tris, tri_valid, behind, front, tile)
     args = (_f32(x), _f32(y), _f32(tris), tri_valid, behind, front)
     return np.asarray(sharding.call(_link_hits, *args, chunk=chunk))
+
+
+TILE_SAMPLES = 16  # link_hits' tiles of emitter samples, each culled against its own box (0: whole links)
+TILE_MIN_CANDIDATES = 8  # links with at most this many candidate slots are tested whole
+TILE_BOX_PAD = 1e-4  # tile and triangle boxes grown by this (in the links' O(1) frames, and relative to the
+# triangle's extent): far beyond T_NEAR, B_EPS and float32 rounding, so no candidate that can hit is culled
+TILE_BLOCK = 32  # candidates per step of the tiled kernel's early-out loop
+TILE_CHUNK = 4  # (link, tile) rows per step of its lax.map: the loop stops when all of a chunk's segments are blocked
+_TILE_ENTRIES = 4_000_000  # (link, tile, candidate) box tests per numpy pass
+
+
+def link_tiled(S: int, C: int, tile: int | None = None) -> bool:
+    """Whether ``link_hits`` tests links of S samples and C candidate slots in tiles (``tile``, default
+    ``TILE_SAMPLES``): its kernel shapes then do not depend on S, so callers need not pad S."""
+    tile = TILE_SAMPLES if tile is None else int(tile)
+    return bool(tile) and S > tile and C > TILE_MIN_CANDIDATES
+
+
+def _morton(p: np.ndarray) -> np.ndarray:
+    """Morton (Z-order) keys u64[..., N] of the points p f[..., N, 3], 16 bits per axis of each set's box."""
+    lo, hi = p.min(axis=-2, keepdims=True), p.max(axis=-2, keepdims=True)
+    q = ((p - lo) / np.where(hi > lo, hi - lo, 1.0) * 65535.0).astype(np.uint64)
+
+    def spread(v):  # the 16 bits of v to every third bit
+        v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+        v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+        v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+        v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+        return (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+
+    return spread(q[..., 0]) | (spread(q[..., 1]) << np.uint64(1)) | (spread(q[..., 2]) << np.uint64(2))
+
+
+def _tile_hits(x, y, tris, tri_valid, behind, front, tile: int) -> np.ndarray:
+    """``link_hits`` on frames already made (``_link_frame``'s outputs, float64), tile by tile: each link's
+    samples in Morton order cut into tiles of ``tile`` (the last one filled with copies of its first sample),
+    each tile's segments (all P receiver points to its samples) against the link's valid candidates whose boxes,
+    grown by ``TILE_BOX_PAD``, meet the box of those segments grown the same. A segment lies inside its tile's
+    box, so a culled triangle is farther from it than any hit the kernel's margins allow: the same answers as
+    the whole link's test. (link, tile) rows grouped by their candidate count's bucket, one kernel call each;
+    each row's candidates largest first (the likeliest to block all its segments, ``_link_hits_early``)."""
+    L, P, S, C = x.shape[0], x.shape[1], y.shape[1], tris.shape[1]
+    T = -(-S // tile)
+    order = np.argsort(_morton(y), axis=1, kind="stable")
+    order = np.concatenate([order, np.repeat(order[:, :1], T * tile - S, axis=1)], axis=1)  # i[L, T*tile]
+    ys = np.take_along_axis(y, order[..., None], axis=1).reshape(L, T, tile, 3)
+    fs = np.take_along_axis(front, order, axis=1).reshape(L, T, tile)
+    lo = np.minimum(x.min(axis=1)[:, None], ys.min(axis=2)) - TILE_BOX_PAD  # f[L, T, 3]
+    hi = np.maximum(x.max(axis=1)[:, None], ys.max(axis=2)) + TILE_BOX_PAD
+    t3 = tris.reshape(L, C, 3, 3)
+    tlo, thi = t3.min(axis=2), t3.max(axis=2)
+    ext = (thi - tlo).max(axis=-1)  # f[L, C]
+    big = np.argsort(np.where(tri_valid, -ext, np.inf), axis=1, kind="stable")  # each link's candidates, largest first
+    t32 = _f32(np.take_along_axis(tris, big[..., None], axis=1))
+    valid, behind = np.take_along_axis(tri_valid, big, axis=1), np.take_along_axis(behind, big, axis=1)
+    pad = TILE_BOX_PAD * (1.0 + np.take_along_axis(ext, big, axis=1))
+    tlo = np.take_along_axis(tlo, big[..., None], axis=1) - pad[..., None]
+    thi = np.take_along_axis(thi, big[..., None], axis=1) + pad[..., None]
+    keep = np.zeros((L, T, C), bool)
+    step = max(1, _TILE_ENTRIES // max(1, T * C))
+    for a in range(0, L, step):  # bounded temporaries: chunks of links, one axis at a time
+        s = slice(a, a + step)
+        m = np.repeat(valid[s, None, :], T, axis=1)
+        for k in range(3):
+            m &= (thi[s, None, :, k] >= lo[s, :, None, k]) & (tlo[s, None, :, k] <= hi[s, :, None, k])
+        keep[s] = m
+    n = keep.sum(axis=-1)  # i[L, T]
+    hits = np.zeros((L, T, P, tile), bool)
+    li, ti = np.nonzero(n > 0)  # tiles with no candidate left: nothing blocks their segments
+    width = buckets(n[li, ti], 8)
+    for W in np.unique(width).tolist():
+        g = np.nonzero(width == W)[0]
+        gl, gt = li[g], ti[g]
+        R = bucket(len(g), 8)
+        r, c = np.nonzero(keep[gl, gt])  # each row's kept candidates, in the link's largest-first order
+        pos = np.cumsum(keep[gl, gt], axis=1)[r, c] - 1
+        idx = np.zeros((len(g), W), np.int64)  # slots past a row's count: masked by tv
+        idx[r, pos] = c
+        tv = np.zeros((R, W), bool)
+        tv[: len(g)] = np.arange(W)[None, :] < n[gl, gt][:, None]
+        xx = np.zeros((R, P, 3), np.float32)
+        xx[: len(g)] = x[gl]
+        yy = np.zeros((R, tile, 3), np.float32)
+        yy[: len(g)] = ys[gl, gt]
+        tt = np.zeros((R, W, 9), np.float32)
+        tt[: len(g)] = t32[gl[:, None], idx]
+        bb = np.zeros((R, W), bool)
+        bb[: len(g)] = behind[gl[:, None], idx]
+        ff = np.zeros((R, tile), bool)
+        ff[: len(g)] = fs[gl, gt]
+        nv = np.zeros(R, np.int32)
+        nv[: len(g)] = n[gl, gt]
+        chunk = min(_chunk(xx, yy, tt), TILE_CHUNK)
+        args = (xx, yy, tt, tv, bb, ff, nv)
+        got = sharding.call(_link_hits_early, *args, chunk=chunk, block=min(W, TILE_BLOCK))
+        hits[gl, gt] = np.asarray(got)[: len(g)]
+    inv = np.empty((L, S), np.int64)  # each sample's place in the Morton order
+    np.put_along_axis(inv, order[:, :S], np.broadcast_to(np.arange(S), (L, S)), axis=1)
+    flat = hits.transpose(0, 2, 1, 3).reshape(L, P, T * tile)
+    return np.take_along_axis(flat, inv[:, None, :], axis=2)
