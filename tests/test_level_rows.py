@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_galerkin import _closed_room
 
 import wavjax as wj
 from wavjax import exact_power
 from wavjax.hierarchy import Hierarchy
 from wavjax.scene import Scene, Surface
-from wavjax.scenes import box_faces, rectangle
 from wavjax.supports import SupportEdges
 
 TOL = {
@@ -109,16 +109,20 @@ def test_cached_level_rows_use_the_leaves_the_checks_saw_float64(rng, x64):
     assert np.max(np.abs(np.einsum("ma,mac->mc", after - fresh, h.B[e]))) < TOL["partition"] * scale
 
 
-def _room() -> wj.Scene:
-    """A closed 2 m box with a block on the floor and a square lamp under the ceiling."""
-    faces = box_faces((0, 0, 0), (2, 2, 2), inward=True, prefix="", reflectance=(0.6, 0.5, 0.4))
-    faces += box_faces(
-        (0.7, 0.7, 0), (1.3, 1.3, 0.6), inward=False, prefix="cube_", reflectance=(0.5,) * 3, skip=("bottom",)
-    )
-    faces.append(
-        rectangle((1, 1, 1.99), (0.25, 0, 0), (0, -0.25, 0), reflectance=(0, 0, 0), emission=(50,) * 3, name="lamp")
-    )
-    return wj.Scene(faces, name="closed_room")
+def _assert_freezes_and_agrees(scene, sol, other, eps: float) -> None:
+    """A fresh ``freeze`` of sol gives its B to TOL["freeze"] on every reflector, and sol agrees with other within
+    the modes' tolerance (3 eps relative L2 per surface)."""
+    from wavjax.reference.converged import relative_l2
+
+    fr = wj.freeze(sol)
+    for i, srf in enumerate(scene.surfaces):
+        if srf.is_emitter:
+            continue
+        pts = sol.surface_points(i, 6)
+        ref = sol.radiosity(pts, i)
+        B = np.asarray(fr.radiosity(fr.locate(pts, i)))
+        assert np.max(np.abs(B - ref)) < TOL["freeze"] * np.max(np.abs(ref)), srf.name
+        assert relative_l2(ref, other.radiosity(pts, i)) < 3 * eps, srf.name
 
 
 @pytest.mark.slow  # two galerkin solves of a closed room
@@ -126,9 +130,7 @@ def test_galerkin_with_level_rows_freezes_to_itself_and_agrees_with_per_leaf_flo
     """float64: a Galerkin solve with LEVEL rows keeps them on its links, so a fresh ``freeze`` gives its B to
     1e-8; against the per-leaf power links, B agrees within the modes' tolerance (3 eps relative L2 per surface)
     and the energy balance holds."""
-    from wavjax.reference.converged import relative_l2
-
-    scene = _room()
+    scene = _closed_room()
     cfg = wj.SolverConfig(method="galerkin", dtype="float64", eps=1e-2, min_area=1e-2)
     monkeypatch.setattr(exact_power, "LEVEL_ROWS", False)
     leaf = wj.solve(scene, cfg)
@@ -136,15 +138,7 @@ def test_galerkin_with_level_rows_freezes_to_itself_and_agrees_with_per_leaf_flo
     lev = wj.solve(scene, cfg)
     rules = np.concatenate([sl.power_rule for sl in lev.links if sl.power_rule is not None])
     assert (rules == exact_power.LEVEL).any()
-    fr = wj.freeze(lev)
-    for i, srf in enumerate(scene.surfaces):
-        if srf.is_emitter:
-            continue
-        pts = lev.surface_points(i, 6)
-        ref = lev.radiosity(pts, i)
-        B = np.asarray(fr.radiosity(fr.locate(pts, i)))
-        assert np.max(np.abs(B - ref)) < TOL["freeze"] * np.max(np.abs(ref)), srf.name
-        assert relative_l2(ref, leaf.radiosity(pts, i)) < 3 * cfg.eps, srf.name
+    _assert_freezes_and_agrees(scene, lev, leaf, cfg.eps)
     s = lev.stats
     emitted = np.asarray(s["emitted_power"])
     assert s["converged"] and np.all(np.abs(np.asarray(s["balance_residual"])) <= 1e-8 * emitted)
@@ -157,9 +151,8 @@ def test_galerkin_skips_the_last_solve_after_a_handful_of_refined_links_float64(
     (the links that were solved) gives its B to 1e-8, and B agrees with the solve that re-solves within the modes'
     tolerance (3 eps relative L2 per surface)."""
     from wavjax import galerkin
-    from wavjax.reference.converged import relative_l2
 
-    scene = _room()
+    scene = _closed_room()
     cfg = wj.SolverConfig(method="galerkin", dtype="float64", eps=1e-2, min_area=1e-2)
     full = wj.solve(scene, cfg)
     hist = [p["refined"] for p in full.history]
@@ -170,15 +163,7 @@ def test_galerkin_skips_the_last_solve_after_a_handful_of_refined_links_float64(
     skip = wj.solve(scene, cfg)
     g = skip.stats["galerkin"]
     assert g["skipped"] > 0 and skip.stats["converged"] and skip.stats["passes"] < full.stats["passes"]
-    fr = wj.freeze(skip)
-    for i, srf in enumerate(scene.surfaces):
-        if srf.is_emitter:
-            continue
-        pts = skip.surface_points(i, 6)
-        ref = skip.radiosity(pts, i)
-        B = np.asarray(fr.radiosity(fr.locate(pts, i)))
-        assert np.max(np.abs(B - ref)) < TOL["freeze"] * np.max(np.abs(ref)), srf.name
-        assert relative_l2(ref, full.radiosity(pts, i)) < 3 * cfg.eps, srf.name
+    _assert_freezes_and_agrees(scene, skip, full, cfg.eps)
 
 
 def test_block_cache_keeps_put_rows_for_the_next_build_float64(rng):

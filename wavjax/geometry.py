@@ -18,6 +18,7 @@ from shapely.geometry.base import BaseGeometry
 __all__ = [
     "Parallelogram",
     "enclosing_parallelogram_2d",
+    "strips_parallelogram",
     "surface_parallelogram",
     "to_st",
     "from_st",
@@ -105,11 +106,17 @@ def enclosing_parallelogram_2d(
     i, j = int(iu[best_k]), int(ju[best_k])
     best = (best_a, (normals[i], normals[j], (lo[i], hi[i], lo[j], hi[j])))
     n1, n2, (a0, a1, b0, b1) = best[1]
-    # Corner where n1.x = a0 and n2.x = b0; sides run along the strips' directions.
+    return strips_parallelogram(n1, n2, (a0, a1), (b0, b1))
+
+
+def strips_parallelogram(n1, n2, a, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The parallelogram where two strips cross, a[0] <= n1.x <= a[1] and b[0] <= n2.x <= b[1] (unit normals
+    n1, n2 f[2], not parallel): (origin, u, v) with u x v > 0, its corner where n1.x = a[0] and n2.x = b[0],
+    its sides along the strips."""
     m = np.stack([n1, n2])
-    origin = np.linalg.solve(m, [a0, b0])
-    u = np.linalg.solve(m, [a1, b0]) - origin
-    v = np.linalg.solve(m, [a0, b1]) - origin
+    origin = np.linalg.solve(m, [a[0], b[0]])
+    u = np.linalg.solve(m, [a[1], b[0]]) - origin
+    v = np.linalg.solve(m, [a[0], b[1]]) - origin
     if u[0] * v[1] - u[1] * v[0] < 0:
         u, v = v, u
     return origin, u, v

@@ -26,7 +26,7 @@ from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from wavjax.discontinuity.events import clean_polygonal
-from wavjax.geometry import enclosing_parallelogram_2d, to_local
+from wavjax.geometry import enclosing_parallelogram_2d, strips_parallelogram, to_local
 from wavjax.quadrature import cell_fractions
 from wavjax.quadrature import gauss_1d as _gauss
 
@@ -141,15 +141,7 @@ def flush_parallelogram(poly: BaseGeometry, direction) -> ParallelogramST:
     j = int(np.argmin(areas))
     if not np.isfinite(areas[j]):
         raise ValueError("poly: no hull edge crosses the direction (a degenerate hull)")
-    n2 = normals[j]
-    m = np.stack([n1, n2])
-    a0, a1, b0, b1 = p1.min(), p1.max(), proj[:, j].min(), proj[:, j].max()
-    origin = np.linalg.solve(m, [a0, b0])
-    u = np.linalg.solve(m, [a1, b0]) - origin
-    v = np.linalg.solve(m, [a0, b1]) - origin
-    if u[0] * v[1] - u[1] * v[0] < 0:
-        u, v = v, u
-    return origin, u, v
+    return strips_parallelogram(n1, normals[j], (p1.min(), p1.max()), (proj[:, j].min(), proj[:, j].max()))
 
 
 def _check_polygon(poly, who: str) -> Polygon:
