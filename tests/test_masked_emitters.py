@@ -303,7 +303,7 @@ def test_receive_rules_project_the_node_spaces_polynomials_exactly_float64(basis
     """receive_rules (values at the q x q Gauss nodes -> projection over the real support) equals the exact
     projection P int_S L_a f of every tensor polynomial f of degree < q per axis, on a triangle, a cut cell, a
     holed square and the full square (relative to the largest coefficient, RECEIVE_RULE); float64. The node
-    weights alone (w_i m_i L_a(x_i) f_i, the rule before) are off by 1e-2 or more at M3 on the triangle."""
+    weights alone (w_i m_i L_a(x_i) f_i) are off by 1e-2 or more at M3 on the triangle."""
     cfg = wj.SolverConfig(basis=basis)
     k, q = cfg.k, cfg.q
     st, w = gauss_square(q)
@@ -327,7 +327,7 @@ def test_receive_rules_project_the_node_spaces_polynomials_exactly_float64(basis
                 worst_old = max(worst_old, np.abs(old - exact).max() / scale)
     if basis == "M3":
         assert worst_old > 1e-2, worst_old  # what the rule replaces was not exact
-    if basis == "M1":  # the constant's rule is the fitted weights' (M1 receives as before)
+    if basis == "M1":  # the constant's rule is the fitted weights' (at M1 the two rules agree)
         for j, S in enumerate(_RULE_SUPPORTS[:3]):
             np.testing.assert_allclose(R[j, 0], P[j, 0, 0] * w * fitted_weights(S, q), rtol=RECEIVE_RULE)
 
@@ -337,7 +337,7 @@ def test_triangle_receivers_block_matches_the_exact_projection_over_the_triangle
     """transport_blocks onto a receiver whose support is a triangle (its node's receive_rule) against the exact
     projection over the triangle of the irradiance of each emitter basis function (collapsed Gauss of order 16
     on the triangle, 24 x 24 Gauss on the emitter): relative L2 error over the triangle <= MASKED_RECEIVER_BLOCK
-    for a 0.4 m emitter 1.5 m above the 1 m receiver (measured 4e-3 M1, 3e-3 M2, 6e-3 M3; the rule before:
+    for a 0.4 m emitter 1.5 m above the 1 m receiver (measured 4e-3 M1, 3e-3 M2, 6e-3 M3; the fitted-weights rule:
     6.7e-2 at M3) and 1/10 of that at 3 m; float64."""
     cfg = wj.SolverConfig(basis=basis)
     k, q = cfg.k, cfg.q
@@ -375,10 +375,7 @@ def test_triangle_receivers_block_matches_the_exact_projection_over_the_triangle
             one,
             jnp.ones((1, q * q)),
             jnp.ones(1, bool),
-            None,
-            None,
-            None,
-            jnp.asarray(R),
+            rec_proj=jnp.asarray(R),
             k=k,
             q=q,
         )

@@ -669,7 +669,6 @@ def transport_blocks(
     valid,
     emi_edges=None,
     emi_edge_valid=None,
-    m_rec=None,
     rec_proj=None,
     *,
     k: int,
@@ -681,8 +680,7 @@ def transport_blocks(
     The receiver's rho multiplies them; used by frozen transport and benchmarks.
     ``near=False``: the far-field variant (plain Gauss product quadrature, see ``far_field``).
     emi_edges, emi_edge_valid: the emitters' real supports, rec_proj f[L,n2,Q] the receivers' projection
-    rules, as in ``area_link_kernel`` (the rules carry the receivers' node weights: m_rec is not read; the
-    argument stays for callers).
+    rules, as in ``area_link_kernel`` (the rules carry the receivers' node weights).
 
     The pair kernel G / b_i at every (emitter node, receiver point) pair (``_emitter_rows``, f[S, P, L]),
     one matmul L_q^T [n2, S] @ [S, P*L] for the emitter's side, the singularity subtraction per point

@@ -481,6 +481,15 @@ def freeze(solution) -> FrozenTransport:
     return FrozenTransport(solution)
 
 
+def _power_keys(src, rec, rule) -> np.ndarray | None:
+    """One int64 key per power link (source, receiver, rule), or None where sources / receivers past 2^28 or rules
+    past 15 would make keys collide."""
+    src, rec, rule = (np.asarray(a, np.int64) for a in (src, rec, rule))
+    if len(src) and (max(int(src.max()), int(rec.max())) >= 1 << 28 or int(rule.max()) >= 16):
+        return None
+    return (src << 32) | (rec << 4) | rule
+
+
 class BlockCache:
     """Area-link blocks K and power-link rows of earlier builds, for the next one. A block depends on its
     (emitter, receiver) nodes' geometry and supports and on V_q only, a power row on (source, receiver,
@@ -526,26 +535,28 @@ class BlockCache:
     def rows_of(self, src, rec, rule, n2: int) -> tuple[np.ndarray, np.ndarray]:
         """The power rows of (source, receiver, rule) links the last build made or ``put_rows`` added: (rows
         f[M, n2], NaN where not found; found b[M])."""
-        src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
-        found = np.zeros(len(src), bool)
-        rows = np.full((len(src), n2), np.nan)
-        if self.p_rows is None or not len(self.p_keys) or not len(src) or self.p_rows.shape[1] != n2:
-            return rows, found
-        if max(int(src.max()), int(rec.max())) >= 1 << 28:  # keys would collide (``frozen_power`` caches none)
-            return rows, found
-        keys = (src << 32) | (rec << 4) | np.asarray(rule, np.int64)
-        at = np.minimum(np.searchsorted(self.p_keys, keys), len(self.p_keys) - 1)
-        found = self.p_keys[at] == keys
-        rows[found] = self.p_rows[at[found]]
-        return rows, found
+        keys = _power_keys(src, rec, rule)
+        if keys is None:
+            return np.full((len(src), n2), np.nan), np.zeros(len(src), bool)
+        return self._held_rows(keys, n2)
+
+    def _held_rows(self, keys, n2: int) -> tuple[np.ndarray, np.ndarray]:
+        """(rows f[M, n2], NaN where not held; held b[M]) of power-row keys (``_power_keys``)."""
+        rows = np.full((len(keys), n2), np.nan)
+        held = np.zeros(len(keys), bool)
+        if self.p_rows is not None and len(self.p_keys) and len(keys) and self.p_rows.shape[1] == n2:
+            at = np.minimum(np.searchsorted(self.p_keys, keys), len(self.p_keys) - 1)
+            held = self.p_keys[at] == keys
+            rows[held] = self.p_rows[at[held]]
+        return rows, held
 
     def put_rows(self, src, rec, rule, rows) -> None:
         """Add power rows f[M, n2] of (source, receiver, rule) links not held yet, for the next build to find
         (rows that the same function makes there: the Galerkin oracle's LEVEL rows)."""
-        src, rec = np.asarray(src, np.int64), np.asarray(rec, np.int64)
-        if not len(src) or max(int(src.max()), int(rec.max())) >= 1 << 28:
+        keys = _power_keys(src, rec, rule)
+        if keys is None or not len(keys):
             return
-        keys, first = np.unique((src << 32) | (rec << 4) | np.asarray(rule, np.int64), return_index=True)
+        keys, first = np.unique(keys, return_index=True)
         rows = np.asarray(rows, np.float64)[first]
         if self.p_rows is None or self.p_rows.shape[1] != rows.shape[1]:
             self.p_keys, self.p_rows = keys, rows
@@ -572,15 +583,10 @@ class BlockCache:
         K = np.zeros((len(src), n2, n2), dtype)
         if not len(src):
             return exact, src, rec, shot, K
-        if max(int(src.max()), int(rec.max())) >= 1 << 28 or int(rule.max()) >= 16:
+        keys = _power_keys(src, rec, rule)
+        if keys is None:
             return exact_power.frozen(h, shots, k, q, dtype)  # keys would collide: no caching
-        keys = (src << 32) | (rec << 4) | rule.astype(np.int64)
-        rows = np.full((len(src), n2), np.nan)
-        hit = np.zeros(len(src), bool)
-        if self.p_rows is not None and len(self.p_keys) and self.p_rows.shape[1] == n2:
-            at = np.minimum(np.searchsorted(self.p_keys, keys), len(self.p_keys) - 1)
-            hit = self.p_keys[at] == keys
-            rows[hit] = self.p_rows[at[hit]]
+        rows, hit = self._held_rows(keys, n2)
         miss = np.nonzero(~hit)[0]
         self.power_hits += int(hit.sum())
         self.power_misses += len(miss)
@@ -738,7 +744,6 @@ class FrozenTransport:
                     np.arange(nb) < m,
                     edges,
                     edge_ok,
-                    None,
                     proj,
                     k=self.k,
                     q=self.q,
