@@ -170,7 +170,7 @@ class ShaftBatch:
     """
 
     def __init__(self, verts: np.ndarray, nverts: np.ndarray, tris: np.ndarray, tri_owner: np.ndarray,
-                 max_entries: int = 1 << 19):  # fmt: skip
+                 max_entries: int = 1 << 19, cells: int = 4):  # fmt: skip
         self.verts = verts = np.asarray(verts, float)
         self.nverts = nverts = np.asarray(nverts, np.int64)
         if verts.ndim != 3 or verts.shape[-1] != 3 or len(nverts) != len(verts):
@@ -187,17 +187,39 @@ class ShaftBatch:
         self.tri_n = _tri_normals(tris)
         self.newell = np.stack([_newell_normal(verts[s, : nverts[s]]) for s in range(len(verts))])
         self.convex = _convex(verts, nverts, self.newell)
-        # triangles sorted along the longest axis, in classes of their extent along it (a floor's long triangles
-        # would widen every pair's sorted range to the room): a pair meets each class's triangles in one range
-        self.classes = []
+        # triangles sorted along the longest axis in groups: classes of their extent along it (a floor's long
+        # triangles would widen every pair's sorted range to the room), each split into cells of the two other axes
+        # (by where the triangles start along them). A pair meets a group's triangles in one sorted range, and only
+        # groups whose box meets the pair's box at all: a superset of the box test, which is then done exactly
+        self.cells = int(cells)
+        if self.cells < 1:
+            raise ValueError(f"ShaftBatch: cells must be >= 1, got {cells}")
+        g_order, g_ls, g_off, g_reach, g_lo, g_hi = [], [], [0], [], [], []
         if len(tris):
             self.ax = ax = int(np.argmax(np.ptp(self.tri_lo, axis=0)))
             ext = self.tri_hi[:, ax] - self.tri_lo[:, ax]
             cls = np.searchsorted(np.unique(np.quantile(ext, [0.5, 0.9, 0.99])), ext, side="left")
+            others = [k for k in range(3) if k != ax]
             for c in np.unique(cls):
                 mine = np.nonzero(cls == c)[0]
-                o = mine[np.argsort(self.tri_lo[mine, ax], kind="stable")]
-                self.classes.append((o, self.tri_lo[o, ax], float(ext[mine].max())))
+                cell = np.zeros(len(mine), np.int64)
+                for k in others:  # cells of equal triangle counts along each other axis (by the triangles' lo)
+                    x = self.tri_lo[mine, k]
+                    edges = np.unique(np.quantile(x, np.arange(1, self.cells) / self.cells)) if self.cells > 1 else []
+                    cell = cell * self.cells + np.searchsorted(edges, x, side="right")
+                for j in np.unique(cell):
+                    m = mine[cell == j]
+                    o = m[np.argsort(self.tri_lo[m, ax], kind="stable")]
+                    g_order.append(o)
+                    g_ls.append(self.tri_lo[o, ax])
+                    g_off.append(g_off[-1] + len(o))
+                    g_reach.append(float(ext[o].max()))
+                    g_lo.append(self.tri_lo[o].min(axis=0))
+                    g_hi.append(self.tri_hi[o].max(axis=0))
+        self.g_order = np.concatenate(g_order) if g_order else np.zeros(0, np.int64)
+        self.g_ls, self.g_off, self.g_reach = g_ls, np.array(g_off[:-1], np.int64), g_reach
+        self.g_lo = np.array(g_lo).reshape(-1, 3)
+        self.g_hi = np.array(g_hi).reshape(-1, 3)
 
     def candidates(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """Pairs (a[P], b[P]) of polygon indices, b the receiver: (flat, start, counts, fallbacks); pair p's
@@ -217,24 +239,32 @@ class ShaftBatch:
         scale = np.max(pts.max(axis=1) - pts.min(axis=1), axis=1) + 1e-300
         tol = 1e-7 * scale
         lo, hi = pts.min(axis=1) - tol[:, None], pts.max(axis=1) + tol[:, None]
-        ranges = []
-        for o, ls, reach in self.classes:
-            r0 = np.searchsorted(ls, lo[:, self.ax] - reach, side="left")
-            r1 = np.searchsorted(ls, hi[:, self.ax], side="right")
-            ranges.append((o, r0, np.maximum(r1 - r0, 0)))
-        width = sum(w for _, _, w in ranges)
+        # each pair's ranges in the groups whose box meets its box: (pair, start in g_order, width) rows, by pair
+        rp, rs, rw = [], [], []
+        for g in range(len(self.g_ls)):  # a loop over the scene's triangle groups (classes x cells^2), not pairs
+            m = np.nonzero(np.all((self.g_hi[g] >= lo) & (self.g_lo[g] <= hi), axis=1))[0]
+            i0 = np.searchsorted(self.g_ls[g], lo[m, self.ax] - self.g_reach[g], side="left")
+            i1 = np.searchsorted(self.g_ls[g], hi[m, self.ax], side="right")
+            rp.append(m)
+            rs.append(self.g_off[g] + i0)
+            rw.append(np.maximum(i1 - i0, 0))
+        rp, rs, rw = np.concatenate(rp), np.concatenate(rs), np.concatenate(rw)
+        o = np.argsort(rp, kind="stable")
+        rp, rs, rw = rp[o], rs[o], rw[o]
+        rb = np.searchsorted(rp, np.arange(P + 1))  # pair p's ranges: rows rb[p]:rb[p + 1]
+        width = np.bincount(rp, weights=rw, minlength=P).astype(np.int64)
         out_flat, fallbacks, p0 = [], 0, 0
         while p0 < P:  # chunks of pairs with at most max_entries sorted-range entries (one pair at least)
             cum = np.cumsum(width[p0:])
             p1 = p0 + max(1, int(np.searchsorted(cum, self.max_entries, side="right")))
             rows = np.arange(p0, p1)
-            pe, te = [], []
-            for o, r0, w in ranges:
-                wr = w[rows]
-                pe.append(np.repeat(rows - p0, wr))
-                te.append(o[np.repeat(r0[rows], wr) + np.arange(int(wr.sum())) - np.repeat(np.cumsum(wr) - wr, wr)])
+            q = slice(rb[p0], rb[p1])
+            wr = rw[q]
+            n = int(wr.sum())
+            pe = np.repeat(rp[q] - p0, wr)
+            te = self.g_order[np.repeat(rs[q], wr) + np.arange(n) - np.repeat(np.cumsum(wr) - wr, wr)]
             fallbacks += _many_chunk(
-                rows, np.concatenate(pe), np.concatenate(te), a, b, verts, nverts, pts, scale, tol, lo, hi,
+                rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi,
                 self.tris, self.tri_lo, self.tri_hi, self.tri_n, self.tri_owner, self.newell, self.convex, out_flat,
                 counts,
             )  # fmt: skip
@@ -314,15 +344,13 @@ def _pair_planes(va: np.ndarray, vb: np.ndarray, pts: np.ndarray, scale: np.ndar
 
 def _many_chunk(rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi, tris, tri_lo, tri_hi, tri_n, tri_owner,
                 newell, convex, out_flat, counts) -> int:  # fmt: skip
-    """``ShaftBatch.candidates`` for the pairs ``rows`` with their sorted-range entries (pe: local pair, te:
+    """``ShaftBatch.candidates`` for the pairs ``rows`` with their sorted-range entries (pe: local pair, ascending, te:
     triangle): appends their candidates to out_flat, sets counts; returns how many went per pair."""
     ga, gb = a[rows], b[rows]
     keep = np.all((tri_hi[te] >= lo[rows][pe]) & (tri_lo[te] <= hi[rows][pe]), axis=1)
     own = tri_owner[te]
     keep &= (own != ga[pe]) & (own != gb[pe])
-    pe, te = pe[keep], te[keep]
-    s = np.lexsort((te, pe))
-    pe, te = pe[s], te[s]
+    pe, te = pe[keep], te[keep]  # pe ascending (the ranges come by pair), te not yet within a pair
     un, ub, per_pair = _pair_planes(verts[ga], verts[gb], pts[rows], scale[rows])
     per_pair |= ~convex[ga] | ~convex[gb]
     t = tris[te]
@@ -384,6 +412,7 @@ def _many_chunk(rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi, tris
         ids = te[i:j]
         res = shaft_candidates(verts[ga[q], : nverts[ga[q]]], verts[gb[q], : nverts[gb[q]]], tris[ids], ids)
         inside[i:j] = np.isin(ids, res)
-    out_flat.append(te[inside])
-    counts[rows] = np.bincount(pe[inside], minlength=len(rows))
+    pe, te = pe[inside], te[inside]
+    out_flat.append(np.sort(pe * len(tris) + te) % len(tris))  # ascending within each pair (pairs stay in order)
+    counts[rows] = np.bincount(pe, minlength=len(rows))
     return int(np.count_nonzero(bounds[fb + 1] > bounds[fb]))  # the pairs shaft_candidates did (with entries)
