@@ -4,8 +4,8 @@ The pairs are the office room's galerkin first links' surface pairs (eps 0.1, mi
 pairs per room, what ``Solver.fill_pair_candidates`` hands the shaft test in pass 1 of a full-GI solve), ``--k``
 rooms side by side (``bench_scaling.rooms``; every room's pairs), in galerkin's calls of ``--batch``
 pairs (0: one call). Each round runs both variants (order alternating), CPU seconds per pass over all pairs;
-the outputs (flat, start, counts, fallbacks) are compared. ``--cells``: the new ShaftBatch's cells per axis
-(several: each a variant). Prints, asserts nothing.
+the outputs (flat, start, counts, fallbacks) are compared. ``--variants``: the new ShaftBatch's ``cells:block``
+(cells per axis of its triangle groups, triangles per culled block; several: each a variant). Prints, asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_shaft_ab.py --old /tmp/old_culling.py --rounds 3
     (/tmp/old_culling.py: e.g. ``git show main:wavjax/visibility/culling.py > /tmp/old_culling.py``)
@@ -46,7 +46,7 @@ def main():
     ap.add_argument("--k", type=int, default=1, help="office rooms side by side")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--batch", type=int, default=0, help="pairs per candidates call (0: all in one call)")
-    ap.add_argument("--cells", default="4", help="comma list of the new ShaftBatch's cells per axis")
+    ap.add_argument("--variants", default="4:16", help="comma list of the new ShaftBatch's cells:block")
     ap.add_argument("--pairs", type=int, default=0, help="only every n-th pair (0: all)")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/wavjax/jax"), help="JAX compilation cache")
     args = ap.parse_args()
@@ -71,8 +71,11 @@ def main():
     print(f"office k = {args.k}: {n} polygons, {len(sol.tris)} triangles, {len(a)} pairs in {len(calls)} calls",
           flush=True)  # fmt: skip
     variants = {"old": lambda: old.ShaftBatch(sol.vert_pad, nv, sol.tris, sol.tri_owner)}
-    for c in [int(x) for x in args.cells.split(",")]:
-        variants[f"new cells={c}"] = lambda c=c: culling.ShaftBatch(sol.vert_pad, nv, sol.tris, sol.tri_owner, cells=c)
+    for v in args.variants.split(","):
+        c, bl = (int(x) for x in v.split(":"))
+        variants[f"new {c}:{bl}"] = lambda c=c, bl=bl: culling.ShaftBatch(
+            sol.vert_pad, nv, sol.tris, sol.tri_owner, cells=c, block=bl
+        )
     names = list(variants)
     t = {k: [] for k in names}
     res = {}

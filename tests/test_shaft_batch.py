@@ -231,3 +231,62 @@ def test_overlaps_in_plane_many_equals_per_polygon_float64():
         want[sel] = culling._overlaps_in_plane(tris[sel], polys[j])
     np.testing.assert_array_equal(got, want)
     assert 10 < want.sum() < len(want) - 10
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_grouped_blocks_random_scene_same_candidates_float64(seed):
+    """A random scene (40 quads of random size and orientation in a 6 x 3 x 3 room, 1,500 small triangles, some
+    owned by the quads): the batch with its triangle groups and plane-culled blocks (several cells / block /
+    max_entries settings, chunks of a few pairs included) gives exactly shaft_candidates' sets pair by pair, and
+    the block cull did drop blocks (the path is exercised)."""
+    rng = np.random.default_rng(100 + seed)
+    polys = []
+    for _ in range(40):
+        c = rng.uniform([0, 0, 0], [6, 3, 3])
+        u, v = rng.normal(size=(2, 3))
+        u *= rng.uniform(0.1, 0.8) / np.linalg.norm(u)
+        v = np.cross(np.cross(u, v), u)
+        v *= rng.uniform(0.1, 0.8) / np.linalg.norm(v)
+        polys.append(np.array([c, c + u, c + u + v, c + v]))
+    tris = rng.uniform([0, 0, 0], [6, 3, 3], size=(1500, 1, 3)) + 0.15 * rng.normal(size=(1500, 3, 3))
+    owner = np.where(rng.uniform(size=1500) < 0.1, rng.integers(0, 40, 1500), -1)
+    a, b = (x.ravel() for x in np.meshgrid(np.arange(40), np.arange(40)))
+    keep = a != b
+    a, b = a[keep][::7], b[keep][::7]
+    verts, nv = pad(polys)
+    ref = per_pair(polys, tris, owner, a, b)
+    assert sum(len(r) for r in ref) > 1000
+    for cells, block, max_entries in ((1, 1, 1 << 19), (4, 16, 1 << 19), (3, 5, 500), (8, 64, 2000)):
+        sb = culling.ShaftBatch(verts, nv, tris, owner, max_entries=max_entries, cells=cells, block=block)
+        flat, start, counts, _ = sb.candidates(a, b)
+        differ = [p for p in range(len(a)) if not np.array_equal(flat[start[p] : start[p] + counts[p]], ref[p])]
+        assert differ == [], f"cells {cells} block {block}: pairs {differ[:5]} differ from shaft_candidates"
+        assert 0 < sb.blocks_dropped < sb.blocks_met
+
+
+def test_block_cull_at_the_tolerance_float64():
+    """Triangles on, just inside and just outside a side plane of a box shaft (unit squares at z = 0 and 2; the
+    face x = 1), at the test's tolerance (1e-7 x the shaft's extent): one block per triangle (block = 1, its box
+    is the triangle's), so the plane cull sees exactly the per-triangle test's borderline cases. Those the
+    per-triangle test keeps (2 tolerances inside) are kept; those on the plane or half a tolerance inside are
+    dropped, as shaft_candidates drops them."""
+    tol = 1e-7 * 2.0
+    xs = [1.0, 1.0 - 0.5 * tol, 1.0 - 2 * tol, 1.0 - 10 * tol, 1.0 + tol]
+    tris = np.array([[[x, 0.2, 0.5], [x + 0.3, 0.4, 1.0], [x, 0.7, 1.5]] for x in xs])
+    polys = [SQ, SQ + [0, 0, 2.0]]
+    owner = np.full(len(tris), -1)
+    verts, nv = pad(polys)
+    ref = per_pair(polys, tris, owner, np.array([0, 1]), np.array([1, 0]))
+    assert ref[0].tolist() == [2, 3] and ref[1].tolist() == [2, 3]
+    sb = culling.ShaftBatch(verts, nv, tris, owner, cells=1, block=1)
+    flat, start, counts, _ = sb.candidates(np.array([0, 1]), np.array([1, 0]))
+    assert flat.tolist() == [2, 3, 2, 3] and counts.tolist() == [2, 2]
+    assert sb.blocks_dropped >= 2  # the triangle outside the plane by a tolerance, in both directions
+
+
+def test_bad_cells_or_block_is_a_value_error():
+    verts, nv = pad([SQ, SQ + [0, 0, 1.0]])
+    with pytest.raises(ValueError, match="cells"):
+        culling.ShaftBatch(verts, nv, np.zeros((1, 3, 3)), np.zeros(1), cells=0)
+    with pytest.raises(ValueError, match="block"):
+        culling.ShaftBatch(verts, nv, np.zeros((1, 3, 3)), np.zeros(1), block=0)

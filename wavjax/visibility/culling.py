@@ -167,10 +167,18 @@ class ShaftBatch:
     tri_owner i[T]: the triangles owned by a pair's two polygons are not its candidates (the solver's
     ``exclude``). What depends on the scene only (normals, convexity, the sorted triangles) is made once here;
     ``candidates(a, b)`` does the pairs.
+
+    The triangles are kept in groups (classes of extent along the scene's longest axis x ``cells`` x ``cells``
+    cells of the two others), each sorted along that axis and cut into blocks of ``block`` triangles with their
+    boxes. A pair meets each group whose box meets its own in one sorted range; the range's blocks whose box
+    misses the pair's box, or lies outside one of the pair's shaft planes by more than a rounding margin, are
+    dropped whole (each of their triangles would have been dropped by the per-triangle test), and only the
+    triangles of the remaining blocks get the box and plane tests. The result does not depend on ``cells``,
+    ``block`` or ``max_entries``.
     """
 
     def __init__(self, verts: np.ndarray, nverts: np.ndarray, tris: np.ndarray, tri_owner: np.ndarray,
-                 max_entries: int = 1 << 19, cells: int = 4):  # fmt: skip
+                 max_entries: int = 1 << 19, cells: int = 4, block: int = 16):  # fmt: skip
         self.verts = verts = np.asarray(verts, float)
         self.nverts = nverts = np.asarray(nverts, np.int64)
         if verts.ndim != 3 or verts.shape[-1] != 3 or len(nverts) != len(verts):
@@ -220,6 +228,25 @@ class ShaftBatch:
         self.g_ls, self.g_off, self.g_reach = g_ls, np.array(g_off[:-1], np.int64), g_reach
         self.g_lo = np.array(g_lo).reshape(-1, 3)
         self.g_hi = np.array(g_hi).reshape(-1, 3)
+        # blocks of `block` consecutive triangles of each group's sorted order, with their boxes: a pair's range
+        # is cut into blocks, and a block whose box lies outside one of the pair's shaft planes (with a margin
+        # for rounding, so that every triangle in it would be found outside that plane) is dropped whole
+        self.block = int(block)
+        if self.block < 1:
+            raise ValueError(f"ShaftBatch: block must be >= 1, got {block}")
+        n_g = np.diff(np.append(self.g_off, len(self.g_order)))
+        nb_g = -(-n_g // self.block)
+        self.g_blk = np.cumsum(nb_g) - nb_g  # the group's first block
+        b_start = np.repeat(self.g_off, nb_g) + self.block * (np.arange(nb_g.sum()) - np.repeat(self.g_blk, nb_g))
+        b_end = np.minimum(b_start + self.block, np.repeat(self.g_off + n_g, nb_g))
+        self.b_start, self.b_end = b_start, b_end
+        lo_s, hi_s = self.tri_lo[self.g_order], self.tri_hi[self.g_order]
+        self.b_lo = np.minimum.reduceat(lo_s, b_start, axis=0) if len(b_start) else np.zeros((0, 3))
+        self.b_hi = np.maximum.reduceat(hi_s, b_start, axis=0) if len(b_start) else np.zeros((0, 3))
+        self.b_mid, self.b_half = 0.5 * (self.b_lo + self.b_hi), 0.5 * (self.b_hi - self.b_lo)
+        self.coord = float(np.max(np.abs(tris))) if len(tris) else 0.0  # the scene's largest coordinate
+        self.blocks_met = 0  # (pair, block) rows whose box met the pair's box, over all candidates calls
+        self.blocks_dropped = 0  # ... of which the shaft planes dropped
 
     def candidates(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """Pairs (a[P], b[P]) of polygon indices, b the receiver: (flat, start, counts, fallbacks); pair p's
@@ -240,17 +267,19 @@ class ShaftBatch:
         tol = 1e-7 * scale
         lo, hi = pts.min(axis=1) - tol[:, None], pts.max(axis=1) + tol[:, None]
         # each pair's ranges in the groups whose box meets its box: (pair, start in g_order, width) rows, by pair
-        rp, rs, rw = [], [], []
+        rp, rs, rw, rg = [], [], [], []  # rs: start within the group
         for g in range(len(self.g_ls)):  # a loop over the scene's triangle groups (classes x cells^2), not pairs
             m = np.nonzero(np.all((self.g_hi[g] >= lo) & (self.g_lo[g] <= hi), axis=1))[0]
             i0 = np.searchsorted(self.g_ls[g], lo[m, self.ax] - self.g_reach[g], side="left")
             i1 = np.searchsorted(self.g_ls[g], hi[m, self.ax], side="right")
-            rp.append(m)
-            rs.append(self.g_off[g] + i0)
-            rw.append(np.maximum(i1 - i0, 0))
-        rp, rs, rw = np.concatenate(rp), np.concatenate(rs), np.concatenate(rw)
+            keep = i1 > i0
+            rp.append(m[keep])
+            rs.append(i0[keep])
+            rw.append(i1[keep] - i0[keep])
+            rg.append(np.full(int(keep.sum()), g))
+        rp, rs, rw, rg = np.concatenate(rp), np.concatenate(rs), np.concatenate(rw), np.concatenate(rg)
         o = np.argsort(rp, kind="stable")
-        rp, rs, rw = rp[o], rs[o], rw[o]
+        rp, rs, rw, rg = rp[o], rs[o], rw[o], rg[o]
         rb = np.searchsorted(rp, np.arange(P + 1))  # pair p's ranges: rows rb[p]:rb[p + 1]
         width = np.bincount(rp, weights=rw, minlength=P).astype(np.int64)
         out_flat, fallbacks, p0 = [], 0, 0
@@ -259,18 +288,61 @@ class ShaftBatch:
             p1 = p0 + max(1, int(np.searchsorted(cum, self.max_entries, side="right")))
             rows = np.arange(p0, p1)
             q = slice(rb[p0], rb[p1])
-            wr = rw[q]
-            n = int(wr.sum())
-            pe = np.repeat(rp[q] - p0, wr)
-            te = self.g_order[np.repeat(rs[q], wr) + np.arange(n) - np.repeat(np.cumsum(wr) - wr, wr)]
+            un, ub, per_pair = _pair_planes(verts[a[rows]], verts[b[rows]], pts[rows], scale[rows])
+            # the pairs that go through shaft_candidates itself (see _many_chunk): no plane drops anything there
+            per_pair |= ~self.convex[a[rows]] | ~self.convex[b[rows]]
+            per_pair |= np.max(np.ptp(verts[b[rows]], axis=1), axis=1) < 1e-3 * scale[rows]
+            planes = (un, ub, per_pair)
+            pe, te = self._blocks(rp[q] - p0, rs[q], rw[q], rg[q], rows, planes, verts[b[rows]], tol, lo, hi)
             fallbacks += _many_chunk(
-                rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi,
+                rows, pe, te, planes, a, b, verts, nverts, pts, scale, tol, lo, hi,
                 self.tris, self.tri_lo, self.tri_hi, self.tri_n, self.tri_owner, self.newell, self.convex, out_flat,
                 counts,
             )  # fmt: skip
             p0 = p1
         flat = np.concatenate(out_flat) if out_flat else np.zeros(0, np.int64)
         return flat, np.cumsum(counts) - counts, counts, fallbacks
+
+    def _blocks(self, rp, rs, rw, rg, rows, planes, vb, tol, lo, hi) -> tuple[np.ndarray, np.ndarray]:
+        """The (pair, triangle) entries of ranges (local pair rp, start rs within group rg, width rw; by pair)
+        cut into blocks: blocks whose box misses the pair's box or lies outside one of its shaft planes are
+        dropped (exact: every triangle of such a block would be dropped by the tests after it). Pairs done per
+        pair, and the planes in b's plane (the contact rule may keep a triangle outside one), drop nothing by
+        the planes. Returns (pe ascending, te)."""
+        un, ub, per_pair = planes
+        B, off = self.block, self.g_off[rg]
+        b0 = self.g_blk[rg] + rs // B
+        nb = self.g_blk[rg] + (rs + rw - 1) // B - b0 + 1
+        bp = np.repeat(rp, nb)
+        bk = np.repeat(b0, nb) + np.arange(int(nb.sum())) - np.repeat(np.cumsum(nb) - nb, nb)
+        g0 = np.repeat(off + rs, nb)
+        start = np.maximum(g0, self.b_start[bk])
+        end = np.minimum(np.repeat(off + rs + rw, nb), self.b_end[bk])
+        lr, hr = lo[rows], hi[rows]
+        keep = np.all((self.b_hi[bk] >= lr[bp]) & (self.b_lo[bk] <= hr[bp]), axis=1)
+        # the planes: the box's lowest signed distance (centre minus half extents along |n|), against the
+        # tolerance of the test after it plus a rounding margin (coordinates up to `coord`, unit normals)
+        rec = np.all(np.abs(np.einsum("pvk,pjk->pvj", vb, un) + ub[:, None, :]) <= tol[rows][:, None, None], axis=1)
+        cut = np.where(rec | per_pair[:, None], -np.inf, ub)  # f[p, K]: -inf never drops
+        margin = 1e-12 * (4.0 * self.coord + np.abs(np.where(np.isfinite(ub), ub, 0.0)))
+        lim = -tol[rows][:, None] + margin  # dropped where the lowest distance >= lim
+        i = np.nonzero(keep)[0]
+        p = bp[i]
+        dist = (
+            np.einsum("ek,ejk->ej", self.b_mid[bk[i]], un[p])
+            - np.einsum("ek,ejk->ej", self.b_half[bk[i]], np.abs(un[p]))
+            + cut[p]
+        )
+        out = i[np.any(dist >= lim[p], axis=1)]
+        keep[out] = False
+        self.blocks_met += len(i)
+        self.blocks_dropped += len(out)
+        start, end, bp = start[keep], end[keep], bp[keep]
+        w = end - start
+        n = int(w.sum())
+        pe = np.repeat(bp, w)
+        te = self.g_order[np.repeat(start, w) + np.arange(n) - np.repeat(np.cumsum(w) - w, w)]
+        return pe, te
 
 
 def shaft_candidates_many(verts, nverts, a, b, tris, tri_owner) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -342,7 +414,7 @@ def _pair_planes(va: np.ndarray, vb: np.ndarray, pts: np.ndarray, scale: np.ndar
     return np.take_along_axis(unit, o[..., None], axis=1), np.take_along_axis(off, o, axis=1), per_pair
 
 
-def _many_chunk(rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi, tris, tri_lo, tri_hi, tri_n, tri_owner,
+def _many_chunk(rows, pe, te, planes, a, b, verts, nverts, pts, scale, tol, lo, hi, tris, tri_lo, tri_hi, tri_n, tri_owner,
                 newell, convex, out_flat, counts) -> int:  # fmt: skip
     """``ShaftBatch.candidates`` for the pairs ``rows`` with their sorted-range entries (pe: local pair, ascending, te:
     triangle): appends their candidates to out_flat, sets counts; returns how many went per pair."""
@@ -351,8 +423,8 @@ def _many_chunk(rows, pe, te, a, b, verts, nverts, pts, scale, tol, lo, hi, tris
     own = tri_owner[te]
     keep &= (own != ga[pe]) & (own != gb[pe])
     pe, te = pe[keep], te[keep]  # pe ascending (the ranges come by pair), te not yet within a pair
-    un, ub, per_pair = _pair_planes(verts[ga], verts[gb], pts[rows], scale[rows])
-    per_pair |= ~convex[ga] | ~convex[gb]
+    un, ub, per_pair = planes
+    per_pair = per_pair | ~convex[ga] | ~convex[gb]
     t = tris[te]
     tl = tol[rows][pe]
     # entries near b's plane (a generous superset of those the contact rule can keep): every plane at once, the
