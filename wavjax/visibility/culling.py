@@ -414,10 +414,11 @@ def _pair_planes(va: np.ndarray, vb: np.ndarray, pts: np.ndarray, scale: np.ndar
     return np.take_along_axis(unit, o[..., None], axis=1), np.take_along_axis(off, o, axis=1), per_pair
 
 
-def _many_chunk(rows, pe, te, planes, a, b, verts, nverts, pts, scale, tol, lo, hi, tris, tri_lo, tri_hi, tri_n, tri_owner,
-                newell, convex, out_flat, counts) -> int:  # fmt: skip
-    """``ShaftBatch.candidates`` for the pairs ``rows`` with their sorted-range entries (pe: local pair, ascending, te:
-    triangle): appends their candidates to out_flat, sets counts; returns how many went per pair."""
+def _many_chunk(rows, pe, te, planes, a, b, verts, nverts, pts, scale, tol, lo, hi, tris, tri_lo, tri_hi, tri_n,
+                tri_owner, newell, convex, out_flat, counts) -> int:  # fmt: skip
+    """``ShaftBatch.candidates`` for the pairs ``rows`` with their entries from the blocks kept (pe: local pair,
+    ascending, te: triangle) and their shaft planes ``_pair_planes`` (un, ub, per_pair): appends their candidates
+    to out_flat, sets counts; returns how many went per pair."""
     ga, gb = a[rows], b[rows]
     keep = np.all((tri_hi[te] >= lo[rows][pe]) & (tri_lo[te] <= hi[rows][pe]), axis=1)
     own = tri_owner[te]
