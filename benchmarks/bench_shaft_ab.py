@@ -46,7 +46,7 @@ def main():
     ap.add_argument("--k", type=int, default=1, help="office rooms side by side")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--batch", type=int, default=0, help="pairs per candidates call (0: all in one call)")
-    ap.add_argument("--variants", default="4:16", help="comma list of the new ShaftBatch's cells:block")
+    ap.add_argument("--variants", default="8:8", help="comma list of the new ShaftBatch's cells:block")
     ap.add_argument("--pairs", type=int, default=0, help="only every n-th pair (0: all)")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/wavjax/jax"), help="JAX compilation cache")
     args = ap.parse_args()

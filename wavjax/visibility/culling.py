@@ -178,7 +178,7 @@ class ShaftBatch:
     """
 
     def __init__(self, verts: np.ndarray, nverts: np.ndarray, tris: np.ndarray, tri_owner: np.ndarray,
-                 max_entries: int = 1 << 19, cells: int = 4, block: int = 16):  # fmt: skip
+                 max_entries: int = 1 << 19, cells: int = 8, block: int = 8):  # fmt: skip
         self.verts = verts = np.asarray(verts, float)
         self.nverts = nverts = np.asarray(nverts, np.int64)
         if verts.ndim != 3 or verts.shape[-1] != 3 or len(nverts) != len(verts):
