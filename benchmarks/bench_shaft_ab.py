@@ -5,9 +5,13 @@ pairs per room, what ``Solver.fill_pair_candidates`` hands the shaft test in pas
 rooms side by side (``bench_scaling.rooms``; every room's pairs), in galerkin's calls of ``--batch``
 pairs (0: one call). Each round runs both variants (order alternating), CPU seconds per pass over all pairs;
 the outputs (flat, start, counts, fallbacks) are compared. ``--variants``: the new ShaftBatch's ``cells:block``
-(cells per axis of its triangle groups, triangles per culled block; several: each a variant). Prints, asserts nothing.
+(cells per axis of its triangle groups, triangles per culled block; several: each a variant). ``--whole``: then
+whole galerkin solves of the scene with the old or the new class (``culling.ShaftBatch`` replaced), wall / CPU /
+candidates CPU per solve and the solutions compared. Prints, asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_shaft_ab.py --old /tmp/old_culling.py --rounds 3
+    PYTHONPATH=$PWD nice -n 10 .venv/bin/python benchmarks/bench_shaft_ab.py --old /tmp/old_culling.py --rounds 1 \
+        --whole new,old,new
     (/tmp/old_culling.py: e.g. ``git show main:wavjax/visibility/culling.py > /tmp/old_culling.py``)
 """
 
@@ -48,6 +52,7 @@ def main():
     ap.add_argument("--batch", type=int, default=0, help="pairs per candidates call (0: all in one call)")
     ap.add_argument("--variants", default="8:8", help="comma list of the new ShaftBatch's cells:block")
     ap.add_argument("--pairs", type=int, default=0, help="only every n-th pair (0: all)")
+    ap.add_argument("--whole", default="", help="then whole galerkin solves, e.g. new,old,new (the first compiles)")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/wavjax/jax"), help="JAX compilation cache")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
@@ -96,7 +101,44 @@ def main():
         print(f"{k:14s} CPU s {', '.join(f'{x:.2f}' for x in t[k])}; median {np.median(t[k]):.2f}; "
               f"/old {np.median(t[k]) / np.median(t['old']):.3f}; candidates {ent:,}; identical to old: {same}",
               flush=True)  # fmt: skip
-    print(f"load average {os.getloadavg()[0]:.1f}")
+    print(f"load average {os.getloadavg()[0]:.1f}", flush=True)
+    if args.whole:
+        whole(scene, old, args.whole.split(","))
+
+
+def whole(scene, old, order):
+    """Whole galerkin solves of the scene (bench_scaling's settings) with ``culling.ShaftBatch`` the old or the
+    new class: wall, process CPU and the CPU inside ``candidates`` per solve; the patches' B compared."""
+    new_cls, acc, Bs = culling.ShaftBatch, [0.0, 0], {}
+
+    def timed(cls):
+        class Timed(cls):
+            def candidates(self, a, b):
+                c = time.process_time()
+                out = super().candidates(a, b)
+                acc[0] += time.process_time() - c
+                acc[1] += len(a)
+                return out
+
+        return Timed
+
+    cfg = wj.SolverConfig(method="galerkin", eps=0.1, min_area=0.1, clustering=True, oracle_area="reach")
+    try:
+        for i, name in enumerate(order):
+            culling.ShaftBatch = timed(old.ShaftBatch if name == "old" else new_cls)
+            acc[:] = [0.0, 0]
+            t0, c0 = time.perf_counter(), time.process_time()
+            sol = wj.solve(scene, cfg)
+            st, h = sol.stats, sol.hierarchy
+            print(f"solve {i} ({name}): wall {time.perf_counter() - t0:.1f} s, process CPU "
+                  f"{time.process_time() - c0:.1f} s, compile {st['compile_seconds']:.1f} s, links {st['links']}, "
+                  f"patches {st['patches']}, candidates CPU {acc[0]:.1f} s ({acc[1]} pairs), load "
+                  f"{os.getloadavg()[0]:.1f}", flush=True)  # fmt: skip
+            Bs[i] = np.asarray(h.B[: h.size]).copy()
+    finally:
+        culling.ShaftBatch = new_cls
+    same = all(Bs[0].shape == x.shape and np.array_equal(Bs[0], x) for x in Bs.values())
+    print(f"B of every solve identical to solve 0's: {same}")
 
 
 if __name__ == "__main__":
