@@ -122,7 +122,9 @@ def whole(scene, old, order):
 
         return Timed
 
-    cfg = wj.SolverConfig(method="galerkin", eps=0.1, min_area=0.1, clustering=True, oracle_area="reach")
+    cfg = wj.SolverConfig(
+        method="galerkin", eps=0.1, min_area=0.1, max_shots=100_000, clustering=True, oracle_area="reach"
+    )  # bench_scaling's full-GI run
     try:
         for i, name in enumerate(order):
             culling.ShaftBatch = timed(old.ShaftBatch if name == "old" else new_cls)
