@@ -10,6 +10,7 @@ from shapely.geometry import MultiPolygon, Polygon
 
 from wavjax.discontinuity.split import (
     composite_rule,
+    cut_halves,
     extend_to_cover,
     flush_parallelogram,
     parallelogram_polygon,
@@ -162,6 +163,92 @@ def test_extend_to_cover_tiles_parent():
     cover = extend_to_cover(halves, parent)
     for a, b in zip(halves, cover.parallelograms, strict=True):
         assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def _flush_recut_cases(rng, n):
+    """A flush piece cut again along a random straight line: the parent piece is the part of a unit square
+    below a random first cut, living on its parallelogram flush with that cut (overhang beyond the square, as
+    ``driver.SHADOW_FLUSH`` makes it), in that parallelogram's (s, t); yields (piece, split) with the split's
+    pieces on parallelograms flush with the second line."""
+    from wavjax.discontinuity.split import to_local
+
+    made = 0
+    while made < n:
+        p0, d0 = rng.uniform(0.3, 0.7, 2), rng.normal(size=2)
+        nrm0 = np.array([-d0[1], d0[0]]) / np.linalg.norm(d0)
+        half0 = Polygon([p0 - 9 * d0, p0 + 9 * d0, p0 + 9 * d0 - 9 * nrm0, p0 - 9 * d0 - 9 * nrm0])
+        first = split_patch(UNIT, half0, max_vertices=12)
+        if first is None or len(first) != 2:
+            continue
+        k = int(np.argmax([p.area for p in first.pieces]))
+        par = flush_parallelogram(first.pieces[k], d0)
+        piece = shapely.Polygon(to_local(par, np.asarray(first.pieces[k].exterior.coords)))
+        c = np.asarray(piece.centroid.coords)[0]
+        p1, d1 = c + rng.uniform(-0.15, 0.15, 2), rng.normal(size=2)
+        d1 /= np.linalg.norm(d1)
+        nrm1 = np.array([-d1[1], d1[0]])
+        half1 = Polygon([p1 - 9 * d1, p1 + 9 * d1, p1 + 9 * d1 + 9 * nrm1, p1 - 9 * d1 + 9 * nrm1])
+        second = split_patch(piece, half1, max_vertices=12)
+        if second is None or len(second) != 2 or min(p.area for p in second.pieces) < 1e-3:
+            continue
+        pars = [flush_parallelogram(p, d1) for p in second.pieces]
+        made += 1
+        yield piece, second.pieces, pars, d1, p1
+
+
+def test_extend_to_cover_along_a_straight_cut_keeps_children_on_their_sides_float64():
+    """float64: a flush piece (its parallelogram, the unit square, reaches beyond the patch) cut again along a
+    straight line into two pieces flush with it. The plain cover gives a part of the parent's overhang that
+    borders both pieces wholly to one, whose grown parallelogram then reaches across the line (that was
+    SHADOW_FLUSH + EVENT_FLUSH's 0.258 % at eps 1e-4 on figure2_area); with the cut's direction the overhang is
+    divided along the line: cells still tile the parent, each child's parallelogram contains its cell, is flush
+    with the line and lies on its own side of it; the special push-pull keeps constants."""
+    from wavjax.discontinuity.pushpull import special_push_pull
+
+    rng = np.random.default_rng(13)
+    unit = (np.zeros(2), np.array([1.0, 0.0]), np.array([0.0, 1.0]))
+    crossed_plain = 0
+    for piece, pieces, pars, d, p in _flush_recut_cases(rng, 25):
+        nrm = np.array([-d[1], d[0]])
+        side = [np.sign((np.asarray(q.centroid.coords)[0] - p) @ nrm) for q in pieces]
+        assert side[0] == -side[1]
+
+        def across(par, s):  # how far a parallelogram reaches across the line, against its side s
+            xy = np.asarray(parallelogram_polygon(par).exterior.coords)
+            return max(0.0, float(np.max(-s * ((xy - p) @ nrm))))
+
+        plain = extend_to_cover(pars, unit, pieces)
+        crossed_plain += any(across(q, s) > 1e-3 for q, s in zip(plain.parallelograms, side, strict=True))
+        cover = extend_to_cover(pars, unit, pieces, direction=d)
+        pp = parallelogram_polygon(unit)
+        assert sum(c.area for c in cover.cells) == pytest.approx(1.0, rel=SPLIT)
+        assert shapely.union_all(cover.cells).symmetric_difference(pp).area <= SPLIT
+        assert shapely.intersection(cover.cells[0], cover.cells[1]).area <= SPLIT
+        for cell, q, par, s in zip(cover.cells, pieces, cover.parallelograms, side, strict=True):
+            poly = parallelogram_polygon(par)
+            assert shapely.difference(q, cell).area <= SPLIT
+            assert shapely.difference(cell, poly).area <= SPLIT
+            assert across(par, s) <= 1e-9
+            edges = np.diff(np.asarray(poly.exterior.coords), axis=0)
+            assert np.min(np.abs(edges @ nrm) / np.linalg.norm(edges, axis=1)) <= 1e-9  # a side along the line
+        pp_ = special_push_pull(3, unit, cover.parallelograms, cover.cells)
+        one = np.zeros(9)
+        one[0] = 1.0
+        np.testing.assert_allclose(pp_.pull(pp_.push(one)), one, atol=1e-10)
+    assert crossed_plain >= 5  # the plain rule does cross the line in these cases
+
+
+def test_cut_halves_bad_input():
+    a, b = shapely.box(0, 0, 0.5, 1), shapely.box(0.5, 0, 1, 1)
+    halves = cut_halves([a, b], (0.0, 1.0), UNIT)
+    assert shapely.difference(a, halves[0]).area <= SPLIT and shapely.difference(b, halves[1]).area <= SPLIT
+    assert shapely.intersection(halves[0], halves[1]).area <= SPLIT
+    with pytest.raises(ValueError, match="direction"):
+        cut_halves([a, b], (0.0, 0.0), UNIT)
+    with pytest.raises(ValueError, match="two pieces"):
+        cut_halves([a, b, a], (0.0, 1.0), UNIT)
+    with pytest.raises(ValueError, match="separates"):
+        cut_halves([a, b], (1.0, 0.0), UNIT)  # no horizontal line separates two side-by-side boxes
 
 
 def test_composite_rule():

@@ -455,7 +455,7 @@ class DiscontinuityDriver:
                     pars = [flush_parallelogram(p, d) for p in split.pieces]
                 except ValueError:
                     continue
-                split = replace(split, parallelograms=pars)
+                split = replace(split, parallelograms=pars, flush=np.asarray(d, np.float64) if len(pars) == 2 else None)
             # each piece must fill its parallelogram: a piece's coefficients are the projection over its whole
             # parallelogram, so an overhang would reach across the line and fit both sides' branches again
             areas = [abs(u[0] * v[1] - u[1] * v[0]) for _, u, v in split.parallelograms]
@@ -606,7 +606,7 @@ class DiscontinuityDriver:
         d = self._straight_cut(split) if SHADOW_FLUSH else None
         if d is not None:
             try:
-                split = replace(split, parallelograms=[flush_parallelogram(p, d) for p in split.pieces])
+                split = replace(split, parallelograms=[flush_parallelogram(p, d) for p in split.pieces], flush=d)
             except ValueError:
                 d = None
         kids = self._introduce(r, split, (shooter, is_light, e, region is regions.umbra, regions))
@@ -641,8 +641,9 @@ class DiscontinuityDriver:
         try:
             if h.support[r] is None:
                 pars, cells = split.parallelograms, split.pieces
-            else:  # a piece cut again: the children's parallelograms must cover the parent's [HA04 3.2.5]
-                cover = extend_to_cover(split.parallelograms, unit, split.pieces)
+            else:  # a piece cut again: the children's parallelograms must cover the parent's [HA04 3.2.5]; flush
+                # pieces stay flush, each on its side of the cut (split.flush)
+                cover = extend_to_cover(split.parallelograms, unit, split.pieces, direction=split.flush)
                 pars, cells = cover.parallelograms, cover.cells
             pp = special_push_pull(self.solver.k, unit, pars, cells)
         except (ValueError, shapely.errors.GEOSException):  # degenerate cells: refine regularly instead

@@ -33,6 +33,7 @@ from wavjax.quadrature import gauss_1d as _gauss
 __all__ = [
     "SplitResult",
     "CoverResult",
+    "cut_halves",
     "split_patch",
     "extend_to_cover",
     "piece_mask_weights",
@@ -59,12 +60,16 @@ class SplitResult:
     parallelograms: (origin f[2], u f[2], v f[2]) per piece, u x v > 0.
     inside: whether each piece lies in the cutting region (e.g. in the umbra).
     convex: whether each piece is convex.
+    flush: None, or the unit direction f[2] of the one straight cut between two pieces whose parallelograms are
+        flush with it (``flush_parallelogram``); a piece cut again keeps them on their sides of the cut
+        (``extend_to_cover``'s direction).
     """
 
     pieces: list[Polygon]
     parallelograms: list[ParallelogramST]
     inside: list[bool]
     convex: list[bool]
+    flush: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.pieces)
@@ -206,7 +211,10 @@ def split_patch(
 
 
 def extend_to_cover(
-    children: list[ParallelogramST], parent: ParallelogramST, pieces: list[BaseGeometry] | None = None
+    children: list[ParallelogramST],
+    parent: ParallelogramST,
+    pieces: list[BaseGeometry] | None = None,
+    direction=None,
 ) -> CoverResult:
     """Extend the children's parallelograms so that together they cover the parent's [HA04 3.2.5].
 
@@ -222,6 +230,14 @@ def extend_to_cover(
     (its coefficients stay valid); otherwise it gets the smallest parallelogram
     enclosing its old parallelogram and its cell. The cells tile the parent's
     parallelogram, so pull with the special coefficients preserves constants.
+
+    direction: f[2], for two pieces cut apart along one straight line of that direction (pieces on
+    parallelograms flush with the cut, ``flush_parallelogram``): the uncovered parts are divided along that
+    line instead, each side going to the piece on it, and a child that must grow gets the smallest
+    parallelogram flush with the line enclosing its old one and its cell. Without it, a part that borders
+    both pieces goes wholly to one, whose parallelogram then reaches across the line (where the other
+    side's branch of the light is fitted again). Raises ValueError unless there are two pieces on either
+    side of such a line.
     """
     if not children:
         raise ValueError("children: at least one child parallelogram is needed")
@@ -238,6 +254,11 @@ def extend_to_cover(
         cells.append(cell)
         taken = shapely.union(taken, cell)
     left = clean_polygonal(shapely.difference(parent_poly, taken), ref)
+    if direction is not None:
+        halves = cut_halves(pieces, direction, parent_poly)
+        for j, half in enumerate(halves):
+            cells[j] = clean_polygonal(shapely.union(cells[j], shapely.intersection(left, half)), ref)
+        left = Polygon()
     for part in [] if left.is_empty else shapely.get_parts(left):
         border = [shapely.intersection(part.boundary, p.boundary).length for p in pieces]
         if max(border) > 1e-12 * np.sqrt(ref):
@@ -250,9 +271,43 @@ def extend_to_cover(
         child_poly = parallelogram_polygon(child)
         if cell.is_empty or shapely.difference(cell, child_poly).area <= 1e-12 * ref:
             out.append(tuple(np.asarray(a, dtype=np.float64) for a in child))
+        elif direction is not None:
+            out.append(flush_parallelogram(shapely.union(child_poly, cell), direction))
         else:
             out.append(piece_parallelogram(shapely.union(child_poly, cell)))
     return CoverResult(parallelograms=out, cells=cells)
+
+
+def cut_halves(pieces: list[BaseGeometry], direction, frame: BaseGeometry) -> list[Polygon]:
+    """The two closed half-planes (as polygons covering ``frame``) on either side of the straight line of
+    ``direction`` f[2] between two pieces, in the pieces' order: the line lies midway between the nearer
+    extents of their projections on its normal. Raises ValueError for a zero direction, a count other than
+    two, or pieces whose projections overlap by more than 1e-9 of the frame's size (no such line)."""
+    d = np.asarray(direction, dtype=np.float64).reshape(2)
+    nd = float(np.hypot(d[0], d[1]))
+    if not nd > 0:
+        raise ValueError(f"direction: must be a nonzero 2D vector, got {d}")
+    if len(pieces) != 2:
+        raise ValueError(f"pieces: a straight cut separates two pieces, got {len(pieces)}")
+    d = d / nd
+    n = np.array([-d[1], d[0]])
+    proj = [np.asarray(shapely.get_coordinates(shapely.convex_hull(p))) @ n for p in pieces]
+    x0, y0, x1, y1 = shapely.union_all([frame, *pieces]).bounds
+    size = max(x1 - x0, y1 - y0)
+    lo, hi = (0, 1) if proj[0].mean() <= proj[1].mean() else (1, 0)
+    gap = proj[hi].min() - proj[lo].max()
+    if gap < -1e-9 * size:
+        raise ValueError(f"pieces: no line of direction {d} separates them (their projections overlap by {-gap:.3g})")
+    c = 0.5 * (proj[hi].min() + proj[lo].max())
+    mid = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    base = mid + (c - mid @ n) * n  # the line's point nearest the frame's centre
+    big = 4 * size
+    out = [None, None]
+    for j, sgn in ((lo, -1.0), (hi, 1.0)):
+        out[j] = Polygon(
+            [base - big * d, base + big * d, base + big * d + sgn * big * n, base - big * d + sgn * big * n]
+        )
+    return out
 
 
 @cache
