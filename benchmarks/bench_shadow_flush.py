@@ -63,9 +63,8 @@ def main():
         pts = ref = None
         rows: dict[str, list] = {v: [] for v in labels}
         print(f"\n{name}: M3, exact, float64, min_area {args.min_area:g}", flush=True)
-        print(
-            f"{'variant':>11s} {'eps':>8s} {'patches':>8s} {'KB':>8s} {'special':>8s} {'L2':>9s} {'cpu s':>7s} {'comp s':>7s}"
-        )
+        head = f"{'variant':>11s} {'eps':>8s} {'patches':>8s} {'KB':>8s} {'special':>8s}"
+        print(head + f" {'L2':>9s} {'cpu s':>7s} {'comp s':>7s}")
         for n, eps in enumerate(float(e) for e in args.eps.split(",")):
             for label in labels if n % 2 == 0 else labels[::-1]:
                 dm, flush = VARIANTS[label]
@@ -87,8 +86,9 @@ def main():
                 s = sol.stats
                 kb = s["memory_bytes"] / 1024
                 rows[label].append((kb, err, eps))
+                special = s["discontinuities"]["special_bytes"] / 1024
                 print(
-                    f"{label:>11s} {eps:8.1e} {s['patches']:8d} {kb:8.1f} {s['discontinuities']['special_bytes'] / 1024:8.1f} "
+                    f"{label:>11s} {eps:8.1e} {s['patches']:8d} {kb:8.1f} {special:8.1f} "
                     f"{err:9.3e} {cpu:7.2f} {s['compile_seconds']:7.2f}",
                     flush=True,
                 )

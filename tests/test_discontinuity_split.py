@@ -208,12 +208,12 @@ def test_extend_to_cover_along_a_straight_cut_keeps_children_on_their_sides_floa
     rng = np.random.default_rng(13)
     unit = (np.zeros(2), np.array([1.0, 0.0]), np.array([0.0, 1.0]))
     crossed_plain = 0
-    for piece, pieces, pars, d, p in _flush_recut_cases(rng, 25):
+    for _parent_piece, pieces, pars, d, p in _flush_recut_cases(rng, 25):
         nrm = np.array([-d[1], d[0]])
         side = [np.sign((np.asarray(q.centroid.coords)[0] - p) @ nrm) for q in pieces]
         assert side[0] == -side[1]
 
-        def across(par, s):  # how far a parallelogram reaches across the line, against its side s
+        def across(par, s, p=p, nrm=nrm):  # how far a parallelogram reaches across the line, against its side s
             xy = np.asarray(parallelogram_polygon(par).exterior.coords)
             return max(0.0, float(np.max(-s * ((xy - p) @ nrm))))
 
