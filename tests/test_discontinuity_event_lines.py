@@ -14,6 +14,7 @@ import wavjax as wj
 from wavjax.discontinuity import shadow_regions
 from wavjax.discontinuity.event_lines import event_lines, event_segments
 from wavjax.geometry import Parallelogram
+from wavjax.hierarchy import SplitKind
 from wavjax.reference.exact import direct_irradiance_area, exact_direct_radiosity
 from wavjax.scenes import figure2_area
 
@@ -255,8 +256,9 @@ def test_event_pieces_keep_their_samples_beyond_the_support_float64(overhang_sol
 
 
 def test_event_pieces_with_their_own_samples_are_more_accurate_and_smaller_float64(overhang_solves):
-    """Against the exact direct light (64 x 64 points on the floor), eps 1e-4. Measured: 0.124 % in 628 KB with the
-    samples kept on flush parallelograms (0.127 % in 659 KB on the smallest ones), 0.197 % in 1,026 KB with them
+    """Against the exact direct light (64 x 64 points on the floor), eps 1e-4. Measured: 0.125 % in 590 KB with the
+    samples kept on flush parallelograms (0.124 % in 628 KB while a flush piece cut again grew a child across the
+    new line, before ``extend_to_cover``'s direction; 0.127 % in 659 KB on the smallest parallelograms), 0.197 % in 1,026 KB with them
     moved inside (the nearest point's visibility adds a kink along the line, which the projection over the
     parallelogram sees and the oracle refines)."""
     s_solver, s_sol, s_err = overhang_solves[True]
@@ -340,5 +342,56 @@ def test_shadow_pieces_flush_with_a_straight_cut_float64():
     ref = exact_direct_radiosity(scene, "floor", pts)
     err = float(np.linalg.norm(sol.radiosity(pts, "floor") - ref) / np.linalg.norm(ref))
     assert err <= 1.6e-3, err
+    em = np.array(sol.stats["emitted_power"])
+    assert np.all(np.abs(np.array(sol.stats["balance_residual"])) <= tol("float64", "dm_balance") * em)
+
+
+def test_flush_shadow_and_event_pieces_together_float64():
+    """``SHADOW_FLUSH`` and flush event pieces together (figure2_area, exact visibility, M3, eps 1e-4): a flush
+    piece cut again keeps its children flush with the new cut, each on its side (``extend_to_cover`` with the
+    cut's direction; before, a child's grown parallelogram reached across the line: 744 KB at 0.258 %), the error
+    stays within 0.15 % (measured 0.127 % in 761 KB), energy balances, and every split's special push-pull is
+    recomputed from the outlines the hierarchy keeps (``special_from_outlines``) to 1e-10 of the stored one."""
+    from wavjax.discontinuity import driver
+    from wavjax.solver import METHODS
+
+    scene = figure2_area()
+    cfg = wj.SolverConfig(
+        basis="M3", eps=1e-4, min_area=1e-5, visibility="exact", dtype="float64", discontinuities=True,
+        dm_event_lines=True,
+    )  # fmt: skip
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(driver, "SHADOW_FLUSH", True)
+        mp.setattr(driver, "EVENT_WHOLE", False)
+        solver = METHODS["shooting"](scene, cfg)
+        sol = solver.run()
+    h, dm = solver.h, solver.dm
+    recut = [r for r in dm.flush_cut if h.support[r] is not None]
+    assert len(recut) >= 5
+    for r in recut:  # children on their own side of the cut, in r's (s, t)
+        d = dm.flush_cut[r]
+        nrm = np.array([-d[1], d[0]])
+        A = np.stack([h.u[r], h.v[r]], axis=1)
+        proj = []
+        for kid in h.children(r).tolist():
+            o, u, v = (np.linalg.lstsq(A, x, rcond=None)[0] for x in (h.origin[kid] - h.origin[r], h.u[kid], h.v[kid]))
+            proj.append(np.array([o, o + u, o + u + v, o + v]) @ nrm)
+        lo, hi = sorted(proj, key=np.mean)
+        assert lo.max() <= hi.min() + 1e-9
+    mats = np.stack(h.mats)
+    n_split = 0
+    for r in sorted({int(h.parent[k]) for k in np.nonzero(h.kind[: h.size] == SplitKind.PIECE)[0]}):
+        pp = dm.special_from_outlines(r)
+        kids = h.children(r)
+        np.testing.assert_allclose(pp.C, mats[h.push_idx[kids]], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(pp.D, mats[h.pull_idx[kids]], rtol=0, atol=1e-10)
+        n_split += 1
+    mem = h.memory_breakdown()
+    assert mem["n_special_splits"] == n_split and mem["nodes"] + mem["special"] == h.memory_bytes()
+    assert 0 < mem["outlines"] < mem["special"]
+    pts = sol.surface_points("floor", 64)
+    ref = exact_direct_radiosity(scene, "floor", pts)
+    err = float(np.linalg.norm(sol.radiosity(pts, "floor") - ref) / np.linalg.norm(ref))
+    assert err <= 1.5e-3, err
     em = np.array(sol.stats["emitted_power"])
     assert np.all(np.abs(np.array(sol.stats["balance_residual"])) <= tol("float64", "dm_balance") * em)

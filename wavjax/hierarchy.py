@@ -543,3 +543,25 @@ class Hierarchy:
     def memory_bytes(self) -> int:
         per_node = 8 * (9 + 2 * 3 * self.n2 + self.n2 + self.Q + self.T) + 4 * 6
         return int(self.size * per_node + self.special_bytes)
+
+    def memory_breakdown(self) -> dict:
+        """Bytes by kind (``memory_bytes`` = nodes + special): ``nodes`` (every node at the per-node price,
+        empty ones included), ``empty_nodes`` (their share of it), ``special`` (the special push/pull matrices),
+        ``outlines``: the supports' vertices (16 bytes each, plus 4 per ring), which the nodes keep (as shapely
+        polygons) but ``memory_bytes`` does not count, and ``n_special_splits`` (split nodes owning matrices)."""
+        per_node = 8 * (9 + 2 * 3 * self.n2 + self.n2 + self.Q + self.T) + 4 * 6
+        outlines = 0
+        for sup in self.support[: self.size]:
+            if sup is None:
+                continue
+            for poly in shapely.get_parts(sup):
+                rings = [poly.exterior, *poly.interiors] if poly.geom_type == "Polygon" else []
+                outlines += sum(16 * (len(r.coords) - 1) + 4 for r in rings)
+        kids = np.nonzero(self.kind[: self.size] == SplitKind.PIECE)[0]
+        return {
+            "nodes": int(self.size * per_node),
+            "empty_nodes": int(np.count_nonzero(self.empty[: self.size]) * per_node),
+            "special": int(self.special_bytes),
+            "outlines": int(outlines),
+            "n_special_splits": len(np.unique(self.parent[kids])),
+        }

@@ -59,6 +59,7 @@ EVENT_FLUSH = True
 # the overhang lies beyond the patch on the piece's own side of the shadow boundary. False: the smallest
 # parallelograms, samples moved inside.
 SHADOW_FLUSH = False
+OUTLINE_GRID = 1e-12  # grid (of a split node's square) the pieces are snapped to in special_from_outlines
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
@@ -77,6 +78,7 @@ class DiscontinuityDriver:
         self._unknown_last: tuple | None = None  # (shooter key, e_idx, r_idx) of the links last found unknown
         self.event_pieces: set[int] = set()  # pieces of event-line splits (``_introduce``), see pieces_smooth
         self.flush_pieces: set[int] = set()  # shadow pieces on parallelograms flush with their cut (SHADOW_FLUSH)
+        self.flush_cut: dict[int, np.ndarray] = {}  # split node -> its cut's direction where its pieces are flush
         self.n_stop_predicted = 0  # split candidates split along the mapped shadow by _refinement_stops
 
     def pieces_smooth(self, idx) -> np.ndarray:
@@ -650,6 +652,8 @@ class DiscontinuityDriver:
             self.c.disc_discarded += 1
             return None
         kids = h.split_pieces(r, pars, split.pieces, pp.C, pp.D)
+        if split.flush is not None:
+            self.flush_cut[int(r)] = np.asarray(split.flush, np.float64)
         self.c.disc_introduced += 1
         if sides is None:
             self.c.disc_event_splits += 1
@@ -658,6 +662,33 @@ class DiscontinuityDriver:
             shooter, is_light, e, umbra, regions = sides
             self._record_sides(shooter, is_light, e, kids, split, umbra=umbra, regions=regions)
         return kids[~h.empty[kids]]
+
+    def special_from_outlines(self, r: int):
+        """The special push-pull (``pushpull.SpecialPushPull``) of split node r computed again from what the
+        hierarchy keeps anyway: the children's parallelograms and supports (their outlines) and, for flush
+        pieces, the cut's direction (``flush_cut``). Equal to the stored matrices to rounding (tested): they
+        need not be stored (benchmarks/README.md, issue 13's memory row)."""
+        h = self.h
+        kids = h.children(int(r))
+        if len(kids) == 0 or not np.all(h.kind[kids] == SplitKind.PIECE):
+            raise ValueError(f"r: node {r} is not split into discontinuity pieces")
+        A = np.stack([h.u[r], h.v[r]], axis=1)
+        square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+        pars, pieces = [], []
+        for kid in kids.tolist():
+            o, u, v = (np.linalg.lstsq(A, x, rcond=None)[0] for x in (h.origin[kid] - h.origin[r], h.u[kid], h.v[kid]))
+            pars.append((o, u, v))
+            sup = shapely.Polygon(square) if h.support[kid] is None else h.support[kid]
+            piece = shapely.affinity.affine_transform(sup, [u[0], v[0], u[1], v[1], o[0], o[1]])
+            # the round trip through 3D leaves ~1e-15 noise on shared edges, on which GEOS's union (the tiling
+            # check) can drop a whole cell: snap to a 1e-12 grid of r's square (moves C and D by ~1e-12)
+            pieces.append(shapely.set_precision(piece, OUTLINE_GRID))
+        unit = (np.zeros(2), np.array([1.0, 0.0]), np.array([0.0, 1.0]))
+        if h.support[r] is None:
+            cells = pieces
+        else:
+            cells = extend_to_cover(pars, unit, pieces, direction=self.flush_cut.get(int(r))).cells
+        return special_push_pull(self.solver.k, unit, pars, cells)
 
     def _record_sides(self, shooter, is_light, e: int, kids, split, umbra: bool, regions) -> None:
         """Remember the pieces known to lie wholly in the umbra (split along an exact, EEE-free umbra) or
