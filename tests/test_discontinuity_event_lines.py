@@ -258,9 +258,9 @@ def test_event_pieces_keep_their_samples_beyond_the_support_float64(overhang_sol
 def test_event_pieces_with_their_own_samples_are_more_accurate_and_smaller_float64(overhang_solves):
     """Against the exact direct light (64 x 64 points on the floor), eps 1e-4. Measured: 0.125 % in 590 KB with the
     samples kept on flush parallelograms (0.124 % in 628 KB while a flush piece cut again grew a child across the
-    new line, before ``extend_to_cover``'s direction; 0.127 % in 659 KB on the smallest parallelograms), 0.197 % in 1,026 KB with them
-    moved inside (the nearest point's visibility adds a kink along the line, which the projection over the
-    parallelogram sees and the oracle refines)."""
+    new line, before ``extend_to_cover``'s direction; 0.127 % in 659 KB on the smallest parallelograms), 0.197 %
+    in 1,026 KB with them moved inside (the nearest point's visibility adds a kink along the line, which the
+    projection over the parallelogram sees and the oracle refines)."""
     s_solver, s_sol, s_err = overhang_solves[True]
     c_solver, c_sol, c_err = overhang_solves[False]
     assert s_err <= 1.5e-3 and s_err <= 0.75 * c_err, (s_err, c_err)

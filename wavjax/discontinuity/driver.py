@@ -57,7 +57,9 @@ EVENT_FLUSH = True
 # A shadow split of two pieces whose cut through the patch is one straight segment: each piece on the parallelogram
 # flush with the cut, its samples beyond its support kept (``pieces_smooth``), as event pieces with EVENT_FLUSH:
 # the overhang lies beyond the patch on the piece's own side of the shadow boundary. False: the smallest
-# parallelograms, samples moved inside.
+# parallelograms, samples moved inside. Off: it pays on figure2_area only (0.81-0.93x DM's memory at equal error);
+# with the same mesh it is less accurate on figure2_point and cube_area, 2.2x the error on the cube at eps 3e-3
+# (benchmarks/bench_shadow_flush.py).
 SHADOW_FLUSH = False
 OUTLINE_GRID = 1e-12  # grid (of a split node's square) the pieces are snapped to in special_from_outlines
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
