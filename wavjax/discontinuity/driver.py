@@ -57,8 +57,11 @@ EVENT_FLUSH = True
 # A shadow split of two pieces whose cut through the patch is one straight segment: each piece on the parallelogram
 # flush with the cut, its samples beyond its support kept (``pieces_smooth``), as event pieces with EVENT_FLUSH:
 # the overhang lies beyond the patch on the piece's own side of the shadow boundary. False: the smallest
-# parallelograms, samples moved inside.
+# parallelograms, samples moved inside. Off: it pays on figure2_area only (0.81-0.93x DM's memory at equal error);
+# with the same mesh it is less accurate on figure2_point and cube_area, 2.2x the error on the cube at eps 3e-3
+# (benchmarks/bench_shadow_flush.py).
 SHADOW_FLUSH = False
+OUTLINE_GRID = 1e-12  # grid (of a split node's square) the pieces are snapped to in special_from_outlines
 MAX_SOLID_FACES = 32  # edge-connected surfaces taken together as one solid for the umbra (boxes, furniture)
 
 
@@ -77,6 +80,7 @@ class DiscontinuityDriver:
         self._unknown_last: tuple | None = None  # (shooter key, e_idx, r_idx) of the links last found unknown
         self.event_pieces: set[int] = set()  # pieces of event-line splits (``_introduce``), see pieces_smooth
         self.flush_pieces: set[int] = set()  # shadow pieces on parallelograms flush with their cut (SHADOW_FLUSH)
+        self.flush_cut: dict[int, np.ndarray] = {}  # split node -> its cut's direction where its pieces are flush
         self.n_stop_predicted = 0  # split candidates split along the mapped shadow by _refinement_stops
 
     def pieces_smooth(self, idx) -> np.ndarray:
@@ -455,7 +459,7 @@ class DiscontinuityDriver:
                     pars = [flush_parallelogram(p, d) for p in split.pieces]
                 except ValueError:
                     continue
-                split = replace(split, parallelograms=pars)
+                split = replace(split, parallelograms=pars, flush=np.asarray(d, np.float64) if len(pars) == 2 else None)
             # each piece must fill its parallelogram: a piece's coefficients are the projection over its whole
             # parallelogram, so an overhang would reach across the line and fit both sides' branches again
             areas = [abs(u[0] * v[1] - u[1] * v[0]) for _, u, v in split.parallelograms]
@@ -606,7 +610,7 @@ class DiscontinuityDriver:
         d = self._straight_cut(split) if SHADOW_FLUSH else None
         if d is not None:
             try:
-                split = replace(split, parallelograms=[flush_parallelogram(p, d) for p in split.pieces])
+                split = replace(split, parallelograms=[flush_parallelogram(p, d) for p in split.pieces], flush=d)
             except ValueError:
                 d = None
         kids = self._introduce(r, split, (shooter, is_light, e, region is regions.umbra, regions))
@@ -641,14 +645,17 @@ class DiscontinuityDriver:
         try:
             if h.support[r] is None:
                 pars, cells = split.parallelograms, split.pieces
-            else:  # a piece cut again: the children's parallelograms must cover the parent's [HA04 3.2.5]
-                cover = extend_to_cover(split.parallelograms, unit, split.pieces)
+            else:  # a piece cut again: the children's parallelograms must cover the parent's [HA04 3.2.5]; flush
+                # pieces stay flush, each on its side of the cut (split.flush)
+                cover = extend_to_cover(split.parallelograms, unit, split.pieces, direction=split.flush)
                 pars, cells = cover.parallelograms, cover.cells
             pp = special_push_pull(self.solver.k, unit, pars, cells)
         except (ValueError, shapely.errors.GEOSException):  # degenerate cells: refine regularly instead
             self.c.disc_discarded += 1
             return None
         kids = h.split_pieces(r, pars, split.pieces, pp.C, pp.D)
+        if split.flush is not None:
+            self.flush_cut[int(r)] = np.asarray(split.flush, np.float64)
         self.c.disc_introduced += 1
         if sides is None:
             self.c.disc_event_splits += 1
@@ -657,6 +664,33 @@ class DiscontinuityDriver:
             shooter, is_light, e, umbra, regions = sides
             self._record_sides(shooter, is_light, e, kids, split, umbra=umbra, regions=regions)
         return kids[~h.empty[kids]]
+
+    def special_from_outlines(self, r: int):
+        """The special push-pull (``pushpull.SpecialPushPull``) of split node r computed again from what the
+        hierarchy keeps anyway: the children's parallelograms and supports (their outlines) and, for flush
+        pieces, the cut's direction (``flush_cut``). Equal to the stored matrices to rounding (tested): they
+        need not be stored (benchmarks/README.md, issue 13's memory row)."""
+        h = self.h
+        kids = h.children(int(r))
+        if len(kids) == 0 or not np.all(h.kind[kids] == SplitKind.PIECE):
+            raise ValueError(f"r: node {r} is not split into discontinuity pieces")
+        A = np.stack([h.u[r], h.v[r]], axis=1)
+        square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+        pars, pieces = [], []
+        for kid in kids.tolist():
+            o, u, v = (np.linalg.lstsq(A, x, rcond=None)[0] for x in (h.origin[kid] - h.origin[r], h.u[kid], h.v[kid]))
+            pars.append((o, u, v))
+            sup = shapely.Polygon(square) if h.support[kid] is None else h.support[kid]
+            piece = shapely.affinity.affine_transform(sup, [u[0], v[0], u[1], v[1], o[0], o[1]])
+            # the round trip through 3D leaves ~1e-15 noise on shared edges, on which GEOS's union (the tiling
+            # check) can drop a whole cell: snap to a 1e-12 grid of r's square (moves C and D by ~1e-12)
+            pieces.append(shapely.set_precision(piece, OUTLINE_GRID))
+        unit = (np.zeros(2), np.array([1.0, 0.0]), np.array([0.0, 1.0]))
+        if h.support[r] is None:
+            cells = pieces
+        else:
+            cells = extend_to_cover(pars, unit, pieces, direction=self.flush_cut.get(int(r))).cells
+        return special_push_pull(self.solver.k, unit, pars, cells)
 
     def _record_sides(self, shooter, is_light, e: int, kids, split, umbra: bool, regions) -> None:
         """Remember the pieces known to lie wholly in the umbra (split along an exact, EEE-free umbra) or
