@@ -80,14 +80,14 @@ def record(eps: float) -> list[dict]:
     return calls
 
 
-def whole(order: list[int], eps: float, max_shots: int) -> None:
+def whole(order: list[str], eps: float, max_shots: int) -> None:
     """Whole solves, one per tile value in ``order``: per-shot CPU s, then the solutions compared."""
     scene = wj.load_scene(ROOT / "configs/scenes/cabin_living_point.toml")
     cfg = wj.SolverConfig(
         basis="M3", eps=eps, min_area=0.01, visibility="ray", discontinuities=True, max_shots=max_shots,
         shoot_tol=1e-3,
     )  # fmt: skip
-    shoot, before = solver_mod.Solver._shoot, ray.TILE_SAMPLES
+    shoot, before, before_planes = solver_mod.Solver._shoot, ray.TILE_SAMPLES, ray.TILE_PLANES
     rows, sols = {}, {}
     for t in order:
         rows[t] = []
@@ -99,11 +99,11 @@ def whole(order: list[int], eps: float, max_shots: int) -> None:
             rows.append((who, time.process_time() - cpu, self.h.size, self.c.links, self.c.vis_rays))
             return out
 
-        solver_mod.Solver._shoot, ray.TILE_SAMPLES = timed, t
+        solver_mod.Solver._shoot, ray.TILE_SAMPLES, ray.TILE_PLANES = timed, int(t.rstrip("b")), not t.endswith("b")
         try:
             sols[t] = wj.solve(scene, cfg)
         finally:
-            solver_mod.Solver._shoot, ray.TILE_SAMPLES = shoot, before
+            solver_mod.Solver._shoot, ray.TILE_SAMPLES, ray.TILE_PLANES = shoot, before, before_planes
         print(f"tile {t}: " + ", ".join(f"{r[0]} {r[1]:.1f} s" for r in rows[t]), flush=True)
     a, b = order[0], order[-1]
     print(f"shot | shooter | tile {a} CPU s | tile {b} CPU s | ratio | patches | links | leaf rays")
@@ -121,12 +121,13 @@ def whole(order: list[int], eps: float, max_shots: int) -> None:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tiles", default="16", help="comma-separated tile sizes to compare with 0")
+    ap.add_argument("--tiles", default="16", help="comma-separated tile sizes to compare with 0 ('16b': boxes only)")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--eps", type=float, default=0.02)
-    ap.add_argument("--whole", default=None, help="tile values to solve with, in order (e.g. 0,16)")
+    ap.add_argument("--whole", default=None, help="tile values to solve with, in order (e.g. 0,16 or 16b,16)")
     ap.add_argument("--max-shots", type=int, default=4)
     ap.add_argument("--stride", type=int, default=1, help="replay every n-th recorded call only")
+    ap.add_argument("--calls", default=None, help="replay these recorded calls only (comma-separated indices)")
     ap.add_argument("--save", default=None, help="pickle the recorded calls here")
     ap.add_argument("--load", default=None, help="replay calls recorded by --save instead of solving")
     ap.add_argument("--jax-cache", default=None, help="persistent compilation cache folder")
@@ -136,7 +137,7 @@ def main():
 
         enable_compilation_cache(args.jax_cache)
     if args.whole:
-        whole([int(t) for t in args.whole.split(",")], args.eps, args.max_shots)
+        whole(args.whole.split(","), args.eps, args.max_shots)
         return
     if args.load:
         with open(args.load, "rb") as f:
@@ -146,8 +147,8 @@ def main():
         if args.save:
             with open(args.save, "wb") as f:
                 pickle.dump(calls, f, protocol=4)
-    calls = calls[:: args.stride]
-    tiles = [0] + [int(t) for t in args.tiles.split(",") if int(t) != 0]
+    calls = [calls[int(i)] for i in args.calls.split(",")] if args.calls else calls[:: args.stride]
+    tiles = ["0"] + [t for t in args.tiles.split(",") if t != "0"]  # "16": tiles of 16, "16b": boxes only
     seg = sum(int(np.prod(c["out"].shape[:2])) * c["S"] for c in calls)
     print(f"{len(calls)} link_hits calls, {seg:,} segments of real samples")
     cpu = {t: [] for t in tiles}
@@ -156,9 +157,10 @@ def main():
         tot = dict.fromkeys(tiles, 0.0)
         for c in calls:
             for t in tiles if r % 2 == 0 else tiles[::-1]:
-                y = c["y"] if t == 0 or not ray.link_tiled(c["S"], c["tris"].shape[1], t) else c["y"][:, : c["S"]]
+                n, planes = int(t.rstrip("b")), not t.endswith("b")
+                y = c["y"] if n == 0 or not ray.link_tiled(c["S"], c["tris"].shape[1], n) else c["y"][:, : c["S"]]
                 a = time.process_time()
-                got = ray.link_hits(c["x"], y, c["tris"], c["tv"], c["ny"], c["nx"], tile=t)
+                got = ray.link_hits(c["x"], y, c["tris"], c["tv"], c["ny"], c["nx"], tile=n, planes=planes)
                 tot[t] += time.process_time() - a
                 if r == 0:
                     differ[t] += int(np.sum(got[:, :, : c["S"]] != c["out"][:, :, : c["S"]]))
@@ -166,7 +168,7 @@ def main():
             cpu[t].append(tot[t])
         print(f"round {r}: " + ", ".join(f"tile {t} {tot[t]:.2f} s" for t in tiles), flush=True)
     for t in tiles:
-        ratio = [a / b for a, b in zip(cpu[t], cpu[0], strict=True)]
+        ratio = [a / b for a, b in zip(cpu[t], cpu["0"], strict=True)]
         print(f"tile {t}: CPU s {[round(v, 2) for v in cpu[t]]}, / tile 0 {[round(v, 3) for v in ratio]}, "
               f"answers differing from the recording {differ[t]}")  # fmt: skip
 

@@ -381,3 +381,67 @@ def test_link_hits_tiles_on_the_block_face_and_bad_tile():
         np.testing.assert_array_equal(ray.link_hits(*args, tile=tile), whole)
     with pytest.raises(ValueError, match="tile"):
         ray.link_hits(*args, tile=-1)
+
+
+def _grazing(rng, x, y, tris, tv, n=12):
+    """Each link's first n valid slots after slot 1 replaced by small triangles with a vertex on one of the link's
+    segments, or 1e-6 / 1e-4 / 1e-3 of the frame beside it: what a tile's box or shaft plane would wrongly cull
+    if its margins fell short."""
+    L, P, S = x.shape[0], x.shape[1], y.shape[1]
+    t3 = tris.reshape(L, -1, 3, 3).copy()
+    for li in range(L):
+        for k in range(2, 2 + n):
+            p, s = x[li, rng.integers(P)], y[li, rng.integers(S)]
+            on = p + rng.uniform(0.1, 0.9) * (s - p)
+            side = np.cross(s - p, rng.normal(size=3))
+            side /= np.linalg.norm(side)
+            off = [0.0, 1e-6, 1e-4, 1e-3][k % 4] * 4.0
+            a = on + off * side
+            t3[li, k] = [a, a + 0.05 * side + 0.02 * rng.normal(size=3), a + 0.05 * side + 0.02 * rng.normal(size=3)]
+            tv[li, k] = True
+    return t3.reshape(tris.shape), tv
+
+
+@pytest.mark.parametrize("tile", [16, 7])
+def test_link_hits_shaft_planes_give_the_boxes_answers(rng, tile):
+    """float32 kernel, float64 reference: the tiles culled by their shafts' side planes (``planes=True``) answer
+    every segment bit for bit as the boxes alone and as the whole-link test (tile=0), also with small triangles
+    touching (or 1e-6 .. 1e-3 of the frame beside) segments of every link, and agree with a float64
+    Moller-Trumbore on every unambiguous segment; the planes keep fewer (tile, candidate) pairs than the boxes
+    (the receivers are small, the emitters off to the side: diagonal shafts) and every pair the float64 test
+    says may hit (within its margin)."""
+    x, y, tris, tv, ny, nx = _tiled_links(rng)
+    tris, tv = _grazing(rng, x, y, tris, tv)
+    L, P, S = x.shape[0], x.shape[1], y.shape[1]
+    whole = ray.link_hits(x, y, tris, tv, ny, nx, tile=0)
+    boxes = ray.link_hits(x, y, tris, tv, ny, nx, tile=tile, planes=False)
+    got = ray.link_hits(x, y, tris, tv, ny, nx, tile=tile, planes=True)
+    np.testing.assert_array_equal(boxes, whole)
+    np.testing.assert_array_equal(got, whole)
+    checked = 0
+    for li in range(L):
+        occ = tris[li][tv[li]].reshape(-1, 3, 3)
+        hit, amb = mt_numpy(np.repeat(x[li], S, axis=0), np.tile(y[li], (P, 1)), occ)
+        clear = ~amb.any(axis=1)
+        np.testing.assert_array_equal(got[li].ravel()[clear], hit.any(axis=1)[clear])
+        checked += clear.sum()
+    assert checked > 0.7 * L * P * S
+    # the culling itself, in link_hits' frames: the planes keep a subset of the boxes' pairs, fewer of them,
+    # and every pair whose triangle float64 Moller-Trumbore hits (or nearly: within MARGIN) from a tile segment
+    xf, yf, tf, vf, _, _ = ray._link_frame(x, y, tris, tv, ny, nx)
+    T = -(-S // tile)
+    order = np.argsort(ray._morton(yf), axis=1, kind="stable")
+    order = np.concatenate([order, np.repeat(order[:, :1], T * tile - S, axis=1)], axis=1)
+    ys = np.take_along_axis(yf, order[..., None], axis=1).reshape(L, T, tile, 3)
+    t3 = tf.reshape(L, -1, 3, 3)
+    ext = (t3.max(axis=2) - t3.min(axis=2)).max(axis=-1)
+    kb = ray._tile_keep(xf, ys, t3, vf, ext, planes=False)
+    kp = ray._tile_keep(xf, ys, t3, vf, ext, planes=True)
+    assert not (kp & ~kb).any() and kp.sum() < 0.8 * kb.sum()
+    for li in range(L):
+        for ti in range(T):
+            p0 = np.repeat(xf[li], tile, axis=0)
+            p1 = np.tile(ys[li, ti], (P, 1))
+            hit, amb = mt_numpy(p0, p1, t3[li])
+            may = (hit | amb).any(axis=0) & vf[li]
+            assert kp[li, ti][may].all(), (li, ti)

@@ -350,7 +350,9 @@ def _link_hits_early(x, y, tris, tri_valid, behind_r, front_y, n_valid, chunk: i
     return out.reshape((L,) + out.shape[2:])
 
 
-def link_hits(x, y, tris, tri_valid, ny=None, nx=None, tile: int | None = None) -> np.ndarray:
+def link_hits(
+    x, y, tris, tri_valid, ny=None, nx=None, tile: int | None = None, planes: bool | None = None
+) -> np.ndarray:
     """Whether each segment from a receiver point to an emitter sample is blocked, per link: b[L, P, S].
 
     x f[L,P,3], y f[L,S,3], tris f[L,C,9] and tri_valid b[L,C] as in ``link_fractions`` (the same per-link
@@ -360,19 +362,23 @@ def link_hits(x, y, tris, tri_valid, ny=None, nx=None, tile: int | None = None) 
 
     With ``tile`` (default ``TILE_SAMPLES``; 0: off) samples, each link's samples are cut into tiles of that
     many, neighbours along a Morton curve, and each tile's segments are tested against only the link's
-    candidates whose boxes meet the tile's box (``_tile_hits``): the same answers, fewer tests."""
+    candidates whose boxes meet the tile's box (``_tile_hits``) and, with ``planes`` (default ``TILE_PLANES``),
+    that no side plane of the tile's shaft separates from its segments (``_tile_planes``): the same answers,
+    fewer tests."""
     tile = TILE_SAMPLES if tile is None else int(tile)
+    planes = TILE_PLANES if planes is None else bool(planes)
     if tile < 0:
         raise ValueError(f"link_hits: tile must be >= 0, got {tile}")
     chunk = _chunk(x, y, tris)
     x, y, tris, tri_valid, behind, front = _link_frame(x, y, tris, tri_valid, ny, nx)
     if link_tiled(y.shape[1], tris.shape[1], tile):
-        return _tile_hits(x, y, tris, tri_valid, behind, front, tile)
+        return _tile_hits(x, y, tris, tri_valid, behind, front, tile, planes)
     args = (_f32(x), _f32(y), _f32(tris), tri_valid, behind, front)
     return np.asarray(sharding.call(_link_hits, *args, chunk=chunk))
 
 
 TILE_SAMPLES = 16  # link_hits' tiles of emitter samples, each culled against its own box (0: whole links)
+TILE_PLANES = True  # and against the four side planes of each tile's shaft (False: boxes only)
 TILE_MIN_CANDIDATES = 8  # links with at most this many candidate slots are tested whole
 TILE_BOX_PAD = 1e-4  # tile and triangle boxes grown by this (in the links' O(1) frames, and relative to the
 # triangle's extent): far beyond T_NEAR, B_EPS and float32 rounding, so no candidate that can hit is culled
@@ -403,13 +409,85 @@ def _morton(p: np.ndarray) -> np.ndarray:
     return spread(q[..., 0]) | (spread(q[..., 1]) << np.uint64(1)) | (spread(q[..., 2]) << np.uint64(2))
 
 
-def _tile_hits(x, y, tris, tri_valid, behind, front, tile: int) -> np.ndarray:
+def _tile_planes(x: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Four side planes of each tile's shaft, in each link's own frame: (axes f[L, 3, 3], slopes f[L, T, 4],
+    offsets f[L, T, 4]). Axes a (from the receiver points' centroid to the samples'), b, c orthonormal; plane
+    (k, sgn) of tile t is sgn u_k - slope s <= offset, u_k the coordinate along b (k 0) or c (k 1), s along a,
+    with sgn +1, -1 in that order: planes 0..3 are +b, -b, +c, -c. Each offset is the largest value of the
+    plane's left side over every receiver point x f[L, P, 3] and every sample of the tile ys f[L, T, tile, 3],
+    so the half-space holds their convex hull, hence every segment of the tile, whatever the slope; the slope,
+    from the receiver points' extreme to the tile's over their centroids' distance along a, makes the planes a
+    pyramid from a small receiver to a tile of a large emitter (where the tile's axis-aligned box keeps most of
+    the room)."""
+    a = ys.mean(axis=(1, 2)) - x.mean(axis=1)  # f[L, 3]
+    na = np.sqrt(np.sum(a * a, axis=-1, keepdims=True))
+    a = np.where(na > 1e-9, a / np.where(na > 1e-9, na, 1.0), np.array([0.0, 0.0, 1.0]))
+    h = np.where(np.abs(a[:, :1]) < 0.6, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    b = np.cross(a, h)
+    b /= np.sqrt(np.sum(b * b, axis=-1, keepdims=True))
+    axes = np.stack([a, b, np.cross(a, b)], axis=1)  # f[L, 3, 3]: rows a, b, c
+    px = np.einsum("lpd,lkd->lpk", x, axes)  # f[L, P, 3]
+    py = np.einsum("ltjd,lkd->ltjk", ys, axes)  # f[L, T, tile, 3]
+    ds = py[..., 0].mean(axis=2) - px[:, None, :, 0].mean(axis=2)  # f[L, T]
+    slopes, offsets = [], []
+    for k in (1, 2):
+        for sgn in (1.0, -1.0):
+            ux, uy = sgn * px[..., k], sgn * py[..., k]
+            beta = np.where(ds > 1e-9, (uy.max(axis=2) - ux.max(axis=1)[:, None]) / np.where(ds > 1e-9, ds, 1.0), 0.0)
+            off = np.maximum(
+                (ux[:, None, :] - beta[..., None] * px[:, None, :, 0]).max(axis=2),
+                (uy - beta[..., None] * py[..., 0]).max(axis=2),
+            )
+            slopes.append(beta)
+            offsets.append(off)
+    return axes, np.stack(slopes, axis=-1), np.stack(offsets, axis=-1)
+
+
+def _tile_keep(x, ys, t3, valid, ext, planes: bool = True) -> np.ndarray:
+    """b[L, T, C]: the candidates t3 f[L, C, 3, 3] (valid b[L, C], extents ext f[L, C]) that may hit a segment of
+    tile t: their boxes, grown by ``TILE_BOX_PAD`` (1 + ext), meet the tile's box (all receiver points x f[L, P, 3]
+    and its samples ys f[L, T, tile, 3]) grown by ``TILE_BOX_PAD``, and, with ``planes``, no side plane of
+    the tile's shaft (``_tile_planes``) has the candidate's box in the link's (a, b, c) frame farther than the
+    same pads beyond it. Either way a culled triangle is farther from every segment of the tile than any hit the
+    kernel's margins (T_NEAR, B_EPS, float32 rounding: ~1e-6 of these O(1) frames) allow."""
+    L, T, C = ys.shape[0], ys.shape[1], t3.shape[1]
+    lo = np.minimum(x.min(axis=1)[:, None], ys.min(axis=2)) - TILE_BOX_PAD  # f[L, T, 3]
+    hi = np.maximum(x.max(axis=1)[:, None], ys.max(axis=2)) + TILE_BOX_PAD
+    pad = TILE_BOX_PAD * (1.0 + ext)
+    tlo, thi = t3.min(axis=2) - pad[..., None], t3.max(axis=2) + pad[..., None]
+    if planes:
+        axes, beta, off = _tile_planes(x, ys)
+        q = np.einsum("lcvd,lkd->lcvk", t3, axes)  # f[L, C, 3, 3]: vertices in the (a, b, c) frame
+        qlo, qhi = q.min(axis=2), q.max(axis=2)  # f[L, C, 3]
+        # a plane's unit normal is (sgn e_k - slope a) / sqrt(1 + slope^2): the pads in the plane's units
+        grow = np.sqrt(1.0 + beta * beta)  # f[L, T, 4]
+        off = off + TILE_BOX_PAD * grow  # the tile's pad
+    keep = np.zeros((L, T, C), bool)
+    step = max(1, _TILE_ENTRIES // max(1, T * C))
+    for a in range(0, L, step):  # bounded temporaries: chunks of links, one test at a time
+        s = slice(a, a + step)
+        m = np.repeat(valid[s, None, :], T, axis=1)
+        for k in range(3):
+            m &= (thi[s, None, :, k] >= lo[s, :, None, k]) & (tlo[s, None, :, k] <= hi[s, :, None, k])
+        if planes:  # the least of sgn u - slope s over the candidate's box, past the offset: culled
+            for n, (k, sgn) in enumerate(((1, 1.0), (1, -1.0), (2, 1.0), (2, -1.0))):
+                u = qlo[s, None, :, k] if sgn > 0 else -qhi[s, None, :, k]  # f[l, 1, C]
+                bt = beta[s, :, n, None]  # f[l, T, 1]
+                least = u - np.maximum(bt * qlo[s, None, :, 0], bt * qhi[s, None, :, 0])
+                m &= least - pad[s, None, :] * grow[s, :, n, None] <= off[s, :, n, None]
+        keep[s] = m
+    return keep
+
+
+def _tile_hits(x, y, tris, tri_valid, behind, front, tile: int, planes: bool = True) -> np.ndarray:
     """``link_hits`` on frames already made (``_link_frame``'s outputs, float64), tile by tile: each link's
     samples in Morton order cut into tiles of ``tile`` (the last one filled with copies of its first sample),
     each tile's segments (all P receiver points to its samples) against the link's valid candidates whose boxes,
     grown by ``TILE_BOX_PAD``, meet the box of those segments grown the same. A segment lies inside its tile's
     box, so a culled triangle is farther from it than any hit the kernel's margins allow: the same answers as
-    the whole link's test. (link, tile) rows grouped by their candidate count's bucket, one kernel call each;
+    the whole link's test. With ``planes`` the kept candidates are those that no side plane of the tile's shaft
+    (``_tile_planes``) separates from its segments by more than the same pad: the same argument, the same
+    answers, fewer tests. (link, tile) rows grouped by their candidate count's bucket, one kernel call each;
     each row's candidates largest first (the likeliest to block all its segments, ``_link_hits_early``)."""
     L, P, S, C = x.shape[0], x.shape[1], y.shape[1], tris.shape[1]
     T = -(-S // tile)
@@ -417,25 +495,13 @@ def _tile_hits(x, y, tris, tri_valid, behind, front, tile: int) -> np.ndarray:
     order = np.concatenate([order, np.repeat(order[:, :1], T * tile - S, axis=1)], axis=1)  # i[L, T*tile]
     ys = np.take_along_axis(y, order[..., None], axis=1).reshape(L, T, tile, 3)
     fs = np.take_along_axis(front, order, axis=1).reshape(L, T, tile)
-    lo = np.minimum(x.min(axis=1)[:, None], ys.min(axis=2)) - TILE_BOX_PAD  # f[L, T, 3]
-    hi = np.maximum(x.max(axis=1)[:, None], ys.max(axis=2)) + TILE_BOX_PAD
     t3 = tris.reshape(L, C, 3, 3)
-    tlo, thi = t3.min(axis=2), t3.max(axis=2)
-    ext = (thi - tlo).max(axis=-1)  # f[L, C]
+    ext = (t3.max(axis=2) - t3.min(axis=2)).max(axis=-1)  # f[L, C]
     big = np.argsort(np.where(tri_valid, -ext, np.inf), axis=1, kind="stable")  # each link's candidates, largest first
     t32 = _f32(np.take_along_axis(tris, big[..., None], axis=1))
     valid, behind = np.take_along_axis(tri_valid, big, axis=1), np.take_along_axis(behind, big, axis=1)
-    pad = TILE_BOX_PAD * (1.0 + np.take_along_axis(ext, big, axis=1))
-    tlo = np.take_along_axis(tlo, big[..., None], axis=1) - pad[..., None]
-    thi = np.take_along_axis(thi, big[..., None], axis=1) + pad[..., None]
-    keep = np.zeros((L, T, C), bool)
-    step = max(1, _TILE_ENTRIES // max(1, T * C))
-    for a in range(0, L, step):  # bounded temporaries: chunks of links, one axis at a time
-        s = slice(a, a + step)
-        m = np.repeat(valid[s, None, :], T, axis=1)
-        for k in range(3):
-            m &= (thi[s, None, :, k] >= lo[s, :, None, k]) & (tlo[s, None, :, k] <= hi[s, :, None, k])
-        keep[s] = m
+    t3, ext = np.take_along_axis(t3, big[..., None, None], axis=1), np.take_along_axis(ext, big, axis=1)
+    keep = _tile_keep(x, ys, t3, valid, ext, planes)
     n = keep.sum(axis=-1)  # i[L, T]
     hits = np.zeros((L, T, P, tile), bool)
     li, ti = np.nonzero(n > 0)  # tiles with no candidate left: nothing blocks their segments
