@@ -5,8 +5,8 @@ eps 0.02, min_area 0.01, float32, ray visibility, DM) up to ``--max-shots`` shot
 its own cProfile (``--timer cpu``: process CPU, the default, robust to the machine's load; ``wall``: cProfile's
 own clock), dumped to ``--out``/shotN.prof, and a split is printed per shot: cumulative seconds of the area
 batches' kernels, their ray visibility, the leaves' rays, DM geometry, the oracle's exact power checks, shaft
-culling, JAX tracing and lowering + compiling (the last two overlap the others), and own time by kind (wavjax
-Python, JAX Python, C / builtins). Prints, asserts nothing.
+culling, JAX tracing, lowering and compiling / loading from the cache (the last three overlap the others), and
+own time by kind (wavjax Python, JAX Python, C / builtins). Prints, asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_cabin_shot_profile.py --max-shots 5 --jax-cache DIR
 """
@@ -39,7 +39,8 @@ PARTS = [  # (label, file suffix, function name): cumulative time of each
     ("shaft culling: pair candidates", "wavjax/solver.py", "fill_pair_candidates"),
     ("shaft culling: link candidates", "wavjax/solver.py", "link_candidates"),
     ("JAX tracing", "partial_eval.py", "trace_to_jaxpr"),
-    ("JAX lowering + compile", "jax/_src/compiler.py", "compile_or_get_cached"),
+    ("JAX lowering to HLO", "interpreters/pxla.py", "lower_sharding_computation"),
+    ("JAX compile or cache load", "jax/_src/compiler.py", "compile_or_get_cached"),
     ("  of which fresh compiles", "jax/_src/compiler.py", "_compile_and_write_cache"),
 ]
 
