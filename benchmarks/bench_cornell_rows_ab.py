@@ -1,13 +1,15 @@
 """Galerkin solves of the Cornell MGF box with the power links of inner emitters per leaf (``per_leaf``), as LEVEL
-rows (``level``: ``exact_power.LEVEL_ROWS``) and LEVEL rows with a late pass's handful of refined links left
-unsolved (``skip``: ``galerkin.SKIP_REFINED``), in one process, interleaved, one warm-up each: solve wall and
+rows where ``exact_power.level_ok`` holds (``level``: ``exact_power.LEVEL_ROWS``, the default), as LEVEL rows for
+every inner emitter's link (``all_level``: ``LEVEL_SHARE`` 1e30, session 16's opt-in) and LEVEL rows with a late
+pass's handful of refined links left unsolved (``skip``: ``galerkin.SKIP_REFINED``), in one process, interleaved,
+one warm-up each: solve wall and
 process-CPU seconds (median), relative L2 error against the converged reference of ``bench_galerkin.py`` (read
 from its cache: build it first with that script's ``--ref-only``), patches, links, power links (operator rows
-besides the links), passes, GMRES restarts per pass, links refined per pass, escaped power. Prints figures,
-asserts nothing.
+besides the links) and how many are LEVEL, what they change in the delivered power (of the emitted), passes,
+GMRES restarts per pass, links refined per pass, escaped power. Prints figures, asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_cornell_rows_ab.py --eps 0.1,0.05 --repeat 3 \\
-        [--variants per_leaf,level,skip] [--skip 0.01] [--profile]
+        [--variants per_leaf,level,all_level,skip] [--skip 0.01] [--profile]
 
 Defaults: configs/scenes/cornell_box.mgf, M3, float32, min_area 1e-3, oracle_area "reach" (the goal rows'
 setting), reference eps 4e-3 cached under /tmp/power/cornell.
@@ -38,10 +40,14 @@ PROFILED = (
 )
 
 
+SHARE = exact_power.LEVEL_SHARE
+
+
 def _set(variant: str, skip: float) -> None:
-    if variant not in ("per_leaf", "level", "skip"):
-        raise ValueError(f"--variants: unknown variant {variant!r} (per_leaf, level, skip)")
+    if variant not in ("per_leaf", "level", "all_level", "skip"):
+        raise ValueError(f"--variants: unknown variant {variant!r} (per_leaf, level, all_level, skip)")
     exact_power.LEVEL_ROWS = variant != "per_leaf"
+    exact_power.LEVEL_SHARE = 1e30 if variant == "all_level" else SHARE
     galerkin.SKIP_REFINED = skip if variant == "skip" else 0.0
 
 
@@ -52,7 +58,7 @@ def main() -> None:
     ap.add_argument("--min-area", type=float, default=1e-3)
     ap.add_argument("--basis", default="M3")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--variants", default="per_leaf,level,skip")
+    ap.add_argument("--variants", default="per_leaf,level,all_level")
     ap.add_argument("--skip", type=float, default=0.01, help="galerkin.SKIP_REFINED of the skip variant")
     ap.add_argument("--ref-eps", type=float, default=4e-3)
     ap.add_argument("--ref-cache", default="/tmp/power/cornell")
@@ -86,10 +92,11 @@ def main() -> None:
                 err = relative_l2(bg._values(sol, pts), ref)
                 esc = np.sum(st["escaped_power"]) / np.sum(st["emitted_power"])
                 n_pow = sum(len(sl.power_emitter) for sl in sol.links if sl.power_emitter is not None)
+                moved = np.sum(g["level_change"]) / np.sum(st["emitted_power"])
                 runs[v].append((wall, cpu, err))
                 print(
                     f"eps {eps:g} {v:8s} wall {wall:6.2f} cpu {cpu:6.2f} err {err:.3%} patches {st['patches']} "
-                    f"links {st['links']} power links {n_pow} passes {st['passes']} restarts {g['restarts']} "
+                    f"links {st['links']} power links {n_pow} (LEVEL {g['level_links']}, moved {moved:.3%}) passes {st['passes']} restarts {g['restarts']} "
                     f"refined/pass {[p['refined'] for p in sol.history]} skipped {g['skipped']} escaped {esc:.3%}",
                     flush=True,
                 )

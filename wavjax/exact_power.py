@@ -38,8 +38,11 @@ the plane is ``polygon_power.clipped_rule``. LEVEL (the Galerkin mode, ``LEVEL_R
 exact link from an inner emitter, from the emitter itself, its row the rows of the leaves under it (by the rules
 above) pushed up to its level (``level_rows``): the operator applies it to the emitter's pulled coefficients, one
 row where the per-leaf links had one per leaf; it delivers the power of the emitter's function at its own level,
-which the oracle's emitter check (leaves against the node) accepted within eps of the per-leaf power, and the
-oracle books that power for the link (``level_power``), so the energy balance closes on the operator.
+which the oracle's emitter check (leaves against the node) accepted within eps of the per-leaf power. A link takes
+it only where that difference is within its share of LEVEL_SHARE * eps of the emitted power (``level_tol``,
+``level_ok``), so all LEVEL links together move at most that much power, whatever the scene's bounces amplify;
+the other links keep their per-leaf power links. The oracle books the LEVEL power for the link (``level_power``),
+so the energy balance closes on the operator.
 """
 
 from __future__ import annotations
@@ -59,6 +62,10 @@ __all__ = [
     "POLY_LEAF",
     "LEVEL",
     "LEVEL_ROWS",
+    "LEVEL_SHARE",
+    "LEVEL_SWITCH",
+    "level_tol",
+    "level_ok",
     "level_rows",
     "level_power",
     "LinkPower",
@@ -84,13 +91,22 @@ FINE, LEAF, POLY, POLY_LEAF = 0, 1, 2, 3
 # (their own rules, ``rule_for``) pushed up to the emitter's level (``level_rows``): exact for any function of
 # the emitter's level, and a function of (emitter, receiver) once made, however its leaves are split later
 LEVEL = 4
-# the Galerkin mode's stored links carry LEVEL power links (``current(..., level=True)``); False (default): one
-# power link per leaf under an inner emitter. Off because a LEVEL link delivers its emitter's function at its own
-# level, not its leaves': within the oracle's eps per link, but not conservative where the light inside the
-# emitter correlates with the receivers' form factors (closed furnace at rho 0.99, eps 1e-4: escaped 2.3e-4 of
-# the emitted power, over test_galerkin's 1e-4; the Cornell box: 0.83-0.89x CPU, L2 error +0.01-0.02 points,
-# benchmarks/README.md). benchmarks/bench_cornell_rows_ab.py switches it
-LEVEL_ROWS = False
+# the Galerkin mode's stored links carry LEVEL power links (``current(..., level=...)``) where ``level_ok`` holds
+# (default); False: one power link per leaf under an inner emitter for every link.
+# benchmarks/bench_cornell_rows_ab.py switches it
+LEVEL_ROWS = True
+# A LEVEL link delivers its emitter's function at its own level, not its leaves': the per-leaf power less the
+# detail of the light below the emitter. Where that detail correlates with the receivers' form factors the
+# differences add up, and a closed scene amplifies them by its bounces (1 / (1 - rho): 1000 at rho 0.999), so the
+# oracle's eps per link is not conservative enough (closed furnace at rho 0.999, eps 1e-4: 2.3e-3 of the emitted
+# power escaped with every inner link LEVEL). ``level_ok`` takes a LEVEL row only where its power differs from the
+# per-leaf power by at most LEVEL_SHARE * eps * (the link's share of the power leaving every surface) of the
+# emitted power: summed over every link, the LEVEL rows then change the delivered power by at most
+# LEVEL_SHARE * eps of the emitted power, however stiff the scene (stats["galerkin"]["level_change"])
+LEVEL_SHARE = 1.0
+# a link takes a LEVEL row within this fraction of ``level_tol``, and keeps it within the whole tolerance
+# (``level_ok``'s ``was_level``): no flip-flop between passes near the tolerance
+LEVEL_SWITCH = 0.5
 
 
 def rule_for(h, src, rec, under_inner: bool) -> np.ndarray:
@@ -539,6 +555,40 @@ def frozen(h, shots, k: int, q: int, dtype) -> tuple:
     return exact, src, rec, shot, K
 
 
+def level_tol(eps: float, emitted, leaving, share: float | None = None) -> np.ndarray:
+    """Relative tolerance f[C] of a LEVEL link's power against its per-leaf power (``level_ok``), per channel:
+    share * eps * emitted / leaving (``share`` default ``LEVEL_SHARE``), where ``emitted`` f[C] is the scene's
+    emitted power and ``leaving`` f[C] the power leaving every surface and light with the current radiosity (the
+    power the links deliver, one bounce: emitted / (1 - rho) in a closed furnace). A link within it changes what
+    it delivers by at most its share (P_link / leaving) of share * eps * emitted, so all links together by at
+    most share * eps * emitted per channel. 0 where nothing is emitted or leaves."""
+    share = LEVEL_SHARE if share is None else float(share)
+    if not (np.isfinite(eps) and eps > 0 and np.isfinite(share) and share >= 0):
+        raise ValueError(f"exact_power.level_tol: eps {eps!r} must be > 0 and share {share!r} >= 0, both finite")
+    emitted, leaving = np.asarray(emitted, np.float64), np.asarray(leaving, np.float64)
+    if emitted.shape != leaving.shape or (emitted < 0).any() or (leaving < 0).any():
+        raise ValueError(
+            f"exact_power.level_tol: emitted {emitted.tolist()} and leaving {leaving.tolist()} must be non-negative "
+            "powers of the same channels"
+        )
+    ok = (emitted > 0) & (leaving > 0)
+    return np.where(ok, share * eps * emitted / np.where(ok, leaving, 1.0), 0.0)
+
+
+def level_ok(P_leaf, P_level, tol, was_level=None) -> np.ndarray:
+    """b[M]: LEVEL power f[M, C] within tol f[C] (``level_tol``) of the per-leaf power P_leaf f[M, C] (what the
+    oracle's emitter check summed over the leaves), relative to P_leaf, in every channel (a channel with no
+    power must get none); within ``LEVEL_SWITCH`` of tol for a link that does not have a LEVEL row yet
+    (``was_level`` b[M]: the links the last linear solve had with one; None: none had), so that a link near
+    tol does not flip between passes (a pass that changes a link's rows solves again)."""
+    P_leaf, P_level = np.asarray(P_leaf, np.float64), np.asarray(P_level, np.float64)
+    tol = np.broadcast_to(np.asarray(tol, np.float64), (len(P_leaf), P_leaf.shape[1]))
+    kept = np.zeros(len(P_leaf), bool) if was_level is None else np.asarray(was_level, bool)
+    tol = np.where(kept[:, None], tol, LEVEL_SWITCH * tol)
+    d = np.abs(P_level - P_leaf)
+    return np.all(np.isfinite(d) & (d <= tol * np.abs(P_leaf)), axis=1)
+
+
 def level_power(h, supports, e, r, U, q: int, known=None) -> np.ndarray:
     """Power f[M, 3] that LEVEL power links from inner emitters e i[M] deliver into receivers r i[M] from node
     coefficients U (rows by ``level_rows(..., cached=True)``, the rows the Galerkin operator takes): what its
@@ -595,20 +645,23 @@ def stored_rows(shots, n2: int) -> np.ndarray | None:
     return np.concatenate(rows) if rows else None
 
 
-def current(h, e, r, level: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def current(h, e, r, level=False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Power links (source, receiver, rule) of exact links (e, r) i[L] on the hierarchy as it is now: a leaf
     emitter by FINE or POLY, an inner one by its present non-empty leaves (``rule_for``), as the oracle's power check
-    finds them on this tree (the Galerkin mode's frozen system then delivers what its last pass booked); with
-    ``level``, an inner one by one LEVEL power link from the emitter itself (``level_rows``)."""
+    finds them on this tree (the Galerkin mode's frozen system then delivers what its last pass booked); where
+    ``level`` (bool, or b[L] per link: the Galerkin mode's ``level_ok`` choice), an inner one by one LEVEL power
+    link from the emitter itself (``level_rows``)."""
     e, r = np.asarray(e, np.int64), np.asarray(r, np.int64)
+    lv = np.broadcast_to(np.asarray(level, bool), e.shape)
     leaf = h.n_children[e] == 0
     src, rec, rule = [e[leaf]], [r[leaf]], [rule_for(h, e[leaf], r[leaf], False)]
-    inner = np.nonzero(~leaf)[0]
-    if len(inner) and level:
-        src.append(e[inner])
-        rec.append(r[inner])
-        rule.append(np.full(len(inner), LEVEL, np.uint8))
-    elif len(inner):
+    at_level = np.nonzero(~leaf & lv)[0]
+    if len(at_level):
+        src.append(e[at_level])
+        rec.append(r[at_level])
+        rule.append(np.full(len(at_level), LEVEL, np.uint8))
+    inner = np.nonzero(~leaf & ~lv)[0]
+    if len(inner):
         counts, under = refine.leaves_under(h, e[inner])
         src.append(under)
         rec.append(np.repeat(r[inner], counts))

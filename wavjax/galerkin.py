@@ -107,20 +107,22 @@ _split_full = refine.split_full
 class _Links:
     """Stored links of one kind: emitter node (-1 for a point light), receiver node, light index (-1 for
     an area link), visible fractions V at the receiver's quadrature and testing points (NaN: not yet
-    computed), the power each delivered when the oracle last saw it, and whether that power came from its
-    power links (``exact_power``)."""
+    computed), the power each delivered when the oracle last saw it, whether that power came from its
+    power links (``exact_power``) and whether those are one LEVEL row (``exact_power.level_ok``)."""
 
-    def __init__(self, e, r, j, V, P=None, X=None):
+    def __init__(self, e, r, j, V, P=None, X=None, Lv=None):
         self.e, self.r, self.j, self.V = e, r, j, V
         self.P = np.zeros((len(r), 3)) if P is None else P
         self.X = np.zeros(len(r), bool) if X is None else X
+        self.Lv = np.zeros(len(r), bool) if Lv is None else Lv
 
     @staticmethod
     def cat(parts: list, width: int) -> _Links:
         if not parts:
             z = np.zeros(0, np.int64)
             return _Links(z, z, z, np.zeros((0, width)))
-        return _Links(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("e", "r", "j", "V", "P", "X")))
+        fields = ("e", "r", "j", "V", "P", "X", "Lv")
+        return _Links(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
 
     def __len__(self):
         return len(self.r)
@@ -161,8 +163,19 @@ class _Pending:
 
 
 def _exact_keys(area: _Links) -> np.ndarray:
-    """Sorted (emitter, receiver) keys of the area links that deliver their exact power: i64[X]."""
-    return np.sort((area.e[area.X].astype(np.int64) << 32) | area.r[area.X].astype(np.int64))
+    """Sorted (emitter, receiver, LEVEL row or not) keys of the area links that deliver their exact power: i64[X]
+    (node indices below 2**30, as ``exact_power``'s keys)."""
+    e, r = area.e[area.X].astype(np.int64), area.r[area.X].astype(np.int64)
+    return np.sort((e << 33) | (r << 1) | area.Lv[area.X].astype(np.int64))
+
+
+def _solved_level(solved, e, r) -> np.ndarray:
+    """b[M]: exact links (e, r) i[M] that the last linear solve had with a LEVEL power row (``_exact_keys``
+    ``solved``, None before the first solve)."""
+    if solved is None or len(solved) == 0:
+        return np.zeros(len(e), bool)
+    key = (np.asarray(e, np.int64) << 33) | (np.asarray(r, np.int64) << 1) | 1
+    return solved[np.minimum(np.searchsorted(solved, key), len(solved) - 1)] == key
 
 
 class GalerkinSolver(Solver):
@@ -189,6 +202,8 @@ class GalerkinSolver(Solver):
         self.bvh = None
         self.cluster_stats = None
         self.block_cache = BlockCache()  # link blocks carried from one pass's operator to the next
+        self._level_tol = None  # ``exact_power.level_tol`` of the pass being refined (None: no LEVEL rows)
+        self.level_change = np.zeros(3)  # sum of |LEVEL - per-leaf power| over the LEVEL links of the last pass
 
     # -- visibility: reuse what each stored link already knows ------------------------------------------
     def _visibility(self, e_idx, r_idx, shooter, light_pos=None, extra_st=None):
@@ -299,7 +314,8 @@ class GalerkinSolver(Solver):
         # as a shot: unoccluded links onto whole receivers deliver their exact power (stored as power links)
         acc = ~(split_e | split_r)
         lp = self.oracle.link_power
-        if exact_power.LEVEL_ROWS:  # an inner emitter's link books what its LEVEL row delivers (the operator's)
+        at_level = np.zeros(len(e_b), bool)
+        if self._level_tol is not None:  # an inner emitter's link books what its LEVEL row delivers (the operator's)
             inner = np.nonzero(lp.mask & acc & (h.n_children[e_b] > 0))[0]
             if len(inner):  # rows the last build made, the others made here and kept for the next build
                 e_i, r_i, lv = e_b[inner], r_b[inner], np.full(len(inner), exact_power.LEVEL)
@@ -309,7 +325,13 @@ class GalerkinSolver(Solver):
                     rows[m] = exact_power.level_rows(h, self.support_edges, e_i[m], r_i[m], self.q, cached=True)
                     self.block_cache.put_rows(e_i[m], r_i[m], lv[m], rows[m])
                 known = (rows, np.ones(len(inner), bool))
-                lp.P[inner] = exact_power.level_power(h, self.support_edges, e_i, r_i, h.U, self.q, known)
+                P_level = exact_power.level_power(h, self.support_edges, e_i, r_i, h.U, self.q, known)
+                # else its per-leaf rows; a link takes a LEVEL row well within the tolerance, then keeps it within it
+                was_level = _solved_level(getattr(self, "_solved_exact", None), e_i, r_i)
+                ok = exact_power.level_ok(lp.P[inner], P_level, self._level_tol, was_level)
+                self.level_change += np.abs(P_level[ok] - lp.P[inner[ok]]).sum(axis=0)
+                lp.P[inner[ok]] = P_level[ok]
+                at_level[inner[ok]] = True
         dR, _, exact, _ = exact_power.apply(h, r_b, res.dH, self.rho[h.surface[r_b]], lp, acc)
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
             for s in np.unique(es[split_r]):  # the two-oracle test works per shooter, as in a shot
@@ -322,7 +344,7 @@ class GalerkinSolver(Solver):
         self.c.refined_receiver += int(split_r.sum())
         self.c.refined_emitter += int(split_e.sum())
         P_acc = self._delivered(r_b[acc], dR[acc], P_inc[acc])
-        keep = _Links(e_b[acc], r_b[acc], L.j[acc], V[acc], P_acc, exact[acc])
+        keep = _Links(e_b[acc], r_b[acc], L.j[acc], V[acc], P_acc, exact[acc], at_level[acc] & exact[acc])
         kr, ke = _expand(h, r_b[split_r], e_b[split_r])
         ke2, kr2 = _expand(h, e_b[split_e], r_b[split_e])
         e_new, r_new = np.concatenate([ke, ke2]), np.concatenate([kr, kr2])
@@ -359,6 +381,12 @@ class GalerkinSolver(Solver):
         self.c.links = len(area) + len(point)  # stored links, for the max_links budget
         self.oracle.new_pass()
         eps_surf = cfg.eps * np.maximum(h.power(h.roots, h.B).max(axis=1), 1e-300)
+        # LEVEL rows where ``exact_power.level_ok`` holds, by the power leaving every surface (one bounce), once a
+        # solve has given B (before it, B = E: a closed room's bounces are unknown, so no link takes a LEVEL row)
+        self._level_tol, self.level_change = None, np.zeros(3)
+        if exact_power.LEVEL_ROWS and self.frozen is not None:
+            leaving = h.power(h.roots, h.B).sum(axis=0) + self.light_unshot.sum(axis=0)
+            self._level_tol = exact_power.level_tol(cfg.eps, self.emitted, leaving)
         kept_a, pend = [], _Pending(area)
         while len(pend):  # a loop over batches of max_batch links
             keep, new = self._area_step(pend.take(cfg.max_batch, area.V.shape[1]), eps_surf)
@@ -386,7 +414,7 @@ class GalerkinSolver(Solver):
         o = np.argsort(es, kind="stable")
         cuts = np.flatnonzero(np.diff(es[o])) + 1
         # power links on the tree as it is now: leaves under an emitter may have been split after its link was seen
-        pw = exact_power.current(self.h, area.e[area.X], area.r[area.X], level=exact_power.LEVEL_ROWS)
+        pw = exact_power.current(self.h, area.e[area.X], area.r[area.X], level=area.Lv[area.X])
         p_surf = self.h.surface[pw[0]]
         for g in np.split(o, cuts) if len(o) else []:  # a loop over emitter surfaces
             sel = np.nonzero(p_surf == es[g[0]])[0]
@@ -516,6 +544,10 @@ class GalerkinSolver(Solver):
                 "restarts": list(self.restarts),  # GMRES restarts of each pass's solve (empty for the others)
                 "links_converged": links_converged,
                 "skipped": self.skipped,  # links refined after the last linear solve (``SKIP_REFINED``)
+                # power links with one LEVEL row, and what they change in the power delivered (the last pass, W
+                # per channel: at most exact_power.LEVEL_SHARE * eps of the emitted power)
+                "level_links": int(area.Lv[area.X].sum()),
+                "level_change": self.level_change.tolist(),
                 "area_links": len(area),
                 "point_links": len(point),
                 "oracle_seconds": self.timing["oracle"],
