@@ -96,7 +96,8 @@ def main() -> None:
                 runs[v].append((wall, cpu, err))
                 print(
                     f"eps {eps:g} {v:8s} wall {wall:6.2f} cpu {cpu:6.2f} err {err:.3%} patches {st['patches']} "
-                    f"links {st['links']} power links {n_pow} (LEVEL {g['level_links']}, moved {moved:.3%}) passes {st['passes']} restarts {g['restarts']} "
+                    f"links {st['links']} power links {n_pow} (LEVEL {g['level_links']}, moved {moved:.3%}) "
+                    f"passes {st['passes']} restarts {g['restarts']} "
                     f"refined/pass {[p['refined'] for p in sol.history]} skipped {g['skipped']} escaped {esc:.3%}",
                     flush=True,
                 )

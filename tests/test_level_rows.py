@@ -166,6 +166,93 @@ def test_galerkin_skips_the_last_solve_after_a_handful_of_refined_links_float64(
     _assert_freezes_and_agrees(scene, skip, full, cfg.eps)
 
 
+def test_level_tol_is_the_links_share_of_eps_of_the_emitted_power_float64():
+    """float64: ``level_tol`` is LEVEL_SHARE * eps * emitted / leaving per channel (0 where nothing is emitted), so
+    links within it, summed, move at most LEVEL_SHARE * eps of the emitted power; bad input is a ValueError."""
+    tol = exact_power.level_tol(1e-2, [2.0, 1.0, 0.0], [2000.0, 4.0, 0.0], share=0.5)
+    assert np.allclose(tol, [0.5 * 1e-2 * 2 / 2000, 0.5 * 1e-2 / 4, 0.0], rtol=1e-15, atol=0)
+    assert np.array_equal(exact_power.level_tol(1e-2, [1.0], [2.0]), [exact_power.LEVEL_SHARE * 1e-2 / 2])
+    # a set of links, each within its tolerance, moves at most share * eps * emitted per channel
+    rng = np.random.default_rng(3)
+    P_leaf = rng.uniform(0.1, 1.0, (50, 3))
+    leaving, emitted = P_leaf.sum(axis=0), np.array([0.02, 0.05, 0.1])
+    tol = exact_power.level_tol(1e-3, emitted, leaving)
+    P_level = P_leaf * (1 + 0.999 * tol * rng.choice([-1.0, 1.0], (50, 3)))  # within it (rounding apart)
+    assert exact_power.level_ok(P_leaf, P_level, tol, np.ones(50, bool)).all()
+    moved = np.abs(P_level - P_leaf).sum(axis=0)
+    assert np.all(moved <= exact_power.LEVEL_SHARE * 1e-3 * emitted * (1 + 1e-12))
+    for bad in (dict(eps=0.0), dict(eps=np.nan), dict(share=-1.0)):
+        args = dict(eps=1e-2, emitted=[1.0], leaving=[1.0], share=None) | bad
+        with pytest.raises(ValueError, match="level_tol"):
+            exact_power.level_tol(**args)
+    with pytest.raises(ValueError, match="same channels"):
+        exact_power.level_tol(1e-2, [1.0, 1.0], [1.0])
+    with pytest.raises(ValueError, match="non-negative"):
+        exact_power.level_tol(1e-2, [1.0], [-1.0])
+
+
+def test_level_ok_takes_a_row_within_the_switch_and_keeps_it_within_the_tolerance_float64():
+    """float64: a link without a LEVEL row takes one within LEVEL_SWITCH of tol, one that has it keeps it within
+    tol (relative to the per-leaf power, every channel); a channel with no per-leaf power takes none; NaN never."""
+    tol = np.array([1e-3, 1e-3, 1e-3])
+    s = exact_power.LEVEL_SWITCH
+    P_leaf = np.ones((5, 3))
+    P_level = np.ones((5, 3))
+    P_level[0] += 0.99 * s * 1e-3  # within the switch
+    P_level[1] -= 1.01 * s * 1e-3  # past the switch, within tol
+    P_level[2, 1] += 1.01e-3  # past tol in one channel
+    P_level[3, 2] = np.nan
+    P_leaf[4, 0], P_level[4, 0] = 0.0, 1e-30  # no power in a channel: none may come
+    assert exact_power.level_ok(P_leaf, P_level, tol).tolist() == [True, False, False, False, False]
+    kept = np.ones(5, bool)
+    assert exact_power.level_ok(P_leaf, P_level, tol, kept).tolist() == [True, True, False, False, False]
+    P_level[4, 0] = 0.0
+    assert exact_power.level_ok(P_leaf, P_level, tol)[4]
+
+
+def test_current_takes_a_level_choice_per_link_float64(rng, x64):
+    """float64: ``current(..., level=b[L])`` gives the LEVEL power link of each chosen link from an inner emitter
+    and the per-leaf ones of the others (leaf emitters ignore the choice): the same links as ``level=True`` on the
+    chosen and ``level=False`` on the rest."""
+    h, _, _ = _hierarchy(rng)
+    lamp, floor, wall, tilt = (int(i) for i in h.roots)
+    leaf = int(np.nonzero((h.n_children[: h.size] == 0) & ~h.empty[: h.size])[0][0])
+    e = np.array([lamp, lamp, floor, leaf, floor])
+    r = np.array([floor, wall, wall, tilt, lamp])
+    pick = np.array([True, False, True, True, False])
+    got = exact_power.current(h, e, r, level=pick)
+    on = exact_power.current(h, e[pick], r[pick], level=True)
+    off = exact_power.current(h, e[~pick], r[~pick], level=False)
+    key = lambda t: sorted(zip(*(np.asarray(x).tolist() for x in t), strict=True))  # noqa: E731
+    assert key(got) == sorted(key(on) + key(off))
+    assert int((got[2] == exact_power.LEVEL).sum()) == 2  # the lamp -> floor and floor -> wall links
+
+
+@pytest.mark.slow  # two galerkin solves of a stiff closed box
+def test_level_rows_move_at_most_their_share_of_eps_in_a_stiff_furnace_float64(x64, monkeypatch):
+    """float64, closed furnace at rho 0.99 (bounces amplify a link's error 100x), eps 1e-3: the LEVEL links of the
+    solve move at most LEVEL_SHARE * eps of the emitted power (stats), the escaped power stays within the per-leaf
+    solve's plus that bound, B within 1 % of E / (1 - rho), and the energy balance holds."""
+    from wavjax.reference.exact import furnace_radiosity
+    from wavjax.scenes import furnace_box
+
+    cfg = wj.SolverConfig(method="galerkin", dtype="float64", eps=1e-3, min_area=1e-2)
+    monkeypatch.setattr(exact_power, "LEVEL_ROWS", False)
+    leaf = wj.solve(furnace_box(rho=0.99), cfg)
+    monkeypatch.setattr(exact_power, "LEVEL_ROWS", True)
+    lev = wj.solve(furnace_box(rho=0.99), cfg)
+    s, g = lev.stats, lev.stats["galerkin"]
+    emitted = np.asarray(s["emitted_power"])
+    bound = exact_power.LEVEL_SHARE * cfg.eps * emitted
+    assert g["level_links"] > 0 and s["converged"]
+    assert np.all(np.asarray(g["level_change"]) <= bound)
+    assert np.all(np.asarray(s["escaped_power"]) <= np.asarray(leaf.stats["escaped_power"]) + bound)
+    assert np.all(np.abs(np.asarray(s["balance_residual"])) <= 1e-8 * emitted)
+    ref = furnace_radiosity(1.0, 0.99)
+    for i in range(6):
+        assert np.max(np.abs(lev.radiosity(lev.surface_points(i, 5), i) / ref - 1.0)) < 1e-2, i
+
+
 def test_block_cache_keeps_put_rows_for_the_next_build_float64(rng):
     """``BlockCache.put_rows`` / ``rows_of``: rows put are found bit for bit by (source, receiver, rule), rows
     already held are kept (not replaced), other keys and another row width are not found."""
