@@ -131,13 +131,17 @@ def _solve(scene, cfg, cached: bool):
 
 
 @pytest.mark.slow  # two galerkin solves, each compiling its shapes: 7 min at load 14
-def test_cached_power_rows_give_the_uncached_solve_float64(x64):
+def test_cached_power_rows_give_the_uncached_solve_float64(x64, monkeypatch):
     """float64, M2 galerkin on a closed box with a masked panel: with the oracle's rows kept between passes and
     reused by the operator, the solve makes the same patches, links and passes as with both off, and B equals
     it within 1e-10 of max |B| (rows . U and the operator's rows differ from the direct ones by rounding); the
     caches were used (pairs found in a later pass, power rows taken from the oracle)."""
     cfg = wj.SolverConfig(method="galerkin", basis="M2", eps=5e-2, min_area=2e-2, dtype="float64")
     scene = _box()
+    # per-leaf power links: a LEVEL row is made on the partition of the rows the caches hold (the leaves the
+    # oracle's checks saw, ``exact_power._made_partition``), so with the caches off it is another rule (its own
+    # tests: tests/test_level_rows.py)
+    monkeypatch.setattr(exact_power, "LEVEL_ROWS", False)
     off, _ = _solve(scene, cfg, False)
     on, solver = _solve(scene, cfg, True)
     for key in ("patches", "links", "passes"):
