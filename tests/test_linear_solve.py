@@ -15,7 +15,7 @@ import wavjax as wj
 from wavjax import transport
 from wavjax.galerkin import LINEAR_OK, GalerkinSolver
 from wavjax.padding import bucket, fine_bucket
-from wavjax.transport import FrozenTransport, restarted_gmres
+from wavjax.transport import GMRES_STOPS, FrozenTransport, restarted_gmres
 
 
 def _dense(fr):
@@ -46,6 +46,7 @@ def test_warm_started_gmres_equals_dense_solve_float64():
     sol = solver.run()
     g = sol.stats["galerkin"]
     assert len(g["restarts"]) >= 2 and all(r >= 1 for r in g["restarts"]), g["restarts"]
+    assert len(g["gmres_stops"]) == len(g["restarts"]) and set(g["gmres_stops"]) <= set(GMRES_STOPS), g["gmres_stops"]
     fr = solver.frozen
     assert fr.x0 is not None and fr.x0.shape == (fr.NL, fr.n2, 3)  # the last pass was warm-started
     M, b = _dense(fr)
@@ -60,6 +61,7 @@ def test_warm_started_gmres_equals_dense_solve_float64():
         fr.x0 = x0
         X, res, _ = fr.solve_residual()
         runs[name] = fr.restarts
+        assert fr.gmres_stop == "tolerance", (name, fr.gmres_stop)
         assert np.max(np.abs(np.asarray(X)[:n] - ref)) <= tol("float64", "gmres_dense") * scale, name
         assert np.all(np.asarray(X)[n:] == 0.0), name  # padded leaf rows stay zero
         assert res <= 1e-10, (name, res)
@@ -69,7 +71,8 @@ def test_warm_started_gmres_equals_dense_solve_float64():
     solve = jax.jit(lambda x0: restarted_gmres(lambda x: Mj @ x, bj, x0, 1e-11, 500, restart=3))
     counts = {}
     for name, x0 in (("cold", bj), ("warm", jnp.asarray(exact[:n].reshape(-1) * (1 + 1e-3 * rng.normal(size=len(b)))))):
-        x, counts[name] = solve(x0)
+        x, counts[name], stop = solve(x0)
+        assert GMRES_STOPS[int(stop)] == "tolerance", name
         assert np.max(np.abs(np.asarray(x).reshape(ref.shape) - ref)) <= tol("float64", "gmres_dense") * scale, name
     assert int(counts["warm"]) < int(counts["cold"]) < 500, counts
     fr.x0 = np.zeros((fr.NL + 1, fr.n2, 3))
@@ -89,12 +92,13 @@ def test_restarted_gmres_stops_at_the_rounding_floor_float32():
     ref = np.linalg.solve(A64, b64)
     A, b = jnp.asarray(A64, jnp.float32), jnp.asarray(b64, jnp.float32)
     solve = jax.jit(lambda b, x0: restarted_gmres(lambda x: A @ x, b, x0, 1e-12, 200))
-    x, restarts = solve(b, b)
+    x, restarts, stop = solve(b, b)
     assert x.dtype == jnp.float32
+    assert GMRES_STOPS[int(stop)] == "no_gain", GMRES_STOPS[int(stop)]  # 1e-12 is far outside the slow-gain band
     assert 1 <= int(restarts) <= 10, int(restarts)
     assert np.max(np.abs(np.asarray(x, np.float64) - ref)) <= tol("float32", "gmres_floor") * np.max(np.abs(ref))
     assert np.linalg.norm(b64 - A64 @ np.asarray(x, np.float64)) < 1e-5 * np.linalg.norm(b64)
-    _, again = solve(b, x)  # the best iterate is a fixed point of the stop: one restart that does not improve it
+    _, again, _ = solve(b, x)  # the best iterate is a fixed point of the stop: one restart that does not improve it
     assert int(again) == 1, int(again)
 
 
@@ -102,8 +106,55 @@ def test_restarted_gmres_stops_on_a_nan_operator_float64():
     """float64: an operator that returns NaN ends the solve at once (0 restarts, x0 returned); the caller's
     residual check then sees the NaN (galerkin raises FloatingPointError on it)."""
     b = jnp.ones(5, jnp.float64)
-    x, restarts = restarted_gmres(lambda x: x * jnp.nan, b, b, 1e-10, 50)
+    x, restarts, stop = restarted_gmres(lambda x: x * jnp.nan, b, b, 1e-10, 50)
     assert int(restarts) == 0 and np.array_equal(np.asarray(x), np.ones(5))
+    assert GMRES_STOPS[int(stop)] == "max_restarts"  # the loop never ran: NaN > atol is False
+
+
+def _skew_system(m: int, a: float, c: float):
+    """A = a I + c S with S block-diagonal [[0, 1], [-1, 0]] (S^T = -S, S^2 = -I): GMRES(1) lowers the
+    residual by exactly the factor c / sqrt(a^2 + c^2) each restart (|A r|^2 = (a^2 + c^2) |r|^2, r . A r =
+    a |r|^2), whatever r is."""
+    S = np.kron(np.eye(m // 2), np.array([[0.0, 1.0], [-1.0, 0.0]]))
+    return a * np.eye(m) + c * S
+
+
+@pytest.mark.parametrize("c", [3.0, 0.5])
+def test_restarted_gmres_slow_gain_stop_float64(c):
+    """float64, GMRES(1) on a I + c S (a rate known in closed form, ``_skew_system``): with c = 3 each
+    restart gains 5.1 % (< MIN_GAIN 10 %), so the solve stops on "slow_gain" at the first restart whose
+    residual is within GAIN_BAND x tol (not earlier: far above the tolerance slow restarts go on), with
+    the residual and the error against the dense solve that this predicts; min_gain 0 runs on to the
+    tolerance. With c = 0.5 (gain 55 %) the stop never fires and the solve ends on "tolerance"."""
+    m, tol = 64, 1e-4
+    A64 = _skew_system(m, 1.0, c)
+    rng = np.random.default_rng(11)
+    b64 = rng.normal(size=m)
+    ref = np.linalg.solve(A64, b64)
+    A, b = jnp.asarray(A64), jnp.asarray(b64)
+    rate = c / np.hypot(1.0, c)
+
+    def run(g):
+        return jax.jit(lambda: restarted_gmres(lambda x: A @ x, b, jnp.zeros(m), tol, 1000, restart=1, min_gain=g))()
+
+    x, restarts, stop = (np.asarray(v) for v in run(0.1))
+    r = np.linalg.norm(b64 - A64 @ x) / np.linalg.norm(b64)
+    if c > 1:
+        n = int(np.ceil(np.log(transport.GAIN_BAND * tol) / np.log(rate)))  # first restart inside the band
+        assert GMRES_STOPS[int(stop)] == "slow_gain" and int(restarts) == n, (GMRES_STOPS[int(stop)], int(restarts), n)
+        assert r == pytest.approx(rate**n, rel=1e-9) and tol < r <= transport.GAIN_BAND * tol, r
+        # |x - x*| <= |A^-1| |r| = |r| / sqrt(a^2 + c^2) (A / sqrt(a^2 + c^2) is orthogonal)
+        err = np.linalg.norm(x - ref)
+        assert err == pytest.approx(r * np.linalg.norm(b64) / np.hypot(1.0, c), rel=1e-9), err
+        x0, restarts0, stop0 = (np.asarray(v) for v in run(0.0))  # the stop off: on to the tolerance
+        n0 = int(np.ceil(np.log(tol) / np.log(rate)))
+        assert GMRES_STOPS[int(stop0)] == "tolerance" and int(restarts0) == n0, (int(restarts0), n0)
+    else:
+        assert GMRES_STOPS[int(stop)] == "tolerance" and r <= tol, (GMRES_STOPS[int(stop)], r)
+        assert int(restarts) == int(np.ceil(np.log(tol) / np.log(rate)))
+    for bad, kw in (("min_gain", {"min_gain": 1.0}), ("band", {"band": 0.5})):
+        with pytest.raises(ValueError, match=bad):
+            restarted_gmres(lambda x: A @ x, b, b, tol, 10, **kw)
 
 
 def test_fine_bucket_bounds():

@@ -180,6 +180,7 @@ class GalerkinSolver(Solver):
         self.linear = linear
         self.sweeps = 0  # Gauss-Seidel sweeps of the last solve
         self.restarts = []  # GMRES restarts of each pass's linear solve
+        self.gmres_stops = []  # why each pass's GMRES stopped (``transport.GMRES_STOPS``)
         self.skipped = 0  # links refined in a last pass whose linear solve was skipped (``SKIP_REFINED``)
         self._V_known = None  # visibility rows of the batch being evaluated (NaN rows still to compute)
         self.passes = 0
@@ -419,6 +420,8 @@ class GalerkinSolver(Solver):
                 fr.x0 = x0
             X, self.residual, B = fr.solve_residual()  # one compilation per pass, not two
             self.restarts.append(fr.restarts)
+            if fr.gmres_stop is not None:
+                self.gmres_stops.append(fr.gmres_stop)
         if not (np.isfinite(self.residual) and np.isfinite(B).all()):
             K = np.asarray(fr.K)
             raise FloatingPointError(
@@ -514,6 +517,7 @@ class GalerkinSolver(Solver):
                 "linear_converged": linear_ok,
                 "sweeps": self.sweeps,  # Gauss-Seidel sweeps of the last solve (0 for the other solvers)
                 "restarts": list(self.restarts),  # GMRES restarts of each pass's solve (empty for the others)
+                "gmres_stops": list(self.gmres_stops),  # why each pass's GMRES stopped (transport.GMRES_STOPS)
                 "links_converged": links_converged,
                 "skipped": self.skipped,  # links refined after the last linear solve (``SKIP_REFINED``)
                 "area_links": len(area),

@@ -76,8 +76,8 @@ from .padding import fine_bucket
 from .quadrature import gauss_square
 from .supports import SupportEdges
 
-__all__ = ["freeze", "FrozenTransport", "BlockCache", "Probe", "point_vectors", "restarted_gmres", "link_bucket",
-           "LINK_STEPS", "LINK_QUANTUM"]  # fmt: skip
+__all__ = ["freeze", "FrozenTransport", "BlockCache", "Probe", "point_vectors", "restarted_gmres", "GMRES_STOPS",
+           "MIN_GAIN", "GAIN_BAND", "link_bucket", "LINK_STEPS", "LINK_QUANTUM"]  # fmt: skip
 
 _CHUNK = 4096  # links per block computation (bounds the kernel's temporaries)
 # Area-link rows (K, rec, emi) are padded to ``padding.fine_bucket``: LINK_STEPS shapes per octave, each a multiple
@@ -164,25 +164,44 @@ LINEAR_SOLVERS = ("jacobi", "gmres", "bicgstab")
 _RESTART = 30  # GMRES restart length
 
 
-def restarted_gmres(matvec, b, x0, tol: float, max_restarts: int, restart: int = _RESTART):
+# Why a restarted GMRES stopped (``restarted_gmres``' third result; galerkin's stats name them)
+GMRES_STOPS = ("tolerance", "max_restarts", "no_gain", "slow_gain")
+MIN_GAIN = 0.1  # a restart near the tolerance that lowers the true residual by less than this fraction ends the solve
+GAIN_BAND = 10.0  # ... where its residual is within this factor of the tolerance
+
+
+def restarted_gmres(
+    matvec, b, x0, tol: float, max_restarts: int, restart: int = _RESTART, min_gain: float = MIN_GAIN,
+    band: float = GAIN_BAND,
+):  # fmt: skip
     """M x = b by GMRES(restart) from x0, restart by restart (jax's GMRES, one restart a call): stops when
-    the true residual |b - M x|_2 <= tol |b|_2, after ``max_restarts``, or when a restart does not lower
-    the true residual below the best one so far; returns (the best iterate, restarts run).
+    the true residual r = |b - M x|_2 <= tol |b|_2 ("tolerance"), after ``max_restarts``, when a restart
+    does not lower r below the best one so far ("no_gain"), or when a restart ends within ``band`` x the
+    tolerance having lowered r by less than the fraction ``min_gain`` ("slow_gain"); returns (the best
+    iterate, restarts run, index of the reason in ``GMRES_STOPS``).
 
     In exact arithmetic every restart lowers the residual (GMRES minimises it over a space that holds
     the current iterate), so a restart that does not is rounding. In float32 the office rooms' residual
     reaches ~1e-5 relative (the tolerance) in two or three restarts and then wanders between 0.6e-5 and
     2.6e-5; jax's own restart loop, which stops on the tolerance alone, kept restarting until a wander
-    happened to fall below it (22 restarts of one pass at k = 2, see benchmarks/README.md).
+    happened to fall below it (22 restarts of one pass at k = 2, see benchmarks/README.md). Near the
+    floor a restart can also still gain a little each time (17 restarts of one k = 4 office pass, each a
+    few per cent): a full restart of a well-conditioned I - rho T gains orders of magnitude, so a gain
+    under ``min_gain`` next to the tolerance is the floor too. Far above the tolerance (r > band x tol) a
+    slow restart is not taken as the floor: the solve goes on (stiff systems, rho near 1).
     """
+    if not (0.0 <= min_gain < 1.0):
+        raise ValueError(f"restarted_gmres: min_gain must be in [0, 1), got {min_gain}")
+    if not band >= 1.0:
+        raise ValueError(f"restarted_gmres: band must be >= 1, got {band}")
     atol = tol * jnp.linalg.norm(b)
 
     def norm_r(x):
         return jnp.linalg.norm(b - matvec(x))
 
     def cond(c):
-        _, r, it, stalled = c
-        return (r > atol) & (it < max_restarts) & ~stalled
+        _, r, it, stop = c
+        return (r > atol) & (it < max_restarts) & (stop == 0)
 
     def body(c):
         x, r, it, _ = c
@@ -191,21 +210,25 @@ def restarted_gmres(matvec, b, x0, tol: float, max_restarts: int, restart: int =
         )[0]
         r1 = norm_r(x1)
         better = r1 < r  # NaN: not better, the loop stops and the caller sees the NaN residual
-        return jnp.where(better, x1, x), jnp.where(better, r1, r), it + 1, ~better
+        slow = better & (r1 > (1.0 - min_gain) * r) & (r1 > atol) & (r1 <= band * atol)
+        stop = jnp.where(better, jnp.where(slow, 3, 0), 2)
+        return jnp.where(better, x1, x), jnp.where(better, r1, r), it + 1, stop
 
-    x, _, it, _ = jax.lax.while_loop(cond, body, (x0, norm_r(x0), jnp.asarray(0), jnp.asarray(False)))
-    return x, it
+    x, r, it, stop = jax.lax.while_loop(cond, body, (x0, norm_r(x0), jnp.asarray(0), jnp.asarray(0)))
+    stop = jnp.where(stop != 0, stop, jnp.where(r <= atol, 0, 1))
+    return x, it, stop
 
 
 def _linear_solve(matvec, b, linear: str, tol: float, max_iter: int, x0=None):
     """M x = b by Jacobi (Richardson) sweeps or a Krylov method (tol: relative residual for Krylov), from
-    x0 (default b): (x, restarts of GMRES / 0)."""
+    x0 (default b): (x, restarts of GMRES / 0, GMRES's stop: index in ``GMRES_STOPS`` / -1)."""
     x0 = b if x0 is None else x0
+    none = jnp.asarray(0), jnp.asarray(-1)
     if linear == "jacobi":
-        return _richardson(matvec, b, tol, max_iter, x0), jnp.asarray(0)
+        return _richardson(matvec, b, tol, max_iter, x0), *none
     if linear == "gmres":
         return restarted_gmres(matvec, b, x0, tol, max(1, max_iter // _RESTART))
-    return _KRYLOV[linear](matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=max_iter)[0], jnp.asarray(0)
+    return _KRYLOV[linear](matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=max_iter)[0], *none
 
 
 def _bfs_order(h) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
@@ -436,12 +459,12 @@ def _residual(static, arrays, X, E, I, rho):
 def _solve_residual(static, arrays, E, I, rho, tol, max_iter, linear, x0):
     """The solve from x0 (not differentiable: no ``custom_linear_solve``) and ``_residual`` of its
     solution in one compiled program (a galerkin pass compiles one): (X, residual, X at every node,
-    GMRES restarts)."""
+    GMRES restarts, GMRES's stop)."""
     op = Operator(static, arrays)
     b = op._source(E, I, rho)
-    X, restarts = _linear_solve(lambda x: x - op._transport(x, rho), b, linear, tol, max_iter, x0)
+    X, restarts, stop = _linear_solve(lambda x: x - op._transport(x, rho), b, linear, tol, max_iter, x0)
     res, Bn = _residual(static, arrays, X, E, I, rho)
-    return X, res, Bn, restarts
+    return X, res, Bn, restarts, stop
 
 
 @partial(jax.jit, static_argnums=0)
@@ -643,6 +666,7 @@ class FrozenTransport:
         self.max_iter = 10_000
         self.x0 = None  # start of ``solve_residual`` (None: b); galerkin sets the previous pass's solution
         self.restarts = 0  # GMRES restarts of the last ``solve_residual``
+        self.gmres_stop = None  # why it stopped (a name in ``GMRES_STOPS``; None for the other solvers)
         self.n_surfaces, self.n_lights = len(scene.surfaces), len(scene.point_lights)
         f = lambda a: jnp.asarray(a, self.dtype)  # noqa: E731
         i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
@@ -1033,7 +1057,8 @@ class FrozenTransport:
     def solve_residual(self) -> tuple[jax.Array, float, np.ndarray]:
         """``coefficients()`` and ``residual`` of them, at the scene's values, in one compiled call. Starts
         from ``self.x0`` (leaf coefficients f[NL, n2, 3], e.g. the previous galerkin pass's solution on
-        these leaves) when set, else from b; sets ``self.restarts`` (GMRES restarts run; 0 otherwise)."""
+        these leaves) when set, else from b; sets ``self.restarts`` (GMRES restarts run; 0 otherwise) and
+        ``self.gmres_stop`` (why GMRES stopped, a name in ``GMRES_STOPS``; None otherwise)."""
         E, I, rho = self._args(None, None, None)
         if self.linear not in LINEAR_SOLVERS:
             raise ValueError(f"linear: must be one of {LINEAR_SOLVERS}, got {self.linear!r}")
@@ -1042,8 +1067,11 @@ class FrozenTransport:
         x0 = None if self.x0 is None else jnp.asarray(self.x0, self.dtype)
         if x0 is not None and x0.shape != (self.NL, self.n2, 3):
             raise ValueError(f"x0: must have shape {(self.NL, self.n2, 3)}, got {x0.shape}")
-        X, res, Bn, restarts = _solve_residual(st, arrs, E, I, rho, float(tol), int(self.max_iter), self.linear, x0)
+        X, res, Bn, restarts, stop = _solve_residual(
+            st, arrs, E, I, rho, float(tol), int(self.max_iter), self.linear, x0
+        )
         self.restarts = int(restarts)
+        self.gmres_stop = GMRES_STOPS[int(stop)] if int(stop) >= 0 else None
         return X, float(res), np.asarray(Bn, np.float64)
 
     def residual(self, X, emission=None, intensity=None, reflectance=None) -> tuple[float, np.ndarray]:
