@@ -215,3 +215,61 @@ def test_fine_link_rows_equal_power_of_two_rows(dtype, monkeypatch):
     grads = [np.asarray(jax.grad(lambda e, fr=fr: jnp.sum(fr.coefficients(emission=e)))(E)) for fr in (a, b)]
     assert np.abs(grads[0]).max() > 0
     assert np.max(np.abs(grads[0] - grads[1])) <= solve_tol * np.max(np.abs(grads[0]))
+
+
+def _as_blocks(fr):
+    """The frozen operator's arrays with its power rows stored as 9 x 9-style blocks (row 0 only) among the
+    block links, sorted by receiver, and no power rows: the layout before ``Kp`` (the dense-block path)."""
+    L, Lp, n2 = fr.n_area_links, fr.n_power_links, fr.n2
+    Kp = np.asarray(fr.Kp)[:Lp]
+    K = np.concatenate([np.asarray(fr.K)[:L], np.zeros((Lp, n2, n2), Kp.dtype)])
+    K[L:, 0] = Kp
+    rec = np.concatenate([np.asarray(fr.rec)[:L], np.asarray(fr.rec_p)[:Lp]])
+    emi = np.concatenate([np.asarray(fr.emi)[:L], np.asarray(fr.emi_p)[:Lp]])
+    o = np.argsort(rec, kind="stable")
+    n = transport.link_bucket(L + Lp)
+    arrs = dict(fr._arrays())
+    arrs.update(
+        K=jnp.asarray(np.concatenate([K[o], np.zeros((n - L - Lp, n2, n2), K.dtype)])),
+        rec=jnp.asarray(np.concatenate([rec[o], np.zeros(n - L - Lp, rec.dtype)])),
+        emi=jnp.asarray(np.concatenate([emi[o], np.zeros(n - L - Lp, emi.dtype)])),
+        Kp=jnp.zeros_like(fr.Kp[:16]),
+        rec_p=jnp.zeros(16, jnp.int32),
+        emi_p=jnp.zeros(16, jnp.int32),
+        emi_p_sort=jnp.arange(16, dtype=jnp.int32),
+    )
+    arrs["emi_sort"] = jnp.asarray(np.argsort(np.asarray(arrs["emi"]), kind="stable"), jnp.int32)
+    return transport.Operator(fr._static, arrs)
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_power_rows_equal_dense_blocks(dtype):
+    """float64 / float32: a galerkin solution with power links (closed room, M2: 4 x 4 blocks) frozen with
+    its power links as single rows Kp f[Lp, n2]; the matvec and its transpose equal those of the same links
+    stored as blocks with one nonzero row (the layout before; brute force over the same arrays) to a few ulp
+    (``link_layout``: 1e-14 / 1e-6 relative max), and not without the rows; Kp takes n2 numbers a power
+    link, not n2^2; the GMRES solution solves the dense-block system too."""
+    cfg = wj.SolverConfig(method="galerkin", basis="M2", dtype=dtype, eps=5e-2, min_area=5e-2)
+    sol = GalerkinSolver(_closed_room(), cfg).run()
+    fr = FrozenTransport(sol)
+    L, Lp = fr.n_area_links, fr.n_power_links
+    assert Lp > 0 and L > 0, (L, Lp)
+    assert np.asarray(fr.Kp).shape == (transport.link_bucket(Lp), fr.n2)
+    assert np.all(np.asarray(fr.Kp)[Lp:] == 0) and np.all(np.asarray(fr.K)[L:] == 0)
+    assert np.all(np.diff(np.asarray(fr.rec_p)) >= 0)  # sorted scatter, padded rows included
+    assert fr.memory()["Kp"] == len(fr.Kp) * fr.n2 * np.dtype(fr._np_dtype).itemsize
+    dense = _as_blocks(fr)
+    E, I, rho = fr._args(None, None, None)
+    x = jnp.asarray(np.random.default_rng(9).normal(size=(fr.NL, fr.n2, 3)), fr.dtype)
+    for f in ("_transport", "_transport_T"):
+        ya, yb = np.asarray(getattr(fr.op, f)(x, rho)), np.asarray(getattr(dense, f)(x, rho))
+        assert np.max(np.abs(ya - yb)) <= tol(dtype, "link_layout") * np.max(np.abs(yb)), f
+    # the power rows carry light: without them the matvec differs by far more than rounding
+    bare = dict(fr._arrays(), Kp=jnp.zeros_like(fr.Kp))
+    y0 = np.asarray(transport.Operator(fr._static, bare)._transport(x, rho))
+    yb = np.asarray(dense._transport(x, rho))
+    assert np.max(np.abs(y0 - yb)) > 1e3 * tol(dtype, "link_layout") * np.max(np.abs(yb))
+    X, res, _ = fr.solve_residual()
+    assert res <= LINEAR_OK[dtype] and fr.gmres_stop in ("tolerance", "no_gain", "slow_gain"), (res, fr.gmres_stop)
+    r = np.asarray(fr.op._source(E, I, rho)) - (np.asarray(X) - np.asarray(dense._transport(X, rho)))
+    assert np.max(np.abs(r)) <= 10 * res * np.max(np.abs(np.asarray(fr.op._source(E, I, rho)))), "dense residual"

@@ -58,7 +58,8 @@ SKIP_REFINED = 0.0
 def _gauss_seidel(static, arrays, E, I, rho, tol: float, max_iter: int, groups: int = GS_GROUPS):
     """Leaf coefficients of B = E + rho T B + rho S I by block Gauss-Seidel sweeps over the frozen links.
 
-    The links (sorted by receiver) are cut into ``groups`` groups (one group: Jacobi sweeps); each group
+    The block links (sorted by receiver) are cut into ``groups`` groups, the power rows one more group
+    after them (one group and no power links: Jacobi sweeps); each group
     gathers from the current B, its received radiosity replaces its previous one, and B is pushed again
     before the next group, so later groups see the light the earlier ones just delivered. Stops when a
     sweep changes B by less than tol times the largest transported part |B - b| (plus 8 ulp), as the
@@ -79,24 +80,32 @@ def _gauss_seidel(static, arrays, E, I, rho, tol: float, max_iter: int, groups: 
     ulp8 = jnp.asarray(8 * jnp.finfo(b.dtype).eps, b.dtype)
 
     def group(c, g):
-        x, R, Ys = c
+        x, R, Ys, Yp = c
         Y = op._link_products(K[g], emi[g], op._pull_shots(x))
         R = R.at[rec[g]].add(Y - Ys[g], indices_are_sorted=True)
-        return (b + op._push(R * rho_n), R, Ys.at[g].set(Y)), None
+        return (b + op._push(R * rho_n), R, Ys.at[g].set(Y), Yp), None
+
+    def power(c):  # the power rows (one row per link, into the receiver's constant coefficient): a last group
+        x, R, Ys, Yp = c
+        Y = op._power_products(op._pull_shots(x))
+        R = R.at[op.rec_p, 0].add(Y - Yp, indices_are_sorted=True)
+        return b + op._push(R * rho_n), R, Ys, Y
 
     def cond(c):
-        x, _, _, dx, it = c
+        x, _, _, _, dx, it = c
         return (dx > 0) & (it < max_iter)
 
     def body(c):
-        x, R, Ys, _, it = c
-        (x1, R, Ys), _ = jax.lax.scan(group, (x, R, Ys), jnp.arange(G))
+        x, R, Ys, Yp, _, it = c
+        (x1, R, Ys, Yp), _ = jax.lax.scan(group, (x, R, Ys, Yp), jnp.arange(G))
+        x1, R, Ys, Yp = power((x1, R, Ys, Yp))
         bound = tol * jnp.max(jnp.abs(x1 - b)) + ulp8 * jnp.abs(x1)
-        return x1, R, Ys, jnp.sum(jnp.abs(x1 - x) > bound), it + 1
+        return x1, R, Ys, Yp, jnp.sum(jnp.abs(x1 - x) > bound), it + 1
 
     R0 = jnp.zeros((op.N, n2, 3), b.dtype)
     Y0 = jnp.zeros((G, C, n2, 3), b.dtype)
-    x, _, _, _, it = jax.lax.while_loop(cond, body, (b, R0, Y0, jnp.asarray(1), jnp.asarray(0)))
+    P0 = jnp.zeros((op.Kp.shape[0], 3), b.dtype)
+    x, _, _, _, _, it = jax.lax.while_loop(cond, body, (b, R0, Y0, P0, jnp.asarray(1), jnp.asarray(0)))
     return x, it
 
 

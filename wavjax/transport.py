@@ -88,7 +88,7 @@ LINK_QUANTUM = sharding.MATVEC_BLOCK  # smallest step, per device (so ``sharding
 
 
 def link_bucket(n: int) -> int:
-    """Padded area-link rows of a frozen operator of n links (power links included)."""
+    """Padded rows of a frozen operator of n area links (block links and power rows, each padded apart)."""
     return fine_bucket(n, LINK_STEPS, LINK_QUANTUM * sharding.local_devices())
 
 
@@ -396,9 +396,21 @@ class Operator:
         """A X: leaves to leaves f[NL,n2,3], linear in X."""
         if not self.has_area:  # direct light only (e.g. one plane under a point light)
             return jnp.zeros_like(X)
-        Y = self._link_products(self.K, self.emi, self._pull_shots(X))
+        Xs = self._pull_shots(X)
+        Y = self._link_products(self.K, self.emi, Xs)
         R = jnp.zeros((self.N, self.n2, 3), X.dtype).at[self.rec].add(Y, indices_are_sorted=True)
+        R = R.at[self.rec_p, 0].add(self._power_products(Xs), indices_are_sorted=True)
         return self._push(R * rho[self.node_surface][:, None, :])
+
+    def _power_products(self, Xs):
+        """Power links' rows: Kp[l] . Xs[emi_p[l]] per link and channel f[Lp, 3] (coefficient 0 of the receiver)."""
+        return sharding.per_link(
+            lambda Kp, i, X: jnp.einsum("la,lac->lc", Kp, X[i]),
+            (self.Kp, self.emi_p),
+            (Xs,),
+            n=self.devices,
+            block=sharding.MATVEC_BLOCK,
+        )
 
     def _transport_T(self, Y, rho):
         """A^T Y: the exact transpose of ``_transport`` (adjoint solves), f[NL,n2,3]."""
@@ -411,6 +423,9 @@ class Operator:
         Z = self._link_products(self.K, self.rec, G, transpose=True)  # K^T (matmul: 3x faster than einsum)
         o = self.emi_sort
         Hx = jnp.zeros((self.NX, self.n2, 3), Y.dtype).at[self.emi[o]].add(Z[o], indices_are_sorted=True)
+        Zp = self.Kp[:, :, None] * G[self.rec_p, 0][:, None, :]  # the power rows' transpose: Kp[l]^T g_0
+        o = self.emi_p_sort
+        Hx = Hx.at[self.emi_p[o]].add(Zp[o], indices_are_sorted=True)
         Hx = self._down(Hx, self.xchunk, self.xparent, self.xpull_idx, transpose=True)[self.xleaf_pos]
         # W_k^T h = wbar h + bhat (d . h)
         dh = jnp.einsum("lac,lac->lc", self.xleaf_d, Hx)
@@ -646,7 +661,9 @@ class FrozenTransport:
 
     Shapes: N nodes (breadth-first order), NL leaves (order ``leaves``: solution node ids),
     NX nodes of the per-shot weighted emitter trees, n2 = k*k coefficients, 3 channels,
-    La / Lp area / point-light links (padded to bucket sizes).
+    La / Lp area / point-light links (padded to bucket sizes); area links are block links K f[La, n2, n2] and
+    power links, one row each (only their receiver's constant coefficient): Kp f[Lpw, n2] (26 % of an office
+    pass's area links, which as 9 x 9 blocks were ~20 % of the matvec and of K).
     """
 
     def __init__(self, solution, block_cache: BlockCache | None = None):
@@ -782,14 +799,17 @@ class FrozenTransport:
             exact, p_emi, p_rec, p_shot, K_p = cache.frozen_power(h, shots, self.k, self.q, self._np_dtype)
         if len(p_emi) or exact.any():
             exact_power.drop_constant_rows(h, rec, K, exact)
-            pad = np.zeros((link_bucket(L + len(p_emi)) - L - len(p_emi),) + K.shape[1:], K.dtype)
-            K = np.concatenate([K[:L], K_p, pad])
-            emi, rec, shot = np.concatenate([emi, p_emi]), np.concatenate([rec, p_rec]), np.concatenate([shot, p_shot])
-            L, n = len(rec), len(K)
+        # power links are one row each (their blocks are zero but for the constant row): f[Lp, n2], after the
+        # block links in ``_link_shot`` / ``_emi_node`` order
+        Lp = len(p_emi)
+        self.n_power_links = Lp
+        self._p_rec = self._new[p_rec]
+        self.Kp = _pad_rows(np.asarray(K_p[:, 0, :], self._np_dtype), link_bucket(Lp))
+        emi, shot = np.concatenate([emi, p_emi]), np.concatenate([shot, p_shot])
         self.n_area_links = L
         self._area_shot_ids = ids  # index into solution.links of each area shot
         self._area_shooter = [sl.shooter for sl in shots]
-        self._emi_node = self._new[emi]  # global (breadth-first) node of each link's emitter, host
+        self._emi_node = self._new[emi]  # global (breadth-first) node of each link's emitter (block, then power links)
         self._link_shot = shot
         # host arrays until ``_store_links`` sorts them by receiver: one transfer each, no eager gathers on the device
         self.valid_area = jnp.asarray(np.arange(n) < L)
@@ -832,7 +852,11 @@ class FrozenTransport:
         st, arrs, op = self._static, self._arrays(), self.op
         U = op._push(op._root_emission(E))
         B = U
-        K, rec, emi, link_shot = np.asarray(self.K), np.asarray(self.rec), self._emi_node, self._link_shot
+        L, Lp = self.n_area_links, self.n_power_links
+        K = np.zeros((L + Lp, self.n2, self.n2), self._np_dtype)  # the power rows as blocks (row 0): one shot at a time
+        K[:L], K[L:, 0] = np.asarray(self.K)[:L], np.asarray(self.Kp)[:Lp]
+        rec = np.concatenate([np.asarray(self.rec)[:L], self._p_rec])
+        emi, link_shot = self._emi_node, self._link_shot
         v, prec, plight = np.asarray(self.v), np.asarray(self.prec), np.asarray(self.plight)
         U_shot = []
         a = 0
@@ -911,7 +935,7 @@ class FrozenTransport:
             np.stack([arrs[j][r] for j, r in zip(shot_x[xl], rank[src], strict=True)]) if len(xl) else np.zeros(shape)
         )
         self._store_expanded(shot_x, g_x, xparent, bounds, xl, src, pick(wbar, (0, 3)), pick(corr, (0, self.n2, 3)))
-        self._store_links(find(self._link_shot, self._emi_node) if self.n_area_links else np.zeros(0, np.int64))
+        self._store_links(find(self._link_shot, self._emi_node) if len(self._emi_node) else np.zeros(0, np.int64))
         self.leaf_bhat = jnp.asarray(bhat, self.dtype)
 
     def _build_identity_weights(self):
@@ -939,7 +963,7 @@ class FrozenTransport:
         src = leaf_of_g[g_x[xl]]
         ones, zeros = np.ones((len(xl), 3)), np.zeros((len(xl), self.n2, 3))
         self._store_expanded(shot_x, g_x, xparent, bounds, xl, src, ones, zeros)
-        self._store_links(pos[self._emi_node] if self.n_area_links else np.zeros(0, np.int64))
+        self._store_links(pos[self._emi_node] if len(self._emi_node) else np.zeros(0, np.int64))
         self.leaf_bhat = jnp.zeros((self.NL, self.n2, 3), self.dtype)  # multiplies a zero correction
 
     def _store_expanded(self, shot_x, g_x, xparent, bounds, xl, src, wbar, corr):
@@ -966,21 +990,32 @@ class FrozenTransport:
         self.xsrc_sort = jnp.asarray(np.argsort(src, kind="stable"), jnp.int32)
 
     def _store_links(self, emi_x):
-        """Links sorted by receiver, with each link's emitter as a node of the expanded trees."""
-        n = len(self.K)
+        """Block links and power rows, each sorted by receiver, with each link's emitter as a node of the
+        expanded trees (emi_x: block links, then power links)."""
+        n, n_p = len(self.K), len(self.Kp)
         # links sorted by receiver (sorted scatter in A), and the permutation that sorts them by emitter (in A^T)
-        L = self.n_area_links
+        L, Lp = self.n_area_links, self.n_power_links
         by_rec = np.argsort(np.asarray(self.rec)[:L], kind="stable")
-        self._emi_node, self._link_shot = self._emi_node[by_rec], self._link_shot[by_rec]
-        emi_x = self._xnew[emi_x[by_rec]] if L else emi_x
+        by_rec_p = np.argsort(self._p_rec, kind="stable")
+        order = np.concatenate([by_rec, L + by_rec_p])
+        self._emi_node, self._link_shot = self._emi_node[order], self._link_shot[order]
+        emi_x = self._xnew[emi_x[order]] if L + Lp else emi_x
         perm = np.concatenate([by_rec, np.arange(L, n)])
         self.K = jnp.asarray(np.asarray(self.K)[perm], self.dtype)
         self.rec = jnp.asarray(np.asarray(self.rec)[perm], jnp.int32)
-        self.emi = jnp.asarray(_pad_rows(emi_x, n), jnp.int32)
+        self.emi = jnp.asarray(_pad_rows(emi_x[:L], n), jnp.int32)
         self.emi_sort = jnp.asarray(np.argsort(np.asarray(self.emi), kind="stable"), jnp.int32)
+        perm_p = np.concatenate([by_rec_p, np.arange(Lp, n_p)])
+        self.Kp = jnp.asarray(np.asarray(self.Kp)[perm_p], self.dtype)
+        # padded rows: zero rows into the last receiver (sorted scatter), from expanded node 0
+        last = int(self._p_rec[by_rec_p[-1]]) if Lp else 0
+        self.rec_p = jnp.asarray(np.concatenate([self._p_rec[by_rec_p], np.full(n_p - Lp, last)]), jnp.int32)
+        self.emi_p = jnp.asarray(_pad_rows(emi_x[L:], n_p), jnp.int32)
+        self.emi_p_sort = jnp.asarray(np.argsort(np.asarray(self.emi_p), kind="stable"), jnp.int32)
 
     # -- memory --------------------------------------------------------------------------------------------
-    _STORED = ("K", "rec", "emi", "emi_sort", "valid_area", "v", "prec", "plight", "valid_point", "xparent",
+    _STORED = ("K", "rec", "emi", "emi_sort", "valid_area", "Kp", "rec_p", "emi_p", "emi_p_sort", "v", "prec", "plight",
+               "valid_point", "xparent",
                "xup_order", "xpull_idx", "xleaf_pos", "xleaf_src", "xsrc_sort", "xleaf_wbar", "xleaf_d", "leaf_bhat",
                "parent", "up_order",
                "push_idx", "pull_idx", "node_surface", "leaf_pos", "leaf_surface", "root_pos", "root_sqrt_area",
@@ -992,7 +1027,8 @@ class FrozenTransport:
 
     @property
     def _static(self) -> tuple:
-        has_area, has_point = self.n_area_links > 0, getattr(self, "n_point_links", 0) > 0
+        has_area = self.n_area_links + getattr(self, "n_power_links", 0) > 0
+        has_point = getattr(self, "n_point_links", 0) > 0
         return (self.chunk, getattr(self, "xchunk", 1), self.N, getattr(self, "NX", 0), self.NL, self.n2,
                 has_area, has_point, sharding.local_devices())  # fmt: skip
 
