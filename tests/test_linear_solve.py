@@ -248,7 +248,7 @@ def test_power_rows_equal_dense_blocks(dtype):
     its power links as single rows Kp f[Lp, n2]; the matvec and its transpose equal those of the same links
     stored as blocks with one nonzero row (the layout before; brute force over the same arrays) to a few ulp
     (``link_layout``: 1e-14 / 1e-6 relative max), and not without the rows; Kp takes n2 numbers a power
-    link, not n2^2; the GMRES solution solves the dense-block system too."""
+    link, not n2^2; zero blocks are not stored; the GMRES solution solves the dense-block system too."""
     cfg = wj.SolverConfig(method="galerkin", basis="M2", dtype=dtype, eps=5e-2, min_area=5e-2)
     sol = GalerkinSolver(_closed_room(), cfg).run()
     fr = FrozenTransport(sol)
@@ -256,6 +256,14 @@ def test_power_rows_equal_dense_blocks(dtype):
     assert Lp > 0 and L > 0, (L, Lp)
     assert np.asarray(fr.Kp).shape == (transport.link_bucket(Lp), fr.n2)
     assert np.all(np.asarray(fr.Kp)[Lp:] == 0) and np.all(np.asarray(fr.K)[L:] == 0)
+    # zero blocks (links that deliver nothing) are not stored: every stored block is nonzero, and with the
+    # dropped ones they are the solution's area links
+    assert np.all(np.any(np.asarray(fr.K)[:L] != 0, axis=(1, 2)))
+    assert np.all(np.any(np.asarray(fr.Kp)[:Lp] != 0, axis=1))
+    pe = [sol.links[i].power_emitter for i in fr._area_shot_ids]
+    n_power = sum(0 if p is None else len(p) for p in pe)
+    n_links = sum(len(sol.links[i].receiver) for i in fr._area_shot_ids)
+    assert L + Lp + fr.n_zero_links == n_links + n_power, (L, Lp, fr.n_zero_links, n_links, n_power)
     assert np.all(np.diff(np.asarray(fr.rec_p)) >= 0)  # sorted scatter, padded rows included
     assert fr.memory()["Kp"] == len(fr.Kp) * fr.n2 * np.dtype(fr._np_dtype).itemsize
     dense = _as_blocks(fr)

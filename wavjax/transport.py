@@ -799,12 +799,25 @@ class FrozenTransport:
             exact, p_emi, p_rec, p_shot, K_p = cache.frozen_power(h, shots, self.k, self.q, self._np_dtype)
         if len(p_emi) or exact.any():
             exact_power.drop_constant_rows(h, rec, K, exact)
+        # links whose block is zero (no visible part, or an exact link's power all in its power links) deliver
+        # nothing: not stored (a third of an office pass's block links; the matvec only adds exact zeros less);
+        # ``n_zero_links`` counts them, power links included
+        live = np.nonzero(np.any(K[:L] != 0, axis=(1, 2)))[0]
+        self.n_zero_links = L - len(live)
+        if len(live) < L:
+            emi, rec, shot, L = emi[live], rec[live], shot[live], len(live)
+            n = link_bucket(L)
+            K = _pad_rows(K[live], n)
         # power links are one row each (their blocks are zero but for the constant row): f[Lp, n2], after the
         # block links in ``_link_shot`` / ``_emi_node`` order
+        rows = K_p[:, 0, :]
+        live = np.nonzero(np.any(rows != 0, axis=1))[0]  # a zero row (nothing visible) delivers nothing either
+        self.n_zero_links += len(rows) - len(live)
+        p_emi, p_rec, p_shot, rows = p_emi[live], p_rec[live], p_shot[live], rows[live]
         Lp = len(p_emi)
         self.n_power_links = Lp
         self._p_rec = self._new[p_rec]
-        self.Kp = _pad_rows(np.asarray(K_p[:, 0, :], self._np_dtype), link_bucket(Lp))
+        self.Kp = _pad_rows(np.asarray(rows, self._np_dtype), link_bucket(Lp))
         emi, shot = np.concatenate([emi, p_emi]), np.concatenate([shot, p_shot])
         self.n_area_links = L
         self._area_shot_ids = ids  # index into solution.links of each area shot
@@ -1008,8 +1021,9 @@ class FrozenTransport:
         perm_p = np.concatenate([by_rec_p, np.arange(Lp, n_p)])
         self.Kp = jnp.asarray(np.asarray(self.Kp)[perm_p], self.dtype)
         # padded rows: zero rows into the last receiver (sorted scatter), from expanded node 0
-        last = int(self._p_rec[by_rec_p[-1]]) if Lp else 0
-        self.rec_p = jnp.asarray(np.concatenate([self._p_rec[by_rec_p], np.full(n_p - Lp, last)]), jnp.int32)
+        self._p_rec = self._p_rec[by_rec_p]  # host, in the order of Kp (``replay`` reads it)
+        last = int(self._p_rec[-1]) if Lp else 0
+        self.rec_p = jnp.asarray(np.concatenate([self._p_rec, np.full(n_p - Lp, last)]), jnp.int32)
         self.emi_p = jnp.asarray(_pad_rows(emi_x[L:], n_p), jnp.int32)
         self.emi_p_sort = jnp.asarray(np.argsort(np.asarray(self.emi_p), kind="stable"), jnp.int32)
 
