@@ -58,8 +58,8 @@ SKIP_REFINED = 0.0
 def _gauss_seidel(static, arrays, E, I, rho, tol: float, max_iter: int, groups: int = GS_GROUPS):
     """Leaf coefficients of B = E + rho T B + rho S I by block Gauss-Seidel sweeps over the frozen links.
 
-    The block links (sorted by receiver) are cut into ``groups`` groups, the power rows one more group
-    after them (one group and no power links: Jacobi sweeps); each group
+    The block links and the power rows (each sorted by receiver) are cut into ``groups`` groups (one
+    group: Jacobi sweeps), group g taking the g-th part of each; each group
     gathers from the current B, its received radiosity replaces its previous one, and B is pushed again
     before the next group, so later groups see the light the earlier ones just delivered. Stops when a
     sweep changes B by less than tol times the largest transported part |B - b| (plus 8 ulp), as the
@@ -69,27 +69,27 @@ def _gauss_seidel(static, arrays, E, I, rho, tol: float, max_iter: int, groups: 
     if not op.has_area:
         return b, jnp.asarray(0)
     L, n2 = op.K.shape[0], op.K.shape[1]
-    G = min(groups, L)
-    C = -(-L // G)
-    pad = G * C - L  # zero blocks into the last receiver: they deliver nothing
+    G = min(groups, max(L, op.Kp.shape[0]))
+    C, Cp = -(-L // G), -(-op.Kp.shape[0] // G)
+    pad, pad_p = G * C - L, G * Cp - op.Kp.shape[0]  # zero blocks / rows into the last receiver: they deliver nothing
     K = jnp.concatenate([op.K, jnp.zeros((pad,) + op.K.shape[1:], op.K.dtype)]).reshape(G, C, n2, n2)
     emi = jnp.concatenate([op.emi, jnp.zeros(pad, op.emi.dtype)]).reshape(G, C)
     rec = jnp.concatenate([op.rec, jnp.full(pad, op.rec[-1], op.rec.dtype)]).reshape(G, C)
+    Kp = jnp.concatenate([op.Kp, jnp.zeros((pad_p, n2), op.Kp.dtype)]).reshape(G, Cp, n2)
+    emi_p = jnp.concatenate([op.emi_p, jnp.zeros(pad_p, op.emi_p.dtype)]).reshape(G, Cp)
+    rec_p = jnp.concatenate([op.rec_p, jnp.full(pad_p, op.rec_p[-1], op.rec_p.dtype)]).reshape(G, Cp)
     rho_n = rho[op.node_surface][:, None, :]
     tol = jnp.asarray(tol, b.dtype)
     ulp8 = jnp.asarray(8 * jnp.finfo(b.dtype).eps, b.dtype)
 
-    def group(c, g):
+    def group(c, g):  # a group of block links and a group of power rows (one row each, coefficient 0)
         x, R, Ys, Yp = c
-        Y = op._link_products(K[g], emi[g], op._pull_shots(x))
+        Xs = op._pull_shots(x)
+        Y = op._link_products(K[g], emi[g], Xs)
         R = R.at[rec[g]].add(Y - Ys[g], indices_are_sorted=True)
-        return (b + op._push(R * rho_n), R, Ys.at[g].set(Y), Yp), None
-
-    def power(c):  # the power rows (one row per link, into the receiver's constant coefficient): a last group
-        x, R, Ys, Yp = c
-        Y = op._power_products(op._pull_shots(x))
-        R = R.at[op.rec_p, 0].add(Y - Yp, indices_are_sorted=True)
-        return b + op._push(R * rho_n), R, Ys, Y
+        P = jnp.einsum("la,lac->lc", Kp[g], Xs[emi_p[g]])
+        R = R.at[rec_p[g], 0].add(P - Yp[g], indices_are_sorted=True)
+        return (b + op._push(R * rho_n), R, Ys.at[g].set(Y), Yp.at[g].set(P)), None
 
     def cond(c):
         x, _, _, _, dx, it = c
@@ -98,13 +98,12 @@ def _gauss_seidel(static, arrays, E, I, rho, tol: float, max_iter: int, groups: 
     def body(c):
         x, R, Ys, Yp, _, it = c
         (x1, R, Ys, Yp), _ = jax.lax.scan(group, (x, R, Ys, Yp), jnp.arange(G))
-        x1, R, Ys, Yp = power((x1, R, Ys, Yp))
         bound = tol * jnp.max(jnp.abs(x1 - b)) + ulp8 * jnp.abs(x1)
         return x1, R, Ys, Yp, jnp.sum(jnp.abs(x1 - x) > bound), it + 1
 
     R0 = jnp.zeros((op.N, n2, 3), b.dtype)
     Y0 = jnp.zeros((G, C, n2, 3), b.dtype)
-    P0 = jnp.zeros((op.Kp.shape[0], 3), b.dtype)
+    P0 = jnp.zeros((G, Cp, 3), b.dtype)
     x, _, _, _, _, it = jax.lax.while_loop(cond, body, (b, R0, Y0, P0, jnp.asarray(1), jnp.asarray(0)))
     return x, it
 
