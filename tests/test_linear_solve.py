@@ -192,11 +192,12 @@ def test_fine_link_rows_equal_power_of_two_rows(dtype, monkeypatch):
         monkeypatch.setattr(transport, "LINK_STEPS", steps)
         frs[steps] = FrozenTransport(sol)
     a, b = frs[0], frs[4]
-    L = a.n_area_links
-    assert b.n_area_links == L and L < len(b.K) < len(a.K) == bucket(L), (L, len(b.K), len(a.K))
-    assert np.array_equal(np.asarray(a.K)[:L], np.asarray(b.K)[:L])
-    assert np.array_equal(np.asarray(a.rec)[:L], np.asarray(b.rec)[:L])
-    assert np.array_equal(np.asarray(a.emi)[:L], np.asarray(b.emi)[:L])
+    L, Lp = a.n_area_links, a.n_power_links  # block links and power rows, each padded apart
+    assert (b.n_area_links, b.n_power_links) == (L, Lp) and (len(a.K), len(a.Kp)) == (bucket(L), bucket(Lp))
+    assert L <= len(b.K) <= len(a.K) and Lp <= len(b.Kp) <= len(a.Kp)
+    assert len(b.K) + len(b.Kp) < len(a.K) + len(a.Kp), (L, Lp, len(b.K), len(b.Kp), len(a.K), len(a.Kp))
+    for f, m in (("K", L), ("rec", L), ("emi", L), ("Kp", Lp), ("rec_p", Lp), ("emi_p", Lp)):
+        assert np.array_equal(np.asarray(getattr(a, f))[:m], np.asarray(getattr(b, f))[:m]), f
     E, I, rho = a._args(None, None, None)
     x = jnp.asarray(np.random.default_rng(5).normal(size=(a.NL, a.n2, 3)), a.dtype)
     for f in ("_transport", "_transport_T"):
