@@ -76,8 +76,8 @@ from .padding import fine_bucket
 from .quadrature import gauss_square
 from .supports import SupportEdges
 
-__all__ = ["freeze", "FrozenTransport", "BlockCache", "Probe", "point_vectors", "restarted_gmres", "link_bucket",
-           "LINK_STEPS", "LINK_QUANTUM"]  # fmt: skip
+__all__ = ["freeze", "FrozenTransport", "BlockCache", "Probe", "point_vectors", "restarted_gmres", "GMRES_STOPS",
+           "MIN_GAIN", "GAIN_BAND", "link_bucket", "LINK_STEPS", "LINK_QUANTUM"]  # fmt: skip
 
 _CHUNK = 4096  # links per block computation (bounds the kernel's temporaries)
 # Area-link rows (K, rec, emi) are padded to ``padding.fine_bucket``: LINK_STEPS shapes per octave, each a multiple
@@ -88,7 +88,7 @@ LINK_QUANTUM = sharding.MATVEC_BLOCK  # smallest step, per device (so ``sharding
 
 
 def link_bucket(n: int) -> int:
-    """Padded area-link rows of a frozen operator of n links (power links included)."""
+    """Padded rows of a frozen operator of n area links (block links and power rows, each padded apart)."""
     return fine_bucket(n, LINK_STEPS, LINK_QUANTUM * sharding.local_devices())
 
 
@@ -164,25 +164,44 @@ LINEAR_SOLVERS = ("jacobi", "gmres", "bicgstab")
 _RESTART = 30  # GMRES restart length
 
 
-def restarted_gmres(matvec, b, x0, tol: float, max_restarts: int, restart: int = _RESTART):
+# Why a restarted GMRES stopped (``restarted_gmres``' third result; galerkin's stats name them)
+GMRES_STOPS = ("tolerance", "max_restarts", "no_gain", "slow_gain")
+MIN_GAIN = 0.1  # a restart near the tolerance that lowers the true residual by less than this fraction ends the solve
+GAIN_BAND = 10.0  # ... where its residual is within this factor of the tolerance
+
+
+def restarted_gmres(
+    matvec, b, x0, tol: float, max_restarts: int, restart: int = _RESTART, min_gain: float = MIN_GAIN,
+    band: float = GAIN_BAND,
+):  # fmt: skip
     """M x = b by GMRES(restart) from x0, restart by restart (jax's GMRES, one restart a call): stops when
-    the true residual |b - M x|_2 <= tol |b|_2, after ``max_restarts``, or when a restart does not lower
-    the true residual below the best one so far; returns (the best iterate, restarts run).
+    the true residual r = |b - M x|_2 <= tol |b|_2 ("tolerance"), after ``max_restarts``, when a restart
+    does not lower r below the best one so far ("no_gain"), or when a restart ends within ``band`` x the
+    tolerance having lowered r by less than the fraction ``min_gain`` ("slow_gain"); returns (the best
+    iterate, restarts run, index of the reason in ``GMRES_STOPS``).
 
     In exact arithmetic every restart lowers the residual (GMRES minimises it over a space that holds
     the current iterate), so a restart that does not is rounding. In float32 the office rooms' residual
     reaches ~1e-5 relative (the tolerance) in two or three restarts and then wanders between 0.6e-5 and
     2.6e-5; jax's own restart loop, which stops on the tolerance alone, kept restarting until a wander
-    happened to fall below it (22 restarts of one pass at k = 2, see benchmarks/README.md).
+    happened to fall below it (22 restarts of one pass at k = 2, see benchmarks/README.md). Near the
+    floor a restart can also still gain a little each time (17 restarts of one k = 4 office pass, each a
+    few per cent): a full restart of a well-conditioned I - rho T gains orders of magnitude, so a gain
+    under ``min_gain`` next to the tolerance is the floor too. Far above the tolerance (r > band x tol) a
+    slow restart is not taken as the floor: the solve goes on (stiff systems, rho near 1).
     """
+    if not (0.0 <= min_gain < 1.0):
+        raise ValueError(f"restarted_gmres: min_gain must be in [0, 1), got {min_gain}")
+    if not band >= 1.0:
+        raise ValueError(f"restarted_gmres: band must be >= 1, got {band}")
     atol = tol * jnp.linalg.norm(b)
 
     def norm_r(x):
         return jnp.linalg.norm(b - matvec(x))
 
     def cond(c):
-        _, r, it, stalled = c
-        return (r > atol) & (it < max_restarts) & ~stalled
+        _, r, it, stop = c
+        return (r > atol) & (it < max_restarts) & (stop == 0)
 
     def body(c):
         x, r, it, _ = c
@@ -191,21 +210,25 @@ def restarted_gmres(matvec, b, x0, tol: float, max_restarts: int, restart: int =
         )[0]
         r1 = norm_r(x1)
         better = r1 < r  # NaN: not better, the loop stops and the caller sees the NaN residual
-        return jnp.where(better, x1, x), jnp.where(better, r1, r), it + 1, ~better
+        slow = better & (r1 > (1.0 - min_gain) * r) & (r1 > atol) & (r1 <= band * atol)
+        stop = jnp.where(better, jnp.where(slow, 3, 0), 2)
+        return jnp.where(better, x1, x), jnp.where(better, r1, r), it + 1, stop
 
-    x, _, it, _ = jax.lax.while_loop(cond, body, (x0, norm_r(x0), jnp.asarray(0), jnp.asarray(False)))
-    return x, it
+    x, r, it, stop = jax.lax.while_loop(cond, body, (x0, norm_r(x0), jnp.asarray(0), jnp.asarray(0)))
+    stop = jnp.where(stop != 0, stop, jnp.where(r <= atol, 0, 1))
+    return x, it, stop
 
 
 def _linear_solve(matvec, b, linear: str, tol: float, max_iter: int, x0=None):
     """M x = b by Jacobi (Richardson) sweeps or a Krylov method (tol: relative residual for Krylov), from
-    x0 (default b): (x, restarts of GMRES / 0)."""
+    x0 (default b): (x, restarts of GMRES / 0, GMRES's stop: index in ``GMRES_STOPS`` / -1)."""
     x0 = b if x0 is None else x0
+    none = jnp.asarray(0), jnp.asarray(-1)
     if linear == "jacobi":
-        return _richardson(matvec, b, tol, max_iter, x0), jnp.asarray(0)
+        return _richardson(matvec, b, tol, max_iter, x0), *none
     if linear == "gmres":
         return restarted_gmres(matvec, b, x0, tol, max(1, max_iter // _RESTART))
-    return _KRYLOV[linear](matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=max_iter)[0], jnp.asarray(0)
+    return _KRYLOV[linear](matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=max_iter)[0], *none
 
 
 def _bfs_order(h) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
@@ -373,9 +396,21 @@ class Operator:
         """A X: leaves to leaves f[NL,n2,3], linear in X."""
         if not self.has_area:  # direct light only (e.g. one plane under a point light)
             return jnp.zeros_like(X)
-        Y = self._link_products(self.K, self.emi, self._pull_shots(X))
+        Xs = self._pull_shots(X)
+        Y = self._link_products(self.K, self.emi, Xs)
         R = jnp.zeros((self.N, self.n2, 3), X.dtype).at[self.rec].add(Y, indices_are_sorted=True)
+        R = R.at[self.rec_p, 0].add(self._power_products(Xs), indices_are_sorted=True)
         return self._push(R * rho[self.node_surface][:, None, :])
+
+    def _power_products(self, Xs):
+        """Power links' rows: Kp[l] . Xs[emi_p[l]] per link and channel f[Lp, 3] (coefficient 0 of the receiver)."""
+        return sharding.per_link(
+            lambda Kp, i, X: jnp.einsum("la,lac->lc", Kp, X[i]),
+            (self.Kp, self.emi_p),
+            (Xs,),
+            n=self.devices,
+            block=sharding.MATVEC_BLOCK,
+        )
 
     def _transport_T(self, Y, rho):
         """A^T Y: the exact transpose of ``_transport`` (adjoint solves), f[NL,n2,3]."""
@@ -388,6 +423,9 @@ class Operator:
         Z = self._link_products(self.K, self.rec, G, transpose=True)  # K^T (matmul: 3x faster than einsum)
         o = self.emi_sort
         Hx = jnp.zeros((self.NX, self.n2, 3), Y.dtype).at[self.emi[o]].add(Z[o], indices_are_sorted=True)
+        Zp = self.Kp[:, :, None] * G[self.rec_p, 0][:, None, :]  # the power rows' transpose: Kp[l]^T g_0
+        o = self.emi_p_sort
+        Hx = Hx.at[self.emi_p[o]].add(Zp[o], indices_are_sorted=True)
         Hx = self._down(Hx, self.xchunk, self.xparent, self.xpull_idx, transpose=True)[self.xleaf_pos]
         # W_k^T h = wbar h + bhat (d . h)
         dh = jnp.einsum("lac,lac->lc", self.xleaf_d, Hx)
@@ -436,12 +474,12 @@ def _residual(static, arrays, X, E, I, rho):
 def _solve_residual(static, arrays, E, I, rho, tol, max_iter, linear, x0):
     """The solve from x0 (not differentiable: no ``custom_linear_solve``) and ``_residual`` of its
     solution in one compiled program (a galerkin pass compiles one): (X, residual, X at every node,
-    GMRES restarts)."""
+    GMRES restarts, GMRES's stop)."""
     op = Operator(static, arrays)
     b = op._source(E, I, rho)
-    X, restarts = _linear_solve(lambda x: x - op._transport(x, rho), b, linear, tol, max_iter, x0)
+    X, restarts, stop = _linear_solve(lambda x: x - op._transport(x, rho), b, linear, tol, max_iter, x0)
     res, Bn = _residual(static, arrays, X, E, I, rho)
-    return X, res, Bn, restarts
+    return X, res, Bn, restarts, stop
 
 
 @partial(jax.jit, static_argnums=0)
@@ -623,7 +661,9 @@ class FrozenTransport:
 
     Shapes: N nodes (breadth-first order), NL leaves (order ``leaves``: solution node ids),
     NX nodes of the per-shot weighted emitter trees, n2 = k*k coefficients, 3 channels,
-    La / Lp area / point-light links (padded to bucket sizes).
+    La / Lp area / point-light links (padded to bucket sizes); area links are block links K f[La, n2, n2] and
+    power links, one row each (only their receiver's constant coefficient): Kp f[Lpw, n2] (26 % of an office
+    pass's area links, which as 9 x 9 blocks were ~20 % of the matvec and of K).
     """
 
     def __init__(self, solution, block_cache: BlockCache | None = None):
@@ -643,6 +683,7 @@ class FrozenTransport:
         self.max_iter = 10_000
         self.x0 = None  # start of ``solve_residual`` (None: b); galerkin sets the previous pass's solution
         self.restarts = 0  # GMRES restarts of the last ``solve_residual``
+        self.gmres_stop = None  # why it stopped (a name in ``GMRES_STOPS``; None for the other solvers)
         self.n_surfaces, self.n_lights = len(scene.surfaces), len(scene.point_lights)
         f = lambda a: jnp.asarray(a, self.dtype)  # noqa: E731
         i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
@@ -758,14 +799,30 @@ class FrozenTransport:
             exact, p_emi, p_rec, p_shot, K_p = cache.frozen_power(h, shots, self.k, self.q, self._np_dtype)
         if len(p_emi) or exact.any():
             exact_power.drop_constant_rows(h, rec, K, exact)
-            pad = np.zeros((link_bucket(L + len(p_emi)) - L - len(p_emi),) + K.shape[1:], K.dtype)
-            K = np.concatenate([K[:L], K_p, pad])
-            emi, rec, shot = np.concatenate([emi, p_emi]), np.concatenate([rec, p_rec]), np.concatenate([shot, p_shot])
-            L, n = len(rec), len(K)
+        # links whose block is zero (no visible part, or an exact link's power all in its power links) deliver
+        # nothing: not stored (a third of an office pass's block links; the matvec only adds exact zeros less);
+        # ``n_zero_links`` counts them, power links included
+        live = np.nonzero(np.any(K[:L] != 0, axis=(1, 2)))[0]
+        self.n_zero_links = L - len(live)
+        if len(live) < L:
+            emi, rec, shot, L = emi[live], rec[live], shot[live], len(live)
+            n = link_bucket(L)
+            K = _pad_rows(K[live], n)
+        # power links are one row each (their blocks are zero but for the constant row): f[Lp, n2], after the
+        # block links in ``_link_shot`` / ``_emi_node`` order
+        rows = K_p[:, 0, :]
+        live = np.nonzero(np.any(rows != 0, axis=1))[0]  # a zero row (nothing visible) delivers nothing either
+        self.n_zero_links += len(rows) - len(live)
+        p_emi, p_rec, p_shot, rows = p_emi[live], p_rec[live], p_shot[live], rows[live]
+        Lp = len(p_emi)
+        self.n_power_links = Lp
+        self._p_rec = self._new[p_rec]
+        self.Kp = _pad_rows(np.asarray(rows, self._np_dtype), link_bucket(Lp))
+        emi, shot = np.concatenate([emi, p_emi]), np.concatenate([shot, p_shot])
         self.n_area_links = L
         self._area_shot_ids = ids  # index into solution.links of each area shot
         self._area_shooter = [sl.shooter for sl in shots]
-        self._emi_node = self._new[emi]  # global (breadth-first) node of each link's emitter, host
+        self._emi_node = self._new[emi]  # global (breadth-first) node of each link's emitter (block, then power links)
         self._link_shot = shot
         # host arrays until ``_store_links`` sorts them by receiver: one transfer each, no eager gathers on the device
         self.valid_area = jnp.asarray(np.arange(n) < L)
@@ -808,7 +865,11 @@ class FrozenTransport:
         st, arrs, op = self._static, self._arrays(), self.op
         U = op._push(op._root_emission(E))
         B = U
-        K, rec, emi, link_shot = np.asarray(self.K), np.asarray(self.rec), self._emi_node, self._link_shot
+        L, Lp = self.n_area_links, self.n_power_links
+        K = np.zeros((L + Lp, self.n2, self.n2), self._np_dtype)  # the power rows as blocks (row 0): one shot at a time
+        K[:L], K[L:, 0] = np.asarray(self.K)[:L], np.asarray(self.Kp)[:Lp]
+        rec = np.concatenate([np.asarray(self.rec)[:L], self._p_rec])
+        emi, link_shot = self._emi_node, self._link_shot
         v, prec, plight = np.asarray(self.v), np.asarray(self.prec), np.asarray(self.plight)
         U_shot = []
         a = 0
@@ -887,7 +948,7 @@ class FrozenTransport:
             np.stack([arrs[j][r] for j, r in zip(shot_x[xl], rank[src], strict=True)]) if len(xl) else np.zeros(shape)
         )
         self._store_expanded(shot_x, g_x, xparent, bounds, xl, src, pick(wbar, (0, 3)), pick(corr, (0, self.n2, 3)))
-        self._store_links(find(self._link_shot, self._emi_node) if self.n_area_links else np.zeros(0, np.int64))
+        self._store_links(find(self._link_shot, self._emi_node) if len(self._emi_node) else np.zeros(0, np.int64))
         self.leaf_bhat = jnp.asarray(bhat, self.dtype)
 
     def _build_identity_weights(self):
@@ -915,7 +976,7 @@ class FrozenTransport:
         src = leaf_of_g[g_x[xl]]
         ones, zeros = np.ones((len(xl), 3)), np.zeros((len(xl), self.n2, 3))
         self._store_expanded(shot_x, g_x, xparent, bounds, xl, src, ones, zeros)
-        self._store_links(pos[self._emi_node] if self.n_area_links else np.zeros(0, np.int64))
+        self._store_links(pos[self._emi_node] if len(self._emi_node) else np.zeros(0, np.int64))
         self.leaf_bhat = jnp.zeros((self.NL, self.n2, 3), self.dtype)  # multiplies a zero correction
 
     def _store_expanded(self, shot_x, g_x, xparent, bounds, xl, src, wbar, corr):
@@ -942,21 +1003,33 @@ class FrozenTransport:
         self.xsrc_sort = jnp.asarray(np.argsort(src, kind="stable"), jnp.int32)
 
     def _store_links(self, emi_x):
-        """Links sorted by receiver, with each link's emitter as a node of the expanded trees."""
-        n = len(self.K)
+        """Block links and power rows, each sorted by receiver, with each link's emitter as a node of the
+        expanded trees (emi_x: block links, then power links)."""
+        n, n_p = len(self.K), len(self.Kp)
         # links sorted by receiver (sorted scatter in A), and the permutation that sorts them by emitter (in A^T)
-        L = self.n_area_links
+        L, Lp = self.n_area_links, self.n_power_links
         by_rec = np.argsort(np.asarray(self.rec)[:L], kind="stable")
-        self._emi_node, self._link_shot = self._emi_node[by_rec], self._link_shot[by_rec]
-        emi_x = self._xnew[emi_x[by_rec]] if L else emi_x
+        by_rec_p = np.argsort(self._p_rec, kind="stable")
+        order = np.concatenate([by_rec, L + by_rec_p])
+        self._emi_node, self._link_shot = self._emi_node[order], self._link_shot[order]
+        emi_x = self._xnew[emi_x[order]] if L + Lp else emi_x
         perm = np.concatenate([by_rec, np.arange(L, n)])
         self.K = jnp.asarray(np.asarray(self.K)[perm], self.dtype)
         self.rec = jnp.asarray(np.asarray(self.rec)[perm], jnp.int32)
-        self.emi = jnp.asarray(_pad_rows(emi_x, n), jnp.int32)
+        self.emi = jnp.asarray(_pad_rows(emi_x[:L], n), jnp.int32)
         self.emi_sort = jnp.asarray(np.argsort(np.asarray(self.emi), kind="stable"), jnp.int32)
+        perm_p = np.concatenate([by_rec_p, np.arange(Lp, n_p)])
+        self.Kp = jnp.asarray(np.asarray(self.Kp)[perm_p], self.dtype)
+        # padded rows: zero rows into the last receiver (sorted scatter), from expanded node 0
+        self._p_rec = self._p_rec[by_rec_p]  # host, in the order of Kp (``replay`` reads it)
+        last = int(self._p_rec[-1]) if Lp else 0
+        self.rec_p = jnp.asarray(np.concatenate([self._p_rec, np.full(n_p - Lp, last)]), jnp.int32)
+        self.emi_p = jnp.asarray(_pad_rows(emi_x[L:], n_p), jnp.int32)
+        self.emi_p_sort = jnp.asarray(np.argsort(np.asarray(self.emi_p), kind="stable"), jnp.int32)
 
     # -- memory --------------------------------------------------------------------------------------------
-    _STORED = ("K", "rec", "emi", "emi_sort", "valid_area", "v", "prec", "plight", "valid_point", "xparent",
+    _STORED = ("K", "rec", "emi", "emi_sort", "valid_area", "Kp", "rec_p", "emi_p", "emi_p_sort", "v", "prec", "plight",
+               "valid_point", "xparent",
                "xup_order", "xpull_idx", "xleaf_pos", "xleaf_src", "xsrc_sort", "xleaf_wbar", "xleaf_d", "leaf_bhat",
                "parent", "up_order",
                "push_idx", "pull_idx", "node_surface", "leaf_pos", "leaf_surface", "root_pos", "root_sqrt_area",
@@ -968,7 +1041,8 @@ class FrozenTransport:
 
     @property
     def _static(self) -> tuple:
-        has_area, has_point = self.n_area_links > 0, getattr(self, "n_point_links", 0) > 0
+        has_area = self.n_area_links + getattr(self, "n_power_links", 0) > 0
+        has_point = getattr(self, "n_point_links", 0) > 0
         return (self.chunk, getattr(self, "xchunk", 1), self.N, getattr(self, "NX", 0), self.NL, self.n2,
                 has_area, has_point, sharding.local_devices())  # fmt: skip
 
@@ -1033,7 +1107,8 @@ class FrozenTransport:
     def solve_residual(self) -> tuple[jax.Array, float, np.ndarray]:
         """``coefficients()`` and ``residual`` of them, at the scene's values, in one compiled call. Starts
         from ``self.x0`` (leaf coefficients f[NL, n2, 3], e.g. the previous galerkin pass's solution on
-        these leaves) when set, else from b; sets ``self.restarts`` (GMRES restarts run; 0 otherwise)."""
+        these leaves) when set, else from b; sets ``self.restarts`` (GMRES restarts run; 0 otherwise) and
+        ``self.gmres_stop`` (why GMRES stopped, a name in ``GMRES_STOPS``; None otherwise)."""
         E, I, rho = self._args(None, None, None)
         if self.linear not in LINEAR_SOLVERS:
             raise ValueError(f"linear: must be one of {LINEAR_SOLVERS}, got {self.linear!r}")
@@ -1042,8 +1117,11 @@ class FrozenTransport:
         x0 = None if self.x0 is None else jnp.asarray(self.x0, self.dtype)
         if x0 is not None and x0.shape != (self.NL, self.n2, 3):
             raise ValueError(f"x0: must have shape {(self.NL, self.n2, 3)}, got {x0.shape}")
-        X, res, Bn, restarts = _solve_residual(st, arrs, E, I, rho, float(tol), int(self.max_iter), self.linear, x0)
+        X, res, Bn, restarts, stop = _solve_residual(
+            st, arrs, E, I, rho, float(tol), int(self.max_iter), self.linear, x0
+        )
         self.restarts = int(restarts)
+        self.gmres_stop = GMRES_STOPS[int(stop)] if int(stop) >= 0 else None
         return X, float(res), np.asarray(Bn, np.float64)
 
     def residual(self, X, emission=None, intensity=None, reflectance=None) -> tuple[float, np.ndarray]:
