@@ -18,7 +18,6 @@ candidates CPU per solve and the solutions compared. Prints, asserts nothing.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import sys
 import time
@@ -30,18 +29,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # this checkout's wavjax, not an installed copy
 
+from bench_office_visibility import load  # noqa: E402  (another checkout's module file, as a module of this package)
+
 import wavjax as wj  # noqa: E402
 from wavjax.galerkin import GalerkinSolver  # noqa: E402
 from wavjax.visibility import culling  # noqa: E402
-
-
-def load(name: str, path: Path):
-    """Another checkout's culling.py, as a module of this package."""
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def main():

@@ -280,10 +280,9 @@ def test_flush_event_pieces_overhang_beyond_the_patch_not_across_their_cut_float
     assert len(whole) >= 10
     n_over = 0
     for p in whole:
-        A = np.stack([h.u[p], h.v[p]], axis=1)
         pars = []
         for kid in h.children(p):
-            o, u, v = (np.linalg.lstsq(A, x, rcond=None)[0] for x in (h.origin[kid] - h.origin[p], h.u[kid], h.v[kid]))
+            o, u, v = h.frame_in(int(kid), p)
             par = shapely.Polygon([o, o + u, o + u + v, o + v])
             pars.append(par)
             if h.support[kid] is not None:
@@ -298,6 +297,17 @@ def test_flush_event_pieces_overhang_beyond_the_patch_not_across_their_cut_float
             for j in range(i):
                 assert shapely.intersection(pars[i], pars[j]).area <= 1e-9
     assert n_over >= 10
+
+
+def _assert_floor_error_and_balance(scene, sol, max_err: float) -> None:
+    """The floor's relative L2 error against the exact direct light at 64 x 64 points is at most max_err, and the
+    energy balance holds to the DM tolerance (float64)."""
+    pts = sol.surface_points("floor", 64)
+    ref = exact_direct_radiosity(scene, "floor", pts)
+    err = float(np.linalg.norm(sol.radiosity(pts, "floor") - ref) / np.linalg.norm(ref))
+    assert err <= max_err, err
+    em = np.array(sol.stats["emitted_power"])
+    assert np.all(np.abs(np.array(sol.stats["balance_residual"])) <= tol("float64", "dm_balance") * em)
 
 
 def test_shadow_pieces_flush_with_a_straight_cut_float64():
@@ -324,10 +334,9 @@ def test_shadow_pieces_flush_with_a_straight_cut_float64():
     for p in sorted({int(h.parent[k]) for k in flush}):
         if h.support[p] is not None:
             continue
-        A = np.stack([h.u[p], h.v[p]], axis=1)
         pars = []
         for kid in h.children(p):
-            o, u, v = (np.linalg.lstsq(A, x, rcond=None)[0] for x in (h.origin[kid] - h.origin[p], h.u[kid], h.v[kid]))
+            o, u, v = h.frame_in(int(kid), p)
             pars.append(shapely.Polygon([o, o + u, o + u + v, o + v]))
             if h.support[kid] is not None:
                 ring = np.asarray(h.support[kid].exterior.coords)
@@ -338,12 +347,7 @@ def test_shadow_pieces_flush_with_a_straight_cut_float64():
                 n_over += overhang.area > 1e-6
         assert shapely.intersection(pars[0], pars[1]).area <= 1e-9
     assert n_over >= 5
-    pts = sol.surface_points("floor", 64)
-    ref = exact_direct_radiosity(scene, "floor", pts)
-    err = float(np.linalg.norm(sol.radiosity(pts, "floor") - ref) / np.linalg.norm(ref))
-    assert err <= 1.6e-3, err
-    em = np.array(sol.stats["emitted_power"])
-    assert np.all(np.abs(np.array(sol.stats["balance_residual"])) <= tol("float64", "dm_balance") * em)
+    _assert_floor_error_and_balance(scene, sol, 1.6e-3)
 
 
 def test_flush_shadow_and_event_pieces_together_float64():
@@ -371,10 +375,9 @@ def test_flush_shadow_and_event_pieces_together_float64():
     for r in recut:  # children on their own side of the cut, in r's (s, t)
         d = dm.flush_cut[r]
         nrm = np.array([-d[1], d[0]])
-        A = np.stack([h.u[r], h.v[r]], axis=1)
         proj = []
         for kid in h.children(r).tolist():
-            o, u, v = (np.linalg.lstsq(A, x, rcond=None)[0] for x in (h.origin[kid] - h.origin[r], h.u[kid], h.v[kid]))
+            o, u, v = h.frame_in(kid, r)
             proj.append(np.array([o, o + u, o + u + v, o + v]) @ nrm)
         lo, hi = sorted(proj, key=np.mean)
         assert lo.max() <= hi.min() + 1e-9
@@ -389,9 +392,4 @@ def test_flush_shadow_and_event_pieces_together_float64():
     mem = h.memory_breakdown()
     assert mem["n_special_splits"] == n_split and mem["nodes"] + mem["special"] == h.memory_bytes()
     assert 0 < mem["outlines"] < mem["special"]
-    pts = sol.surface_points("floor", 64)
-    ref = exact_direct_radiosity(scene, "floor", pts)
-    err = float(np.linalg.norm(sol.radiosity(pts, "floor") - ref) / np.linalg.norm(ref))
-    assert err <= 1.5e-3, err
-    em = np.array(sol.stats["emitted_power"])
-    assert np.all(np.abs(np.array(sol.stats["balance_residual"])) <= tol("float64", "dm_balance") * em)
+    _assert_floor_error_and_balance(scene, sol, 1.5e-3)

@@ -540,16 +540,28 @@ class Hierarchy:
         """
         return np.sqrt(self.area[idx])[:, None] * np.einsum("na,nac->nc", self.moment[idx], coeffs[idx])
 
+    def frame_in(self, kid: int, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Node kid's parallelogram (origin, u, v) in node r's (s, t) coordinates (least squares in r's plane)."""
+        A = np.stack([self.u[r], self.v[r]], axis=1)
+        o, u, v = (
+            np.linalg.lstsq(A, x, rcond=None)[0] for x in (self.origin[kid] - self.origin[r], self.u[kid], self.v[kid])
+        )
+        return o, u, v
+
+    @property
+    def node_bytes(self) -> int:
+        """The price of one node in ``memory_bytes``: frame, coefficients, samples, flags."""
+        return 8 * (9 + 2 * 3 * self.n2 + self.n2 + self.Q + self.T) + 4 * 6
+
     def memory_bytes(self) -> int:
-        per_node = 8 * (9 + 2 * 3 * self.n2 + self.n2 + self.Q + self.T) + 4 * 6
-        return int(self.size * per_node + self.special_bytes)
+        return int(self.size * self.node_bytes + self.special_bytes)
 
     def memory_breakdown(self) -> dict:
         """Bytes by kind (``memory_bytes`` = nodes + special): ``nodes`` (every node at the per-node price,
         empty ones included), ``empty_nodes`` (their share of it), ``special`` (the special push/pull matrices),
         ``outlines``: the supports' vertices (16 bytes each, plus 4 per ring), which the nodes keep (as shapely
         polygons) but ``memory_bytes`` does not count, and ``n_special_splits`` (split nodes owning matrices)."""
-        per_node = 8 * (9 + 2 * 3 * self.n2 + self.n2 + self.Q + self.T) + 4 * 6
+        per_node = self.node_bytes
         outlines = 0
         for sup in self.support[: self.size]:
             if sup is None:

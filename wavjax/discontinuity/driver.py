@@ -674,11 +674,10 @@ class DiscontinuityDriver:
         kids = h.children(int(r))
         if len(kids) == 0 or not np.all(h.kind[kids] == SplitKind.PIECE):
             raise ValueError(f"r: node {r} is not split into discontinuity pieces")
-        A = np.stack([h.u[r], h.v[r]], axis=1)
         square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
         pars, pieces = [], []
         for kid in kids.tolist():
-            o, u, v = (np.linalg.lstsq(A, x, rcond=None)[0] for x in (h.origin[kid] - h.origin[r], h.u[kid], h.v[kid]))
+            o, u, v = h.frame_in(kid, int(r))
             pars.append((o, u, v))
             sup = shapely.Polygon(square) if h.support[kid] is None else h.support[kid]
             piece = shapely.affinity.affine_transform(sup, [u[0], v[0], u[1], v[1], o[0], o[1]])
