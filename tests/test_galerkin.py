@@ -30,6 +30,11 @@ TOL = {
     "balance": 1e-8,  # emitted - absorbed - escaped, relative to emitted (solved to a 1e-11 residual)
     "freeze": 1e-8,  # frozen B at the scene's values vs the galerkin solution (the same operator)
     "fd": 1e-7,
+    # |power delivered per unit radiosity / area - 1| of every leaf of a closed box: the links integrated over the
+    # receiver (power_kernel.RECEIVER_SIDE) are accurate to ~1e-8 of their power, not exact (measured 1.3e-8 at
+    # eps 1e-4; 1.3e-5 when the LEAF rule was the q x q one)
+    "row_sums": 1e-7,
+    "row_sums_emitter_side": 1e-13,  # every link over the emitter, one rule: sum_R F(y -> R) = 1 at every node y
 }
 
 
@@ -78,7 +83,42 @@ def test_furnace_krylov_float64(rho):
     assert s["converged"] and s["method"] == "galerkin" and s["galerkin"]["linear_solver"] == "gmres"
     emitted = np.asarray(s["emitted_power"])
     assert np.all(np.abs(np.asarray(s["balance_residual"])) <= TOL["balance"] * emitted)
-    assert np.all(np.asarray(s["escaped_power"]) <= 1e-4 * emitted)  # a closed box loses (almost) nothing
+    # a closed box loses and creates (almost) nothing: per-leaf power rows sum to one within TOL["row_sums"], the
+    # LEVEL rows move at most exact_power.LEVEL_SHARE * eps = 1e-4 of the emitted power
+    assert np.all(np.abs(np.asarray(s["escaped_power"])) <= 1e-4 * emitted)
+
+
+@pytest.mark.parametrize("level", [False, True])
+def test_furnace_power_rows_sum_to_one_float64(level, monkeypatch):
+    """Every leaf of a closed box sends all its power somewhere: the frozen operator's columns (power delivered
+    to every receiver per unit radiosity of one leaf, rho = 1) sum to the leaf's area. Reference: the exact
+    identity sum over the receivers of F(y -> R) = 1 at every point y of a closed box."""
+    from wavjax import exact_power, power_kernel
+
+    monkeypatch.setattr(exact_power, "LEVEL_ROWS", level)
+    cfg = wj.SolverConfig(method="galerkin", dtype="float64", eps=1e-4, min_area=1e-3)
+    solver = GalerkinSolver(furnace_box(rho=0.5), cfg)
+    solver.run()
+    fr, h = solver.frozen, solver.h
+    op, n = fr.op, len(fr.leaves)
+    power = jnp.broadcast_to(fr.leaf_power[:, :, None], (fr.NL, fr.n2, 3))  # P(X) = sum_a leaf_power[l, a] X[l, a]
+    Z = np.asarray(op._transport_T(power, jnp.ones((6, 3), fr.dtype)))[:n, 0, 0]
+    sums = Z / np.sqrt(h.area[fr.leaves])  # power delivered per unit radiosity of each leaf, over its area
+    A = h.area[fr.leaves]
+    if not level:
+        assert np.max(np.abs(sums - 1)) < TOL["row_sums"]
+    # a LEVEL row is exact for the emitter's function at its own level: unit radiosity on every surface
+    surf = h.surface[fr.leaves]
+    per_surface = np.bincount(surf, A * sums) / np.bincount(surf, A)
+    assert np.max(np.abs(per_surface - 1)) < TOL["row_sums"]
+    if not level:  # the same power links, every one integrated over the emitter by one rule: sums exact
+        exact, src, rec, rule, _ = exact_power.gather(solver.links)
+        assert exact.all()  # nothing occludes: every area link delivers its power links' power
+        monkeypatch.setattr(power_kernel, "RECEIVER_SIDE", False)
+        rows = exact_power.power_rows(h, src, rec, rule, h.k, h.q)
+        p = rows[:, 0] * np.sqrt(h.area[src] * h.area[rec])
+        u, inv = np.unique(src, return_inverse=True)
+        assert np.max(np.abs(np.bincount(inv.ravel(), p) / h.area[u] - 1)) < TOL["row_sums_emitter_side"]
 
 
 @pytest.mark.slow  # a closed room solved in both modes (or three linear solvers compiled)

@@ -52,7 +52,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import energy, polygon_power, refine
-from .quadrature import fine_square, gauss_square
+from .quadrature import fine_square
 
 __all__ = [
     "gather",
@@ -70,6 +70,7 @@ __all__ = [
     "level_power",
     "LinkPower",
     "rule_for",
+    "leaf_square",
     "in_front",
     "pair_power",
     "pair_rows",
@@ -107,6 +108,19 @@ LEVEL_SHARE = 1.0
 # a link takes a LEVEL row within this fraction of ``level_tol``, and keeps it within the whole tolerance
 # (``level_ok``'s ``was_level``): no flip-flop between passes near the tolerance
 LEVEL_SWITCH = 0.5
+
+
+def leaf_square(q: int) -> tuple[np.ndarray, np.ndarray]:
+    """The emitter rule of the FINE and LEAF rules (whole sources): ``quadrature.fine_square(q)``, the q x q rule
+    on each quarter. One rule for both, so that the power links of one source leaf (FINE from the links where it
+    is the emitter, LEAF from the links of the inner emitters above it) integrate U(y) F(y -> R) at the same
+    nodes y: over all the receivers of a closed scene, where sum_R F(y -> R) = 1 at every y, they then deliver
+    exactly the source's power (the emitter-side integral; ``power_kernel.RECEIVER_SIDE`` links are not exact,
+    they are accurate to ~1e-8 of their power). With the q x q rule for LEAF, a closed furnace (M3, eps 1e-4)
+    created 2.1e-6 of the power leaving each surface per bounce, 2.1e-3 of the emitted power at rho 0.999:
+    the two rules' errors on near receivers (a leaf's neighbours one leaf away, 1e-4 of their power) do not
+    cancel (tests/test_galerkin.py::test_furnace_power_rows_sum_to_one, benchmarks/bench_furnace_level.py)."""
+    return fine_square(q)
 
 
 def rule_for(h, src, rec, under_inner: bool) -> np.ndarray:
@@ -277,12 +291,13 @@ def _area_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
     """``area_rows`` computed: every emitter basis function as one channel of ``energy.area_link_power``."""
     n2 = h.k * h.k
     out = np.full((len(src), n2), np.nan)
-    for r, (st, w) in ((FINE, fine_square(q)), (LEAF, gauss_square(q))):
+    for r in (FINE, LEAF):
         sel = np.nonzero(rule == r)[0]
         if len(sel) == 0:
             continue
         e, rc = src[sel], rec[sel]
-        masks = supports.fine_masks(e) if r == FINE else h.m_q[e]
+        st, w = leaf_square(q)
+        masks = supports.fine_masks(e) if r == FINE else np.ones((len(sel), len(w)))
         U = np.broadcast_to(np.eye(n2), (len(sel), n2, n2))
         out[sel] = energy.area_link_power(h.geom(rc), h.geom(e), U, masks, h.k, st, w)
     return out
@@ -480,12 +495,13 @@ def power_rows(h, src, rec, rule, k: int, q: int, supports=None) -> np.ndarray:
         # computed, not cached: the rows are then a function of these links alone, so that a saved and loaded
         # solution freezes to the same bits
         rows[poly] = _pair_rows(h, supports, src[poly], rec[poly], rule[poly], q)
-    for r, (st, w) in ((FINE, fine_square(q)), (LEAF, gauss_square(q))):
+    st, w = leaf_square(q)
+    for r in (FINE, LEAF):
         sel = np.nonzero(rule == r)[0]
         if len(sel) == 0:
             continue
         e, rc = src[sel], rec[sel]
-        masks = np.ones((len(sel), len(st))) if r == FINE else h.m_q[e]
+        masks = np.ones((len(sel), len(st)))  # LEAF sources are whole (``rule_for``), FINE ones too here
         U = np.broadcast_to(np.eye(n2), (len(sel), n2, n2))  # every emitter basis function, one per channel
         rows[sel] = energy.area_link_power(h.geom(rc), h.geom(e), U, masks, k, st, w)
     rows = rows / _scale(h, rec)[:, None]

@@ -222,8 +222,8 @@ class Oracle:
         rep = np.repeat(sel, counts)
         first = np.repeat((np.cumsum(n_u) - n_u)[inv] - np.cumsum(counts) + counts, counts)
         lf = flat[first + np.arange(int(counts.sum()))]
-        # leaves are small next to the link: their own q x q rule (and quadrature masks) is enough
-        st_q, w_q = self.solver.st_q, self.solver.w_q
+        # leaves are small next to the link: the rule of a leaf emitter's own power check (``exact_power.leaf_square``)
+        st_q, w_q = exact_power.leaf_square(self.solver.q)  # the rule of the power links (FINE's: one rule)
         P_leaf = np.zeros((len(lf), 3))
         rule = exact_power.rule_for(h, lf, r_b[rep], True)  # masked leaves or receivers: over the real supports
         for a in range(0, len(lf), MAX_LEAF_PAIRS):  # bounded temporaries; the result does not depend on batching
@@ -236,8 +236,9 @@ class Oracle:
                 rows = exact_power.area_rows(h, self.solver.support_edges, l_c[g], r_c[g], rl[g], self.solver.q)
                 P_c[g] = np.einsum("ma,mac->mc", rows, h.U[l_c[g]])
             else:
+                ones = np.ones((int(g.sum()), len(w_q)))  # LEAF sources are whole (``exact_power.rule_for``)
                 P_c[g] = energy.area_link_power(
-                    h.geom(r_c[g]), h.geom(l_c[g]), h.U[l_c[g]], h.m_q[l_c[g]], self.solver.k, st_q, w_q
+                    h.geom(r_c[g]), h.geom(l_c[g]), h.U[l_c[g]], ones, self.solver.k, st_q, w_q
                 )
             if poly.any():
                 P_c[poly] = exact_power.pair_power(

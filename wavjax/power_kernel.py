@@ -229,6 +229,11 @@ def _padded(n: int, *arrays):
     return out, np.arange(R) < n
 
 
+# links whose emitter is the larger patch (whole support) integrated over the receiver (``_receiver_side``); False:
+# every link over the emitter (diagnostics: the emitter-side rule's powers from one source sum to its area exactly)
+RECEIVER_SIDE = True
+
+
 def link_power(r_geom, e_geom, U_e, m_fine, k: int, st_f, w_f, U_kids=None) -> np.ndarray:
     """``energy.area_link_power`` by the kernels (same arguments, same result): f[L, C], NaN where not front.
 
@@ -252,7 +257,7 @@ def _link_power(r_geom, e_geom, U_e, m_fine, U_kids, static):
     P, front = np.array(P, np.float64), np.asarray(front)
     # the links integrated over the receiver: the emitter is the larger patch and its support whole
     A = lambda g: np.linalg.norm(np.cross(g[:, 1], g[:, 2]), axis=1)  # noqa: E731
-    big = np.nonzero((A(e_geom) > A(r_geom)) & np.all(m_fine >= 1.0, axis=1))[0]
+    big = np.nonzero((A(e_geom) > A(r_geom)) & np.all(m_fine >= 1.0, axis=1) & RECEIVER_SIDE)[0]
     if len(big):
         Uk_b = None if U_kids is None else np.asarray(U_kids)[big]
         (rg, eg, U, Uk), valid = _padded(len(big), r_geom[big], e_geom[big], np.asarray(U_e)[big], Uk_b)
