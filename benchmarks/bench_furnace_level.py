@@ -1,5 +1,5 @@
 """Closed furnace (``scenes.furnace_box``), galerkin float64, per-leaf power links against LEVEL rows where
-``exact_power.level_ok`` holds (the default): escaped / emitted power (test_galerkin's furnace bound: <= 1e-4),
+``exact_power.level_ok`` holds (the default): escaped / emitted power (test_galerkin's bound: |escaped| <= 1e-4),
 the power the LEVEL rows move (``stats["galerkin"]["level_change"]``), max relative error of B against E / (1 - rho)
 at 7 x 7 points per face, energy balance, passes, power links. Prints figures, asserts nothing.
 

@@ -29,7 +29,8 @@ receiver: the power into the receiver's real support polygon from the emitter's 
 -sum_a>0 (moment_a / moment_0) K_a: ``drop_constant_rows``).
 
 Rules (``ShotLinks.power_rule``): FINE, the fine 2x2 rule over a whole emitter leaf (the oracle's exact
-power); LEAF, the q x q rule with the leaf's quadrature masks (the oracle's emitter check), both onto whole
+power); LEAF, the same fine rule over a whole leaf under an inner emitter (the oracle's emitter check;
+``leaf_square``: one rule, so a closed scene's power links from one leaf sum to its power), both onto whole
 receivers; POLY, ``polygon_power`` with the source's ``node_rule`` (a masked leaf emitter, a masked leaf
 under an inner emitter, or a leaf emitter onto a masked receiver or not wholly in front of the receiver's
 plane); POLY_LEAF, ``polygon_power`` with a whole leaf's q x q rule (a whole leaf under an inner emitter onto a
@@ -277,8 +278,8 @@ def area_rows(h, supports, src, rec, rule, q: int) -> np.ndarray:
     """Power of each basis function of sources src i[M] (unit coefficient) into whole receivers rec i[M] by the
     whole-parallelogram rules, unscaled (W per unit coefficient, as ``pair_rows``): FINE, the fine 2 x 2 rule
     with the source's fine masks (``SupportEdges.fine_masks``: ones for a whole node, as ``power_rows``), the
-    oracle's power check of a link from src; LEAF, the q x q rule with its quadrature masks, the oracle's
-    emitter check of a leaf under an inner emitter. f[M, n2], NaN where Lambert's formula does not apply or
+    oracle's power check of a link from src; LEAF, the same rule over a whole leaf (``leaf_square``), the
+    oracle's emitter check of a leaf under an inner emitter. f[M, n2], NaN where Lambert's formula does not apply or
     the rule is a polygon one. The power of coefficients U f[M, n2, C] is rows . U.
 
     Cached on the hierarchy (``PairRows``, apart from ``pair_rows``' cache): the oracle's checks of the next
