@@ -15,7 +15,7 @@ import wavjax as wj
 from wavjax import energy, exact_power, oracle
 from wavjax.galerkin import GalerkinSolver
 from wavjax.hierarchy import Hierarchy
-from wavjax.quadrature import fine_square, gauss_square
+from wavjax.quadrature import fine_square
 from wavjax.scene import Scene, Surface
 from wavjax.scenes import box_faces, rectangle
 from wavjax.supports import SupportEdges
@@ -40,7 +40,7 @@ def _hierarchy(k=3, q=3):
 
 def test_area_rows_times_U_are_the_direct_power_and_cached_float64(rng, x64):
     """float64, M3: FINE rows (fine masks of the source: a whole lamp, the masked floor) and LEAF rows (the
-    q x q rule with the leaf's quadrature masks) contracted with random coefficients equal
+    same fine rule over the whole leaf, ``exact_power.leaf_square``) contracted with random coefficients equal
     ``energy.area_link_power`` of those coefficients to 1e-12 relative; asked again (with a repeated pair) they
     come from the cache bit for bit, each distinct pair held once; a receiver behind the source's plane gets
     NaN, as the direct power."""
@@ -56,9 +56,9 @@ def test_area_rows_times_U_are_the_direct_power_and_cached_float64(rng, x64):
     U = rng.uniform(-0.3, 0.3, (len(src), k * k, 3))
     U[:, 0] = 2.0
     rows = exact_power.area_rows(h, se, src, rec, rule, q)
-    for r, (st, w) in ((F, fine_square(q)), (L, gauss_square(q))):
+    for r, (st, w) in ((F, fine_square(q)), (L, exact_power.leaf_square(q))):
         sel = np.nonzero(rule == r)[0]
-        masks = se.fine_masks(src[sel]) if r == F else h.m_q[src[sel]]
+        masks = se.fine_masks(src[sel]) if r == F else np.ones((len(sel), len(w)))  # LEAF: whole leaves
         ref = energy.area_link_power(h.geom(rec[sel]), h.geom(src[sel]), U[sel], masks, k, st, w)
         got = np.einsum("ma,mac->mc", rows[sel], U[sel])
         fin = np.isfinite(ref).all(axis=1)
