@@ -353,7 +353,7 @@ def test_shadow_pieces_flush_with_a_straight_cut_float64():
 def test_flush_shadow_and_event_pieces_together_float64():
     """``SHADOW_FLUSH`` and flush event pieces together (figure2_area, exact visibility, M3, eps 1e-4): a flush
     piece cut again keeps its children flush with the new cut, each on its side (``extend_to_cover`` with the
-    cut's direction; before, a child's grown parallelogram reached across the line: 744 KB at 0.258 %), the error
+    cut's direction: otherwise a child's grown parallelogram reaches across the line), the error
     stays within 0.15 % (measured 0.127 % in 761 KB), energy balances, and every split's special push-pull is
     recomputed from the outlines the hierarchy keeps (``special_from_outlines``) to 1e-10 of the stored one."""
     from wavjax.discontinuity import driver

@@ -32,7 +32,7 @@ TOL = {
     "fd": 1e-7,
     # |power delivered per unit radiosity / area - 1| of every leaf of a closed box: the links integrated over the
     # receiver (power_kernel.RECEIVER_SIDE) are accurate to ~1e-8 of their power, not exact (measured 1.3e-8 at
-    # eps 1e-4; 1.3e-5 when the LEAF rule was the q x q one)
+    # eps 1e-4; two emitter rules per leaf give 1.3e-5)
     "row_sums": 1e-7,
     "row_sums_emitter_side": 1e-13,  # every link over the emitter, one rule: sum_R F(y -> R) = 1 at every node y
 }

@@ -117,10 +117,8 @@ def leaf_square(q: int) -> tuple[np.ndarray, np.ndarray]:
     is the emitter, LEAF from the links of the inner emitters above it) integrate U(y) F(y -> R) at the same
     nodes y: over all the receivers of a closed scene, where sum_R F(y -> R) = 1 at every y, they then deliver
     exactly the source's power (the emitter-side integral; ``power_kernel.RECEIVER_SIDE`` links are not exact,
-    they are accurate to ~1e-8 of their power). With the q x q rule for LEAF, a closed furnace (M3, eps 1e-4)
-    created 2.1e-6 of the power leaving each surface per bounce, 2.1e-3 of the emitted power at rho 0.999:
-    the two rules' errors on near receivers (a leaf's neighbours one leaf away, 1e-4 of their power) do not
-    cancel (tests/test_galerkin.py::test_furnace_power_rows_sum_to_one, benchmarks/bench_furnace_level.py)."""
+    they are accurate to ~1e-8 of their power). Two rules' errors on near receivers do not cancel, and a closed
+    scene amplifies what is left by 1 / (1 - rho) (tests/test_galerkin.py::test_furnace_power_rows_sum_to_one)."""
     return fine_square(q)
 
 

@@ -662,8 +662,8 @@ class FrozenTransport:
     Shapes: N nodes (breadth-first order), NL leaves (order ``leaves``: solution node ids),
     NX nodes of the per-shot weighted emitter trees, n2 = k*k coefficients, 3 channels,
     La / Lp area / point-light links (padded to bucket sizes); area links are block links K f[La, n2, n2] and
-    power links, one row each (only their receiver's constant coefficient): Kp f[Lpw, n2] (26 % of an office
-    pass's area links, which as 9 x 9 blocks were ~20 % of the matvec and of K).
+    power links, one row each (only their receiver's constant coefficient): Kp f[Lpw, n2] (as a 9 x 9 block
+    it would hold one nonzero row).
     """
 
     def __init__(self, solution, block_cache: BlockCache | None = None):

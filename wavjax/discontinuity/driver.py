@@ -669,7 +669,7 @@ class DiscontinuityDriver:
         """The special push-pull (``pushpull.SpecialPushPull``) of split node r computed again from what the
         hierarchy keeps anyway: the children's parallelograms and supports (their outlines) and, for flush
         pieces, the cut's direction (``flush_cut``). Equal to the stored matrices to rounding (tested): they
-        need not be stored (benchmarks/README.md, issue 13's memory row)."""
+        need not be stored (benchmarks/README.md, the DM memory rows)."""
         h = self.h
         kids = h.children(int(r))
         if len(kids) == 0 or not np.all(h.kind[kids] == SplitKind.PIECE):

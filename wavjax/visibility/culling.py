@@ -289,7 +289,8 @@ class ShaftBatch:
             rows = np.arange(p0, p1)
             q = slice(rb[p0], rb[p1])
             un, ub, per_pair = _pair_planes(verts[a[rows]], verts[b[rows]], pts[rows], scale[rows])
-            # the pairs that go through shaft_candidates itself (see _many_chunk): no plane drops anything there
+            # the pairs that go through shaft_candidates itself (_many_chunk): a non-convex polygon, or a tiny
+            # receiver in a long shaft (the batched test's margins would not hold); no plane drops anything there
             per_pair |= ~self.convex[a[rows]] | ~self.convex[b[rows]]
             per_pair |= np.max(np.ptp(verts[b[rows]], axis=1), axis=1) < 1e-3 * scale[rows]
             planes = (un, ub, per_pair)
@@ -424,15 +425,12 @@ def _many_chunk(rows, pe, te, planes, a, b, verts, nverts, pts, scale, tol, lo, 
     own = tri_owner[te]
     keep &= (own != ga[pe]) & (own != gb[pe])
     pe, te = pe[keep], te[keep]  # pe ascending (the ranges come by pair), te not yet within a pair
-    un, ub, per_pair = planes
-    per_pair = per_pair | ~convex[ga] | ~convex[gb]
+    un, ub, per_pair = planes  # per_pair: the pairs done by shaft_candidates (set by ``ShaftBatch.candidates``)
     t = tris[te]
     tl = tol[rows][pe]
     # entries near b's plane (a generous superset of those the contact rule can keep): every plane at once, the
     # rule of shaft_candidates as it is written
     nb = newell[gb] / np.linalg.norm(newell[gb], axis=1)[:, None]
-    size_b = np.max(np.ptp(verts[gb], axis=1), axis=1)
-    per_pair |= size_b < 1e-3 * scale[rows]  # a tiny receiver in a long shaft: the margin below would not hold
     cb = np.einsum("pk,pk->p", verts[gb][:, 0], nb)
     nbe, lim = nb[pe], 1e-3 * scale[rows][pe]
     near = np.ones(len(pe), bool)
