@@ -1,15 +1,16 @@
 """Galerkin solves of the Cornell MGF box with the power links of inner emitters per leaf (``per_leaf``), as LEVEL
 rows where ``exact_power.level_ok`` holds (``level``: ``exact_power.LEVEL_ROWS``, the default), as LEVEL rows for
 every inner emitter's link (``all_level``: ``LEVEL_SHARE`` 1e30, session 16's opt-in) and LEVEL rows with a late
-pass's handful of refined links left unsolved (``skip``: ``galerkin.SKIP_REFINED``), in one process, interleaved,
-one warm-up each: solve wall and
+pass's handful of refined links left unsolved (``skip``: ``galerkin.SKIP_REFINED``) and LEVEL rows with the oracle's
+emitter check on the partition of the rows already made (``made``: ``oracle.MADE_PARTITION``, an experiment), in
+one process, interleaved, one warm-up each: solve wall and
 process-CPU seconds (median), relative L2 error against the converged reference of ``bench_galerkin.py`` (read
 from its cache: build it first with that script's ``--ref-only``), patches, links, power links (operator rows
 besides the links) and how many are LEVEL, what they change in the delivered power (of the emitted), passes,
 GMRES restarts per pass, links refined per pass, escaped power. Prints figures, asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_cornell_rows_ab.py --eps 0.1,0.05 --repeat 3 \\
-        [--variants per_leaf,level,all_level,skip] [--skip 0.01] [--profile]
+        [--variants per_leaf,level,all_level,skip,made] [--skip 0.01] [--profile] [--parts]
 
 Defaults: configs/scenes/cornell_box.mgf, M3, float32, min_area 1e-3, oracle_area "reach" (the goal rows'
 setting), reference eps 4e-3 cached under /tmp/power/cornell.
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 import wavjax as wj
-from wavjax import exact_power, galerkin
+from wavjax import exact_power, galerkin, oracle
 from wavjax.reference.converged import relative_l2, sample_points
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -42,13 +43,63 @@ PROFILED = (
 
 SHARE = exact_power.LEVEL_SHARE
 
+# ``--parts``: exclusive process CPU of these functions (module, qualified name) in one more solve per variant
+PARTS = (
+    ("wavjax.oracle", "Oracle._emitter_power_error"),
+    ("wavjax.oracle", "Oracle.power_error"),
+    ("wavjax.exact_power", "_area_rows"),
+    ("wavjax.exact_power", "_pair_rows"),
+    ("wavjax.transport", "FrozenTransport.__init__"),
+    ("wavjax.transport", "FrozenTransport.solve_residual"),
+    ("wavjax.galerkin", "GalerkinSolver._visibility"),
+    ("wavjax.linkbatch", "LinkBatch.call"),
+    ("wavjax.exact_power", "level_rows"),
+    ("wavjax.galerkin", "GalerkinSolver._refine"),
+)
+
+
+def _timed_parts() -> dict:
+    """Wrap ``PARTS`` to add their exclusive process CPU (callees wrapped too are not counted twice) to the
+    returned dict; ``time.process_time`` counts every thread of the process (XLA's too)."""
+    import importlib
+
+    acc, stack = {}, []
+
+    def wrap(owner, name, label):
+        f = getattr(owner, name)
+
+        def timed(*a, **k):
+            t = time.process_time()
+            stack.append(0.0)
+            try:
+                return f(*a, **k)
+            finally:
+                d = time.process_time() - t
+                acc[label] = acc.get(label, 0.0) + d - stack.pop()
+                if stack:
+                    stack[-1] += d
+
+        setattr(owner, name, timed)
+
+    for mod, qual in PARTS:
+        owner = importlib.import_module(mod)
+        *path, name = qual.split(".")
+        for p in path:
+            owner = getattr(owner, p)
+        wrap(owner, name, qual)
+    return acc
+
+
+VARIANTS = ("per_leaf", "level", "all_level", "skip", "made")
+
 
 def _set(variant: str, skip: float) -> None:
-    if variant not in ("per_leaf", "level", "all_level", "skip"):
-        raise ValueError(f"--variants: unknown variant {variant!r} (per_leaf, level, all_level, skip)")
+    if variant not in VARIANTS:
+        raise ValueError(f"--variants: unknown variant {variant!r} ({', '.join(VARIANTS)})")
     exact_power.LEVEL_ROWS = variant != "per_leaf"
     exact_power.LEVEL_SHARE = 1e30 if variant == "all_level" else SHARE
     galerkin.SKIP_REFINED = skip if variant == "skip" else 0.0
+    oracle.MADE_PARTITION = variant == "made"
 
 
 def main() -> None:
@@ -63,6 +114,7 @@ def main() -> None:
     ap.add_argument("--ref-eps", type=float, default=4e-3)
     ap.add_argument("--ref-cache", default="/tmp/power/cornell")
     ap.add_argument("--profile", action="store_true", help="cProfile one more solve per variant at the last eps")
+    ap.add_argument("--parts", action="store_true", help="per-part process CPU of one more solve per variant and eps")
     args = ap.parse_args()
     wj.enable_compilation_cache()
     scene = wj.load_scene(args.scene)
@@ -71,6 +123,7 @@ def main() -> None:
     ref, _, _ = bg._reference(scene, pts, ref_args)
     variants = args.variants.split(",")
     eps_list = [float(e) for e in args.eps.split(",")]
+    parts = None  # the wrapped functions' CPU, once --parts has wrapped them
     for eps in eps_list:
         cfg = wj.SolverConfig(
             method="galerkin", basis=args.basis, eps=eps, min_area=args.min_area, dtype="float32", oracle_area="reach"
@@ -105,6 +158,17 @@ def main() -> None:
             a = np.array(runs[v])
             wall, cpu = np.median(a[:, 0]), np.median(a[:, 1])
             print(f"eps {eps:g} {v}: median wall {wall:.2f} s, cpu {cpu:.2f} s, err {a[0, 2]:.3%}")
+        if args.parts:
+            acc = _timed_parts() if parts is None else parts
+            parts = acc
+            for v in variants:
+                _set(v, args.skip)
+                acc.clear()
+                c0 = time.process_time()
+                wj.solve(scene, cfg)
+                cpu = time.process_time() - c0
+                split = ", ".join(f"{k} {t:.2f}" for k, t in sorted(acc.items(), key=lambda x: -x[1]))
+                print(f"eps {eps:g} {v} parts (cpu {cpu:.2f} s): {split}, rest {cpu - sum(acc.values()):.2f}")
     if args.profile:
         cfg = cfg.replace(eps=eps_list[-1])
         for v in variants:

@@ -253,6 +253,33 @@ def test_level_rows_move_at_most_their_share_of_eps_in_a_stiff_furnace_float64(x
         assert np.max(np.abs(lev.radiosity(lev.surface_points(i, 5), i) / ref - 1.0)) < 1e-2, i
 
 
+@pytest.mark.slow  # two galerkin solves of a closed room
+def test_emitter_checks_on_the_made_partition_freeze_to_themselves_and_agree_float64(x64, monkeypatch):
+    """float64, closed room, eps 3e-2, LEVEL rows on: with ``oracle.MADE_PARTITION`` (the emitter check sums the
+    rows an earlier check made instead of the present leaves) the solve makes fewer power rows than the default
+    one (measured 47,330 against 81,090), a fresh ``freeze`` gives its B to 1e-8, B agrees with the default solve
+    within the modes' tolerance (3 eps relative L2 per surface; measured 1.5e-4), its LEVEL links move at most
+    LEVEL_SHARE * eps of the emitted power and the energy balance holds."""
+    from wavjax import oracle
+
+    scene = _closed_room()
+    cfg = wj.SolverConfig(method="galerkin", dtype="float64", eps=3e-2, min_area=1e-2)
+    sols, made_rows = {}, {}
+    for flag in (False, True):
+        monkeypatch.setattr(oracle, "MADE_PARTITION", flag)
+        sols[flag] = sol = wj.solve(scene, cfg)
+        h = sol.hierarchy
+        made_rows[flag] = sum(len(getattr(h, a).keys) for a in ("_area_rows", "_pair_rows") if hasattr(h, a))
+    assert made_rows[True] < made_rows[False], made_rows
+    made = sols[True]
+    _assert_freezes_and_agrees(scene, made, sols[False], cfg.eps)
+    s, g = made.stats, made.stats["galerkin"]
+    emitted = np.asarray(s["emitted_power"])
+    assert g["level_links"] > 0 and s["converged"]
+    assert np.all(np.asarray(g["level_change"]) <= exact_power.LEVEL_SHARE * cfg.eps * emitted)
+    assert np.all(np.abs(np.asarray(s["balance_residual"])) <= 1e-8 * emitted)
+
+
 def test_block_cache_keeps_put_rows_for_the_next_build_float64(rng):
     """``BlockCache.put_rows`` / ``rows_of``: rows put are found bit for bit by (source, receiver, rule), rows
     already held are kept (not replaced), other keys and another row width are not found."""

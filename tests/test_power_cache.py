@@ -139,7 +139,7 @@ def test_cached_power_rows_give_the_uncached_solve_float64(x64, monkeypatch):
     cfg = wj.SolverConfig(method="galerkin", basis="M2", eps=5e-2, min_area=2e-2, dtype="float64")
     scene = _box()
     # per-leaf power links: a LEVEL row is made on the partition of the rows the caches hold (the leaves the
-    # oracle's checks saw, ``exact_power._made_partition``), so with the caches off it is another rule (its own
+    # oracle's checks saw, ``exact_power.made_partition``), so with the caches off it is another rule (its own
     # tests: tests/test_level_rows.py)
     monkeypatch.setattr(exact_power, "LEVEL_ROWS", False)
     off, _ = _solve(scene, cfg, False)

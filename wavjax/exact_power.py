@@ -69,6 +69,7 @@ __all__ = [
     "level_ok",
     "level_rows",
     "level_power",
+    "made_partition",
     "LinkPower",
     "rule_for",
     "leaf_square",
@@ -340,7 +341,7 @@ def level_rows(h, supports, e, r, q: int, cached: bool = False) -> np.ndarray:
     counts, under = refine.leaves_under(h, e)
     link = np.repeat(np.arange(len(e)), counts)
     if cached:  # the partition of e into the topmost nodes with rows already made (the leaves the oracle saw)
-        link, under = _made_partition(h, e, r, link, under, q)
+        link, under = made_partition(h, e, r, link, under, q)
     rec = r[link]
     rule = rule_for(h, under, rec, True)
     if cached:
@@ -622,7 +623,7 @@ def level_power(h, supports, e, r, U, q: int, known=None) -> np.ndarray:
     return np.einsum("ma,mac->mc", rows, np.asarray(U[e], np.float64)) * _scale(h, r)[:, None]
 
 
-def _made_partition(h, e, r, link, under, q: int) -> tuple[np.ndarray, np.ndarray]:
+def made_partition(h, e, r, link, under, q: int) -> tuple[np.ndarray, np.ndarray]:
     """(link i[P], node i[P]): each leaf under[i] of link link[i] (from e[link] to r[link]) replaced by its topmost
     ancestor strictly below the emitter whose row by ``rule_for(..., under_inner=True)`` is in the hierarchy's
     caches (``pair_rows``, ``area_rows``: the leaves an oracle check saw before they were split), itself if none,

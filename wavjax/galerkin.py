@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import clustering, convergence, exact_power, refine
+from . import clustering, convergence, exact_power, oracle, refine
 from .config import ConfigError
 from .oracle import reach_area
 from .runtime import CompileClock
@@ -341,6 +341,8 @@ class GalerkinSolver(Solver):
                 self.level_change += np.abs(P_level[ok] - lp.P[inner[ok]]).sum(axis=0)
                 lp.P[inner[ok]] = P_level[ok]
                 at_level[inner[ok]] = True
+                if oracle.MADE_PARTITION and (~ok).any():  # per-leaf power links book their leaves' power
+                    lp.P[inner[~ok]] = self.oracle.leaf_power(e_i[~ok], r_i[~ok])
         dR, _, exact, _ = exact_power.apply(h, r_b, res.dH, self.rho[h.surface[r_b]], lp, acc)
         if cfg.discontinuities and cfg.visibility != "none" and split_r.any():
             for s in np.unique(es[split_r]):  # the two-oracle test works per shooter, as in a shot

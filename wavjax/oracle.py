@@ -22,6 +22,12 @@ MAX_LEAF_PAIRS = 200_000
 # Galerkin solves keep each checked pair's power rows between passes (``Oracle.cache_rows``); False: the
 # power of U computed anew at every check (benchmarks/bench_power_cache_ab.py switches it)
 CACHE_ROWS = True
+# Galerkin passes: the emitter check of a link sums the rows of its emitter's partition into the topmost nodes
+# whose rows an earlier check made (``exact_power.made_partition``, the partition its LEVEL row is made on)
+# instead of its present leaves; False (default): the present leaves. An experiment (session 18): it skips the
+# rows of leaves split since, which the LEVEL links never use, but the check (and ``level_ok``) then measure the
+# partition's detail, not the leaves' (benchmarks/bench_cornell_rows_ab.py --variants made)
+MADE_PARTITION = False
 
 
 def reach_area(solver, emitter: np.ndarray, receiver: np.ndarray, n: int, own=None) -> np.ndarray:
@@ -192,7 +198,25 @@ class Oracle:
             self.link_power = exact_power.from_oracle(h, e_b, ok, exact, *leaves[:4], r_b=r_b, leaf_rule=leaf_rule)
         return err, err_e
 
-    def _emitter_power_error(self, e_b, r_b, ok, exact, scale) -> np.ndarray:
+    def leaf_power(self, e_b, r_b) -> np.ndarray:
+        """Power f[L, 3] of links from inner emitters e_b i[L] into r_b i[L] on the emitters' leaves of this pass
+        (the emitter check's sum, on the leaves even with ``MADE_PARTITION``): what a link with per-leaf power
+        links books; NaN where a leaf's rule is undefined."""
+        L = len(e_b)
+        out = np.full((L, 3), np.nan)
+        if L == 0:
+            return out
+        _, leaves = self._emitter_power_error(e_b, r_b, np.ones(L, bool), np.ones((L, 3)), 1.0, made=False)
+        if leaves:
+            sel, rep, _, P_leaf, _ = leaves
+            bad = np.zeros(L, np.int64)
+            np.add.at(bad, rep, ~np.isfinite(P_leaf).all(axis=1))
+            fine = np.zeros((L, 3))
+            np.add.at(fine, rep, np.nan_to_num(P_leaf, nan=0.0))
+            out[sel] = np.where((bad[sel] == 0)[:, None], fine[sel], np.nan)
+        return out
+
+    def _emitter_power_error(self, e_b, r_b, ok, exact, scale, made=None) -> np.ndarray:
         """Hierarchical transport from an inner emitter node uses its U, the average of its leaves' U: not
         conservative (a light's spot on the floor sends its walls 4 % less from the floor's root than from its
         leaves). The link's power from the leaves under the emitter against that from its own U, relative
@@ -222,6 +246,9 @@ class Oracle:
         rep = np.repeat(sel, counts)
         first = np.repeat((np.cumsum(n_u) - n_u)[inv] - np.cumsum(counts) + counts, counts)
         lf = flat[first + np.arange(int(counts.sum()))]
+        made = MADE_PARTITION if made is None else made
+        if made and self.cache_rows:  # rows made by an earlier check stand for the leaves under them
+            rep, lf = exact_power.made_partition(h, e_b, r_b, rep, lf, self.solver.q)
         # leaves are small next to the link: the rule of a leaf emitter's own power check (``exact_power.leaf_square``)
         st_q, w_q = exact_power.leaf_square(self.solver.q)  # the rule of the power links (FINE's: one rule)
         P_leaf = np.zeros((len(lf), 3))
