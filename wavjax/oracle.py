@@ -226,7 +226,8 @@ class Oracle:
         The leaves under a node are looked up once per shot or pass: a leaf split later in the same pass
         still stands for its children, which hold the function it had (a regular split pushes the parent's
         polynomial exactly; a rotated discontinuity piece projects it, exact in M1), so the check compares
-        the same unshot light on a coarser rule, and the power links keep the sources the check measured."""
+        the same unshot light on a coarser rule, and the power links keep the sources the check measured.
+        ``made``: sum over the made partition instead of the leaves (default ``MADE_PARTITION``; Galerkin only)."""
         h = self.h
         out = np.zeros(len(e_b))
         sel = np.nonzero(ok & (h.n_children[e_b] > 0))[0]
