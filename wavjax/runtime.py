@@ -6,17 +6,31 @@ and may call ``enable_compilation_cache`` so that a second run does not compile
 again. ``CompileClock`` measures the wall time JAX spends tracing, lowering and
 compiling any jitted function (or reading it from the persistent cache) from
 the spans JAX reports through ``jax.monitoring``.
+
+JAX's persistent cache is keyed by the lowered program, so a new process still traces and lowers every kernel
+shape before it can find the compiled one (the Cabin's first surface shot: 167 shapes, 18 of its 104 CPU s).
+``enable_executable_cache`` keeps the lowered programs on disk, keyed by what the kernel is called with
+(``ExecutableCache``): a new process loads them without tracing or lowering the kernels.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import pickle
+import sys
+import types
+import warnings
 from pathlib import Path
 
 import jax
 import jax.monitoring
+import numpy as np
 
-__all__ = ["enable_x64", "x64_enabled", "require_x64", "X64Error", "enable_compilation_cache", "CompileClock"]
+__all__ = [
+    "enable_x64", "x64_enabled", "require_x64", "X64Error", "enable_compilation_cache", "CompileClock",
+    "ExecutableCache", "enable_executable_cache", "disable_executable_cache", "executable_cache",
+]  # fmt: skip
 
 # jax._src.dispatch's event names: a jit is traced, lowered to MLIR, then compiled (or read from the cache).
 COMPILE_EVENTS = (
@@ -107,3 +121,146 @@ class CompileClock:
                 total += e - max(s, end)
                 end = e
         return total
+
+
+# Values that lowering reads besides the kernel's arguments: part of every executable's key.
+_CONFIG_KEYS = (
+    "jax_enable_x64",
+    "jax_default_matmul_precision",
+    "jax_numpy_rank_promotion",
+    "jax_numpy_dtype_promotion",
+)
+_GLOBAL_TYPES = (bool, int, float, complex, str, bytes, tuple, frozenset, type(None), np.generic, np.ndarray)
+
+
+def _source_digest(package: str = "wavjax") -> str:
+    """sha256 over every .py file of the package (its name and bytes): any edit of the code makes new keys."""
+    root = Path(sys.modules[package].__file__).parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _globals_digest(package: str = "wavjax") -> str:
+    """sha256 over the module-level constants (numbers, strings, tuples, arrays) of the package's loaded modules:
+    a kernel that reads one while it is traced (``ray.B_EPS``) bakes it in, so a value set at run time (a test,
+    a benchmark's switch) makes other keys rather than reusing an executable traced with another value."""
+    h = hashlib.sha256()
+    for name in sorted(m for m in sys.modules if m == package or m.startswith(package + ".")):
+        mod = sys.modules[name]
+        if not isinstance(mod, types.ModuleType):
+            continue
+        for k, v in sorted(vars(mod).items()):
+            if k.startswith("__") or not isinstance(v, _GLOBAL_TYPES):
+                continue
+            h.update(f"{name}.{k}=".encode())
+            h.update(v.tobytes() + repr((v.dtype, v.shape)).encode() if isinstance(v, np.ndarray) else repr(v).encode())
+    return h.hexdigest()
+
+
+class ExecutableCache:
+    """Lowered kernels on disk, one file per (kernel, static arguments, argument shapes and dtypes, device).
+
+    ``get(fn, name, args, device)`` returns a jitted function computing ``fn`` (a jitted function of positional
+    arrays, its static arguments bound) for ``args``' shapes and dtypes, and placed on ``device``: the kernel's
+    program as ``jax.export`` lowered it, from memory, else from the file, else traced and lowered now and
+    written (atomically). The returned function calls that stored program: a new process neither traces nor
+    lowers the kernel, only the few-line wrapper around it, whose executable comes from the persistent
+    compilation cache (``enable_compilation_cache``; compiled once per machine, since the wrapper is a new
+    program for XLA). The file's key also holds the JAX / jaxlib versions, the device's platform and kind, the
+    JAX settings lowering reads (``_CONFIG_KEYS``), XLA_FLAGS, a digest of the wavjax sources and one of their
+    module-level constants (``_globals_digest``): a program is reused only where tracing would have made the
+    same one. A file that cannot be read back is warned about and lowered again.
+
+    Why not the compiled executables themselves: jaxlib 0.10.2's CPU client serialises an executable that it
+    loaded from the persistent cache into bytes that do not run (``NOT_FOUND: Function ... not found``), and
+    ``Exported.serialize`` needs the ``flatbuffers`` package, which this environment lacks; the Exported object
+    is pickled instead (its fields are plain data, less the VJP builder, which a forward call never uses).
+    """
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._memory: dict = {}
+        self._source = _source_digest()
+        self.loaded = self.exported = 0
+
+    def _key(self, name: str, sig: tuple, device) -> str:
+        parts = (
+            name, sig, device.platform, getattr(device, "device_kind", ""), device.id, jax.__version__,
+            _jaxlib_version(), os.environ.get("XLA_FLAGS", ""),
+            tuple(repr(getattr(jax.config, k, None)) for k in _CONFIG_KEYS), self._source, _globals_digest(),
+        )  # fmt: skip
+        return hashlib.sha256(repr(parts).encode()).hexdigest()
+
+    def get(self, fn, name: str, args, device):
+        sig = tuple((np.shape(a), np.result_type(a).str) for a in args)
+        got = self._memory.get((fn, sig))
+        if got is not None:
+            return got
+        import dataclasses
+
+        from jax.sharding import SingleDeviceSharding
+
+        path = self.folder / f"{self._key(name, sig, device)}.exported"
+        exp = None
+        if path.exists():
+            try:
+                exp = pickle.loads(path.read_bytes())
+                self.loaded += 1
+            except Exception as exc:  # noqa: BLE001 (any unreadable entry is lowered again)
+                warnings.warn(f"executable cache: {path} unreadable ({exc!r}); lowering {name} again", stacklevel=2)
+        if exp is None:
+            exp = jax.export.export(fn)(*args)
+            self.exported += 1
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            try:
+                tmp.write_bytes(pickle.dumps(dataclasses.replace(exp, _get_vjp=None)))
+                os.replace(tmp, path)
+            except OSError:  # a read-only or full disk: the run goes on with the program in memory
+                tmp.unlink(missing_ok=True)
+        place = SingleDeviceSharding(device)
+        got = jax.jit(exp.call, in_shardings=place, out_shardings=place)
+        self._memory[(fn, sig)] = got
+        return got
+
+
+def _jaxlib_version() -> str:
+    try:
+        import jaxlib
+
+        return jaxlib.__version__
+    except (ImportError, AttributeError):
+        return ""
+
+
+_executables: list[ExecutableCache | None] = [None]
+
+
+def enable_executable_cache(path: str | os.PathLike | None = None) -> Path | None:
+    """Keep lowered kernels on disk (``ExecutableCache``; default ``$WAVJAX_JAX_CACHE``/executables or
+    ~/.cache/wavjax/executables), so that a new process runs them without tracing or lowering them.
+    ``WAVJAX_JAX_CACHE=off`` keeps it off, as for ``enable_compilation_cache``; ``disable_executable_cache``
+    switches it off again. Returns the folder, or None where it is off or cannot be made."""
+    setting = os.environ.get("WAVJAX_JAX_CACHE", "")
+    if setting.strip().lower() in CACHE_OFF:
+        _executables[0] = None
+        return None
+    default = Path(setting) / "executables" if setting else Path.home() / ".cache" / "wavjax" / "executables"
+    try:
+        _executables[0] = ExecutableCache(path or default)
+    except OSError:
+        _executables[0] = None
+        return None
+    return _executables[0].folder
+
+
+def disable_executable_cache() -> None:
+    _executables[0] = None
+
+
+def executable_cache() -> ExecutableCache | None:
+    """The process's executable cache (``enable_executable_cache``), or None where it is off."""
+    return _executables[0]

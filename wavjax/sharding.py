@@ -34,6 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec, SingleDeviceSharding
 
+from .runtime import executable_cache
+
 __all__ = [
     "AXIS", "BLOCK", "block_rows", "call", "devices", "layout", "limit", "local_devices", "local_rows", "per_link"
 ]  # fmt: skip
@@ -113,6 +115,20 @@ def _on_device(kernel, static: tuple, absent: tuple, n_args: int, device) -> Cal
     return jax.jit(run, in_shardings=place, out_shardings=place)
 
 
+def _block(key: tuple, device, blocks: list):
+    """One block's call of the kernel on ``device``: the jitted program, or where ``runtime.enable_executable_cache``
+    is on, the same program lowered by an earlier process (no tracing or lowering of the kernel)."""
+    fn = _on_device(*key, device)
+    cache = executable_cache()
+    if cache is None:
+        return fn(*blocks)
+    kernel, static, absent, n_args = key
+    name = repr((f"{getattr(kernel, '__module__', '')}.{getattr(kernel, '__qualname__', fn.__name__)}", static, absent))
+    if " at 0x" in name:  # a static argument without a stable repr (a function object): no key across processes
+        return fn(*blocks)
+    return cache.get(fn, name, blocks, device)(*blocks)
+
+
 def _pad(a, rows: int):
     a = np.asarray(a)
     if a.shape[0] == rows:
@@ -162,7 +178,7 @@ def call(kernel, *args, n: int | None = None, **static):
     me = jax.process_index()
     key = (kernel, tuple(sorted(static.items())), absent, len(args))
     outs = [  # every block dispatched before any result is read back: the devices work at once
-        _on_device(*key, devs[b // per])(*[a[b * B : (b + 1) * B] for a in padded])  # runs of per blocks
+        _block(key, devs[b // per], [a[b * B : (b + 1) * B] for a in padded])  # runs of per blocks
         for b in range(used)
         if devs[b // per].process_index == me
     ]
