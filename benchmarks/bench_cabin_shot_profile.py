@@ -64,11 +64,16 @@ def main():
     ap.add_argument("--timer", choices=("cpu", "wall"), default="cpu")
     ap.add_argument("--out", default="/tmp/cabin_profile", help="folder for shotN.prof")
     ap.add_argument("--jax-cache", default=None, help="persistent compilation cache folder")
+    ap.add_argument("--executables", default=None, help="executable cache folder (runtime.enable_executable_cache)")
     args = ap.parse_args()
     if args.jax_cache:
         from wavjax.runtime import enable_compilation_cache
 
         enable_compilation_cache(args.jax_cache)
+    if args.executables:
+        from wavjax.runtime import enable_executable_cache
+
+        enable_executable_cache(args.executables)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scene = wj.load_scene(ROOT / "configs/scenes/cabin_living_point.toml")
