@@ -78,7 +78,8 @@ def main():
     print(f"{args.scene}: {len(calls)} link_power calls of a warm regular solve, replay CPU s per round")
     for v in angles:
         print(f"  {v}: {', '.join(f'{t:.3f}' for t in times[v])} (median {np.median(times[v]):.3f})")
-    print(f"  atan_unit / arctan {np.median(times['atan_unit']) / np.median(times['arctan']):.2f}; max |dP| / max P {d:.1e}")
+    ratio = np.median(times["atan_unit"]) / np.median(times["arctan"])
+    print(f"  atan_unit / arctan {ratio:.2f}; max |dP| / max P {d:.1e}")
 
 
 if __name__ == "__main__":

@@ -35,7 +35,8 @@ from .basis import legendre_2d
 from .power_kernel import PIECES, UNIT, UNIT_R, call_pieces, col, cross, dot, nearest, pieces, sub
 
 __all__ = [
-    "TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "PIECES", "rows", "pieces", "edge_rows", "atan_unit", "angle", "basis_power",
+    "TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "PIECES", "rows", "pieces", "edge_rows", "atan_unit", "angle",
+    "basis_power",
 ]  # fmt: skip
 
 TILE = 16  # nodes of a Lambert row, receiver nodes of a remainder row
