@@ -1,8 +1,9 @@
-"""``power_kernel.angle`` (XLA's float64 arctan) against ``polygon_power_kernel.angle`` (``atan_unit``, Cephes'
-rational arctan) in the whole parallelograms' power kernels: the ``power_kernel.link_power`` calls of one warm
-regular solve recorded, then replayed with each angle, interleaved in one process (the jit caches cleared between
-variants, so each retraces; compiled programs come from the persistent cache after the first round). Prints the
-replay's process CPU s per round and the largest difference relative to each call's largest power. Asserts nothing.
+"""XLA's float64 arctan (``arctan_angle`` below: ``power_kernel.angle`` before session 18) against
+``power_kernel.angle`` (``atan_unit``, Cephes' rational arctan) in the whole parallelograms' power kernels: the
+``power_kernel.link_power`` calls of one warm regular solve recorded, then replayed with each angle, interleaved in
+one process (the jit caches cleared between variants, so each retraces; compiled programs come from the persistent
+cache after the first round). Prints the replay's process CPU s per round and the largest difference relative to
+each call's largest power. Asserts nothing.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_power_angle_ab.py [--scene cube_rgb_area] [--rounds 3]
         [--jax-cache DIR]
@@ -16,13 +17,22 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # this checkout's wavjax, not an installed copy
 
 import wavjax as wj  # noqa: E402
-from wavjax import polygon_power_kernel, power_kernel, sharding  # noqa: E402
+from wavjax import power_kernel, sharding  # noqa: E402
+
+
+def arctan_angle(y, x):
+    """arctan2(y, x) for y >= 0 by XLA's arctan of a ratio of magnitude at most 1 (the old ``power_kernel.angle``)."""
+    flat = jnp.abs(x) >= y
+    num, den = jnp.where(flat, y, x), jnp.where(flat, x, y)
+    t = jnp.arctan(num / jnp.where(den == 0, 1.0, den))
+    return jnp.where(flat, jnp.where(x >= 0, t, np.pi + t), 0.5 * np.pi - t)
 
 
 def main():
@@ -49,7 +59,7 @@ def main():
         wj.solve(scene, cfg)
     finally:
         power_kernel.link_power = orig
-    angles = {"arctan": power_kernel.angle, "atan_unit": polygon_power_kernel.angle}
+    angles = {"arctan": arctan_angle, "atan_unit": power_kernel.angle}
 
     def replay(v):
         power_kernel.angle = angles[v]
@@ -69,7 +79,7 @@ def main():
                 t, outs[v] = replay(v)
                 times[v].append(t)
     finally:
-        power_kernel.angle = angles["arctan"]
+        power_kernel.angle = angles["atan_unit"]
     d = max(
         float(np.nanmax(np.abs(a - b)) / max(np.nanmax(np.abs(a)), 1e-300))
         for a, b in zip(outs["arctan"], outs["atan_unit"], strict=True)

@@ -32,10 +32,10 @@ import numpy as np
 
 from . import padding, sharding
 from .basis import legendre_2d
-from .power_kernel import PIECES, UNIT, UNIT_R, call_pieces, col, cross, dot, nearest, pieces, sub
+from .power_kernel import PIECES, UNIT, UNIT_R, angle, call_pieces, col, cross, dot, nearest, pieces, sub
 
 __all__ = [
-    "TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "PIECES", "rows", "pieces", "edge_rows", "atan_unit", "angle",
+    "TILE", "Y_TILE", "MIN_ROWS", "MIN_EDGES", "PIECES", "rows", "pieces", "edge_rows",
     "basis_power",
 ]  # fmt: skip
 
@@ -44,40 +44,6 @@ Y_TILE = 48  # emitter nodes of a remainder row (a whole cell's 3 x 3 rule is 9 
 MIN_ROWS = 256  # the smallest padded row count: 256, then whole blocks
 MIN_EDGES = 4  # the fewest padded edges: a whole or parallelogram support's 4 (pieces have 3 to 8)
 MAX_ROWS = 16 * 1024  # remainder rows per host chunk: bounds the host's tile arrays (~25 MB)
-
-
-# Cephes' atan (S. L. Moshier): a degree 4 / 5 rational in z = r^2 on |r| <= 0.66, and pi/4 + atan((r - 1) / (r + 1))
-# above; peak relative error 1.8e-16 in IEEE double (Cephes' own figure)
-_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
-           -1.228866684490136173410e2, -6.485021904942025371773e1)  # fmt: skip
-_ATAN_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
-           4.853903996359136964868e2, 1.945506571482613964425e2)  # fmt: skip
-_PIO4_LO = 0.5 * 6.123233995736765886130e-17  # pi/4 - float64(pi/4)
-
-
-def atan_unit(r):
-    """arctan(r) for |r| <= 1 (float64: within 1 ulp of numpy's arctan, tests/test_polygon_power_kernel.py),
-    as multiply-adds and two divisions that XLA CPU vectorises: its float64 ``arctan`` is a scalar call
-    inside a fusion (~45 ns an element in the Lambert rows, 70 % of their run time; this ~2 ns)."""
-    a = jnp.abs(r)
-    hi = a > 0.66
-    x = jnp.where(hi, (a - 1.0) / (a + 1.0), a)
-    z = x * x
-    P, Q = _ATAN_P, _ATAN_Q
-    p = (((P[0] * z + P[1]) * z + P[2]) * z + P[3]) * z + P[4]
-    q = ((((z + Q[0]) * z + Q[1]) * z + Q[2]) * z + Q[3]) * z + Q[4]
-    t = x * (z * p / q) + x
-    t = jnp.where(hi, (np.pi / 4 + _PIO4_LO) + t, t)
-    return jnp.where(r < 0, -t, t)
-
-
-def angle(y, x):
-    """arctan2(y, x) for y >= 0, in [0, pi]: ``power_kernel.angle``'s one arctan of a ratio of magnitude at most
-    1, by ``atan_unit`` (within 1 ulp of arctan2 plus that ratio's rounding; 0 where both are 0)."""
-    flat = jnp.abs(x) >= y
-    num, den = jnp.where(flat, y, x), jnp.where(flat, x, y)
-    t = atan_unit(num / jnp.where(den == 0, 1.0, den))
-    return jnp.where(flat, jnp.where(x >= 0, t, np.pi + t), 0.5 * np.pi - t)
 
 
 def rows(n: int) -> int:

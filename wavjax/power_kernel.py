@@ -30,7 +30,7 @@ import numpy as np
 from . import padding, sharding
 from .basis import legendre_2d
 
-__all__ = ["MIN_ROWS", "PIECES", "rows", "pieces", "call_pieces", "link_power", "angle"]
+__all__ = ["MIN_ROWS", "PIECES", "rows", "pieces", "call_pieces", "link_power", "atan_unit", "angle"]
 
 MIN_ROWS = padding.SMALL_ROWS  # the smallest padded batch (see ``padding.link_rows``)
 
@@ -93,13 +93,39 @@ def _corners(o, u, v):
     return [o, ou, tuple(a + b for a, b in zip(ou, v, strict=True)), tuple(a + b for a, b in zip(o, v, strict=True))]
 
 
+# Cephes' atan (S. L. Moshier): a degree 4 / 5 rational in z = r^2 on |r| <= 0.66, and pi/4 + atan((r - 1) / (r + 1))
+# above; peak relative error 1.8e-16 in IEEE double (Cephes' own figure)
+_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+           -1.228866684490136173410e2, -6.485021904942025371773e1)  # fmt: skip
+_ATAN_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+           4.853903996359136964868e2, 1.945506571482613964425e2)  # fmt: skip
+_PIO4_LO = 0.5 * 6.123233995736765886130e-17  # pi/4 - float64(pi/4)
+
+
+def atan_unit(r):
+    """arctan(r) for |r| <= 1 (float64: within 1 ulp of numpy's arctan, tests/test_polygon_power_kernel.py),
+    as multiply-adds and two divisions that XLA CPU vectorises: its float64 ``arctan`` is a scalar call
+    inside a fusion (~45 ns an element in the Lambert rows, 70 % of their run time; this ~2 ns)."""
+    a = jnp.abs(r)
+    hi = a > 0.66
+    x = jnp.where(hi, (a - 1.0) / (a + 1.0), a)
+    z = x * x
+    P, Q = _ATAN_P, _ATAN_Q
+    p = (((P[0] * z + P[1]) * z + P[2]) * z + P[3]) * z + P[4]
+    q = ((((z + Q[0]) * z + Q[1]) * z + Q[2]) * z + Q[3]) * z + Q[4]
+    t = x * (z * p / q) + x
+    t = jnp.where(hi, (np.pi / 4 + _PIO4_LO) + t, t)
+    return jnp.where(r < 0, -t, t)
+
+
 def angle(y, x):
-    """arctan2(y, x) for y >= 0, in [0, pi], by one arctan of a ratio of magnitude at most 1: XLA CPU's float64
-    arctan2 is a scalar call, slower than its arctan and a division (0 where both are 0). Within 1 ulp of
-    arctan2 (not bit for bit: tests/test_power_kernel.py)."""
+    """arctan2(y, x) for y >= 0, in [0, pi], by one arctan of a ratio of magnitude at most 1 (``atan_unit``): XLA
+    CPU's float64 arctan2 and arctan are scalar calls inside a fusion, ``atan_unit`` vectorises (every power check
+    0.78-0.84x, benchmarks/bench_power_angle_ab.py). Within 1 ulp of arctan2 plus the ratio's rounding, not bit for
+    bit (tests/test_power_kernel.py, tests/test_polygon_power_kernel.py); 0 where both are 0."""
     flat = jnp.abs(x) >= y
     num, den = jnp.where(flat, y, x), jnp.where(flat, x, y)
-    t = jnp.arctan(num / jnp.where(den == 0, 1.0, den))
+    t = atan_unit(num / jnp.where(den == 0, 1.0, den))
     return jnp.where(flat, jnp.where(x >= 0, t, np.pi + t), 0.5 * np.pi - t)
 
 
