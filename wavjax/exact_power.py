@@ -52,7 +52,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import energy, polygon_power, refine
+from . import energy, leaf_light, polygon_power, refine
+from .basis import legendre_2d
 from .quadrature import fine_square
 
 __all__ = [
@@ -86,6 +87,9 @@ __all__ = [
     "recorded",
     "frozen",
     "current",
+    "DETAIL_CHECK",
+    "level_detail",
+    "detail_refused",
 ]
 
 FINE, LEAF, POLY, POLY_LEAF = 0, 1, 2, 3
@@ -109,6 +113,14 @@ LEVEL_SHARE = 1.0
 # a link takes a LEVEL row within this fraction of ``level_tol``, and keeps it within the whole tolerance
 # (``level_ok``'s ``was_level``): no flip-flop between passes near the tolerance
 LEVEL_SWITCH = 0.5
+# The Galerkin mode's partly occluded links from inner emitters get no exact power and no leaf light (its operator is
+# linear in the node's coefficients): they deliver V(x) H_node(x), the emitter's function at its own level. Where
+# the light under the node has detail the node's function lacks, they deliver the wrong power, and the errors add up
+# with one sign (a lit floor's dark shadows and contact edges: the Cornell MGF box's floor root sent 12 % of its
+# power nowhere, 1.6 % of the emitted, eps 0.05). ``detail_refused``: such a link is refused (its emitter split)
+# where the node's function misses the light of its leaves by more than ``level_tol`` (``level_detail``): the
+# tolerance of a LEVEL row, whose difference from the per-leaf power is the same level mismatch. False: off
+DETAIL_CHECK = True
 
 
 def leaf_square(q: int) -> tuple[np.ndarray, np.ndarray]:
@@ -682,3 +694,44 @@ def current(h, e, r, level=False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         rec.append(np.repeat(r[inner], counts))
         rule.append(rule_for(h, src[-1], rec[-1], True))
     return np.concatenate(src), np.concatenate(rec), np.concatenate(rule)
+
+
+def level_detail(h, nodes, U) -> np.ndarray:
+    """f[M, 3]: how far the function U[n] of each inner node n in nodes i[M] is from the light of its leaves,
+    sum_leaves int |U_leaf - U_n| / sum_leaves int |U_leaf| per channel (``leaf_light.leaf_points``' rule on the
+    leaves' real supports; 0 where the leaves carry no light, and for a leaf, which is its own light). It bounds
+    the relative difference between the power the node's function and its leaves' light send through any
+    kernel that is constant over the node, and tracks it where the kernel varies slowly."""
+    nodes = np.asarray(nodes, np.int64)
+    out = np.zeros((len(nodes), 3))
+    for i, n in enumerate(nodes.tolist()):  # a loop over distinct emitter nodes (few: callers pass unique ones)
+        if h.n_children[n] == 0:
+            continue
+        y, w, u_leaf = leaf_light.leaf_points(h, n)
+        if len(w) == 0:
+            continue
+        o, u, v = h.origin[n], h.u[n], h.v[n]
+        d = y - o
+        uu, uv, vv = u @ u, u @ v, v @ v
+        det = uu * vv - uv * uv
+        s, t = (vv * (d @ u) - uv * (d @ v)) / det, (uu * (d @ v) - uv * (d @ u)) / det
+        u_node = legendre_2d(h.k, s, t) @ np.asarray(U[n], np.float64) / np.sqrt(h.area[n])
+        tot = np.abs(u_leaf).T @ w
+        diff = np.abs(u_leaf - u_node).T @ w
+        out[i] = np.where(tot > 0, diff / np.where(tot > 0, tot, 1.0), 0.0)
+    return out
+
+
+def detail_refused(h, e, U, check, tol) -> np.ndarray:
+    """b[L]: links from emitters e i[L] to refuse because the emitter's function misses its leaves' light by more
+    than tol f[3] (``level_tol``) in some channel (``level_detail``), among the links where check b[L] (the
+    Galerkin mode's accepted links that are partly occluded, from inner emitters, without exact power)."""
+    e, check = np.asarray(e, np.int64), np.asarray(check, bool)
+    out = np.zeros(len(e), bool)
+    idx = np.nonzero(check & (h.n_children[e] > 0))[0]
+    if not len(idx):
+        return out
+    nodes, inv = np.unique(e[idx], return_inverse=True)
+    d = level_detail(h, nodes, U)
+    out[idx] = ~np.all(d[inv] <= np.asarray(tol, np.float64), axis=1)
+    return out

@@ -323,6 +323,13 @@ class GalerkinSolver(Solver):
         # as a shot: unoccluded links onto whole receivers deliver their exact power (stored as power links)
         acc = ~(split_e | split_r)
         lp = self.oracle.link_power
+        # partly occluded links from inner emitters deliver the node's light, not its leaves': refused where the two
+        # differ by more than a LEVEL row's tolerance (``exact_power.detail_refused``)
+        if exact_power.DETAIL_CHECK and self._level_tol is not None:
+            occluded = acc & ~lp.mask & np.any(V < 1.0, axis=1)
+            refused = exact_power.detail_refused(h, e_b, h.U, occluded, self._level_tol)
+            split_e |= refused
+            acc &= ~refused
         at_level = np.zeros(len(e_b), bool)
         if self._level_tol is not None:  # an inner emitter's link books what its LEVEL row delivers (the operator's)
             inner = np.nonzero(lp.mask & acc & (h.n_children[e_b] > 0))[0]
