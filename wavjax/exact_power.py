@@ -696,8 +696,8 @@ def current(h, e, r, level=False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.concatenate(src), np.concatenate(rec), np.concatenate(rule)
 
 
-def level_detail(h, nodes, U) -> np.ndarray:
-    """f[M, 3]: how far the function U[n] of each inner node n in nodes i[M] is from the light of its leaves,
+def level_detail(h, nodes) -> np.ndarray:
+    """f[M, 3]: how far the unshot function h.U[n] of each inner node n in nodes i[M] is from the light of its leaves,
     sum_leaves int |U_leaf - U_n| / sum_leaves int |U_leaf| per channel (``leaf_light.leaf_points``' rule on the
     leaves' real supports; 0 where the leaves carry no light, and for a leaf, which is its own light). It bounds
     the relative difference between the power the node's function and its leaves' light send through any
@@ -715,14 +715,14 @@ def level_detail(h, nodes, U) -> np.ndarray:
         uu, uv, vv = u @ u, u @ v, v @ v
         det = uu * vv - uv * uv
         s, t = (vv * (d @ u) - uv * (d @ v)) / det, (uu * (d @ v) - uv * (d @ u)) / det
-        u_node = legendre_2d(h.k, s, t) @ np.asarray(U[n], np.float64) / np.sqrt(h.area[n])
+        u_node = legendre_2d(h.k, s, t) @ np.asarray(h.U[n], np.float64) / np.sqrt(h.area[n])
         tot = np.abs(u_leaf).T @ w
         diff = np.abs(u_leaf - u_node).T @ w
         out[i] = np.where(tot > 0, diff / np.where(tot > 0, tot, 1.0), 0.0)
     return out
 
 
-def detail_refused(h, e, U, check, tol) -> np.ndarray:
+def detail_refused(h, e, check, tol) -> np.ndarray:
     """b[L]: links from emitters e i[L] to refuse because the emitter's function misses its leaves' light by more
     than tol f[3] (``level_tol``) in some channel (``level_detail``), among the links where check b[L] (the
     Galerkin mode's accepted links that are partly occluded, from inner emitters, without exact power)."""
@@ -732,6 +732,6 @@ def detail_refused(h, e, U, check, tol) -> np.ndarray:
     if not len(idx):
         return out
     nodes, inv = np.unique(e[idx], return_inverse=True)
-    d = level_detail(h, nodes, U)
+    d = level_detail(h, nodes)
     out[idx] = ~np.all(d[inv] <= np.asarray(tol, np.float64), axis=1)
     return out

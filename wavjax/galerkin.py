@@ -327,7 +327,7 @@ class GalerkinSolver(Solver):
         # differ by more than a LEVEL row's tolerance (``exact_power.detail_refused``)
         if exact_power.DETAIL_CHECK and self._level_tol is not None:
             occluded = acc & ~lp.mask & np.any(V < 1.0, axis=1)
-            refused = exact_power.detail_refused(h, e_b, h.U, occluded, self._level_tol)
+            refused = exact_power.detail_refused(h, e_b, occluded, self._level_tol)
             split_e |= refused
             acc &= ~refused
         at_level = np.zeros(len(e_b), bool)
