@@ -13,7 +13,9 @@ compilation. ``--cache DIR`` turns JAX's persistent compilation cache on in ever
 own, e.g. under /tmp): the runs for larger k then load most kernels that k = 1 compiled, which saves
 minutes of wall time on a loaded machine and changes no solve-s figure (those are second solves). Prints
 figures, asserts nothing. Galerkin rows also print the solve's split: ``oracle`` (the refinement passes, visibility
-included) and ``linear`` (operator builds and linear solves), seconds of the second solve.
+included) and ``linear`` (operator builds and linear solves), seconds of the second solve, and a line per run with
+each solved pass's GMRES restarts, stop reason (``transport.GMRES_STOPS``), Arnoldi steps (one matvec each) and
+operator build + linear solve seconds.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_scaling.py [--room small] [--ks 1,2,4,8,16] [--runs galerkin]
         [--cache /tmp/$USER/jax_cache] [--profile /tmp/$USER/prof]
@@ -102,6 +104,11 @@ def one(kind: str, k: int, run: str, eps: float, min_area: float, oracle_area: s
         # galerkin's split of the solve: oracle passes (visibility included) and operator builds + linear solves
         oracle_seconds=(s.get("galerkin") or {}).get("oracle_seconds", float("nan")),
         linear_seconds=(s.get("galerkin") or {}).get("solve_seconds", float("nan")),
+        # per solved pass: GMRES restarts, why it stopped, Arnoldi steps (matvecs), [operator build s, solve s]
+        passes={
+            key: (s.get("galerkin") or {}).get(key, [])
+            for key in ("restarts", "gmres_stops", "gmres_steps", "linear_split")
+        },
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     )
 
@@ -157,6 +164,11 @@ def main():
                 f"{r['links_per_room']:10.0f} {_secs(r['oracle_seconds'])} {_secs(r['linear_seconds'])}",
                 flush=True,
             )
+            ps = r.get("passes") or {}
+            if ps.get("restarts"):  # galerkin: each solved pass's linear solve
+                split = " ".join(f"{b:.1f}+{x:.1f}" for b, x in ps["linear_split"])
+                print(f"{'':15s} passes: GMRES restarts {ps['restarts']}, stops {ps['gmres_stops']}, Arnoldi steps "
+                      f"{ps['gmres_steps']}, build+solve s {split}", flush=True)  # fmt: skip
         if len(rows) >= 2:
             n = np.log([r["polygons"] for r in rows])
             e_t = np.polyfit(n, np.log([r["solve_seconds"] for r in rows]), 1)[0]

@@ -71,7 +71,7 @@ def test_warm_started_gmres_equals_dense_solve_float64():
     solve = jax.jit(lambda x0: restarted_gmres(lambda x: Mj @ x, bj, x0, 1e-11, 500, restart=3))
     counts = {}
     for name, x0 in (("cold", bj), ("warm", jnp.asarray(exact[:n].reshape(-1) * (1 + 1e-3 * rng.normal(size=len(b)))))):
-        x, counts[name], stop = solve(x0)
+        x, counts[name], stop, _ = solve(x0)
         assert GMRES_STOPS[int(stop)] == "tolerance", name
         assert np.max(np.abs(np.asarray(x).reshape(ref.shape) - ref)) <= tol("float64", "gmres_dense") * scale, name
     assert int(counts["warm"]) < int(counts["cold"]) < 500, counts
@@ -92,13 +92,13 @@ def test_restarted_gmres_stops_at_the_rounding_floor_float32():
     ref = np.linalg.solve(A64, b64)
     A, b = jnp.asarray(A64, jnp.float32), jnp.asarray(b64, jnp.float32)
     solve = jax.jit(lambda b, x0: restarted_gmres(lambda x: A @ x, b, x0, 1e-12, 200))
-    x, restarts, stop = solve(b, b)
+    x, restarts, stop, _ = solve(b, b)
     assert x.dtype == jnp.float32
     assert GMRES_STOPS[int(stop)] == "no_gain", GMRES_STOPS[int(stop)]  # 1e-12 is far outside the slow-gain band
     assert 1 <= int(restarts) <= 10, int(restarts)
     assert np.max(np.abs(np.asarray(x, np.float64) - ref)) <= tol("float32", "gmres_floor") * np.max(np.abs(ref))
     assert np.linalg.norm(b64 - A64 @ np.asarray(x, np.float64)) < 1e-5 * np.linalg.norm(b64)
-    _, again, _ = solve(b, x)  # the best iterate is a fixed point of the stop: one restart that does not improve it
+    _, again, _, _ = solve(b, x)  # the best iterate is a fixed point of the stop: one restart that does not improve it
     assert int(again) == 1, int(again)
 
 
@@ -106,9 +106,26 @@ def test_restarted_gmres_stops_on_a_nan_operator_float64():
     """float64: an operator that returns NaN ends the solve at once (0 restarts, x0 returned); the caller's
     residual check then sees the NaN (galerkin raises FloatingPointError on it)."""
     b = jnp.ones(5, jnp.float64)
-    x, restarts, stop = restarted_gmres(lambda x: x * jnp.nan, b, b, 1e-10, 50)
-    assert int(restarts) == 0 and np.array_equal(np.asarray(x), np.ones(5))
+    x, restarts, stop, steps = restarted_gmres(lambda x: x * jnp.nan, b, b, 1e-10, 50)
+    assert int(restarts) == 0 and int(steps) == 0 and np.array_equal(np.asarray(x), np.ones(5))
     assert GMRES_STOPS[int(stop)] == "max_restarts"  # the loop never ran: NaN > atol is False
+
+
+def test_restarted_gmres_counts_arnoldi_steps_float64():
+    """float64: A with three distinct eigenvalues (diagonal, each repeated) has a Krylov space of dimension 3,
+    so GMRES(30) solves it exactly in one restart of 3 Arnoldi steps (the 4th basis vector is zero: the
+    breakdown is the solution, not a NaN), to 1e-12 of the dense solve; with restarts of 2 it needs more
+    restarts and counts 2 steps each."""
+    rng = np.random.default_rng(5)
+    d = np.repeat([1.0, 2.0, 3.0], 20)
+    b64 = rng.normal(size=len(d))
+    A, b = jnp.asarray(np.diag(d)), jnp.asarray(b64)
+    x, restarts, stop, steps = restarted_gmres(lambda x: A @ x, b, jnp.zeros_like(b), 1e-10, 50)
+    assert GMRES_STOPS[int(stop)] == "tolerance" and int(restarts) == 1 and int(steps) == 3, (int(restarts), int(steps))
+    assert np.max(np.abs(np.asarray(x) - b64 / d)) <= 1e-12 * np.max(np.abs(b64 / d))
+    x2, restarts2, stop2, steps2 = restarted_gmres(lambda x: A @ x, b, jnp.zeros_like(b), 1e-10, 50, restart=2)
+    assert GMRES_STOPS[int(stop2)] == "tolerance" and int(restarts2) >= 2 and int(steps2) == 2 * int(restarts2)
+    assert np.max(np.abs(np.asarray(x2) - b64 / d)) <= 1e-9 * np.max(np.abs(b64 / d))
 
 
 def _skew_system(m: int, a: float, c: float):
@@ -137,7 +154,8 @@ def test_restarted_gmres_slow_gain_stop_float64(c):
     def run(g):
         return jax.jit(lambda: restarted_gmres(lambda x: A @ x, b, jnp.zeros(m), tol, 1000, restart=1, min_gain=g))()
 
-    x, restarts, stop = (np.asarray(v) for v in run(0.1))
+    x, restarts, stop, steps = (np.asarray(v) for v in run(0.1))
+    assert int(steps) == int(restarts)  # GMRES(1): one Arnoldi step a restart
     r = np.linalg.norm(b64 - A64 @ x) / np.linalg.norm(b64)
     if c > 1:
         n = int(np.ceil(np.log(transport.GAIN_BAND * tol) / np.log(rate)))  # first restart inside the band
@@ -146,13 +164,13 @@ def test_restarted_gmres_slow_gain_stop_float64(c):
         # |x - x*| <= |A^-1| |r| = |r| / sqrt(a^2 + c^2) (A / sqrt(a^2 + c^2) is orthogonal)
         err = np.linalg.norm(x - ref)
         assert err == pytest.approx(r * np.linalg.norm(b64) / np.hypot(1.0, c), rel=1e-9), err
-        x0, restarts0, stop0 = (np.asarray(v) for v in run(0.0))  # the stop off: on to the tolerance
+        x0, restarts0, stop0, _ = (np.asarray(v) for v in run(0.0))  # the stop off: on to the tolerance
         n0 = int(np.ceil(np.log(tol) / np.log(rate)))
         assert GMRES_STOPS[int(stop0)] == "tolerance" and int(restarts0) == n0, (int(restarts0), n0)
     else:
         assert GMRES_STOPS[int(stop)] == "tolerance" and r <= tol, (GMRES_STOPS[int(stop)], r)
         assert int(restarts) == int(np.ceil(np.log(tol) / np.log(rate)))
-    for bad, kw in (("min_gain", {"min_gain": 1.0}), ("band", {"band": 0.5})):
+    for bad, kw in (("min_gain", {"min_gain": 1.0}), ("band", {"band": 0.5}), ("inner", {"inner": 0.0})):
         with pytest.raises(ValueError, match=bad):
             restarted_gmres(lambda x: A @ x, b, b, tol, 10, **kw)
 

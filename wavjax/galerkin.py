@@ -37,7 +37,7 @@ from .runtime import CompileClock
 from .solver import METHODS, Solver
 from .transport import LINEAR_SOLVERS, BlockCache, FrozenTransport, Operator
 
-__all__ = ["GalerkinSolver", "MAX_PASSES", "GALERKIN_LINEAR", "BATCH_VISIBILITY", "SKIP_REFINED"]
+__all__ = ["GalerkinSolver", "MAX_PASSES", "GALERKIN_LINEAR", "BATCH_VISIBILITY", "SKIP_REFINED", "SKIP_IDLE"]
 
 MAX_PASSES = 16  # refine / solve passes before the solve stops unconverged
 # relative residual (max norm) below which the linear solve counts as converged, by dtype
@@ -52,6 +52,9 @@ BATCH_VISIBILITY = True
 # linear solve: B stays the last solve's (on the links before those few refinements, which the solution keeps
 # for ``freeze``), pushed to the new leaves; 0 solves after every refining pass (stats["galerkin"]["skipped"])
 SKIP_REFINED = 0.0
+# stored area links that see nothing of their emitter (V = 0 everywhere) skip the oracle's re-check in later passes
+# (``GalerkinSolver._refine``; False re-checks them: the same links, for A/B runs)
+SKIP_IDLE = True
 
 
 @partial(jax.jit, static_argnums=(0, 5, 6, 7))
@@ -135,6 +138,10 @@ class _Links:
     def __len__(self):
         return len(self.r)
 
+    def select(self, m: np.ndarray) -> _Links:
+        """The links where the mask (or index array) m holds, every field."""
+        return _Links(self.e[m], self.r[m], self.j[m], self.V[m], self.P[m], self.X[m], self.Lv[m])
+
 
 class _Pending:
     """Links still to evaluate, first in first out, kept as a queue of parts: taking a batch slices the front
@@ -202,6 +209,9 @@ class GalerkinSolver(Solver):
         self.sweeps = 0  # Gauss-Seidel sweeps of the last solve
         self.restarts = []  # GMRES restarts of each pass's linear solve
         self.gmres_stops = []  # why each pass's GMRES stopped (``transport.GMRES_STOPS``)
+        self.gmres_steps = []  # GMRES's Arnoldi steps (one matvec each) of each pass's solve
+        self.linear_split = []  # seconds of each pass's operator build and of its linear solve
+        self.idle_links = 0  # stored area links that the last oracle pass did not re-check (``_refine``)
         self.skipped = 0  # links refined in a last pass whose linear solve was skipped (``SKIP_REFINED``)
         self._V_known = None  # visibility rows of the batch being evaluated (NaN rows still to compute)
         self.passes = 0
@@ -396,7 +406,13 @@ class GalerkinSolver(Solver):
         if exact_power.LEVEL_ROWS and self.frozen is not None:
             leaving = h.power(h.roots, h.B).sum(axis=0) + self.light_unshot.sum(axis=0)
             self._level_tol = exact_power.level_tol(cfg.eps, self.emitted, leaving)
-        kept_a, pend = [], _Pending(area)
+        # links that see nothing of their emitter (V = 0 at every quadrature and testing point: wholly occluded)
+        # deliver nothing and have zero kernel errors whatever B is (the kernel multiplies every term by V, and the
+        # power checks take unoccluded links only): the oracle would accept them unchanged, so they skip the re-check
+        # and are kept as they are (after the others; a third of an office pass's links, ``idle_links``)
+        idle = np.all(area.V == 0, axis=1) & ~area.X & SKIP_IDLE  # rows still NaN (never evaluated) are not idle
+        self.idle_links = int(idle.sum())
+        kept_a, pend = [], _Pending(area.select(~idle) if self.idle_links else area)
         while len(pend):  # a loop over batches of max_batch links
             keep, new = self._area_step(pend.take(cfg.max_batch, area.V.shape[1]), eps_surf)
             kept_a.append(keep)
@@ -410,6 +426,8 @@ class GalerkinSolver(Solver):
                 keep, new = self._point_step(j, pend.take(cfg.max_batch, point.V.shape[1]), eps_abs)
                 kept_p.append(keep)
                 pend.push(new)
+        if self.idle_links:
+            kept_a.append(area.select(idle))
         refined = self.c.refined_receiver + self.c.refined_emitter - before
         return _Links.cat(kept_a, area.V.shape[1]), _Links.cat(kept_p, point.V.shape[1]), refined
 
@@ -442,8 +460,10 @@ class GalerkinSolver(Solver):
         from .solution import Solution
 
         h = self.h
+        t0 = time.perf_counter()
         self.links = self._shot_links(area, point)
         fr = FrozenTransport(Solution(self.scene, self.cfg, h, {}, self.links), block_cache=self.block_cache)
+        t1 = time.perf_counter()
         if self.linear == "gauss_seidel":
             X, sweeps = _gauss_seidel(fr._static, fr._arrays(), *fr._args(None, None, None), float(fr.tol), fr.max_iter)
             self.sweeps = int(sweeps)
@@ -458,6 +478,7 @@ class GalerkinSolver(Solver):
             self.restarts.append(fr.restarts)
             if fr.gmres_stop is not None:
                 self.gmres_stops.append(fr.gmres_stop)
+                self.gmres_steps.append(fr.gmres_steps)
         if not (np.isfinite(self.residual) and np.isfinite(B).all()):
             K = np.asarray(fr.K)
             raise FloatingPointError(
@@ -465,6 +486,7 @@ class GalerkinSolver(Solver):
                 f"{self.residual:.3g} and {int((~np.isfinite(B)).sum())} non-finite coefficients of B; the stored link "
                 f"system has {int((~np.isfinite(K).all(axis=(1, 2))).sum())} non-finite link blocks of {len(K)}"
             )
+        self.linear_split.append((t1 - t0, time.perf_counter() - t1))
         self._solved_exact = _exact_keys(area)
         h.B[: h.size] = B[fr._new[: h.size]]
         h.U[: h.size] = h.B[: h.size]  # the oracle's emitter function is the emitter's radiosity
@@ -554,6 +576,8 @@ class GalerkinSolver(Solver):
                 "sweeps": self.sweeps,  # Gauss-Seidel sweeps of the last solve (0 for the other solvers)
                 "restarts": list(self.restarts),  # GMRES restarts of each pass's solve (empty for the others)
                 "gmres_stops": list(self.gmres_stops),  # why each pass's GMRES stopped (transport.GMRES_STOPS)
+                "gmres_steps": list(self.gmres_steps),  # its Arnoldi steps (matvecs; + one per restart) per pass
+                "linear_split": [list(x) for x in self.linear_split],  # each solved pass: [build s, solve s]
                 "links_converged": links_converged,
                 "skipped": self.skipped,  # links refined after the last linear solve (``SKIP_REFINED``)
                 # power links with one LEVEL row, and what they change in the power delivered (the last pass, W
@@ -561,6 +585,7 @@ class GalerkinSolver(Solver):
                 "level_links": int(area.Lv[area.X].sum()),
                 "level_change": self.level_change.tolist(),
                 "area_links": len(area),
+                "idle_links": self.idle_links,  # of them wholly occluded, not re-checked by the last pass
                 "point_links": len(point),
                 "oracle_seconds": self.timing["oracle"],
                 "solve_seconds": self.timing["solve"],

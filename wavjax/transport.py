@@ -77,7 +77,7 @@ from .quadrature import gauss_square
 from .supports import SupportEdges
 
 __all__ = ["freeze", "FrozenTransport", "BlockCache", "Probe", "point_vectors", "restarted_gmres", "GMRES_STOPS",
-           "MIN_GAIN", "GAIN_BAND", "link_bucket", "LINK_STEPS", "LINK_QUANTUM"]  # fmt: skip
+           "MIN_GAIN", "GAIN_BAND", "INNER_TOL", "link_bucket", "LINK_STEPS", "LINK_QUANTUM"]  # fmt: skip
 
 _CHUNK = 4096  # links per block computation (bounds the kernel's temporaries)
 # Area-link rows (K, rec, emi) are padded to ``padding.fine_bucket``: LINK_STEPS shapes per octave, each a multiple
@@ -168,62 +168,119 @@ _RESTART = 30  # GMRES restart length
 GMRES_STOPS = ("tolerance", "max_restarts", "no_gain", "slow_gain")
 MIN_GAIN = 0.1  # a restart near the tolerance that lowers the true residual by less than this fraction ends the solve
 GAIN_BAND = 10.0  # ... where its residual is within this factor of the tolerance
+# a restart's Arnoldi loop runs until its own estimate of the residual is this fraction of the tolerance (or for
+# ``restart`` steps): in float32 that estimate runs below the true residual, so a cycle stopped at the tolerance
+# itself ends just above it and the next cycle gains a few per cent (17 restarts of one k = 4 office pass)
+INNER_TOL = 0.1
+
+
+def _arnoldi_cycle(matvec, r, beta, target, m: int):
+    """One GMRES(m) cycle from the residual r (|r| = beta) of the current iterate: Arnoldi with classical
+    Gram-Schmidt twice (CGS2) and Givens rotations, until the cycle's residual estimate |g_{k+1}| is at most
+    ``target`` or after m steps. Returns (the correction dx, the Arnoldi steps k: matvecs)."""
+    dt = r.dtype
+    V = jnp.zeros((m + 1, r.size), dt).at[0].set(r / jnp.where(beta > 0, beta, 1))
+    R = jnp.zeros((m + 1, m), dt)
+    cs, sn = jnp.zeros(m, dt), jnp.zeros(m, dt)
+    g = jnp.zeros(m + 1, dt).at[0].set(beta)
+    rows = jnp.arange(m + 1)
+
+    def cond(c):
+        k, err = c[0], c[1]
+        return (k < m) & (err > target)
+
+    def body(c):
+        k, _, V, R, g, cs, sn = c
+        w = matvec(V[k])
+        known = (rows <= k).astype(dt)  # the basis so far (the rows above k are still zero)
+        h = (V @ w) * known
+        w = w - h @ V
+        h2 = (V @ w) * known  # the second pass restores orthogonality that float32 loses in the first
+        w = w - h2 @ V
+        hn = jnp.linalg.norm(w)
+        V = V.at[k + 1].set(w / jnp.where(hn > 0, hn, 1))
+        col = (h + h2).at[k + 1].set(hn)
+
+        def rotate(i, col):  # the earlier rotations on the new column
+            a, b = col[i], col[i + 1]
+            return col.at[i].set(cs[i] * a + sn[i] * b).at[i + 1].set(cs[i] * b - sn[i] * a)
+
+        col = jax.lax.fori_loop(0, k, rotate, col)
+        a, b = col[k], col[k + 1]
+        d = jnp.hypot(a, b)
+        c_, s_ = jnp.where(d > 0, a / jnp.where(d > 0, d, 1), 1), jnp.where(d > 0, b / jnp.where(d > 0, d, 1), 0)
+        col = col.at[k].set(d).at[k + 1].set(0)
+        g = g.at[k + 1].set(-s_ * g[k]).at[k].set(c_ * g[k])
+        return k + 1, jnp.abs(g[k + 1]), V, R.at[:, k].set(col), g, cs.at[k].set(c_), sn.at[k].set(s_)
+
+    k, _, V, R, g, _, _ = jax.lax.while_loop(cond, body, (jnp.asarray(0), beta, V, R, g, cs, sn))
+    used = jnp.arange(m) < k
+    Rk = jnp.where(used[:, None] & used[None, :], R[:m], 0) + jnp.diag(jnp.where(used, 0, 1).astype(dt))
+    y = jax.scipy.linalg.solve_triangular(Rk, jnp.where(used, g[:m], 0), lower=False)
+    return y @ V[:m], k
 
 
 def restarted_gmres(
     matvec, b, x0, tol: float, max_restarts: int, restart: int = _RESTART, min_gain: float = MIN_GAIN,
-    band: float = GAIN_BAND,
+    band: float = GAIN_BAND, inner: float = INNER_TOL,
 ):  # fmt: skip
-    """M x = b by GMRES(restart) from x0, restart by restart (jax's GMRES, one restart a call): stops when
-    the true residual r = |b - M x|_2 <= tol |b|_2 ("tolerance"), after ``max_restarts``, when a restart
-    does not lower r below the best one so far ("no_gain"), or when a restart ends within ``band`` x the
-    tolerance having lowered r by less than the fraction ``min_gain`` ("slow_gain"); returns (the best
-    iterate, restarts run, index of the reason in ``GMRES_STOPS``).
+    """M x = b by GMRES(restart) from x0: stops when the true residual r = |b - M x|_2 <= tol |b|_2
+    ("tolerance"), after ``max_restarts``, when a restart does not lower r below the best one so far
+    ("no_gain"), or when a restart ends within ``band`` x the tolerance having lowered r by less than the
+    fraction ``min_gain`` ("slow_gain"); returns (the best iterate, restarts run, index of the reason in
+    ``GMRES_STOPS``, Arnoldi steps run in all: each one matvec, plus one a restart for its true residual).
 
-    In exact arithmetic every restart lowers the residual (GMRES minimises it over a space that holds
-    the current iterate), so a restart that does not is rounding. In float32 the office rooms' residual
-    reaches ~1e-5 relative (the tolerance) in two or three restarts and then wanders between 0.6e-5 and
-    2.6e-5; jax's own restart loop, which stops on the tolerance alone, kept restarting until a wander
-    happened to fall below it (22 restarts of one pass at k = 2, see benchmarks/README.md). Near the
-    floor a restart can also still gain a little each time (17 restarts of one k = 4 office pass, each a
-    few per cent): a full restart of a well-conditioned I - rho T gains orders of magnitude, so a gain
-    under ``min_gain`` next to the tolerance is the floor too. Far above the tolerance (r > band x tol) a
-    slow restart is not taken as the floor: the solve goes on (stiff systems, rho near 1).
+    Each restart's Arnoldi loop runs until its own residual estimate is ``inner`` x the tolerance (or for
+    ``restart`` steps). In exact arithmetic the estimate is the true residual; in float32 it runs below it
+    (the Arnoldi relation loses digits in the matvec's sums), so a loop stopped at the tolerance itself ended
+    just above it, and the next restart, starting there, gained a few per cent: 17 restarts of one k = 4
+    office pass at ~1.8e-5 against 1e-5 (benchmarks/README.md). Aiming the loop below the tolerance makes a
+    restart's last steps count; the true residual, recomputed once per restart (its vector is the next
+    restart's start: one matvec per restart over the Arnoldi steps), decides. Every restart lowers the
+    residual in exact arithmetic, so one that does not is rounding ("no_gain"); far above the tolerance (r >
+    band x tol) a slow restart is not taken as the floor and the solve goes on (stiff systems, rho near 1).
     """
     if not (0.0 <= min_gain < 1.0):
         raise ValueError(f"restarted_gmres: min_gain must be in [0, 1), got {min_gain}")
     if not band >= 1.0:
         raise ValueError(f"restarted_gmres: band must be >= 1, got {band}")
-    atol = tol * jnp.linalg.norm(b)
-
-    def norm_r(x):
-        return jnp.linalg.norm(b - matvec(x))
+    if not (0.0 < inner <= 1.0):
+        raise ValueError(f"restarted_gmres: inner must be in (0, 1], got {inner}")
+    shape = b.shape
+    flat = lambda v: matvec(v.reshape(shape)).reshape(-1)  # noqa: E731
+    bf = b.reshape(-1)
+    atol = tol * jnp.linalg.norm(bf)
 
     def cond(c):
-        _, r, it, stop = c
+        _, _, r, it, stop, _ = c
         return (r > atol) & (it < max_restarts) & (stop == 0)
 
     def body(c):
-        x, r, it, _ = c
-        x1 = jax.scipy.sparse.linalg.gmres(
-            matvec, b, x0=x, tol=tol, atol=0.0, restart=restart, maxiter=1, solve_method="incremental"
-        )[0]
-        r1 = norm_r(x1)
+        x, res, r, it, _, steps = c
+        dx, k = _arnoldi_cycle(flat, res, r, inner * atol, restart)
+        x1 = x + dx
+        res1 = bf - flat(x1)
+        r1 = jnp.linalg.norm(res1)
         better = r1 < r  # NaN: not better, the loop stops and the caller sees the NaN residual
         slow = better & (r1 > (1.0 - min_gain) * r) & (r1 > atol) & (r1 <= band * atol)
         stop = jnp.where(better, jnp.where(slow, 3, 0), 2)
-        return jnp.where(better, x1, x), jnp.where(better, r1, r), it + 1, stop
+        keep = lambda new, old: jnp.where(better, new, old)  # noqa: E731
+        return keep(x1, x), keep(res1, res), keep(r1, r), it + 1, stop, steps + k
 
-    x, r, it, stop = jax.lax.while_loop(cond, body, (x0, norm_r(x0), jnp.asarray(0), jnp.asarray(0)))
+    x0f = x0.reshape(-1)
+    res0 = bf - flat(x0f)
+    init = (x0f, res0, jnp.linalg.norm(res0), jnp.asarray(0), jnp.asarray(0), jnp.asarray(0))
+    x, _, r, it, stop, steps = jax.lax.while_loop(cond, body, init)
     stop = jnp.where(stop != 0, stop, jnp.where(r <= atol, 0, 1))
-    return x, it, stop
+    return x.reshape(shape), it, stop, steps
 
 
 def _linear_solve(matvec, b, linear: str, tol: float, max_iter: int, x0=None):
     """M x = b by Jacobi (Richardson) sweeps or a Krylov method (tol: relative residual for Krylov), from
-    x0 (default b): (x, restarts of GMRES / 0, GMRES's stop: index in ``GMRES_STOPS`` / -1)."""
+    x0 (default b): (x, restarts of GMRES / 0, GMRES's stop: index in ``GMRES_STOPS`` / -1, GMRES's Arnoldi
+    steps / 0)."""
     x0 = b if x0 is None else x0
-    none = jnp.asarray(0), jnp.asarray(-1)
+    none = jnp.asarray(0), jnp.asarray(-1), jnp.asarray(0)
     if linear == "jacobi":
         return _richardson(matvec, b, tol, max_iter, x0), *none
     if linear == "gmres":
@@ -474,12 +531,12 @@ def _residual(static, arrays, X, E, I, rho):
 def _solve_residual(static, arrays, E, I, rho, tol, max_iter, linear, x0):
     """The solve from x0 (not differentiable: no ``custom_linear_solve``) and ``_residual`` of its
     solution in one compiled program (a galerkin pass compiles one): (X, residual, X at every node,
-    GMRES restarts, GMRES's stop)."""
+    GMRES restarts, GMRES's stop, GMRES's Arnoldi steps)."""
     op = Operator(static, arrays)
     b = op._source(E, I, rho)
-    X, restarts, stop = _linear_solve(lambda x: x - op._transport(x, rho), b, linear, tol, max_iter, x0)
+    X, restarts, stop, steps = _linear_solve(lambda x: x - op._transport(x, rho), b, linear, tol, max_iter, x0)
     res, Bn = _residual(static, arrays, X, E, I, rho)
-    return X, res, Bn, restarts, stop
+    return X, res, Bn, restarts, stop, steps
 
 
 @partial(jax.jit, static_argnums=0)
@@ -684,6 +741,7 @@ class FrozenTransport:
         self.x0 = None  # start of ``solve_residual`` (None: b); galerkin sets the previous pass's solution
         self.restarts = 0  # GMRES restarts of the last ``solve_residual``
         self.gmres_stop = None  # why it stopped (a name in ``GMRES_STOPS``; None for the other solvers)
+        self.gmres_steps = 0  # its Arnoldi steps in all (one matvec each; each restart adds one for its residual)
         self.n_surfaces, self.n_lights = len(scene.surfaces), len(scene.point_lights)
         f = lambda a: jnp.asarray(a, self.dtype)  # noqa: E731
         i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
@@ -1107,8 +1165,9 @@ class FrozenTransport:
     def solve_residual(self) -> tuple[jax.Array, float, np.ndarray]:
         """``coefficients()`` and ``residual`` of them, at the scene's values, in one compiled call. Starts
         from ``self.x0`` (leaf coefficients f[NL, n2, 3], e.g. the previous galerkin pass's solution on
-        these leaves) when set, else from b; sets ``self.restarts`` (GMRES restarts run; 0 otherwise) and
-        ``self.gmres_stop`` (why GMRES stopped, a name in ``GMRES_STOPS``; None otherwise)."""
+        these leaves) when set, else from b; sets ``self.restarts`` (GMRES restarts run; 0 otherwise),
+        ``self.gmres_stop`` (why GMRES stopped, a name in ``GMRES_STOPS``; None otherwise) and
+        ``self.gmres_steps`` (GMRES's Arnoldi steps, one matvec each; 0 otherwise)."""
         E, I, rho = self._args(None, None, None)
         if self.linear not in LINEAR_SOLVERS:
             raise ValueError(f"linear: must be one of {LINEAR_SOLVERS}, got {self.linear!r}")
@@ -1117,10 +1176,11 @@ class FrozenTransport:
         x0 = None if self.x0 is None else jnp.asarray(self.x0, self.dtype)
         if x0 is not None and x0.shape != (self.NL, self.n2, 3):
             raise ValueError(f"x0: must have shape {(self.NL, self.n2, 3)}, got {x0.shape}")
-        X, res, Bn, restarts, stop = _solve_residual(
+        X, res, Bn, restarts, stop, steps = _solve_residual(
             st, arrs, E, I, rho, float(tol), int(self.max_iter), self.linear, x0
         )
         self.restarts = int(restarts)
+        self.gmres_steps = int(steps)
         self.gmres_stop = GMRES_STOPS[int(stop)] if int(stop) >= 0 else None
         return X, float(res), np.asarray(Bn, np.float64)
 
