@@ -216,3 +216,25 @@ def test_patch_budget_stops_unconverged_float64():
     s = sol.stats
     assert not s["converged"] and s["stop_reason"] == "max_patches" and s["unrefined_links"] > 0
     assert s["patches"] <= 40 + 4
+
+
+def test_idle_links_skip_the_recheck_float64(monkeypatch):
+    """float64, closed room with a box (M1): links that see nothing of their emitter (V = 0 at every quadrature
+    and testing point) are not re-checked by the later oracle passes (``galerkin.SKIP_IDLE``), and skipping them
+    changes nothing: the same passes, patches, links and refinement, B to 1e-12 of the largest (the operator
+    drops these links anyway; only the order of the stored links differs) and the same energy balance."""
+    from wavjax import galerkin
+
+    cfg = wj.SolverConfig(method="galerkin", basis="M1", dtype="float64", eps=5e-2, min_area=5e-2)
+    out = {}
+    for skip in (False, True):
+        monkeypatch.setattr(galerkin, "SKIP_IDLE", skip)
+        out[skip] = wj.solve(_closed_room(), cfg)
+    a, b = out[False], out[True]
+    assert a.stats["galerkin"]["idle_links"] == 0 and b.stats["galerkin"]["idle_links"] > 0
+    for key in ("passes", "patches", "links", "converged"):
+        assert a.stats[key] == b.stats[key], key
+    n = a.hierarchy.size
+    Ba, Bb = a.hierarchy.B[:n], b.hierarchy.B[:n]
+    assert np.max(np.abs(Ba - Bb)) <= 1e-12 * np.max(np.abs(Ba))
+    np.testing.assert_allclose(b.stats["balance_residual"], a.stats["balance_residual"], atol=1e-12 * 50 * 0.25)

@@ -169,9 +169,11 @@ GMRES_STOPS = ("tolerance", "max_restarts", "no_gain", "slow_gain")
 MIN_GAIN = 0.1  # a restart near the tolerance that lowers the true residual by less than this fraction ends the solve
 GAIN_BAND = 10.0  # ... where its residual is within this factor of the tolerance
 # a restart's Arnoldi loop runs until its own estimate of the residual is this fraction of the tolerance (or for
-# ``restart`` steps): in float32 that estimate runs below the true residual, so a cycle stopped at the tolerance
-# itself ends just above it and the next cycle gains a few per cent (17 restarts of one k = 4 office pass)
-INNER_TOL = 0.1
+# ``restart`` steps); 1: at the tolerance, as jax's gmres. Session 15 guessed that the float32 estimate runs below
+# the true residual and so ends every cycle just above the tolerance; on the k = 4 office pass of 20 restarts every
+# cycle ran all its 30 steps without its estimate reaching the tolerance (0.1 gave the same 19 restarts, 570 steps):
+# that pass is slow because of its operator (benchmarks/README.md, session 18), not because of this target
+INNER_TOL = 1.0
 
 
 def _arnoldi_cycle(matvec, r, beta, target, m: int):
@@ -231,12 +233,9 @@ def restarted_gmres(
     ``GMRES_STOPS``, Arnoldi steps run in all: each one matvec, plus one a restart for its true residual).
 
     Each restart's Arnoldi loop runs until its own residual estimate is ``inner`` x the tolerance (or for
-    ``restart`` steps). In exact arithmetic the estimate is the true residual; in float32 it runs below it
-    (the Arnoldi relation loses digits in the matvec's sums), so a loop stopped at the tolerance itself ended
-    just above it, and the next restart, starting there, gained a few per cent: 17 restarts of one k = 4
-    office pass at ~1.8e-5 against 1e-5 (benchmarks/README.md). Aiming the loop below the tolerance makes a
-    restart's last steps count; the true residual, recomputed once per restart (its vector is the next
-    restart's start: one matvec per restart over the Arnoldi steps), decides. Every restart lowers the
+    ``restart`` steps); the true residual, recomputed once per restart, decides, and its vector is the next
+    restart's start: a restart costs its Arnoldi steps plus one matvec (jax's gmres called one restart at a
+    time cost two more: its own start residual and end residual, then ours). Every restart lowers the
     residual in exact arithmetic, so one that does not is rounding ("no_gain"); far above the tolerance (r >
     band x tol) a slow restart is not taken as the floor and the solve goes on (stiff systems, rho near 1).
     """
