@@ -409,7 +409,7 @@ class GalerkinSolver(Solver):
         # links that see nothing of their emitter (V = 0 at every quadrature and testing point: wholly occluded)
         # deliver nothing and have zero kernel errors whatever B is (the kernel multiplies every term by V, and the
         # power checks take unoccluded links only): the oracle would accept them unchanged, so they skip the re-check
-        # and are kept as they are (after the others; a third of an office pass's links, ``idle_links``)
+        # and are kept as they are, after the others (how many: ``idle_links``)
         idle = np.all(area.V == 0, axis=1) & ~area.X & SKIP_IDLE  # rows still NaN (never evaluated) are not idle
         self.idle_links = int(idle.sum())
         kept_a, pend = [], _Pending(area.select(~idle) if self.idle_links else area)
