@@ -60,6 +60,37 @@ def test_level_detail_of_pushed_leaves_is_zero_float64(rng, x64):
     assert np.max(d) < TOL["pushed"]
 
 
+def test_level_detail_of_many_nodes_at_once_float64(rng, x64):
+    """M2: ``level_detail`` of several nodes at once (nested ones, leaves, repeats) equals the sum written per node
+    over ``leaf_light.leaf_points`` (the definition), to 1e-13 relative: random unshot functions on three levels."""
+    from wavjax import leaf_light
+
+    h = _square(2)
+    root = int(h.roots[0])
+    h.split_regular_many(np.array([root]))
+    kids = h.children(root)
+    h.split_regular_many(kids[:2])
+    grand = h.children(int(kids[0]))
+    h.split_regular_many(grand[1:3])
+    h.U[: h.size] = rng.uniform(-0.5, 1.0, (h.size, 4, 3))
+    nodes = np.array([root, int(kids[0]), int(grand[1]), int(kids[3]), root, int(kids[1])])
+
+    def by_node(n):
+        if h.n_children[n] == 0:
+            return np.zeros(3)
+        y, w, u_leaf = leaf_light.leaf_points(h, n)
+        o, u, v = h.origin[n], h.u[n], h.v[n]
+        A = np.array([[u @ u, u @ v], [u @ v, v @ v]])
+        s, t = np.linalg.solve(A, np.stack([(y - o) @ u, (y - o) @ v]))
+        u_node = legendre_2d(h.k, s, t) @ h.U[n] / np.sqrt(h.area[n])
+        return (np.abs(u_leaf - u_node).T @ w) / (np.abs(u_leaf).T @ w)
+
+    ref = np.array([by_node(int(n)) for n in nodes])
+    got = exact_power.level_detail(h, nodes)
+    assert np.all(ref[[0, 1, 2, 4, 5]] > 0.1) and np.all(got[3] == 0)  # inner nodes miss random leaves; a leaf: 0
+    np.testing.assert_allclose(got, ref, rtol=1e-13, atol=0)
+
+
 def _closed_block() -> Scene:
     """A closed unit room (rho 0.7, the ceiling emitting) with a closed block floating above the floor: every ray
     from every surface ends on a front face, so nothing escapes (the floor's shadow gives its root detail)."""
@@ -92,7 +123,8 @@ def test_detail_check_on_stored_links_float64(check, monkeypatch, x64):
     e = np.concatenate([sl.emitter for sl in s.links if sl.shooter_kind == "surface"])
     V = np.concatenate([sl.V_q for sl in s.links if sl.shooter_kind == "surface"])
     X = np.concatenate([sl.exact for sl in s.links if sl.shooter_kind == "surface"])
-    sel = np.nonzero((h.n_children[e] > 0) & ~X & np.any(V < 1.0, axis=1))[0]
+    partly = np.any(V < 1.0, axis=1) & np.any(V > 0.0, axis=1)  # wholly occluded links deliver nothing: unchecked
+    sel = np.nonzero((h.n_children[e] > 0) & ~X & partly)[0]
     assert len(sel)
     leaving = h.power(h.roots, h.B).sum(axis=0) + s.light_unshot.sum(axis=0)
     tol = exact_power.level_tol(cfg.eps, s.emitted, leaving)

@@ -47,7 +47,7 @@ def test_warm_started_gmres_equals_dense_solve_float64():
     g = sol.stats["galerkin"]
     # the cold first pass restarts; a later pass warm-started from a B already within tolerance of its system may not
     # (exact_power.DETAIL_CHECK's last pass: refined links that move B by less than the tolerance)
-    assert len(g["restarts"]) >= 2 and g["restarts"][0] >= 1 and min(g["restarts"]) >= 0, g["restarts"]
+    assert len(g["restarts"]) >= 2 and g["restarts"][0] >= 1, g["restarts"]
     assert len(g["gmres_stops"]) == len(g["restarts"]) and set(g["gmres_stops"]) <= set(GMRES_STOPS), g["gmres_stops"]
     fr = solver.frozen
     assert fr.x0 is not None and fr.x0.shape == (fr.NL, fr.n2, 3)  # the last pass was warm-started

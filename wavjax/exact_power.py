@@ -702,24 +702,30 @@ def level_detail(h, nodes) -> np.ndarray:
     sum_leaves int |U_leaf - U_n| / sum_leaves int |U_leaf| per channel (``leaf_light.leaf_points``' rule on the
     leaves' real supports; 0 where the leaves carry no light, and for a leaf, which is its own light). It bounds
     the relative difference between the power the node's function and its leaves' light send through any
-    kernel that is constant over the node, and tracks it where the kernel varies slowly."""
+    kernel that is constant over the node, and tracks it where the kernel varies slowly. All nodes at once."""
     nodes = np.asarray(nodes, np.int64)
     out = np.zeros((len(nodes), 3))
-    for i, n in enumerate(nodes.tolist()):  # a loop over distinct emitter nodes (few: callers pass unique ones)
-        if h.n_children[n] == 0:
-            continue
-        y, w, u_leaf = leaf_light.leaf_points(h, n)
-        if len(w) == 0:
-            continue
-        o, u, v = h.origin[n], h.u[n], h.v[n]
-        d = y - o
-        uu, uv, vv = u @ u, u @ v, v @ v
-        det = uu * vv - uv * uv
-        s, t = (vv * (d @ u) - uv * (d @ v)) / det, (uu * (d @ v) - uv * (d @ u)) / det
-        u_node = legendre_2d(h.k, s, t) @ np.asarray(h.U[n], np.float64) / np.sqrt(h.area[n])
-        tot = np.abs(u_leaf).T @ w
-        diff = np.abs(u_leaf - u_node).T @ w
-        out[i] = np.where(tot > 0, diff / np.where(tot > 0, tot, 1.0), 0.0)
+    inner = np.nonzero(h.n_children[nodes] > 0)[0]
+    if not len(inner):
+        return out
+    counts, under = refine.leaves_under(h, nodes[inner])
+    y, w, u_leaf, pos = leaf_light.leaves_rule(h, under)
+    if len(w) == 0:
+        return out
+    m = np.repeat(np.arange(len(inner)), counts)[pos]  # the node (of inner) each point belongs to
+    n = nodes[inner][m]
+    d = y - h.origin[n]
+    u, v = h.u[n], h.v[n]
+    uu, uv, vv = (u * u).sum(1), (u * v).sum(1), (v * v).sum(1)
+    du, dv = (d * u).sum(1), (d * v).sum(1)
+    det = uu * vv - uv * uv
+    s, t = (vv * du - uv * dv) / det, (uu * dv - uv * du) / det
+    u_node = np.einsum("qa,qac->qc", legendre_2d(h.k, s, t), np.asarray(h.U[n], np.float64))
+    u_node /= np.sqrt(h.area[n])[:, None]
+    tot, diff = np.zeros((len(inner), 3)), np.zeros((len(inner), 3))
+    np.add.at(tot, m, np.abs(u_leaf) * w[:, None])
+    np.add.at(diff, m, np.abs(u_leaf - u_node) * w[:, None])
+    out[inner] = np.where(tot > 0, diff / np.where(tot > 0, tot, 1.0), 0.0)
     return out
 
 

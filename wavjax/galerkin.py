@@ -334,9 +334,10 @@ class GalerkinSolver(Solver):
         acc = ~(split_e | split_r)
         lp = self.oracle.link_power
         # partly occluded links from inner emitters deliver the node's light, not its leaves': refused where the two
-        # differ by more than a LEVEL row's tolerance (``exact_power.detail_refused``)
+        # differ by more than a LEVEL row's tolerance (``exact_power.detail_refused``); wholly occluded ones deliver
+        # nothing whatever the emitter's function (and skip later re-checks: ``SKIP_IDLE``)
         if exact_power.DETAIL_CHECK and self._level_tol is not None:
-            occluded = acc & ~lp.mask & np.any(V < 1.0, axis=1)
+            occluded = acc & ~lp.mask & np.any(V < 1.0, axis=1) & np.any(V > 0.0, axis=1)
             refused = exact_power.detail_refused(h, e_b, occluded, self._level_tol)
             split_e |= refused
             acc &= ~refused

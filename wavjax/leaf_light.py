@@ -38,6 +38,7 @@ __all__ = [
     "MAX_STRATA",
     "front_samples",
     "leaf_points",
+    "leaves_rule",
     "leaf_ratio",
     "leaf_strata",
     "visible_leaf_light",
@@ -72,29 +73,39 @@ def _leaf_rule(h, node: int):
     """``leaf_points`` and the leaf each point lies on i[N] (each leaf's points one run)."""
     nodes = np.concatenate(h.descendants_by_level(np.array([node], np.int64)))
     leaves = nodes[(h.n_children[nodes] == 0) & ~h.empty[nodes]]
+    y, w, u, pos = leaves_rule(h, leaves)
+    return y, w, u, leaves[pos]
+
+
+def leaves_rule(h, leaves: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``leaf_points``' rule on the leaves i[M] themselves (repeats allowed), all at once: points y f[N,3] on their
+    real supports, weights w f[N] (area element), the leaves' unshot radiosity there U_leaf f[N,3] and the
+    position in leaves of the leaf each point lies on i[N] (whole parallelograms first, then masked ones)."""
+    leaves = np.asarray(leaves, np.int64)
     st_g, w_g = gauss_square(POINT_ORDER)
     masked = has_support(h, leaves)
-    whole = leaves[~masked]  # whole parallelograms: one rule for all, as arrays
-    own = [np.repeat(whole, len(w_g))]
+    whole = np.nonzero(~masked)[0]  # whole parallelograms: one rule for all, as arrays
+    pos = [np.repeat(whole, len(w_g))]
     st_all, w_all = [np.tile(st_g, (len(whole), 1))], [np.tile(w_g, len(whole))]
     if masked.any():  # masked leaves: an exact triangulation of each support (``quadrature.triangulate``'s)
-        ml = leaves[masked]
+        ml = np.nonzero(masked)[0]
         geoms = np.empty(len(ml), dtype=object)
-        geoms[:] = [h.support[int(n)] for n in ml]
+        geoms[:] = [h.support[int(n)] for n in leaves[ml]]
         parts, of = shapely.get_parts(geoms, return_index=True)
         keep = (shapely.get_type_id(parts) == 3) & (shapely.area(parts) > 0)  # polygons with area
         tris, j = shapely.get_parts(shapely.constrained_delaunay_triangles(parts[keep]), return_index=True)
         st, w = triangle_rule(shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3], POINT_ORDER)
-        own.append(np.repeat(ml[of[keep][j]], POINT_ORDER * POINT_ORDER))
+        pos.append(np.repeat(ml[of[keep][j]], POINT_ORDER * POINT_ORDER))
         st_all.append(st)
         w_all.append(w)
-    own, st, w = np.concatenate(own).astype(np.int64), np.concatenate(st_all), np.concatenate(w_all)
+    pos, st, w = np.concatenate(pos).astype(np.int64), np.concatenate(st_all), np.concatenate(w_all)
     if len(w) == 0:
-        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), own
+        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), pos
+    own = leaves[pos]
     y = h.origin[own] + st[:, :1] * h.u[own] + st[:, 1:] * h.v[own]
     Lq = legendre_2d(h.k, st[:, 0], st[:, 1])  # f[N, n2]
     u = np.einsum("qa,qac->qc", Lq, h.U[own]) / np.sqrt(h.area[own])[:, None]
-    return y, w * h.area[own], u, own
+    return y, w * h.area[own], u, pos
 
 
 def leaf_strata(h, node: int, max_strata: int | None = None, per_point: bool = False):
