@@ -712,6 +712,44 @@ class BlockCache:
         return exact, src, rec, shot, K
 
 
+BOUND_SLACK = 1e-6  # relative slack of ``over_bound`` (quadrature of a smooth kernel stays far below the bound)
+
+
+def block_bound(h, emi, rec) -> np.ndarray:
+    """Physical bound on every entry of an area link's rho-free block: f[L, n2, n2].
+
+    With the orthonormal bases phi_a = L_i(s) L_j(t) / sqrt(A) (``basis``; |L_n| <= sqrt(2n + 1) on [0, 1]),
+    K_ab = int_r int_e phi_a phi_b G V and int_r int_e G V <= A_e F(e->r) = A_r F(r->e) <= min(A_e, A_r), so
+    |K_ab| <= s_a s_b min(A_e, A_r) / sqrt(A_e A_r) = s_a s_b sqrt(min / max), s_a = sqrt((2i + 1)(2j + 1)).
+    For a = b = 0: K_00 = sqrt(A_e / A_r) F(e->r) <= sqrt(min(A_e, A_r) / max(A_e, A_r)). Node areas (a masked
+    node's real support is inside its square, so the bound holds there too)."""
+    k = h.k
+    n = np.sqrt(2.0 * np.arange(k) + 1.0)
+    s = np.outer(n, n).reshape(-1)  # index a = i * k + j
+    A_e, A_r = h.area[emi], h.area[rec]
+    ratio = np.sqrt(np.minimum(A_e, A_r) / np.maximum(A_e, A_r))
+    return ratio[:, None, None] * np.outer(s, s)[None]
+
+
+def over_bound(h, emi, rec, K) -> dict:
+    """Area links whose quadrature block breaks ``block_bound`` (issue #12: contact links at min_area got blocks
+    ~1e4 x the median, a mode of rho T with |lambda| > 1): counts, the links (emitter, receiver nodes) and the
+    largest ratio |K| / bound. Only counted: galerkin's stats report them; the blocks are not changed."""
+    L = len(emi)
+    if L == 0:
+        return dict(n=0, n_00=0, max_ratio=0.0, emitter=np.zeros(0, np.int64), receiver=np.zeros(0, np.int64))
+    ratio = np.abs(np.asarray(K[:L], np.float64)) / block_bound(h, emi, rec)
+    worst = ratio.max(axis=(1, 2))
+    bad = worst > 1.0 + BOUND_SLACK
+    return dict(
+        n=int(bad.sum()),
+        n_00=int((ratio[:, 0, 0] > 1.0 + BOUND_SLACK).sum()),
+        max_ratio=float(worst.max()),
+        emitter=emi[bad],
+        receiver=rec[bad],
+    )
+
+
 class FrozenTransport:
     """Frozen gather-form system of a solution; its methods on arrays are pure JAX functions.
 
@@ -849,6 +887,7 @@ class FrozenTransport:
                 K[rows[sel]] = np.asarray(Kb)[:m]
         if cache is not None:
             cache.store(emi, rec, V_q, K[:L])
+        self.over_bound = over_bound(h, emi, rec, K[:L])  # counted, not corrected (see ``over_bound``)
         # as the solver: links with exact power get their constant row from their power links
         if cache is None:
             exact, p_emi, p_rec, p_shot, K_p = exact_power.frozen(h, shots, self.k, self.q, self._np_dtype)
