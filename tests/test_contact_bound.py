@@ -24,9 +24,13 @@ from wavjax.transport import FrozenTransport
 def _contact_room() -> wj.Scene:
     faces = box_faces((0, 0, 0), (2, 2, 2), inward=True, prefix="", reflectance=(0.7, 0.6, 0.5))
     # the whiteboard's back face is the wall (skipped); its bottom face touches the wall along an edge
-    faces += box_faces((0, 0.5, 1.0), (0.04, 1.5, 1.3), inward=False, prefix="wb_", reflectance=(0.8,) * 3, skip=("west",))
+    faces += box_faces(
+        (0, 0.5, 1.0), (0.04, 1.5, 1.3), inward=False, prefix="wb_", reflectance=(0.8,) * 3, skip=("west",)
+    )
     # a leg on the floor: its four sides touch the floor along an edge
-    faces += box_faces((0.9, 0.9, 0), (0.94, 0.94, 0.5), inward=False, prefix="leg_", reflectance=(0.5,) * 3, skip=("bottom",))
+    faces += box_faces(
+        (0.9, 0.9, 0), (0.94, 0.94, 0.5), inward=False, prefix="leg_", reflectance=(0.5,) * 3, skip=("bottom",)
+    )
     faces.append(
         rectangle((1, 1, 1.99), (0.25, 0, 0), (0, -0.25, 0), reflectance=(0, 0, 0), emission=(50,) * 3, name="lamp")
     )

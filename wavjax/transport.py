@@ -738,12 +738,15 @@ def over_bound(h, emi, rec, K) -> dict:
     L = len(emi)
     if L == 0:
         return dict(n=0, n_00=0, max_ratio=0.0, emitter=np.zeros(0, np.int64), receiver=np.zeros(0, np.int64))
-    ratio = np.abs(np.asarray(K[:L], np.float64)) / block_bound(h, emi, rec)
-    worst = ratio.max(axis=(1, 2))
+    worst, r00 = np.zeros(L), np.zeros(L)
+    for s in range(0, L, _CHUNK):  # chunks: an office pass has 5e5 links of 81 entries
+        sl = slice(s, min(s + _CHUNK, L))
+        ratio = np.abs(np.asarray(K[sl], np.float64)) / block_bound(h, emi[sl], rec[sl])
+        worst[sl], r00[sl] = ratio.max(axis=(1, 2)), ratio[:, 0, 0]
     bad = worst > 1.0 + BOUND_SLACK
     return dict(
         n=int(bad.sum()),
-        n_00=int((ratio[:, 0, 0] > 1.0 + BOUND_SLACK).sum()),
+        n_00=int((r00 > 1.0 + BOUND_SLACK).sum()),
         max_ratio=float(worst.max()),
         emitter=emi[bad],
         receiver=rec[bad],
