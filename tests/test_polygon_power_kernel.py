@@ -10,7 +10,7 @@ import pytest
 import shapely
 from test_power_kernel import _links
 
-from wavjax import exact_power, polygon_power, power_kernel, sharding
+from wavjax import exact_power, polygon_power, sharding
 from wavjax import polygon_power_kernel as pk
 from wavjax.supports import support_edges
 
@@ -164,29 +164,3 @@ def test_pair_rows_by_the_kernel_equal_numpy_float64(monkeypatch):
     ref = exact_power._pair_rows(h, se, src, rec, rule, q)
     assert np.isfinite(ref).any(axis=1).sum() > len(src) // 3
     assert _close(ref, got) <= REL
-
-
-def test_atan_unit_and_angle_within_an_ulp_float64(x64):
-    """float64: ``power_kernel.atan_unit`` (Cephes' rational arctan, the Lambert rows' angle) against numpy's arctan
-    on [-1, 1] (random, a fine grid, the branch point 0.66 and the ends, subnormals): within 1 ulp (measured: 1 ulp,
-    88 % bit for bit); ``angle`` against arctan2 on y >= 0 over 12 decades and the edges as ``power_kernel.angle``
-    (test_power_kernel.py): within 1e-14 relative, exact at y = 0 and x = 0."""
-    import jax.numpy as jnp
-
-    rng = np.random.default_rng(7)
-    r = np.concatenate([rng.uniform(-1, 1, 200_000), np.linspace(-1, 1, 20_001),
-                        [0.0, 1.0, -1.0, 0.66, np.nextafter(0.66, 1), -0.66, 1e-300, 5e-324, 1e-10]])  # fmt: skip
-    got = np.asarray(jax.jit(power_kernel.atan_unit)(jnp.asarray(r)))
-    ref = np.arctan(r)
-    assert got.dtype == np.float64
-    assert np.all(np.abs(got - ref) <= np.spacing(np.abs(ref)))
-    n = 20_000
-    y = np.abs(rng.normal(size=n)) * 10.0 ** rng.uniform(-6, 6, n)
-    x = rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n)
-    edge_y = np.array([0.0, 0.0, 0.0, 1.0, 2.5, 2.5, 1e-300, 3.0])
-    edge_x = np.array([0.0, 1.0, -1.0, 0.0, 2.5, -2.5, -1.0, 1e-300])
-    y, x = np.concatenate([y, edge_y]), np.concatenate([x, edge_x])
-    got = np.asarray(jax.jit(power_kernel.angle)(jnp.asarray(y), jnp.asarray(x)))
-    ref = np.arctan2(y, x)
-    np.testing.assert_allclose(got, ref, rtol=1e-14, atol=0)
-    np.testing.assert_array_equal(got[-len(edge_y) : -4], ref[-len(edge_y) : -4])

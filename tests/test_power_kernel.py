@@ -147,6 +147,21 @@ def test_leaves_under_matches_the_tree_walk():
     np.testing.assert_array_equal(leaves, np.concatenate(walk))
 
 
+def test_atan_unit_within_an_ulp_float64(x64):
+    """float64: ``power_kernel.atan_unit`` (Cephes' rational arctan, ``angle``'s arctan in every Lambert row)
+    against numpy's arctan on [-1, 1] (random, a fine grid, the branch point 0.66 and the ends, subnormals): within
+    1 ulp (measured: 1 ulp, 88 % bit for bit)."""
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(7)
+    r = np.concatenate([rng.uniform(-1, 1, 200_000), np.linspace(-1, 1, 20_001),
+                        [0.0, 1.0, -1.0, 0.66, np.nextafter(0.66, 1), -0.66, 1e-300, 5e-324, 1e-10]])  # fmt: skip
+    got = np.asarray(jax.jit(power_kernel.atan_unit)(jnp.asarray(r)))
+    ref = np.arctan(r)
+    assert got.dtype == np.float64
+    assert np.all(np.abs(got - ref) <= np.spacing(np.abs(ref)))
+
+
 def test_angle_is_arctan2_within_an_ulp_float64(rng, x64):
     """float64: ``power_kernel.angle`` (one arctan of a ratio <= 1, the kernels' Lambert angle) against numpy's
     arctan2 on y >= 0: random magnitudes over 12 decades, both signs of x, and the edges (y = 0 with x of either
