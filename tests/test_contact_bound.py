@@ -1,4 +1,4 @@
-"""The physical bound on galerkin link blocks at surfaces in contact (issue #12).
+"""The physical bound on galerkin link blocks at surfaces in contact.
 
 With the orthonormal bases phi_0 = 1/sqrt(A), a link's rho-free constant-constant term is K_00 = sqrt(A_e / A_r)
 F(e->r) <= sqrt(min(A_e, A_r) / max(A_e, A_r)) (both form factors <= 1), and every entry |K_ab| <= s_a s_b times
@@ -80,7 +80,7 @@ def test_contact_links_over_the_bound_are_counted_float64():
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue #12: contact links (small emitter touching a large receiver node) get quadrature blocks over the "
+    reason="contact links (small emitter touching a large receiver node) get quadrature blocks over the "
     "physical bound in the first pass's operator; counted (stats['galerkin']['links_over_bound']), not yet fixed",
 )
 def test_no_pass_has_links_over_the_bound_float64():

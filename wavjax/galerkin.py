@@ -211,7 +211,7 @@ class GalerkinSolver(Solver):
         self.gmres_stops = []  # why each pass's GMRES stopped (``transport.GMRES_STOPS``)
         self.gmres_steps = []  # GMRES's Arnoldi steps (one matvec each) of each pass's solve
         self.linear_split = []  # seconds of each pass's operator build and of its linear solve
-        self.over_bound = []  # ``transport.over_bound`` of each solved pass's operator (issue #12)
+        self.over_bound = []  # ``transport.over_bound`` of each solved pass's operator
         self.idle_links = 0  # stored area links that the last oracle pass did not re-check (``_refine``)
         self.skipped = 0  # links refined in a last pass whose linear solve was skipped (``SKIP_REFINED``)
         self._V_known = None  # visibility rows of the batch being evaluated (NaN rows still to compute)
@@ -598,7 +598,7 @@ class GalerkinSolver(Solver):
                 "level_change": self.level_change.tolist(),
                 "area_links": len(area),
                 # area links whose block breaks the physical bound (``transport.block_bound``), each solved pass:
-                # any entry / the constant-constant term; counted, not corrected (issue #12)
+                # any entry / the constant-constant term; counted, not corrected (such links let rho T create power)
                 "links_over_bound": [b["n"] for b in self.over_bound],
                 "links_over_bound_00": [b["n_00"] for b in self.over_bound],
                 "over_bound_max_ratio": [b["max_ratio"] for b in self.over_bound],

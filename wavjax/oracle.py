@@ -24,9 +24,8 @@ MAX_LEAF_PAIRS = 200_000
 CACHE_ROWS = True
 # Galerkin passes: the emitter check of a link sums the rows of its emitter's partition into the topmost nodes
 # whose rows an earlier check made (``exact_power.made_partition``, the partition its LEVEL row is made on)
-# instead of its present leaves; False (default): the present leaves. An experiment (session 18): it skips the
-# rows of leaves split since, which the LEVEL links never use, but the check (and ``level_ok``) then measure the
-# partition's detail, not the leaves' (benchmarks/bench_cornell_rows_ab.py --variants made)
+# instead of its present leaves (it skips rows of leaves split since, which LEVEL links never use); off by default
+# because the check and ``level_ok`` then bound the partition's detail, not the leaves' (bench_cornell_rows_ab.py)
 MADE_PARTITION = False
 
 

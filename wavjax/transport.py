@@ -169,10 +169,8 @@ GMRES_STOPS = ("tolerance", "max_restarts", "no_gain", "slow_gain")
 MIN_GAIN = 0.1  # a restart near the tolerance that lowers the true residual by less than this fraction ends the solve
 GAIN_BAND = 10.0  # ... where its residual is within this factor of the tolerance
 # a restart's Arnoldi loop runs until its own estimate of the residual is this fraction of the tolerance (or for
-# ``restart`` steps); 1: at the tolerance, as jax's gmres. Session 15 guessed that the float32 estimate runs below
-# the true residual and so ends every cycle just above the tolerance; on the k = 4 office pass of 20 restarts every
-# cycle ran all its 30 steps without its estimate reaching the tolerance (0.1 gave the same 19 restarts, 570 steps):
-# that pass is slow because of its operator (benchmarks/README.md, session 18), not because of this target
+# ``restart`` steps); 1: at the tolerance, as jax's gmres (a tighter target changed nothing on a slow office pass:
+# its cycles never reach the tolerance, benchmarks/README.md)
 INNER_TOL = 1.0
 
 
@@ -732,7 +730,7 @@ def block_bound(h, emi, rec) -> np.ndarray:
 
 
 def over_bound(h, emi, rec, K) -> dict:
-    """Area links whose quadrature block breaks ``block_bound`` (issue #12: contact links at min_area got blocks
+    """Area links whose quadrature block breaks ``block_bound`` (contact links at min_area got blocks
     ~1e4 x the median, a mode of rho T with |lambda| > 1): counts, the links (emitter, receiver nodes) and the
     largest ratio |K| / bound. Only counted: galerkin's stats report them; the blocks are not changed."""
     L = len(emi)
